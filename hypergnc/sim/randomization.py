@@ -1,0 +1,41 @@
+"""Domain randomization, sampled per environment at reset [paper §Sim-to-Real, FACTS §3].
+
+The paper trains the deployed Floating Platform policy with U(0, 0.15) mass and CoM offsets and U(0, 0.2) external
+force and torque. It gives magnitudes only; we sample each perturbation as a magnitude U(0, max) along a uniformly
+random direction (mass: a random sign), which is the reading closest to Isaac Lab's additive randomizers.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass
+class RandomizationCfg:
+    """Per-episode physical perturbations. All zero: the nominal robot."""
+
+    mass_offset: float = 0.0
+    """Max |Δm| [kg]; Δm = ±U(0, mass_offset). Inertia scales with the mass."""
+    com_offset: float = 0.0
+    """Max CoM offset [m] from the geometric centre (random direction; in the plane for 3-DOF)."""
+    force: float = 0.0
+    """Max constant external force [N], world frame, random direction, held for the episode."""
+    torque: float = 0.0
+    """Max constant external torque [N·m], body frame (about z for 3-DOF), held for the episode."""
+    thrust_scale: float = 0.0
+    """Per-thruster thrust scale U(1 − thrust_scale, 1 + thrust_scale)."""
+    action_noise: float = 0.0
+    """Std of Gaussian noise added to every command in [0, 1] each control step (then clipped)."""
+
+    def validate(self) -> None:
+        for name in ("mass_offset", "com_offset", "force", "torque", "thrust_scale", "action_noise"):
+            value = getattr(self, name)
+            if not value >= 0.0:
+                raise ValueError(f"randomization.{name} must be >= 0, got {value}")
+        if self.thrust_scale >= 1.0:
+            raise ValueError(f"randomization.thrust_scale must be < 1, got {self.thrust_scale}")
+
+    @classmethod
+    def paper(cls) -> RandomizationCfg:
+        """The ranges the paper's deployed Floating Platform policy was trained with."""
+        return cls(mass_offset=0.15, com_offset=0.15, force=0.2, torque=0.2)

@@ -1,0 +1,308 @@
+"""Batched rigid-body dynamics of thruster-driven robots in torch (CPU or CUDA).
+
+Two bodies share one interface:
+
+- ``dof = 6``: free flyer. State ``pos_w`` (N, 3) [m] of the centre of mass, ``quat_w`` (N, 4) (w, x, y, z) body →
+  world, ``lin_vel_w`` (N, 3) [m/s], ``ang_vel_b`` (N, 3) [rad/s] in the body frame.
+- ``dof = 3``: air-bearing planar body. ``pos_w`` (N, 2), ``yaw`` (N,) [rad], ``lin_vel_w`` (N, 2), ``ang_vel_b``
+  (N, 1) (about z).
+
+One call of ``step(actions)`` is one control period: the thruster command (N, num_thrusters) in [0, 1] is held
+(zero-order hold) over ``substeps = control_dt / physics_dt`` physics steps. Integration per physics step:
+translation by velocity Verlet with the force at the start of the step (exact for a constant world force),
+rotation by an explicit midpoint step of Euler's equations I·ω̇ = τ − ω × Iω and the exponential map of the
+midpoint rate for the attitude (the quaternion stays unit by construction; it is renormalized once per control step
+against round-off). Thrust acts through the robot's allocation matrix about the geometric centre; a CoM offset c
+(body frame) turns that into the torque about the CoM, τ_com = τ_geo − c × F.
+
+Non-finite commands are replaced by zero thrust and counted in ``nonfinite_actions`` (a tensor, no host sync).
+With ``SimCfg.compile`` the substep loop is fused by ``torch.compile`` into one kernel (2-5× faster on the CPU).
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass
+
+import torch
+
+from hypergnc.robots.base import RobotCfg
+from hypergnc.sim.randomization import RandomizationCfg
+
+
+@dataclass
+class SimCfg:
+    """Timing and numerics of the simulator."""
+
+    control_dt: float = 0.2
+    """Control period [s]: 5 Hz, as the paper's Isaac Lab setup (1/60 s physics, decimation 12) [ref]."""
+    physics_dt: float = 1.0 / 60.0
+    """Physics step [s]; control_dt must be an integer multiple of it."""
+    compile: bool = False
+    """Fuse the substep loop with torch.compile (first call compiles, ~10-40 s)."""
+
+    @property
+    def substeps(self) -> int:
+        n = round(self.control_dt / self.physics_dt)
+        if n < 1 or abs(n * self.physics_dt - self.control_dt) > 1e-9:
+            raise ValueError(
+                f"sim.control_dt ({self.control_dt}) must be an integer multiple of sim.physics_dt ({self.physics_dt})"
+            )
+        return n
+
+
+def _integrate_6dof(pos, quat, vel, omega, force_b, torque_b, ext_force_w, ext_torque_b, inv_mass, inertia,
+                    inv_inertia, dt: float, substeps: int):
+    """Integrate ``substeps`` physics steps with a constant body wrench. Pure function (compile-friendly).
+
+    Written component by component on (N,) tensors: torch.compile fuses the whole loop into one vectorized kernel,
+    and even eager torch runs it ~1.8x faster than the (N, 3)-vector form (fewer, larger element-wise ops).
+    """
+    px, py, pz = pos.unbind(-1)
+    qw, qx, qy, qz = quat.unbind(-1)
+    vx, vy, vz = vel.unbind(-1)
+    wx, wy, wz = omega.unbind(-1)
+    fx, fy, fz = force_b.unbind(-1)
+    ex, ey, ez = ext_force_w.unbind(-1)
+    tx, ty, tz = (torque_b + ext_torque_b).unbind(-1)
+    im = inv_mass[:, 0]
+    jx, jy, jz = inertia.unbind(-1)
+    ijx, ijy, ijz = inv_inertia.unbind(-1)
+    h = 0.5 * dt
+    for _ in range(substeps):
+        # World force: rotate the body force by q (v + w t + u x t, t = 2 u x v).
+        t1 = 2.0 * (qy * fz - qz * fy)
+        t2 = 2.0 * (qz * fx - qx * fz)
+        t3 = 2.0 * (qx * fy - qy * fx)
+        ax = (fx + qw * t1 + (qy * t3 - qz * t2) + ex) * im
+        ay = (fy + qw * t2 + (qz * t1 - qx * t3) + ey) * im
+        az = (fz + qw * t3 + (qx * t2 - qy * t1) + ez) * im
+        # Velocity Verlet with the start-of-step acceleration.
+        px = px + vx * dt + ax * (h * dt)
+        py = py + vy * dt + ay * (h * dt)
+        pz = pz + vz * dt + az * (h * dt)
+        vx = vx + ax * dt
+        vy = vy + ay * dt
+        vz = vz + az * dt
+        # Euler's equations, explicit midpoint: w_dot = I^-1 (tau - w x I w).
+        d1x = (tx - (wy * jz * wz - wz * jy * wy)) * ijx
+        d1y = (ty - (wz * jx * wx - wx * jz * wz)) * ijy
+        d1z = (tz - (wx * jy * wy - wy * jx * wx)) * ijz
+        mx = wx + d1x * h
+        my = wy + d1y * h
+        mz = wz + d1z * h
+        d2x = (tx - (my * jz * mz - mz * jy * my)) * ijx
+        d2y = (ty - (mz * jx * mx - mx * jz * mz)) * ijy
+        d2z = (tz - (mx * jy * my - my * jx * mx)) * ijz
+        # Attitude: q <- q (x) exp(1/2 w_mid dt); sinc avoids a special case at w = 0.
+        half_angle = torch.sqrt(mx * mx + my * my + mz * mz) * h
+        c = torch.cos(half_angle)
+        s = h * torch.sinc(half_angle / torch.pi)
+        bx, by, bz = mx * s, my * s, mz * s
+        qw, qx, qy, qz = (
+            qw * c - qx * bx - qy * by - qz * bz,
+            qw * bx + qx * c + qy * bz - qz * by,
+            qw * by - qx * bz + qy * c + qz * bx,
+            qw * bz + qx * by - qy * bx + qz * c,
+        )
+        wx = wx + d2x * dt
+        wy = wy + d2y * dt
+        wz = wz + d2z * dt
+    inv_norm = torch.rsqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+    return (
+        torch.stack((px, py, pz), dim=-1),
+        torch.stack((qw * inv_norm, qx * inv_norm, qy * inv_norm, qz * inv_norm), dim=-1),
+        torch.stack((vx, vy, vz), dim=-1),
+        torch.stack((wx, wy, wz), dim=-1),
+    )
+
+
+def _integrate_3dof(pos, yaw, vel, omega, force_b, torque_b, ext_force_w, ext_torque_b, inv_mass, inertia,
+                    inv_inertia, dt: float, substeps: int):
+    """Planar counterpart of ``_integrate_6dof``; yaw (N,), omega (N, 1)."""
+    px, py = pos.unbind(-1)
+    vx, vy = vel.unbind(-1)
+    fx, fy = force_b.unbind(-1)
+    ex, ey = ext_force_w.unbind(-1)
+    im = inv_mass[:, 0]
+    w = omega[:, 0]
+    alpha = (torque_b[:, 0] + ext_torque_b[:, 0]) * inv_inertia[:, 0]
+    h = 0.5 * dt
+    for _ in range(substeps):
+        c, s = torch.cos(yaw), torch.sin(yaw)
+        ax = (c * fx - s * fy + ex) * im
+        ay = (s * fx + c * fy + ey) * im
+        px = px + vx * dt + ax * (h * dt)
+        py = py + vy * dt + ay * (h * dt)
+        vx = vx + ax * dt
+        vy = vy + ay * dt
+        yaw = yaw + (w + alpha * h) * dt
+        w = w + alpha * dt
+    yaw = torch.atan2(torch.sin(yaw), torch.cos(yaw))
+    return torch.stack((px, py), dim=-1), yaw, torch.stack((vx, vy), dim=-1), w.unsqueeze(-1)
+
+
+class RigidBodySim:
+    """N independent copies of one robot. All tensors live on ``device``; nothing in ``step`` syncs with the host."""
+
+    def __init__(
+        self,
+        robot: RobotCfg,
+        num_envs: int,
+        cfg: SimCfg | None = None,
+        randomization: RandomizationCfg | None = None,
+        device: str | torch.device = "cpu",
+        seed: int = 0,
+        dtype: torch.dtype = torch.float32,
+    ) -> None:
+        if num_envs < 1:
+            raise ValueError(f"num_envs must be >= 1, got {num_envs}")
+        self.robot = robot
+        self.num_envs = num_envs
+        self.cfg = cfg or SimCfg()
+        self.substeps = self.cfg.substeps
+        self.dr = randomization or RandomizationCfg()
+        self.dr.validate()
+        self.device = torch.device(device)
+        self.dtype = dtype
+        self.generator = torch.Generator(device=self.device)
+        self.generator.manual_seed(seed)
+        self.dof = robot.dof
+        self.num_thrusters = robot.num_thrusters
+        n, d = num_envs, (3 if self.dof == 6 else 2)
+        kw = dict(device=self.device, dtype=dtype)
+        alloc = torch.tensor(robot.allocation_matrix(), **kw)
+        self._alloc_force_t = alloc[:d].T.contiguous()  # (num_thrusters, d)
+        self._alloc_torque_t = alloc[d:].T.contiguous()  # (num_thrusters, 3 or 1)
+        self._thruster_dir_b = torch.tensor(robot.thruster_dir_b, **kw)  # (num_thrusters, d)
+        self._nominal_inertia = torch.tensor(robot.inertia, **kw)
+        # State.
+        self.pos_w = torch.zeros(n, d, **kw)
+        self.lin_vel_w = torch.zeros(n, d, **kw)
+        if self.dof == 6:
+            self.quat_w = torch.zeros(n, 4, **kw)
+            self.quat_w[:, 0] = 1.0
+            self.ang_vel_b = torch.zeros(n, 3, **kw)
+        else:
+            self.yaw = torch.zeros(n, **kw)
+            self.ang_vel_b = torch.zeros(n, 1, **kw)
+        # Per-env physical parameters (domain randomization).
+        self.mass = torch.full((n, 1), robot.mass, **kw)
+        self.inertia = self._nominal_inertia.expand(n, -1).clone()
+        self.com_offset_b = torch.zeros(n, d, **kw)
+        self.ext_force_w = torch.zeros(n, d, **kw)
+        self.ext_torque_b = torch.zeros(n, 3 if self.dof == 6 else 1, **kw)
+        self.thrust_scale = torch.ones(n, self.num_thrusters, **kw)
+        # Diagnostics and last applied thrust [N].
+        self.nonfinite_actions = torch.zeros((), dtype=torch.int64, device=self.device)
+        self.thrust = torch.zeros(n, self.num_thrusters, **kw)
+        integrate = _integrate_6dof if self.dof == 6 else _integrate_3dof
+        if self.cfg.compile:
+            try:
+                integrate = torch.compile(integrate, dynamic=False, fullgraph=True)
+            except Exception as exc:  # pragma: no cover - depends on the toolchain
+                warnings.warn(f"torch.compile unavailable ({exc}); using the eager simulator", stacklevel=2)
+        self._integrate = integrate
+
+    # ------------------------------------------------------------------ state
+    @property
+    def all_envs(self) -> torch.Tensor:
+        return torch.ones(self.num_envs, dtype=torch.bool, device=self.device)
+
+    def set_state(self, mask: torch.Tensor, pos_w=None, quat_w=None, yaw=None, lin_vel_w=None, ang_vel_b=None) -> None:
+        """Overwrite the state of the envs where ``mask`` (N,) is true; None leaves a field unchanged."""
+        m = mask.unsqueeze(-1)
+        if pos_w is not None:
+            self.pos_w.copy_(torch.where(m, pos_w, self.pos_w))
+        if lin_vel_w is not None:
+            self.lin_vel_w.copy_(torch.where(m, lin_vel_w, self.lin_vel_w))
+        if ang_vel_b is not None:
+            self.ang_vel_b.copy_(torch.where(m, ang_vel_b, self.ang_vel_b))
+        if quat_w is not None:
+            if self.dof != 6:
+                raise ValueError("quat_w is for 6-DOF robots; use yaw for 3-DOF")
+            self.quat_w.copy_(torch.where(m, quat_w, self.quat_w))
+        if yaw is not None:
+            if self.dof != 3:
+                raise ValueError("yaw is for 3-DOF robots; use quat_w for 6-DOF")
+            self.yaw.copy_(torch.where(mask, yaw, self.yaw))
+
+    def _uniform(self, *shape: int) -> torch.Tensor:
+        return torch.rand(*shape, generator=self.generator, device=self.device, dtype=self.dtype)
+
+    def _random_vectors(self, dim: int, max_norm: float) -> torch.Tensor:
+        """Vectors with |v| ~ U(0, max_norm) along a uniformly random direction. Shape: (N, dim)."""
+        n = self.num_envs
+        if dim == 1:
+            sign = torch.where(self._uniform(n, 1) < 0.5, -1.0, 1.0)
+            return sign * self._uniform(n, 1) * max_norm
+        direction = torch.randn(n, dim, generator=self.generator, device=self.device, dtype=self.dtype)
+        direction = direction / torch.linalg.vector_norm(direction, dim=-1, keepdim=True).clamp_min(1e-9)
+        return direction * self._uniform(n, 1) * max_norm
+
+    def randomize(self, mask: torch.Tensor) -> None:
+        """Resample the physical parameters of the envs where ``mask`` is true (call at reset)."""
+        dr, n = self.dr, self.num_envs
+        d = 3 if self.dof == 6 else 2
+        m = mask.unsqueeze(-1)
+        # Always draw the same amount of random numbers so a seed gives the same stream whatever the config.
+        mass = self.robot.mass + self._random_vectors(1, dr.mass_offset)
+        inertia = self._nominal_inertia * (mass / self.robot.mass)
+        com = self._random_vectors(d, dr.com_offset)
+        force = self._random_vectors(d, dr.force)
+        torque = self._random_vectors(3 if self.dof == 6 else 1, dr.torque)
+        scale = 1.0 + (2.0 * self._uniform(n, self.num_thrusters) - 1.0) * dr.thrust_scale
+        self.mass.copy_(torch.where(m, mass, self.mass))
+        self.inertia.copy_(torch.where(m, inertia, self.inertia))
+        self.com_offset_b.copy_(torch.where(m, com, self.com_offset_b))
+        self.ext_force_w.copy_(torch.where(m, force, self.ext_force_w))
+        self.ext_torque_b.copy_(torch.where(m, torque, self.ext_torque_b))
+        self.thrust_scale.copy_(torch.where(m, scale, self.thrust_scale))
+
+    # ------------------------------------------------------------------ dynamics
+    def thrust_from_actions(self, actions: torch.Tensor) -> torch.Tensor:
+        """Thruster command (N, num_thrusters) in [0, 1] → thrust [N]. Binary thrusters fire when command > 0.5."""
+        finite = torch.isfinite(actions)
+        self.nonfinite_actions += (~finite).any(dim=-1).sum()
+        actions = torch.where(finite.all(dim=-1, keepdim=True), actions, torch.zeros_like(actions))
+        if self.dr.action_noise > 0.0:
+            noise = torch.randn(actions.shape, generator=self.generator, device=self.device, dtype=self.dtype)
+            actions = actions + noise * self.dr.action_noise
+        actions = actions.clamp(0.0, 1.0)
+        if self.robot.action_type == "binary":
+            actions = (actions > 0.5).to(self.dtype)
+            if self.robot.shared_supply:
+                actions = actions / actions.sum(dim=-1, keepdim=True).clamp_min(1.0)
+        return actions * self.robot.max_thrust * self.thrust_scale
+
+    def body_wrench(self, thrust: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Thrust [N] → body force (N, d) and torque about the CoM (N, 3) or (N, 1)."""
+        force_b = thrust @ self._alloc_force_t
+        torque_b = thrust @ self._alloc_torque_t
+        c = self.com_offset_b
+        if self.dof == 6:
+            torque_b = torque_b - torch.linalg.cross(c, force_b)
+        else:
+            torque_b = torque_b - (c[:, :1] * force_b[:, 1:2] - c[:, 1:2] * force_b[:, :1])
+        return force_b, torque_b
+
+    def step(self, actions: torch.Tensor) -> None:
+        """Advance one control period with thruster commands ``actions`` (N, num_thrusters) in [0, 1]."""
+        if actions.shape != (self.num_envs, self.num_thrusters):
+            raise ValueError(
+                f"actions must have shape ({self.num_envs}, {self.num_thrusters}), got {tuple(actions.shape)}"
+            )
+        thrust = self.thrust_from_actions(actions.to(self.dtype))
+        self.thrust.copy_(thrust)
+        force_b, torque_b = self.body_wrench(thrust)
+        inv_mass = 1.0 / self.mass
+        inv_inertia = 1.0 / self.inertia
+        rot = self.quat_w if self.dof == 6 else self.yaw
+        pos, rot, vel, omega = self._integrate(
+            self.pos_w, rot, self.lin_vel_w, self.ang_vel_b, force_b, torque_b, self.ext_force_w, self.ext_torque_b,
+            inv_mass, self.inertia, inv_inertia, self.cfg.physics_dt, self.substeps,
+        )
+        self.pos_w.copy_(pos)
+        self.lin_vel_w.copy_(vel)
+        self.ang_vel_b.copy_(omega)
+        (self.quat_w if self.dof == 6 else self.yaw).copy_(rot)
