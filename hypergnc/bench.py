@@ -63,3 +63,32 @@ def bench_mujoco_reference(robot: str, steps: int = 20000) -> float | None:
     for _ in range(steps):
         mujoco.mj_step(model, data)
     return steps / (time.perf_counter() - t0)
+
+
+def bench_env(robot: str, envs_per_task: int, steps: int = 100, device: str = "cpu", compile: bool = True) -> dict:
+    """Time full multitask env steps (sim + tasks + observations + resets) with random commands."""
+    import torch
+
+    from hypergnc.envs import EnvCfg, MultiTaskEnv
+    from hypergnc.sim import SimCfg
+
+    env = MultiTaskEnv(EnvCfg(robot=robot, envs_per_task=envs_per_task, sim=SimCfg(compile=compile)), device=device)
+    gen = torch.Generator(device=env.device).manual_seed(0)
+    actions = torch.rand(env.num_envs, env.num_actions, generator=gen, device=env.device)
+    for _ in range(5):
+        env.step(actions)
+    _sync(env.device)
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        env.step(actions)
+    _sync(env.device)
+    elapsed = time.perf_counter() - t0
+    return {
+        "robot": robot,
+        "num_envs": env.num_envs,
+        "tasks": list(env.task_names),
+        "env_steps_per_s": env.num_envs * steps / elapsed,
+        "step_ms": 1e3 * elapsed / steps,
+        "device": str(env.device),
+        "compiled": compile,
+    }

@@ -66,5 +66,36 @@ def bench_sim(robot: str, num_envs: tuple[int, ...], steps: int, substeps: int, 
     _write_json(json_path, results[0] if len(results) == 1 else results)
 
 
+@bench.command("env")
+@click.option("--robot", type=click.Choice(ROBOT_NAMES), required=True, help="Robot to simulate.")
+@click.option("--num-envs", "num_envs", type=click.IntRange(min=4), default=4096, show_default=True,
+              help="Total envs, split evenly over the four training tasks.")
+@click.option("--steps", type=click.IntRange(min=1), default=100, show_default=True, help="Timed env steps.")
+@click.option("--device", default="cpu", show_default=True, help="torch device.")
+@click.option("--eager", is_flag=True, help="Use the eager (not compiled) simulator.")
+@click.option("--json", "json_path", type=click.Path(dir_okay=False, writable=True),
+              help="Write the figures to this JSON file.")
+def bench_env_cmd(robot: str, num_envs: int, steps: int, device: str, eager: bool, json_path: str | None) -> None:
+    """Full multitask env steps per second: simulator, tasks, observations and resets."""
+    from hypergnc.bench import bench_env
+
+    r = bench_env(robot, num_envs // 4, steps=steps, device=device, compile=not eager)
+    click.echo(f"{robot}: {r['num_envs']} envs ({', '.join(r['tasks'])}): {r['env_steps_per_s']:,.0f} env steps/s "
+               f"({r['step_ms']:.2f} ms per step, {r['device']})")
+    _write_json(json_path, r)
+
+
+@main.command()
+@click.option("--robot", type=click.Choice(ROBOT_NAMES), multiple=True, help="Robot (default: both).")
+@click.option("--episodes", type=click.IntRange(min=1), default=8, show_default=True, help="Parallel episodes.")
+@click.option("--seed", type=int, default=0, show_default=True)
+def demo(robot: tuple[str, ...], episodes: int, seed: int) -> None:
+    """Fly a short docking demo in the simulator with the scripted PD controller and print the errors."""
+    from hypergnc.demo import run_demo
+
+    for name in robot or ROBOT_NAMES:
+        run_demo(name, episodes, seed, echo=click.echo)
+
+
 def _run() -> None:  # pragma: no cover - entry point helper
     sys.exit(main())

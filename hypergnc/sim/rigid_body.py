@@ -230,34 +230,37 @@ class RigidBodySim:
     def _uniform(self, *shape: int) -> torch.Tensor:
         return torch.rand(*shape, generator=self.generator, device=self.device, dtype=self.dtype)
 
-    def _random_vectors(self, dim: int, max_norm: float) -> torch.Tensor:
-        """Vectors with |v| ~ U(0, max_norm) along a uniformly random direction. Shape: (N, dim)."""
-        n = self.num_envs
+    def _random_vectors(self, k: int, dim: int, max_norm: float) -> torch.Tensor:
+        """k vectors with |v| ~ U(0, max_norm) along a uniformly random direction. Shape: (k, dim)."""
         if dim == 1:
-            sign = torch.where(self._uniform(n, 1) < 0.5, -1.0, 1.0)
-            return sign * self._uniform(n, 1) * max_norm
-        direction = torch.randn(n, dim, generator=self.generator, device=self.device, dtype=self.dtype)
+            sign = torch.where(self._uniform(k, 1) < 0.5, -1.0, 1.0)
+            return sign * self._uniform(k, 1) * max_norm
+        direction = torch.randn(k, dim, generator=self.generator, device=self.device, dtype=self.dtype)
         direction = direction / torch.linalg.vector_norm(direction, dim=-1, keepdim=True).clamp_min(1e-9)
-        return direction * self._uniform(n, 1) * max_norm
+        return direction * self._uniform(k, 1) * max_norm
 
-    def randomize(self, mask: torch.Tensor) -> None:
-        """Resample the physical parameters of the envs where ``mask`` is true (call at reset)."""
-        dr, n = self.dr, self.num_envs
+    @property
+    def randomized(self) -> bool:
+        dr = self.dr
+        return any(v > 0 for v in (dr.mass_offset, dr.com_offset, dr.force, dr.torque, dr.thrust_scale))
+
+    def randomize(self, envs: torch.Tensor) -> None:
+        """Resample the physical parameters of ``envs`` (bool mask (N,) or indices) — call at reset."""
+        if not self.randomized:
+            return
+        ids = envs.nonzero().squeeze(-1) if envs.dtype == torch.bool else envs
+        k = ids.numel()
+        if k == 0:
+            return
+        dr = self.dr
         d = 3 if self.dof == 6 else 2
-        m = mask.unsqueeze(-1)
-        # Always draw the same amount of random numbers so a seed gives the same stream whatever the config.
-        mass = self.robot.mass + self._random_vectors(1, dr.mass_offset)
-        inertia = self._nominal_inertia * (mass / self.robot.mass)
-        com = self._random_vectors(d, dr.com_offset)
-        force = self._random_vectors(d, dr.force)
-        torque = self._random_vectors(3 if self.dof == 6 else 1, dr.torque)
-        scale = 1.0 + (2.0 * self._uniform(n, self.num_thrusters) - 1.0) * dr.thrust_scale
-        self.mass.copy_(torch.where(m, mass, self.mass))
-        self.inertia.copy_(torch.where(m, inertia, self.inertia))
-        self.com_offset_b.copy_(torch.where(m, com, self.com_offset_b))
-        self.ext_force_w.copy_(torch.where(m, force, self.ext_force_w))
-        self.ext_torque_b.copy_(torch.where(m, torque, self.ext_torque_b))
-        self.thrust_scale.copy_(torch.where(m, scale, self.thrust_scale))
+        mass = self.robot.mass + self._random_vectors(k, 1, dr.mass_offset)
+        self.mass[ids] = mass
+        self.inertia[ids] = self._nominal_inertia * (mass / self.robot.mass)
+        self.com_offset_b[ids] = self._random_vectors(k, d, dr.com_offset)
+        self.ext_force_w[ids] = self._random_vectors(k, d, dr.force)
+        self.ext_torque_b[ids] = self._random_vectors(k, 3 if self.dof == 6 else 1, dr.torque)
+        self.thrust_scale[ids] = 1.0 + (2.0 * self._uniform(k, self.num_thrusters) - 1.0) * dr.thrust_scale
 
     # ------------------------------------------------------------------ dynamics
     def thrust_from_actions(self, actions: torch.Tensor) -> torch.Tensor:

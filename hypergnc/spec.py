@@ -1,0 +1,271 @@
+"""The policy spec: the contract every layer downstream of training reads (numpy only, tier 0).
+
+A ``PolicySpec`` says which robot a policy flies, at which control period, what each observation number means
+(named, aligned slots with units and frames), what each action number means and how it is scaled, the embedding's
+dimensions and each task's sampling ranges (paper Table "Semantic Embedding"), and the normalizer. It is written as
+``spec.json`` beside every checkpoint and inside every bundle. Nothing downstream re-derives these facts.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+SPEC_VERSION = 1
+EMBEDDING_DIMS = ("pos", "att", "vel", "brake", "safe")
+
+
+class SpecError(ValueError):
+    """A spec file that is malformed or of an unknown version; the message names the field."""
+
+
+@dataclass(frozen=True)
+class ObsSlot:
+    """One named block of the observation vector."""
+
+    name: str
+    offset: int
+    size: int
+    unit: str
+    frame: str
+    description: str
+
+
+@dataclass(frozen=True)
+class TaskSpec:
+    """A task the policy knows: its embedding sampling ranges (lo, hi) per dimension and the slots it fills."""
+
+    name: str
+    embedding_low: tuple[float, ...]
+    embedding_high: tuple[float, ...]
+    slots: tuple[str, ...]
+    trained: bool = True  # False: a zero-shot composition task, never seen in training
+
+    def embedding_mean(self) -> tuple[float, ...]:
+        return tuple(0.5 * (lo + hi) for lo, hi in zip(self.embedding_low, self.embedding_high))
+
+
+@dataclass(frozen=True)
+class ActionSpec:
+    """Meaning of the action vector: one command per thruster in [0, 1]."""
+
+    num_thrusters: int
+    kind: str  # "continuous": thrust = command * max_thrust; "binary": valve open when command > threshold
+    max_thrust: float  # [N]
+    threshold: float = 0.5
+    distribution: str = "beta"  # the training distribution: "beta" (samples in [0,1]) or "gaussian" (clipped)
+
+
+@dataclass(frozen=True)
+class PolicySpec:
+    robot: str
+    dof: int
+    control_dt: float  # [s]
+    obs_slots: tuple[ObsSlot, ...]
+    action: ActionSpec
+    tasks: tuple[TaskSpec, ...]
+    embedding_dims: tuple[str, ...] = EMBEDDING_DIMS
+    num_next_goals: int = 2
+    num_obstacles_observed: int = 4
+    obstacle_range: float = 3.0  # [m] proximity encoding range, see tasks/common.py
+    normalizer: dict[str, list[float]] | None = None  # {"mean": [...], "std": [...]} of the policy observation
+    version: int = SPEC_VERSION
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def obs_dim(self) -> int:
+        return sum(s.size for s in self.obs_slots)
+
+    def slot(self, name: str) -> ObsSlot:
+        for s in self.obs_slots:
+            if s.name == name:
+                return s
+        raise KeyError(f"no observation slot {name!r}; slots: {', '.join(s.name for s in self.obs_slots)}")
+
+    def task(self, name: str) -> TaskSpec:
+        for t in self.tasks:
+            if t.name == name:
+                return t
+        raise KeyError(f"unknown task {name!r}; tasks: {', '.join(t.name for t in self.tasks)}")
+
+    @property
+    def trained_tasks(self) -> tuple[str, ...]:
+        return tuple(t.name for t in self.tasks if t.trained)
+
+    # ----------------------------------------------------------------- JSON
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), indent=2, sort_keys=True)
+
+    def save(self, path) -> None:
+        with open(path, "w") as fh:
+            fh.write(self.to_json())
+
+    @classmethod
+    def from_dict(cls, data: Any) -> PolicySpec:
+        if not isinstance(data, dict):
+            raise SpecError("spec: expected a JSON object at the top level")
+        version = _get(data, "version", int, "spec")
+        if version != SPEC_VERSION:
+            raise SpecError(f"spec.version: unknown format version {version} (this hypergnc reads {SPEC_VERSION})")
+        slots = []
+        offset = 0
+        for i, s in enumerate(_get(data, "obs_slots", list, "spec")):
+            where = f"spec.obs_slots[{i}]"
+            slot = ObsSlot(
+                name=_get(s, "name", str, where),
+                offset=_get(s, "offset", int, where),
+                size=_get(s, "size", int, where),
+                unit=_get(s, "unit", str, where),
+                frame=_get(s, "frame", str, where),
+                description=_get(s, "description", str, where),
+            )
+            if slot.offset != offset or slot.size < 1:
+                raise SpecError(f"{where}.offset: slots must be contiguous (expected offset {offset})")
+            offset += slot.size
+            slots.append(slot)
+        a = _get(data, "action", dict, "spec")
+        action = ActionSpec(
+            num_thrusters=_get(a, "num_thrusters", int, "spec.action"),
+            kind=_get(a, "kind", str, "spec.action"),
+            max_thrust=float(_get(a, "max_thrust", (int, float), "spec.action")),
+            threshold=float(_get(a, "threshold", (int, float), "spec.action")),
+            distribution=_get(a, "distribution", str, "spec.action"),
+        )
+        if action.kind not in ("continuous", "binary"):
+            raise SpecError(f"spec.action.kind: must be 'continuous' or 'binary', got {action.kind!r}")
+        dims = tuple(_get(data, "embedding_dims", list, "spec"))
+        tasks = []
+        for i, t in enumerate(_get(data, "tasks", list, "spec")):
+            where = f"spec.tasks[{i}]"
+            lo = tuple(float(x) for x in _get(t, "embedding_low", list, where))
+            hi = tuple(float(x) for x in _get(t, "embedding_high", list, where))
+            if len(lo) != len(dims) or len(hi) != len(dims):
+                raise SpecError(f"{where}.embedding_low/high: need {len(dims)} values")
+            tasks.append(TaskSpec(name=_get(t, "name", str, where), embedding_low=lo, embedding_high=hi,
+                                  slots=tuple(_get(t, "slots", list, where)), trained=bool(t.get("trained", True))))
+        dof = _get(data, "dof", int, "spec")
+        if dof not in (3, 6):
+            raise SpecError(f"spec.dof: must be 3 or 6, got {dof}")
+        norm = data.get("normalizer")
+        if norm is not None:
+            for key in ("mean", "std"):
+                values = _get(norm, key, list, "spec.normalizer")
+                if len(values) != offset:
+                    raise SpecError(f"spec.normalizer.{key}: {len(values)} values for an observation of {offset}")
+        return cls(
+            robot=_get(data, "robot", str, "spec"),
+            dof=dof,
+            control_dt=float(_get(data, "control_dt", (int, float), "spec")),
+            obs_slots=tuple(slots),
+            action=action,
+            tasks=tuple(tasks),
+            embedding_dims=dims,
+            num_next_goals=_get(data, "num_next_goals", int, "spec"),
+            num_obstacles_observed=_get(data, "num_obstacles_observed", int, "spec"),
+            obstacle_range=float(_get(data, "obstacle_range", (int, float), "spec")),
+            normalizer=norm,
+            version=version,
+            extra=data.get("extra", {}) or {},
+        )
+
+    @classmethod
+    def from_json(cls, text: str) -> PolicySpec:
+        try:
+            data = json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise SpecError(f"spec: not valid JSON ({exc})") from None
+        return cls.from_dict(data)
+
+    @classmethod
+    def load(cls, path) -> PolicySpec:
+        with open(path) as fh:
+            return cls.from_json(fh.read())
+
+
+def _get(data: Any, key: str, kind, where: str):
+    if not isinstance(data, dict):
+        raise SpecError(f"{where}: expected an object")
+    if key not in data:
+        raise SpecError(f"{where}.{key}: missing")
+    value = data[key]
+    if isinstance(value, bool) and kind is not bool:
+        raise SpecError(f"{where}.{key}: expected {_kind_name(kind)}, got a boolean")
+    if not isinstance(value, kind):
+        raise SpecError(f"{where}.{key}: expected {_kind_name(kind)}, got {type(value).__name__}")
+    return value
+
+
+def _kind_name(kind) -> str:
+    if isinstance(kind, tuple):
+        return " or ".join(k.__name__ for k in kind)
+    return kind.__name__
+
+
+# ----------------------------------------------------------------------------- layouts
+def observation_slots(dof: int, num_thrusters: int = 8, num_next_goals: int = 2,
+                      num_obstacles: int = 4) -> tuple[ObsSlot, ...]:
+    """The aligned observation layout of a robot (DESIGN: a task fills the slots it uses, the rest are zero).
+
+    6-DOF (Int-Ball2) and 3-DOF (Floating Platform, paper observation table (b)) use the same slot names.
+    """
+    if dof == 6:
+        rows = [
+            ("vel", 6, "m/s, rad/s", "body", "linear velocity (3) then angular velocity (3), body frame"),
+            ("goal_pos", 3, "m", "body", "goal position minus robot position, rotated into the body frame"),
+            ("goal_att", 6, "1", "body",
+             "first two columns of the rotation matrix of q^-1 (x) q_goal (column-major)"),
+            ("vel_error", 6, "m/s, rad/s", "body", "target minus current linear (3) and angular (3) velocity"),
+            ("next_goals", 9 * num_next_goals, "m, 1", "body",
+             "per subsequent inspection goal: position error (3) and attitude error (6) as goal_pos/goal_att"),
+            ("obstacles", 4 * num_obstacles, "1", "body",
+             "nearest obstacles first: proximity max(0, 1 - clearance/range), bearing unit vector (3)"),
+            ("collision", 1, "1", "-", "1 while the robot touches an obstacle"),
+            ("prev_actions", num_thrusters, "1", "-", "previous thruster command in [0, 1]"),
+        ]
+    elif dof == 3:
+        rows = [
+            ("vel", 3, "m/s, rad/s", "body", "linear velocity vx, vy (body frame) and yaw rate"),
+            ("goal_pos", 3, "m, 1", "body", "distance d to the goal, cos and sin of its bearing in the body frame"),
+            ("goal_att", 2, "1", "-", "cos and sin of goal heading minus robot heading"),
+            ("vel_error", 3, "m/s, rad/s", "body", "target minus current vx, vy (body frame) and yaw rate"),
+            ("next_goals", 5 * num_next_goals, "m, 1", "body",
+             "per subsequent inspection goal: d, cos/sin bearing, cos/sin heading error"),
+            ("obstacles", 3 * num_obstacles, "1", "body",
+             "nearest obstacles first: proximity max(0, 1 - clearance/range), cos and sin of the bearing"),
+            ("collision", 1, "1", "-", "1 while the robot touches an obstacle"),
+            ("prev_actions", num_thrusters, "1", "-", "previous thruster command in [0, 1]"),
+        ]
+    else:
+        raise SpecError(f"dof must be 3 or 6, got {dof}")
+    slots, offset = [], 0
+    for name, size, unit, frame, desc in rows:
+        slots.append(ObsSlot(name, offset, size, unit, frame, desc))
+        offset += size
+    return tuple(slots)
+
+
+def embedding_table() -> dict[str, tuple[tuple[float, ...], tuple[float, ...]]]:
+    """The paper's semantic embedding table: (low, high) per task over (pos, att, vel, brake, safe)."""
+    hi = (0.8, 1.0)
+
+    def ranges(**active):
+        lo, up = [], []
+        for d in EMBEDDING_DIMS:
+            a, b = active.get(d, (0.0, 0.0))
+            lo.append(a)
+            up.append(b)
+        return tuple(lo), tuple(up)
+
+    return {
+        "navigation_obstacles": ranges(pos=hi, brake=hi, safe=hi),
+        "docking": ranges(pos=hi, att=hi, brake=hi),
+        "inspection": ranges(pos=(0.7, 1.0), att=hi, vel=hi),
+        "track_velocities": ranges(vel=hi),
+        "docking_obstacles": ranges(pos=hi, att=hi, brake=hi, safe=hi),
+        "stabilization": ranges(pos=hi, brake=hi, vel=hi),
+        "point_navigation": ranges(pos=hi, brake=hi),
+    }

@@ -1,0 +1,113 @@
+"""What every task shares: its slice of the simulator, reward helpers, the observation writer.
+
+A task owns a contiguous block of environments ``[start, stop)`` of one ``RigidBodySim``. It samples goals and
+initial states (``reset``), computes reward terms, termination and per-step metric values (``step``) and writes the
+observation slots it uses (``observe``); the multitask env zeroes the other slots. Resets take the local indices of
+the finished envs (sampling only k rows is ~5x cheaper than a full-width masked resample on the CPU).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import ClassVar
+
+import torch
+
+from hypergnc.sim import RigidBodySim
+from hypergnc.spec import ObsSlot
+from hypergnc.tasks.geometry import Geometry
+
+FINAL = "final"  # value at the last step of the episode
+MEAN = "mean"  # mean over the steps of the episode
+SUCCESS = "success"  # 1 if the episode ended with the task done, in percent when reported
+
+
+@dataclass
+class TaskContext:
+    sim: RigidBodySim
+    start: int
+    stop: int
+    geo: Geometry
+    slots: dict[str, ObsSlot]
+    robot_radius: float  # [m]
+    num_next_goals: int = 2
+    num_obstacles_observed: int = 4
+    obstacle_range: float = 3.0  # [m]
+
+    @property
+    def num_envs(self) -> int:
+        return self.stop - self.start
+
+
+def velocity_penalty(speed: torch.Tensor, low: float, high: float) -> torch.Tensor:
+    """clip(speed − low, 0, high − low) [paper reward table, "Linear/Angular Velocity"]."""
+    return (speed - low).clamp(0.0, high - low)
+
+
+class Task:
+    """Base class. Subclasses set ``name``, ``slots`` and ``metric_kinds`` and implement the hooks."""
+
+    name: ClassVar[str] = ""
+    slots: ClassVar[tuple[str, ...]] = ()
+    metric_kinds: ClassVar[dict[str, str]] = {}
+    uses_obstacles: ClassVar[bool] = False
+
+    def __init__(self, cfg, ctx: TaskContext) -> None:
+        self.cfg = cfg
+        self.ctx = ctx
+        self.geo = ctx.geo
+        self.n = ctx.num_envs
+        self.device = ctx.sim.device
+        sl = slice(ctx.start, ctx.stop)
+        sim = ctx.sim
+        self._sl = sl
+        self.pos_w = sim.pos_w[sl]
+        self.lin_vel_w = sim.lin_vel_w[sl]
+        self.ang_vel_b = sim.ang_vel_b[sl]
+        self.att = sim.quat_w[sl] if sim.dof == 6 else sim.yaw[sl]
+
+    # ----------------------------------------------------------- state helpers
+    @property
+    def lin_vel_b(self) -> torch.Tensor:
+        return self.geo.to_body(self.att, self.lin_vel_w)
+
+    def write_state(self, ids: torch.Tensor, pos_w=None, att=None, lin_vel_w=None, ang_vel_b=None) -> None:
+        """Overwrite the state of the envs ``ids`` (local indices (k,)); values have k rows."""
+        if pos_w is not None:
+            self.pos_w[ids] = pos_w
+        if lin_vel_w is not None:
+            self.lin_vel_w[ids] = lin_vel_w
+        if ang_vel_b is not None:
+            self.ang_vel_b[ids] = ang_vel_b
+        if att is not None:
+            self.att[ids] = att
+
+    def zeros_k(self, k: int, *shape: int) -> torch.Tensor:
+        return torch.zeros(k, *shape, device=self.device, dtype=self.ctx.sim.dtype)
+
+    def zeros(self, *shape: int) -> torch.Tensor:
+        return torch.zeros(self.n, *shape, device=self.device, dtype=self.ctx.sim.dtype)
+
+    def put(self, obs: torch.Tensor, slot: str, value: torch.Tensor) -> None:
+        """Write ``value`` (n, size) into the named slot of ``obs`` (n, obs_dim)."""
+        s = self.ctx.slots[slot]
+        obs[:, s.offset : s.offset + s.size] = value.reshape(self.n, -1)
+
+    # ----------------------------------------------------------- hooks
+    def reset(self, ids: torch.Tensor) -> None:
+        """Start new episodes for the envs ``ids`` (local indices (k,), k ≥ 1): goals and initial states."""
+        raise NotImplementedError
+
+    def step(self) -> tuple[torch.Tensor, torch.Tensor, dict[str, torch.Tensor]]:
+        """After physics: (reward (n,), terminated (n,), reward terms {name: (n,)})."""
+        raise NotImplementedError
+
+    def observe(self, obs: torch.Tensor) -> None:
+        raise NotImplementedError
+
+    def metric_values(self) -> dict[str, torch.Tensor]:
+        """Per-step values of this task's metrics {name: (n,)}; the env aggregates them per ``metric_kinds``."""
+        raise NotImplementedError
+
+    def set_curriculum(self, progress: float) -> None:
+        """Training progress x in [0, 1] (obstacle curriculum); tasks without a curriculum ignore it."""

@@ -1,0 +1,59 @@
+"""Docking with Obstacles (zero-shot): docking's goal and reward plus navigation's obstacles and collision penalty;
+embedding (pos, att, brake, safe). Start 3.5–5 m from the goal so that obstacles fit on the path, all 8 obstacles
+present (no curriculum at evaluation). Metrics: final e_p, e_o and ``collided``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import torch
+
+from hypergnc.tasks.base import FINAL, TaskContext
+from hypergnc.tasks.docking import Docking, DockingCfg
+from hypergnc.tasks.obstacles import ObstacleCfg, ObstacleField
+
+
+@dataclass
+class DockingObstaclesCfg(DockingCfg):
+    start_distance: tuple[float, float] = (3.5, 5.0)
+    collision_weight: float = -50.0
+    obstacles: ObstacleCfg = field(default_factory=ObstacleCfg)
+
+
+class DockingObstacles(Docking):
+    name = "docking_obstacles"
+    slots = ("vel", "goal_pos", "goal_att", "obstacles", "collision", "prev_actions")
+    metric_kinds = {"e_p": FINAL, "e_o": FINAL, "collided": FINAL}
+    uses_obstacles = True
+
+    def __init__(self, cfg: DockingObstaclesCfg, ctx: TaskContext) -> None:
+        super().__init__(cfg, ctx)
+        self.field = ObstacleField(cfg.obstacles, self.geo, self.n, ctx.robot_radius, ctx.num_obstacles_observed,
+                                   ctx.obstacle_range)
+        self.collided = torch.zeros(self.n, dtype=torch.bool, device=self.device)
+
+    def set_curriculum(self, progress: float) -> None:
+        self.field.set_curriculum(progress)
+
+    def reset(self, ids: torch.Tensor) -> None:
+        super().reset(ids)
+        self.field.reset(ids, self.start_pos_w[ids], self.goal_pos_w[ids])
+        self.collided[ids] = False
+
+    def step(self):
+        reward, terminated, terms = super().step()
+        hit = self.field.update(self.pos_w)
+        self.collided |= hit
+        terms["collision"] = self.cfg.collision_weight * hit.to(reward.dtype)
+        return reward + terms["collision"], terminated, terms
+
+    def observe(self, obs: torch.Tensor) -> None:
+        super().observe(obs)
+        self.put(obs, "obstacles", self.field.observe(self.att, self.pos_w))
+        self.put(obs, "collision", self.field.collision.to(obs.dtype).unsqueeze(-1))
+
+    def metric_values(self):
+        out = super().metric_values()
+        out["collided"] = self.collided.to(self.pos_w.dtype)
+        return out

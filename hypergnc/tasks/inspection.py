@@ -1,0 +1,135 @@
+"""Inspection (GoThroughPoses3D): visit a sequence of poses in order [paper reward table (c), appendix].
+
+Reward r = 0.3·exp(−d_p/1)·exp(−d_h/1) + 3.0·Δd_p·(30 − d_p) − 0.005·clip(v − 0.5, 0, 1.5)
+           − 0.005·clip(ω − 0.5, 0, 19.5) − 10·exp(−(30 − d_p)/1) + 10·1(goal reached),
+distances to the current goal; a goal is reached when d_p < 0.1 m and d_h < π/20, then the next becomes current
+(the progress baseline restarts from the new goal, so switching goals earns no progress jump). 6–10 goals, each
+1–5 m from the previous; start 0.5–5 m from the first. The episode ends (terminated, success) when all goals are
+reached, and fails beyond 30 m. Metrics: mean attitude error over the trajectory e_o and success rate sr [ref].
+The observation holds the current goal (goal_pos, goal_att) and the next ``num_next_goals`` (zero past the last).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+
+from hypergnc.tasks.base import MEAN, SUCCESS, Task, TaskContext, velocity_penalty
+
+
+@dataclass
+class InspectionCfg:
+    pose_weight: float = 0.3
+    pos_scale: float = 1.0
+    att_scale: float = 1.0
+    progress_weight: float = 3.0
+    lin_vel_weight: float = -0.005
+    lin_vel_range: tuple[float, float] = (0.5, 2.0)
+    ang_vel_weight: float = -0.005
+    ang_vel_range: tuple[float, float] = (0.5, 20.0)
+    boundary_weight: float = -10.0
+    boundary_scale: float = 1.0
+    goal_bonus: float = 10.0  # γ_seq per goal reached
+    max_distance: float = 30.0  # d_max [m]
+    reach_distance: float = 0.1  # [m]
+    reach_angle: float = math.pi / 20  # [rad]
+    num_goals: tuple[int, int] = (6, 10)  # inclusive range
+    goal_spacing: tuple[float, float] = (1.0, 5.0)  # [m] distance from one goal to the next
+    start_distance: tuple[float, float] = (0.5, 5.0)  # [m] from the first goal
+
+
+class Inspection(Task):
+    name = "inspection"
+    slots = ("vel", "goal_pos", "goal_att", "next_goals", "prev_actions")
+    metric_kinds = {"e_o": MEAN, "sr": SUCCESS}
+
+    def __init__(self, cfg: InspectionCfg, ctx: TaskContext) -> None:
+        super().__init__(cfg, ctx)
+        g = self.geo
+        self.max_goals = cfg.num_goals[1]
+        self.goals_pos_w = self.zeros(self.max_goals, g.dim)
+        att = g.identity_attitude(self.n * self.max_goals)
+        self.goals_att = att.reshape(self.n, self.max_goals, *att.shape[1:]).clone()
+        self.num_goals = torch.full((self.n,), cfg.num_goals[0], dtype=torch.long, device=self.device)
+        self.goal_index = torch.zeros(self.n, dtype=torch.long, device=self.device)
+        self.prev_dist = self.zeros()
+        self.all_reached = torch.zeros(self.n, dtype=torch.bool, device=self.device)
+        self.goals_reached = torch.zeros(self.n, dtype=torch.long, device=self.device)
+
+    def reset(self, ids: torch.Tensor) -> None:
+        cfg, g, k, m = self.cfg, self.geo, ids.numel(), self.max_goals
+        steps = g.random_vector(k * m, *cfg.goal_spacing).reshape(k, m, g.dim)
+        first = g.uniform(k, 1, g.dim, low=-2.0, high=2.0)
+        goals = first + torch.cumsum(torch.cat((torch.zeros_like(steps[:, :1]), steps[:, 1:]), dim=1), dim=1)
+        att = g.random_attitude(k * m)
+        self.goals_pos_w[ids] = goals
+        self.goals_att[ids] = att.reshape(k, m, *att.shape[1:])
+        self.num_goals[ids] = torch.randint(cfg.num_goals[0], cfg.num_goals[1] + 1, (k,), generator=g.gen,
+                                            device=self.device)
+        self.goal_index[ids] = 0
+        self.goals_reached[ids] = 0
+        self.all_reached[ids] = False
+        start = goals[:, 0] + g.random_vector(k, *cfg.start_distance)
+        self.write_state(ids, pos_w=start, att=g.random_attitude(k), lin_vel_w=self.zeros_k(k, g.dim),
+                         ang_vel_b=self.zeros_k(k, g.ang_dim))
+        self.prev_dist[ids] = self.distance()[ids]
+
+    def goal(self, offset: int = 0) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(position, attitude, valid) of goal ``goal_index + offset``; invalid past the last goal."""
+        idx = self.goal_index + offset
+        valid = idx < self.num_goals
+        idx = torch.minimum(idx, self.num_goals - 1)
+        pos = torch.gather(self.goals_pos_w, 1, idx.view(-1, 1, 1).expand(-1, 1, self.geo.dim)).squeeze(1)
+        if self.goals_att.dim() == 3:
+            att = torch.gather(self.goals_att, 1, idx.view(-1, 1, 1).expand(-1, 1, 4)).squeeze(1)
+        else:
+            att = torch.gather(self.goals_att, 1, idx.view(-1, 1)).squeeze(1)
+        return pos, att, valid
+
+    def distance(self) -> torch.Tensor:
+        pos, _, _ = self.goal()
+        return torch.linalg.vector_norm(pos - self.pos_w, dim=-1)
+
+    def heading_error(self) -> torch.Tensor:
+        _, att, _ = self.goal()
+        return self.geo.heading_error(self.att, att)
+
+    def step(self):
+        cfg = self.cfg
+        d_p = self.distance()
+        d_h = self.heading_error()
+        v = torch.linalg.vector_norm(self.lin_vel_w, dim=-1)
+        w = torch.linalg.vector_norm(self.ang_vel_b, dim=-1)
+        reached = (d_p < cfg.reach_distance) & (d_h < cfg.reach_angle)
+        terms = {
+            "pose": cfg.pose_weight * torch.exp(-d_p / cfg.pos_scale) * torch.exp(-d_h / cfg.att_scale),
+            "progress": cfg.progress_weight * (self.prev_dist - d_p) * (cfg.max_distance - d_p),
+            "lin_vel": cfg.lin_vel_weight * velocity_penalty(v, *cfg.lin_vel_range),
+            "ang_vel": cfg.ang_vel_weight * velocity_penalty(w, *cfg.ang_vel_range),
+            "boundary": cfg.boundary_weight * torch.exp(-(cfg.max_distance - d_p) / cfg.boundary_scale),
+            "goal_reached": cfg.goal_bonus * reached.to(d_p.dtype),
+        }
+        self.goal_index.add_(reached.long())
+        self.goals_reached.add_(reached.long())
+        self.all_reached.copy_(self.goal_index >= self.num_goals)
+        # Restart the progress baseline from the new goal where one was reached.
+        self.prev_dist.copy_(torch.where(reached, self.distance(), d_p))
+        terminated = self.all_reached | (d_p > cfg.max_distance)
+        return sum(terms.values()), terminated, terms
+
+    def observe(self, obs: torch.Tensor) -> None:
+        g = self.geo
+        pos, att, _ = self.goal()
+        self.put(obs, "goal_pos", g.pos_obs(self.att, self.pos_w, pos))
+        self.put(obs, "goal_att", g.att_obs(self.att, att))
+        nxt = []
+        for j in range(1, self.ctx.num_next_goals + 1):
+            pos, att, valid = self.goal(j)
+            block = torch.cat((g.pos_obs(self.att, self.pos_w, pos), g.att_obs(self.att, att)), dim=-1)
+            nxt.append(block * valid.unsqueeze(-1))
+        self.put(obs, "next_goals", torch.cat(nxt, dim=-1))
+
+    def metric_values(self) -> dict[str, torch.Tensor]:
+        return {"e_o": self.heading_error(), "sr": self.all_reached.to(self.pos_w.dtype)}

@@ -1,0 +1,96 @@
+"""Navigation with Obstacles (GoToPosition3DWithObstacles): reach a position, avoid obstacles
+[paper reward table (d), appendix].
+
+Reward r = 1.0·exp(−d_p/0.8) − 0.05·clip(v − 0.5, 0, 1.5) − 0.05·clip(ω − 0.5, 0, 19.5) − 10·exp(−d_b/1)
+           − 50·1(collision),
+d_b = d_max − d_p. Start 3.5–5 m from the goal; up to 8 obstacles near the path (see obstacles.py), the nearest 4
+observed; the obstacle count follows the sigmoid curriculum in training. A collision is penalized, not terminal (the
+reference code never ends an episode on contact); beyond d_max = 10 m the task fails. Metrics: final distance e_p
+and the fraction of episodes with any collision ``collided`` (ours, beside the paper's metric).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import torch
+
+from hypergnc.tasks.base import FINAL, Task, TaskContext, velocity_penalty
+from hypergnc.tasks.obstacles import ObstacleCfg, ObstacleField
+
+
+@dataclass
+class NavigationObstaclesCfg:
+    position_weight: float = 1.0  # ζ_position
+    pos_scale: float = 0.8  # λ_p [m]
+    lin_vel_weight: float = -0.05
+    lin_vel_range: tuple[float, float] = (0.5, 2.0)
+    ang_vel_weight: float = -0.05
+    ang_vel_range: tuple[float, float] = (0.5, 20.0)
+    boundary_weight: float = -10.0
+    boundary_scale: float = 1.0
+    collision_weight: float = -50.0
+    max_distance: float = 10.0  # [m]
+    start_distance: tuple[float, float] = (3.5, 5.0)  # [m]
+    goal_box: float = 2.0
+    obstacles: ObstacleCfg = field(default_factory=ObstacleCfg)
+
+
+class NavigationObstacles(Task):
+    name = "navigation_obstacles"
+    slots = ("vel", "goal_pos", "obstacles", "collision", "prev_actions")
+    metric_kinds = {"e_p": FINAL, "collided": FINAL}
+    uses_obstacles = True
+
+    def __init__(self, cfg: NavigationObstaclesCfg, ctx: TaskContext) -> None:
+        super().__init__(cfg, ctx)
+        g = self.geo
+        self.goal_pos_w = self.zeros(g.dim)
+        self.prev_dist = self.zeros()
+        self.field = ObstacleField(cfg.obstacles, g, self.n, ctx.robot_radius, ctx.num_obstacles_observed,
+                                   ctx.obstacle_range)
+        self.collided = torch.zeros(self.n, dtype=torch.bool, device=self.device)
+
+    def set_curriculum(self, progress: float) -> None:
+        self.field.set_curriculum(progress)
+
+    def reset(self, ids: torch.Tensor) -> None:
+        cfg, g, k = self.cfg, self.geo, ids.numel()
+        goal = g.uniform(k, g.dim, low=-cfg.goal_box, high=cfg.goal_box)
+        start = goal + g.random_vector(k, *cfg.start_distance)
+        self.goal_pos_w[ids] = goal
+        self.write_state(ids, pos_w=start, att=g.random_attitude(k), lin_vel_w=self.zeros_k(k, g.dim),
+                         ang_vel_b=self.zeros_k(k, g.ang_dim))
+        self.field.reset(ids, start, goal)
+        self.collided[ids] = False
+        self.prev_dist[ids] = self.distance()[ids]
+
+    def distance(self) -> torch.Tensor:
+        return torch.linalg.vector_norm(self.goal_pos_w - self.pos_w, dim=-1)
+
+    def step(self):
+        cfg = self.cfg
+        d_p = self.distance()
+        v = torch.linalg.vector_norm(self.lin_vel_w, dim=-1)
+        w = torch.linalg.vector_norm(self.ang_vel_b, dim=-1)
+        hit = self.field.update(self.pos_w)
+        self.collided |= hit
+        terms = {
+            "position": cfg.position_weight * torch.exp(-d_p / cfg.pos_scale),
+            "lin_vel": cfg.lin_vel_weight * velocity_penalty(v, *cfg.lin_vel_range),
+            "ang_vel": cfg.ang_vel_weight * velocity_penalty(w, *cfg.ang_vel_range),
+            "boundary": cfg.boundary_weight * torch.exp(-(cfg.max_distance - d_p) / cfg.boundary_scale),
+            "collision": cfg.collision_weight * hit.to(d_p.dtype),
+        }
+        self.prev_dist.copy_(d_p)
+        return sum(terms.values()), d_p > cfg.max_distance, terms
+
+    def observe(self, obs: torch.Tensor) -> None:
+        self.put(obs, "goal_pos", self.geo.pos_obs(self.att, self.pos_w, self.goal_pos_w))
+        self.put(obs, "obstacles", self.field.observe(self.att, self.pos_w))
+        self.put(obs, "collision", self.field.collision.to(obs.dtype).unsqueeze(-1))
+
+    def metric_values(self) -> dict[str, torch.Tensor]:
+        return {"e_p": self.distance(), "collided": self.collided.to(self.pos_w.dtype)}
+
+

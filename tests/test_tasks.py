@@ -1,0 +1,236 @@
+"""Tasks and the multitask env: every (robot, task) steps; rewards and metrics against hand-computed values."""
+
+import math
+
+import pytest
+import torch
+
+from hypergnc.envs import EnvCfg, MultiTaskEnv
+from hypergnc.sim.math import quat_from_euler_zyx
+from hypergnc.tasks import TASKS, TRAINING_TASKS, ZERO_SHOT_TASKS
+from hypergnc.tasks.obstacles import curriculum_count
+from hypergnc.tasks.scripted import PoseController
+
+ROBOTS = ("intball2", "floating_platform")
+
+
+def make_env(robot, task, n=8, seed=0, **kw):
+    return MultiTaskEnv(EnvCfg(robot=robot, tasks=(task,), envs_per_task=n, seed=seed, **kw))
+
+
+@pytest.mark.parametrize("robot", ROBOTS)
+@pytest.mark.parametrize("task", list(TASKS))
+def test_every_task_steps(robot, task):
+    env = make_env(robot, task, n=16)
+    obs = env.get_observations()
+    assert obs["policy"].shape == (16, env.spec.obs_dim)
+    assert obs["embedding"].shape == (16, 5) and obs["task_id"].shape == (16, 1)
+    used = set(TASKS[task][0].slots) | {"vel", "prev_actions"}
+    gen = torch.Generator().manual_seed(0)
+    for _ in range(40):
+        obs, reward, done, extras = env.step(torch.rand(16, 8, generator=gen))
+        assert torch.isfinite(obs["policy"]).all() and torch.isfinite(reward).all()
+        assert reward.shape == (16,) and done.shape == (16,) and extras["time_outs"].shape == (16,)
+        for slot in env.spec.obs_slots:
+            if slot.name not in used:
+                assert (obs["policy"][:, slot.offset : slot.offset + slot.size] == 0).all(), slot.name
+    assert any(k.startswith(f"reward/{task}/") for k in extras["log"])
+    emb = obs["embedding"]
+    lo = torch.tensor(env.spec.task(task).embedding_low)
+    hi = torch.tensor(env.spec.task(task).embedding_high)
+    assert ((emb >= lo - 1e-6) & (emb <= hi + 1e-6)).all()
+
+
+def test_embedding_ranges_equal_the_paper_table():
+    spec = make_env("intball2", "docking").spec
+    u = (0.8, 1.0)
+    expected = {  # (pos, att, vel, brake, safe), paper Table "Semantic Embedding"
+        "navigation_obstacles": [u, None, None, u, u],
+        "docking": [u, u, None, u, None],
+        "inspection": [(0.7, 1.0), u, u, None, None],
+        "track_velocities": [None, None, u, None, None],
+        "docking_obstacles": [u, u, None, u, u],
+        "stabilization": [u, None, u, u, None],
+        "point_navigation": [u, None, None, u, None],
+    }
+    for name, dims in expected.items():
+        t = spec.task(name)
+        lo = tuple(d[0] if d else 0.0 for d in dims)
+        hi = tuple(d[1] if d else 0.0 for d in dims)
+        assert t.embedding_low == lo and t.embedding_high == hi, name
+    assert set(spec.trained_tasks) == {"docking"}
+    assert {t.name for t in spec.tasks} == set(TRAINING_TASKS) | set(ZERO_SHOT_TASKS)
+
+
+def test_curriculum_formula():
+    assert curriculum_count(0.5, 1, 8) == pytest.approx(4.5)
+    assert curriculum_count(0.0, 1, 8) == pytest.approx(7 / (1 + math.exp(3.5)) + 1)
+    assert curriculum_count(1.0, 1, 8) == pytest.approx(7 / (1 + math.exp(-3.5)) + 1)
+    env = make_env("intball2", "navigation_obstacles", n=4, curriculum_steps=100)
+    assert env.tasks[0].field.num_active == round(curriculum_count(0.0, 1, 8))
+    for _ in range(100):
+        env.step(torch.zeros(4, 8))
+    assert env.tasks[0].field.num_active == round(curriculum_count(1.0, 1, 8))
+
+
+def _set_pose(task, pos, att, vel, ang):
+    ids = torch.arange(task.n)
+    task.write_state(ids, pos_w=pos.expand(task.n, -1), att=att.expand(task.n, *att.shape[1:]),
+                     lin_vel_w=vel.expand(task.n, -1), ang_vel_b=ang.expand(task.n, -1))
+
+
+def test_docking_reward_by_hand():
+    env = make_env("intball2", "docking", n=2)
+    task = env.tasks[0]
+    task.goal_pos_w[:] = torch.tensor([1.0, 2.0, 3.0])
+    task.goal_att[:] = torch.tensor([1.0, 0.0, 0.0, 0.0])
+    att = quat_from_euler_zyx(torch.tensor([0.5]), torch.tensor([0.0]), torch.tensor([0.0]))
+    _set_pose(task, torch.tensor([[3.0, 2.0, 3.0]]), att, torch.tensor([[0.0, 1.0, 0.0]]),
+              torch.tensor([[0.0, 0.0, 0.7]]))
+    task.prev_dist[:] = 2.1
+    reward, terminated, terms = task.step()
+    expected = {
+        "pose": 2.0 * math.exp(-2.0) * math.exp(-0.5),
+        "lin_vel": -0.08 * 0.5,
+        "ang_vel": -0.08 * 0.2,
+        "boundary": -10.0 * math.exp(-8.0),
+        "progress": 1.5 * 0.1 * 8.0,
+    }
+    for k, v in expected.items():
+        assert terms[k][0].item() == pytest.approx(v, rel=1e-5, abs=1e-7), k
+    assert reward[0].item() == pytest.approx(sum(expected.values()), rel=1e-5)
+    assert not terminated.any()
+    _set_pose(task, torch.tensor([[12.0, 2.0, 3.0]]), att, torch.zeros(1, 3), torch.zeros(1, 3))
+    assert task.step()[1].all(), "beyond 10 m docking fails"
+
+
+def test_track_velocities_reward_by_hand():
+    env = make_env("floating_platform", "track_velocities", n=1)
+    task = env.tasks[0]
+    task.target_lin_b[:] = torch.tensor([0.5, 0.0])
+    task.target_ang_b[:] = torch.tensor([0.2])
+    _set_pose(task, torch.zeros(1, 2), torch.tensor([math.pi / 2]), torch.tensor([[0.0, 0.3]]),
+              torch.tensor([[0.0]]))
+    # Body frame at yaw 90 deg: world (0, 0.3) is body (0.3, 0): errors 0.2, 0, 0.2.
+    reward, terminated, terms = task.step()
+    assert terms["lin"].item() == pytest.approx(0.2 * math.exp(-0.2) + 0.2, rel=1e-5)
+    assert terms["ang"].item() == pytest.approx(0.2 * math.exp(-0.2), rel=1e-5)
+    assert not terminated.any()
+
+
+def test_inspection_reach_bonus_and_goal_advance():
+    env = make_env("intball2", "inspection", n=1)
+    task = env.tasks[0]
+    goal0 = task.goals_pos_w[0, 0].clone()
+    _set_pose(task, (goal0 + torch.tensor([0.05, 0.0, 0.0])).unsqueeze(0), task.goals_att[:, 0],
+              torch.zeros(1, 3), torch.zeros(1, 3))
+    task.prev_dist[:] = 0.05
+    reward, terminated, terms = task.step()
+    assert terms["goal_reached"].item() == 10.0
+    assert task.goal_index.item() == 1 and not terminated.any()
+    d_new = torch.linalg.vector_norm(task.goals_pos_w[0, 1] - task.pos_w[0]).item()
+    assert task.prev_dist.item() == pytest.approx(d_new, rel=1e-6)
+    obs = torch.zeros(1, env.obs_dim)
+    task.goal_index[:] = task.num_goals - 1  # at the last goal: no next goals
+    task.observe(obs)
+    s = env.spec.slot("next_goals")
+    assert (obs[:, s.offset : s.offset + s.size] == 0).all()
+
+
+def test_navigation_collision_penalty_and_nearest_first():
+    env = make_env("intball2", "navigation_obstacles", n=1)
+    task = env.tasks[0]
+    f = task.field
+    f.active[:] = False
+    f.active[0, :3] = True
+    f.radius[0, :3] = 0.15
+    f.pos_w[0, 0] = task.pos_w[0] + torch.tensor([2.0, 0.0, 0.0])
+    f.pos_w[0, 1] = task.pos_w[0] + torch.tensor([0.0, 0.2, 0.0])  # overlaps: 0.2 < 0.15 + 0.1
+    f.pos_w[0, 2] = task.pos_w[0] + torch.tensor([0.0, 0.0, 1.0])
+    task.att[:] = torch.tensor([1.0, 0.0, 0.0, 0.0])
+    reward, _, terms = task.step()
+    assert terms["collision"].item() == -50.0
+    obs = torch.zeros(1, env.obs_dim)
+    task.observe(obs)
+    s = env.spec.slot("obstacles")
+    o = obs[0, s.offset : s.offset + s.size].reshape(4, 4)
+    gaps = torch.tensor([0.2 - 0.25, 1.0 - 0.25, 2.0 - 0.25])
+    torch.testing.assert_close(o[:3, 0], (1 - gaps / 3.0).clamp(0, 1))
+    torch.testing.assert_close(o[0, 1:], torch.tensor([0.0, 1.0, 0.0]))
+    assert (o[3] == 0).all(), "inactive obstacles read as nothing near"
+    c = env.spec.slot("collision")
+    assert obs[0, c.offset].item() == 1.0
+
+
+def test_metrics_on_a_crafted_trajectory():
+    # Zero thrust and no spin: the body-frame velocity never changes, so the track-velocities error is constant over
+    # the episode and its mean equals the first error; docking robots start at rest, so final e_p equals the initial distance.
+    env = MultiTaskEnv(EnvCfg(robot="intball2", tasks=("track_velocities", "docking"), envs_per_task=4,
+                              episode_length_s=2.0))
+    tv, dock = env.tasks
+    tv.ang_vel_b.zero_()  # no spin: the body frame, hence the body-frame error, stays put
+    env._compute_observations()
+    lin_err, ang_err = tv.errors()
+    e_v0 = torch.linalg.vector_norm(lin_err, dim=-1)
+    d0 = dock.distance().clone()
+    for _ in range(10):
+        env.step(torch.zeros(8, 8))
+    assert (env.episodes_completed == 1).all() and env.extras["time_outs"].all()
+    torch.testing.assert_close(env.first_episode_metrics["track_velocities"]["e_v"], e_v0, rtol=1e-5, atol=1e-6)
+    torch.testing.assert_close(env.first_episode_metrics["docking"]["e_p"], d0, rtol=1e-5, atol=1e-6)
+
+
+def test_seed_determinism():
+    out = []
+    for seed in (5, 5, 6):
+        env = MultiTaskEnv(EnvCfg(robot="floating_platform", envs_per_task=4, seed=seed))
+        gen = torch.Generator().manual_seed(0)
+        for _ in range(30):
+            obs, *_ = env.step(torch.rand(16, 8, generator=gen))
+        out.append(obs["policy"].clone())
+    assert torch.equal(out[0], out[1]) and not torch.equal(out[0], out[2])
+
+
+def test_embedding_sampling_modes_and_override():
+    env = make_env("intball2", "docking", n=4, embedding_sampling="episode")
+    e0 = env.embedding.clone()
+    env.step(torch.zeros(4, 8))
+    assert torch.equal(env.embedding, e0)
+    env = make_env("intball2", "docking", n=4, embedding_sampling="step")
+    e0 = env.embedding.clone()
+    env.step(torch.zeros(4, 8))
+    assert not torch.equal(env.embedding, e0)
+    env.set_embedding((1.0, 1.0, 0.0, 1.0, 1.0))
+    env.step(torch.zeros(4, 8))
+    assert (env.embedding == torch.tensor([1.0, 1.0, 0.0, 1.0, 1.0])).all()
+    with pytest.raises(ValueError, match="embedding must be 5 values"):
+        env.set_embedding((1.0, 2.0, 0.0, 0.0, 0.0))
+
+
+def test_bad_env_config_is_named():
+    with pytest.raises(ValueError, match="unknown task 'dock'"):
+        MultiTaskEnv(EnvCfg(tasks=("dock",)))
+    with pytest.raises(ValueError, match="embedding_sampling"):
+        MultiTaskEnv(EnvCfg(embedding_sampling="sometimes", envs_per_task=1))
+
+
+@pytest.mark.parametrize("robot", ROBOTS)
+def test_scripted_controller_docks_and_beats_zero_thrust(robot):
+    returns = {}
+    for policy in ("pd", "zero"):
+        env = make_env(robot, "docking", n=32, seed=3)
+        task = env.tasks[0]
+        ctl = PoseController(env.robot, env.num_envs)
+        for _ in range(env.max_episode_length):
+            if policy == "pd":
+                actions = ctl(task.pos_w, task.att, task.lin_vel_w, task.ang_vel_b, task.goal_pos_w, task.goal_att)
+            else:
+                actions = torch.zeros(env.num_envs, 8)
+            env.step(actions)
+        assert (env.episodes_completed == 1).all()
+        returns[policy] = env.first_episode_return.mean().item()
+        if policy == "pd":
+            m = env.first_episode_metrics["docking"]
+            assert m["e_p"].max().item() < 0.01, m["e_p"]
+            assert m["e_o"].max().item() < math.radians(5.0), m["e_o"]
+    assert returns["pd"] > returns["zero"] + 100.0, returns
