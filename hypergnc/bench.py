@@ -92,3 +92,29 @@ def bench_env(robot: str, envs_per_task: int, steps: int = 100, device: str = "c
         "device": str(env.device),
         "compiled": compile,
     }
+
+
+def bench_train(robot: str, methods: tuple[str, ...], num_envs: int = 4096, iterations: int = 5,
+                compile: bool = True, embedding_sampling: str = "step", device: str = "cpu") -> list[dict]:
+    """Whole PPO iterations (rollout + update) per method with the same sizes; the first iteration (warm-up and
+    compilation) is not counted."""
+    from hypergnc.train.config import preset
+    from hypergnc.train.runner import Runner
+
+    out = []
+    for method in methods:
+        cfg = preset(method, robot)
+        cfg.env.envs_per_task = max(1, num_envs // len(cfg.env.tasks))
+        cfg.env.sim.compile = compile
+        cfg.env.embedding_sampling = embedding_sampling
+        cfg.compile_models = compile
+        runner = Runner(cfg, device=device)
+        history = runner.learn(iterations + 1)[1:]
+        rollout = sum(h["rollout_s"] for h in history) / len(history)
+        update = sum(h["update_s"] for h in history) / len(history)
+        steps = runner.env.num_envs * cfg.num_steps_per_env
+        out.append({"robot": robot, "method": method, "num_envs": runner.env.num_envs, "iterations": iterations,
+                    "env_steps_per_s": steps / (rollout + update), "rollout_s": rollout, "update_s": update,
+                    "parameters": runner.parameter_counts()["total"], "compiled": compile,
+                    "embedding_sampling": embedding_sampling, "device": str(runner.device)})
+    return out

@@ -29,6 +29,75 @@ def main() -> None:
     """
 
 
+METHOD_NAMES = ("hypergnc", "mtrl", "mtrl_taskid", "mtrl_sememb", "pcgrad", "multicritic", "single", "hypergnc_mtcr",
+                "hypergnc_pcgrad", "hypergnc_mtcr_pcgrad")
+TASK_NAMES = ("docking", "track_velocities", "inspection", "navigation_obstacles", "docking_obstacles",
+              "stabilization", "point_navigation")
+
+
+@main.command()
+@click.option("--robot", type=click.Choice(ROBOT_NAMES), default="intball2", show_default=True)
+@click.option("--method", type=click.Choice(METHOD_NAMES), default="hypergnc", show_default=True,
+              help="hypergnc (hypernet actor), the paper's baselines, or their combinations.")
+@click.option("--task", type=click.Choice(TASK_NAMES), help="Train on this one task only (method 'single').")
+@click.option("--num-envs", type=click.IntRange(min=1), help="Total envs, split over the tasks (default 4096).")
+@click.option("--iterations", type=click.IntRange(min=1), help="PPO iterations (default 4000, the paper's).")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--device", default="cpu", show_default=True, help="cpu or cuda[:N]; under torchrun, one GPU a rank.")
+@click.option("--run-dir", type=click.Path(file_okay=False), help="Where checkpoints, logs and config go "
+              "(default runs/ROBOT_METHOD_sSEED).")
+@click.option("--resume", is_flag=True, help="Continue the run in --run-dir from its last checkpoint.")
+@click.option("--save-interval", type=click.IntRange(min=1), help="Checkpoint every N iterations (default 50).")
+@click.option("--no-compile", is_flag=True, help="Do not torch.compile the simulator and models.")
+@click.option("-o", "overrides", multiple=True, metavar="KEY=VALUE",
+              help="Override a config field, e.g. -o ppo.learning_rate=1e-3 -o env.embedding_sampling=episode.")
+def train(robot, method, task, num_envs, iterations, seed, device, run_dir, resume, save_interval, no_compile,
+          overrides) -> None:
+    """Train a policy with PPO (rsl-rl-lib) on the multitask env.
+
+    Shows iteration, env steps/s, mean return per task and ETA; logs to TensorBoard; writes atomic checkpoints
+    every --save-interval iterations and on Ctrl-C; --resume continues exactly where the run stopped.
+    Several GPUs: torchrun --nproc_per_node=N $(which hypergnc) train --device cuda ...
+    """
+    from hypergnc.train.cli_train import run_train
+
+    run_train(robot, method, task, num_envs, iterations, seed, device, run_dir, resume, overrides,
+              not no_compile, save_interval)
+
+
+@main.command("eval")
+@click.argument("checkpoint", type=click.Path(exists=True, dir_okay=False))
+@click.option("--seeds", type=click.IntRange(min=1), default=5, show_default=True, help="Seeds (paper: 5).")
+@click.option("--episodes", type=click.IntRange(min=1), default=128, show_default=True,
+              help="Episodes per seed and task (paper: 128).")
+@click.option("--tasks", "tasks", multiple=True, type=click.Choice(TASK_NAMES),
+              help="Only these tasks (repeat); default: the four training tasks and the three zero-shot tasks.")
+@click.option("--device", default="cpu", show_default=True)
+@click.option("--json", "json_path", type=click.Path(dir_okay=False), help="Write the metrics as JSON.")
+@click.option("--plot", "plot_dir", type=click.Path(file_okay=False),
+              help="Write PNGs: return curves, example trajectories, thruster activations.")
+def eval_cmd(checkpoint, seeds, episodes, tasks, device, json_path, plot_dir) -> None:
+    """Evaluate a checkpoint with the paper's protocol and print the paper's tables (mean ± std)."""
+    from hypergnc.train.evaluate import evaluate, format_tables, to_json, write_plots
+    from hypergnc.train.runner import TrainError
+
+    def progress(task, seed):
+        click.echo(f"  {task}: seed {seed + 1}/{seeds} done", err=True)
+
+    try:
+        report = evaluate(checkpoint, seeds, episodes, tuple(tasks) or None, device, progress=progress,
+                          record=plot_dir is not None)
+    except (TrainError, ValueError) as exc:
+        raise click.ClickException(str(exc)) from None
+    m = report["meta"]
+    click.echo(f"{m['method']} on {m['robot']}, iteration {m['iteration']}: {seeds} seeds x {episodes} episodes")
+    click.echo(format_tables(report["results"], paper=m["robot"] == "intball2"))
+    _write_json(json_path, to_json(report))
+    if plot_dir:
+        for path in write_plots(report, plot_dir, checkpoint):
+            click.echo(f"wrote {path}")
+
+
 @main.group()
 def bench() -> None:
     """Measure speed and print figures (optionally as JSON). Nothing here asserts a goal."""
@@ -83,6 +152,35 @@ def bench_env_cmd(robot: str, num_envs: int, steps: int, device: str, eager: boo
     click.echo(f"{robot}: {r['num_envs']} envs ({', '.join(r['tasks'])}): {r['env_steps_per_s']:,.0f} env steps/s "
                f"({r['step_ms']:.2f} ms per step, {r['device']})")
     _write_json(json_path, r)
+
+
+@bench.command("train")
+@click.option("--robot", type=click.Choice(ROBOT_NAMES), required=True)
+@click.option("--method", "methods", multiple=True, type=click.Choice(METHOD_NAMES),
+              help="Methods to time in one run (default: hypergnc and mtrl, and their ratio).")
+@click.option("--num-envs", type=click.IntRange(min=4), default=4096, show_default=True)
+@click.option("--iterations", type=click.IntRange(min=1), default=5, show_default=True,
+              help="Timed iterations (one more runs first as warm-up).")
+@click.option("--embedding-sampling", type=click.Choice(["step", "episode"]), default="step", show_default=True)
+@click.option("--no-compile", is_flag=True, help="Eager simulator and models.")
+@click.option("--device", default="cpu", show_default=True)
+@click.option("--json", "json_path", type=click.Path(dir_okay=False), help="Write the figures as JSON.")
+def bench_train_cmd(robot, methods, num_envs, iterations, embedding_sampling, no_compile, device, json_path):
+    """Env steps/s of whole PPO iterations (rollout + update), split into rollout and update seconds."""
+    from hypergnc.bench import bench_train
+
+    methods = methods or ("hypergnc", "mtrl")
+    results = bench_train(robot, methods, num_envs, iterations, not no_compile, embedding_sampling, device)
+    for r in results:
+        click.echo(f"{r['method']:22s} {r['env_steps_per_s']:>9,.0f} env steps/s  rollout {r['rollout_s']:.2f} s  "
+                   f"update {r['update_s']:.2f} s  ({r['parameters']:,} parameters, {r['num_envs']} envs)")
+    by = {r["method"]: r for r in results}
+    if "hypergnc" in by and "mtrl" in by:
+        ratio = by["mtrl"]["env_steps_per_s"] / by["hypergnc"]["env_steps_per_s"]
+        click.echo(f"hypergnc costs {ratio:.2f}x the plain MLP (paper: 423/291 min = 1.45x)")
+        for r in results:
+            r["cost_vs_mtrl"] = by["mtrl"]["env_steps_per_s"] / r["env_steps_per_s"]
+    _write_json(json_path, results[0] if len(results) == 1 else results)
 
 
 @main.command()

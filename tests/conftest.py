@@ -1,7 +1,8 @@
+import os
 import pytest
 import torch
 
-torch.set_num_threads(2)
+torch.set_num_threads(int(os.environ.get("HYPERGNC_TEST_THREADS", "2")))
 
 
 def pytest_collection_modifyitems(config, items):

@@ -75,6 +75,9 @@ class EnvCfg:
     randomization: RandomizationCfg = field(default_factory=RandomizationCfg)
     robot_reward: RobotRewardCfg | None = None
     """None: the robot's defaults (RobotRewardCfg.for_robot)."""
+    task_id_tasks: tuple[str, ...] | None = None
+    """Task list the one-hot task_id refers to (None: this env's tasks). Evaluation sets the training tasks, so a
+    zero-shot task gets an all-zero id."""
     task_cfgs: dict[str, Any] = field(default_factory=dict)
     """Per-task config objects (task name → its Cfg dataclass) replacing the defaults."""
 
@@ -160,7 +163,15 @@ class MultiTaskEnv(VecEnv):
         self.episode_length_buf = torch.zeros(n, dtype=torch.long, **kw)
         self.prev_actions = torch.zeros(n, self.num_actions, **kw)
         self.embedding = torch.zeros(n, len(EMBEDDING_DIMS), **kw)
-        self.task_one_hot = torch.nn.functional.one_hot(self.task_index, self.num_tasks).float()
+        # A distinct integer per distinct embedding draw (only exposed when embeddings are held per episode, so a
+        # hypernet can evaluate its generators once per distinct embedding in a minibatch).
+        self.embedding_id = torch.zeros(n, 1, dtype=torch.long, **kw)
+        self._next_embedding_id = 0
+        id_tasks = tuple(cfg.task_id_tasks) if cfg.task_id_tasks is not None else self.task_names
+        self.task_one_hot = torch.zeros(n, len(id_tasks), **kw)
+        for name, block in zip(self.task_names, self.blocks):
+            if name in id_tasks:
+                self.task_one_hot[block, id_tasks.index(name)] = 1.0
         self.episode_return = torch.zeros(n, **kw)
         # Per-task statistics of finished episodes (sums and counts, read by the trainer at log time).
         self.finished_return_sum = torch.zeros(self.num_tasks, **kw)
@@ -181,11 +192,13 @@ class MultiTaskEnv(VecEnv):
 
     # ------------------------------------------------------------------ VecEnv API
     def get_observations(self) -> TensorDict:
-        return TensorDict(
-            {"policy": self.obs_buf, "critic": self.obs_buf, "embedding": self.embedding,
-             "task_id": self.task_one_hot},
-            batch_size=[self.num_envs], device=self.device,
-        )
+        # Fresh tensors: rsl_rl keeps the observation of step t until after step t+1, so handing out the internal
+        # buffers (overwritten in place) would pair each action with the next state.
+        obs = self.obs_buf.clone()
+        groups = {"policy": obs, "critic": obs, "embedding": self.embedding.clone(), "task_id": self.task_one_hot}
+        if self.cfg.embedding_sampling == "episode" or self.cfg.embedding_override is not None:
+            groups["embedding_id"] = self.embedding_id.clone()
+        return TensorDict(groups, batch_size=[self.num_envs], device=self.device)
 
     def step(self, actions: torch.Tensor) -> tuple[TensorDict, torch.Tensor, torch.Tensor, dict]:
         """Apply thruster commands (num_envs, num_thrusters); values outside [0, 1] are clipped."""
@@ -292,6 +305,12 @@ class MultiTaskEnv(VecEnv):
             self.embedding.copy_(sample)
         else:
             self.embedding.copy_(torch.where(reset_mask.unsqueeze(-1), sample, self.embedding))
+            ids = reset_mask.nonzero().squeeze(-1)
+            k = ids.numel()
+            if k:
+                self.embedding_id[ids, 0] = torch.arange(self._next_embedding_id, self._next_embedding_id + k,
+                                                         device=self.device)
+                self._next_embedding_id += k
 
     def set_embedding(self, embedding, task: str | None = None) -> None:
         """Override the embedding of every env (or of one task's block) from now on; None restores sampling."""
@@ -342,6 +361,52 @@ class MultiTaskEnv(VecEnv):
                 t.fill_(float("nan"))
         self._compute_observations()
         return self.get_observations()
+
+    # ------------------------------------------------------------------ checkpointing
+    def _stateful_objects(self) -> dict[str, object]:
+        objs: dict[str, object] = {"env": self, "sim": self.sim}
+        for task in self.tasks:
+            objs[f"task.{task.name}"] = task
+            if hasattr(task, "field"):
+                objs[f"field.{task.name}"] = task.field
+        return objs
+
+    def state_dict(self) -> dict[str, Any]:
+        """Every tensor, generator state and counter of the env, sim and tasks (resume gives identical runs)."""
+        out: dict[str, Any] = {}
+        for prefix, obj in self._stateful_objects().items():
+            for key, value in vars(obj).items():
+                name = f"{prefix}.{key}"
+                if isinstance(value, torch.Tensor):
+                    out[name] = value.detach().clone()
+                elif isinstance(value, torch.Generator):
+                    out[name] = value.get_state()
+                elif isinstance(value, dict) and value and all(
+                        isinstance(v, dict) for v in value.values()):
+                    out[name] = {k: {m: t.clone() for m, t in d.items()} for k, d in value.items()}
+                elif key in ("common_step_counter", "num_active", "_next_embedding_id"):
+                    out[name] = value
+        return out
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        objs = self._stateful_objects()
+        for name, value in state.items():
+            prefix, key = name.rsplit(".", 1)
+            if prefix not in objs or not hasattr(objs[prefix], key):
+                raise ValueError(f"env state: {name!r} does not belong to this env (different tasks or robot?)")
+            current = getattr(objs[prefix], key)
+            if isinstance(current, torch.Tensor):
+                if current.shape != value.shape:
+                    raise ValueError(f"env state: {name} has shape {tuple(value.shape)}, env has {tuple(current.shape)}")
+                current.copy_(value)
+            elif isinstance(current, torch.Generator):
+                current.set_state(value)
+            elif isinstance(current, dict):
+                for k, d in value.items():
+                    for m, t in d.items():
+                        current[k][m].copy_(t)
+            else:
+                setattr(objs[prefix], key, value)
 
     def pop_episode_stats(self) -> dict[str, float]:
         """Mean return of the episodes finished per task since the last call (host sync; call at log time)."""

@@ -1,0 +1,112 @@
+"""Implementation of ``hypergnc train`` (kept apart from cli.py so that --help never imports torch)."""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from pathlib import Path
+
+import click
+
+
+def _fmt_eta(seconds: float) -> str:
+    if not math.isfinite(seconds):
+        return "?"
+    m, s = divmod(int(seconds), 60)
+    h, m = divmod(m, 60)
+    return f"{h}h{m:02d}m" if h else f"{m}m{s:02d}s"
+
+
+class Progress:
+    """Live one-line progress on a terminal (rich), one line per ``every`` iterations otherwise."""
+
+    def __init__(self, total: int, start: int, every: int = 10) -> None:
+        self.total, self.start, self.every = total, start, every
+        self.t0 = time.perf_counter()
+        self.live = None
+        if sys.stdout.isatty():
+            try:
+                from rich.console import Console
+                from rich.live import Live
+
+                self.live = Live(console=Console(), refresh_per_second=4, transient=False)
+                self.live.start()
+            except ImportError:
+                self.live = None
+
+    def __call__(self, runner, record: dict, total: int) -> None:
+        it = record["iteration"]
+        done = it - self.start
+        rate = done / max(time.perf_counter() - self.t0, 1e-9)
+        eta = (total - it) / rate if rate > 0 else float("inf")
+        rets = " ".join(f"{k[:12]} {v:8.2f}" for k, v in record["returns"].items() if not math.isnan(v))
+        line = (f"it {it:5d}/{total}  {record['env_steps_per_s']:8,.0f} steps/s  "
+                f"lr {record['learning_rate']:.1e}  return: {rets or '(no episode finished yet)'}  "
+                f"ETA {_fmt_eta(eta)}")
+        if self.live is not None:
+            from rich.text import Text
+
+            self.live.update(Text(line))
+        elif it % self.every == 0 or it == total or done == 1:
+            click.echo(line)
+
+    def close(self) -> None:
+        if self.live is not None:
+            self.live.stop()
+
+
+def run_train(robot: str, method: str, task: str | None, num_envs: int | None, iterations: int | None,
+              seed: int, device: str, run_dir: str | None, resume: bool, overrides: tuple[str, ...],
+              compile: bool, save_interval: int | None) -> None:
+    from hypergnc.train.config import ConfigError, apply_override, load_yaml, preset
+    from hypergnc.train.runner import Runner, TrainError, latest_checkpoint
+
+    run_path = Path(run_dir) if run_dir else Path("runs") / f"{robot}_{method}_s{seed}"
+    try:
+        if resume:
+            cfg_file = run_path / "config.yaml"
+            if not cfg_file.exists():
+                raise click.ClickException(f"--resume: {cfg_file} not found (nothing to resume in {run_path})")
+            cfg = load_yaml(cfg_file.read_text())
+            if iterations is not None:
+                cfg.iterations = iterations
+        else:
+            cfg = preset(method, robot, task)
+            cfg.seed = seed
+            cfg.compile_models = compile
+            cfg.env.sim.compile = compile
+            if num_envs is not None:
+                cfg.env.envs_per_task = max(1, num_envs // len(cfg.env.tasks))
+            if iterations is not None:
+                cfg.iterations = iterations
+            if save_interval is not None:
+                cfg.save_interval = save_interval
+            for o in overrides:
+                apply_override(cfg, o)
+            if (run_path / "checkpoints").exists() and any((run_path / "checkpoints").glob("model_*.pt")):
+                raise click.ClickException(f"{run_path} already holds checkpoints: pass --resume to continue it, "
+                                           "or choose another --run-dir")
+        runner = Runner(cfg, run_path, device=device)
+        if resume:
+            ckpt = latest_checkpoint(run_path)
+            if ckpt is None:
+                raise click.ClickException(f"--resume: no checkpoint in {run_path / 'checkpoints'}")
+            runner.load(ckpt)
+            click.echo(f"resumed {ckpt} at iteration {runner.iteration}")
+    except (ConfigError, TrainError, ValueError) as exc:
+        raise click.ClickException(str(exc)) from None
+    click.echo(runner.describe())
+    click.echo(f"run dir {run_path}  (TensorBoard: tensorboard --logdir {run_path / 'tensorboard'})")
+    progress = Progress(cfg.iterations, runner.iteration)
+    t0 = time.perf_counter()
+    try:
+        runner.learn(cfg.iterations, progress=progress)
+    except KeyboardInterrupt:
+        progress.close()
+        click.echo(f"stopped at iteration {runner.iteration}; continue with --resume --run-dir {run_path}")
+        sys.exit(130)
+    progress.close()
+    steps = runner.iteration * runner.env.num_envs * cfg.num_steps_per_env
+    click.echo(f"done: {runner.iteration} iterations, {steps:,} env steps, {time.perf_counter() - t0:.0f} s; "
+               f"checkpoints in {run_path / 'checkpoints'}")

@@ -1,0 +1,216 @@
+"""Training configuration: typed dataclasses, method presets, ``-o key=value`` overrides, YAML round trip."""
+
+from __future__ import annotations
+
+import dataclasses
+import types
+import typing
+from dataclasses import dataclass, field
+
+import yaml
+
+from hypergnc.envs import EnvCfg
+from hypergnc.sim import RandomizationCfg, SimCfg
+from hypergnc.tasks import TRAINING_TASKS
+
+
+@dataclass
+class PPOCfg:
+    """PPO hyper-parameters [paper appendix, FACTS §6]."""
+
+    learning_rate: float = 2e-3
+    """Initial Adam learning rate; adapted by the KL schedule."""
+    schedule: str = "adaptive"
+    """'adaptive' (lr ÷1.5 above 2×desired_kl, ×1.5 below ½) or 'fixed'."""
+    desired_kl: float = 0.01
+    num_learning_epochs: int = 5
+    num_mini_batches: int = 4
+    clip_param: float = 0.2
+    gamma: float = 0.99
+    lam: float = 0.95
+    value_loss_coef: float = 1.0
+    use_clipped_value_loss: bool = True
+    entropy_coef: float = 0.005
+    """Entropy bonus (paper 0.005; some reference configs 0.01)."""
+    max_grad_norm: float = 1.0
+
+
+@dataclass
+class ModelCfg:
+    """Network sizes and the hypernetwork's options [FACTS §5]."""
+
+    actor_hidden: tuple[int, ...] = (32, 32)
+    critic_hidden: tuple[int, ...] = (256, 256)
+    actor_activation: str = "tanh"
+    critic_activation: str = "elu"
+    generator_hidden: tuple[int, ...] = (64, 64)
+    """Hidden sizes of each adaptive layer's own generator MLP."""
+    generator_activation: str = "elu"
+    head_scaling: str = "none"
+    """'none' (reference code) or 'sqrt_out' (the paper's 1/√d_out)."""
+    obs_normalization: bool = True
+    gaussian_init_std: float = 0.5
+    """Initial std of the Gaussian head (Floating Platform)."""
+
+
+@dataclass
+class TrainCfg:
+    method: str = "hypergnc"
+    """One of METHODS."""
+    robot: str = "intball2"
+    num_steps_per_env: int = 16
+    """Rollout length per iteration."""
+    iterations: int = 4000
+    save_interval: int = 50
+    """Checkpoint every this many iterations (and at the end, and on Ctrl-C)."""
+    seed: int = 0
+    curriculum_iterations: int = 0
+    """Iterations over which the obstacle curriculum ramps (0: the whole run)."""
+    compile_models: bool = False
+    """torch.compile the actor and critic (~1.3x faster iterations on the CPU after ~30 s of compiling)."""
+    env: EnvCfg = field(default_factory=EnvCfg)
+    ppo: PPOCfg = field(default_factory=PPOCfg)
+    model: ModelCfg = field(default_factory=ModelCfg)
+
+
+# method -> (actor kind, critic kind, actor extra obs groups, critic extra groups, algorithm)
+METHODS: dict[str, dict] = {
+    "hypergnc": dict(actor="hyper", critic="mlp", actor_obs=[], critic_obs=["embedding"], alg="ppo"),
+    "mtrl": dict(actor="mlp", critic="mlp", actor_obs=[], critic_obs=[], alg="ppo"),
+    "mtrl_taskid": dict(actor="mlp", critic="mlp", actor_obs=["task_id"], critic_obs=["task_id"], alg="ppo"),
+    "mtrl_sememb": dict(actor="mlp", critic="mlp", actor_obs=["embedding"], critic_obs=["embedding"], alg="ppo"),
+    "pcgrad": dict(actor="mlp", critic="mlp", actor_obs=["task_id"], critic_obs=["task_id"], alg="pcgrad"),
+    "multicritic": dict(actor="mlp", critic="multi", actor_obs=["task_id"], critic_obs=["task_id"], alg="ppo"),
+    "single": dict(actor="mlp", critic="mlp", actor_obs=[], critic_obs=[], alg="ppo"),
+    "hypergnc_mtcr": dict(actor="hyper", critic="multi", actor_obs=[], critic_obs=["embedding"], alg="ppo"),
+    "hypergnc_pcgrad": dict(actor="hyper", critic="mlp", actor_obs=[], critic_obs=["embedding"], alg="pcgrad"),
+    "hypergnc_mtcr_pcgrad": dict(actor="hyper", critic="multi", actor_obs=[], critic_obs=["embedding"],
+                                 alg="pcgrad"),
+}
+PAPER_PARAMETERS = {"hypergnc": 128_737, "mtrl": 79_473, "multicritic": 309_876, "single": 74_289}
+
+
+def preset(method: str, robot: str = "intball2", task: str | None = None) -> TrainCfg:
+    """The configuration of a method on a robot (single: one task, docking by default)."""
+    if method not in METHODS:
+        raise ValueError(f"unknown method {method!r}; choose from {', '.join(METHODS)}")
+    if robot not in ("intball2", "floating_platform"):
+        raise ValueError(f"unknown robot {robot!r}; choose intball2 or floating_platform")
+    tasks = TRAINING_TASKS
+    if method == "single" or task is not None:
+        tasks = (task or "docking",)
+    env = EnvCfg(robot=robot, tasks=tasks, envs_per_task=4096 // len(tasks) if len(tasks) <= 4 else 1024)
+    if robot == "floating_platform":
+        # The deployed platform policy's domain randomization [paper §Sim-to-real].
+        env.randomization = RandomizationCfg.paper()
+    return TrainCfg(method=method, robot=robot, env=env)
+
+
+# ----------------------------------------------------------------------------- overrides
+class ConfigError(ValueError):
+    pass
+
+
+def _field_types(obj) -> dict[str, typing.Any]:
+    return typing.get_type_hints(type(obj))
+
+
+def _convert(text: str, kind, key: str):
+    origin = typing.get_origin(kind)
+    args = typing.get_args(kind)
+    if origin in (typing.Union, types.UnionType):
+        if text.lower() in ("none", "null") and type(None) in args:
+            return None
+        kinds = [a for a in args if a is not type(None)]
+        return _convert(text, kinds[0], key)
+    try:
+        if kind is bool:
+            if text.lower() in ("1", "true", "yes", "on"):
+                return True
+            if text.lower() in ("0", "false", "no", "off"):
+                return False
+            raise ValueError
+        if kind is int:
+            return int(text)
+        if kind is float:
+            return float(text)
+        if kind is str:
+            return text
+        if origin is tuple:
+            inner = args[0] if args else str
+            parts = [p for p in text.strip("()[] ").split(",") if p.strip()]
+            return tuple(_convert(p.strip(), inner, key) for p in parts)
+    except ValueError:
+        raise ConfigError(f"-o {key}: cannot read {text!r} as {getattr(kind, '__name__', kind)}") from None
+    raise ConfigError(f"-o {key}: this field cannot be set from the command line")
+
+
+def apply_override(cfg: TrainCfg, assignment: str) -> None:
+    """Apply 'a.b.c=value' to cfg, type-checked; unknown keys are an error naming the key."""
+    if "=" not in assignment:
+        raise ConfigError(f"-o {assignment!r}: expected key=value")
+    key, value = assignment.split("=", 1)
+    parts = key.strip().split(".")
+    obj = cfg
+    for i, name in enumerate(parts):
+        if not dataclasses.is_dataclass(obj):
+            raise ConfigError(f"-o {key}: {'.'.join(parts[:i])} is not a config section")
+        hints = _field_types(obj)
+        if name not in hints:
+            known = ", ".join(f.name for f in dataclasses.fields(obj))
+            where = ".".join(parts[:i]) or "top level"
+            raise ConfigError(f"-o {key}: unknown key {name!r} in {where} (known: {known})")
+        if i == len(parts) - 1:
+            if dataclasses.is_dataclass(getattr(obj, name)):
+                raise ConfigError(f"-o {key}: is a section; set one of its fields")
+            setattr(obj, name, _convert(value.strip(), hints[name], key))
+        else:
+            obj = getattr(obj, name)
+
+
+# ----------------------------------------------------------------------------- YAML
+def to_dict(cfg) -> dict:
+    def clean(v):
+        if dataclasses.is_dataclass(v):
+            return {f.name: clean(getattr(v, f.name)) for f in dataclasses.fields(v) if f.name != "task_cfgs"}
+        if isinstance(v, (tuple, list)):
+            return [clean(x) for x in v]
+        if isinstance(v, dict):
+            return {k: clean(x) for k, x in v.items()}
+        return v
+
+    return clean(cfg)
+
+
+def to_yaml(cfg) -> str:
+    return yaml.safe_dump(to_dict(cfg), sort_keys=False)
+
+
+def from_dict(cls, data: dict):
+    """Rebuild a dataclass tree from ``to_dict`` output; unknown keys are an error."""
+    hints = typing.get_type_hints(cls)
+    kwargs = {}
+    names = {f.name for f in dataclasses.fields(cls)}
+    for k, v in (data or {}).items():
+        if k not in names:
+            raise ConfigError(f"config: unknown key {k!r} in {cls.__name__}")
+        kind = hints[k]
+        if dataclasses.is_dataclass(kind):
+            kwargs[k] = from_dict(kind, v)
+        elif typing.get_origin(kind) in (typing.Union, types.UnionType) and v is not None:
+            inner = [a for a in typing.get_args(kind) if a is not type(None)][0]
+            kwargs[k] = from_dict(inner, v) if dataclasses.is_dataclass(inner) else (
+                tuple(v) if isinstance(v, list) else v)
+        elif isinstance(v, list):
+            kwargs[k] = tuple(tuple(x) if isinstance(x, list) else x for x in v)
+        else:
+            kwargs[k] = v
+    return cls(**kwargs)
+
+
+def load_yaml(text: str) -> TrainCfg:
+    return from_dict(TrainCfg, yaml.safe_load(text))
+
+
+__all__ = ["METHODS", "PAPER_PARAMETERS", "ConfigError", "ModelCfg", "PPOCfg", "SimCfg", "TrainCfg",
+           "apply_override", "from_dict", "load_yaml", "preset", "to_yaml"]

@@ -1,0 +1,271 @@
+"""``hypergnc eval``: the paper's evaluation protocol on a checkpoint.
+
+For every training task and every zero-shot task: ``seeds`` × ``episodes`` episodes (paper: 5 × 128) from random
+initial conditions, deterministic actions (Beta mean; Gaussian mean clipped), embeddings drawn per episode from the
+paper's table (a zero-shot task gets its new embedding, never trained on), all obstacles present, the training run's
+domain randomization. Metrics as FACTS §3: final-step errors for docking and navigation, trajectory means for track
+velocities and inspection's attitude error, success rate in percent. Reported: mean and std over all episodes.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import math
+from pathlib import Path
+
+import torch
+
+from hypergnc.envs import EnvCfg, MultiTaskEnv
+from hypergnc.sim import SimCfg
+from hypergnc.tasks import TASKS, TRAINING_TASKS, ZERO_SHOT_TASKS
+from hypergnc.train.config import load_yaml
+from hypergnc.train.runner import load_checkpoint, rsl_rl_cfg
+
+TABLE_TRAIN = (("docking", ("e_p", "e_o")), ("track_velocities", ("e_v", "e_w")), ("inspection", ("e_o", "sr")),
+               ("navigation_obstacles", ("e_p",)))
+TABLE_ZERO_SHOT = (("docking_obstacles", ("e_p", "e_o")), ("stabilization", ("e_v", "e_w")),
+                   ("point_navigation", ("e_p",)))
+PAPER_HYPERGNC = {  # paper, Int-Ball2, simulation, Hyper-GNC row (FACTS §7)
+    "docking": {"e_p": 0.005, "e_o": 0.011}, "track_velocities": {"e_v": 0.086, "e_w": 0.157},
+    "inspection": {"e_o": 0.597, "sr": 91.25}, "navigation_obstacles": {"e_p": 0.021},
+    "docking_obstacles": {"e_p": 0.076, "e_o": 0.182}, "stabilization": {"e_v": 0.001, "e_w": 0.017},
+    "point_navigation": {"e_p": 0.017},
+}
+
+
+class LoadedPolicy:
+    """The actor of a checkpoint, rebuilt as an rsl_rl model, with its configs."""
+
+    def __init__(self, path: str | Path, device: str = "cpu") -> None:
+        from rsl_rl.utils import resolve_class, resolve_obs_groups
+
+        self.path = Path(path)
+        self.ckpt = load_checkpoint(path, map_location=device)
+        self.cfg = load_yaml(self.ckpt["config_yaml"])
+        self.device = device
+        env = self.make_env("docking", 1, seed=0)
+        obs = env.get_observations()
+        train_cfg = rsl_rl_cfg(self.cfg, env.robot.action_type == "continuous")
+        actor_cls, actor_kw = resolve_class(train_cfg["actor"])
+        with contextlib.redirect_stdout(io.StringIO()):  # rsl_rl prints the resolved groups and the model
+            groups = resolve_obs_groups(obs, train_cfg["obs_groups"], ["actor", "critic"])
+            self.actor = actor_cls(obs, groups, "actor", env.num_actions, **actor_kw).to(device)
+        self.actor.load_state_dict(self.ckpt["alg"]["actor_state_dict"])
+        self.actor.eval()
+        self.obs_groups = groups
+        self.spec = env.spec
+
+    def make_env(self, task: str, episodes: int, seed: int, randomization=None, **kw) -> MultiTaskEnv:
+        cfg = EnvCfg(
+            robot=self.cfg.robot, tasks=(task,), envs_per_task=episodes, seed=seed,
+            episode_length_s=self.cfg.env.episode_length_s, embedding_sampling="episode",
+            num_next_goals=self.cfg.env.num_next_goals, num_obstacles_observed=self.cfg.env.num_obstacles_observed,
+            obstacle_range=self.cfg.env.obstacle_range, curriculum_steps=0,
+            sim=SimCfg(control_dt=self.cfg.env.sim.control_dt, physics_dt=self.cfg.env.sim.physics_dt),
+            randomization=randomization if randomization is not None else self.cfg.env.randomization,
+            robot_reward=self.cfg.env.robot_reward, task_id_tasks=tuple(self.cfg.env.tasks), **kw,
+        )
+        return MultiTaskEnv(cfg, device=self.device)
+
+    @torch.inference_mode()
+    def act(self, obs) -> torch.Tensor:
+        return self.actor(obs)
+
+
+@torch.inference_mode()
+def rollout(policy: LoadedPolicy, env: MultiTaskEnv, record: bool = False) -> dict:
+    """One episode in every env; returns first-episode metrics (and trajectories when ``record``)."""
+    obs = env.reset()
+    traj = {"pos": [], "actions": [], "goal": []} if record else None
+    alive = torch.ones(min(4, env.num_envs), 1, dtype=torch.bool, device=env.device)
+    for _ in range(env.max_episode_length):
+        actions = policy.act(obs)
+        if record:
+            nan = torch.full_like(env.sim.pos_w[:4], float("nan"))
+            traj["pos"].append(torch.where(alive, env.sim.pos_w[:4], nan))
+            traj["actions"].append(torch.where(alive, actions[:4].clamp(0, 1), float("nan")))
+        obs, _, dones, _ = env.step(actions)
+        alive &= ~dones[:4].unsqueeze(-1)
+    out = {"metrics": {k: v.clone() for k, v in env.first_episode_metrics[env.task_names[0]].items()},
+           "return": env.first_episode_return.clone()}
+    if record:
+        task = env.tasks[0]
+        out["trajectory"] = {"pos": torch.stack(traj["pos"]).cpu(), "actions": torch.stack(traj["actions"]).cpu()}
+        for name in ("goal_pos_w", "goals_pos_w"):
+            if hasattr(task, name):
+                out["trajectory"]["goal"] = getattr(task, name)[:4].cpu()
+        if hasattr(task, "field"):
+            out["trajectory"]["obstacles"] = (task.field.pos_w[:4].cpu(), task.field.radius[:4].cpu(),
+                                              task.field.active[:4].cpu())
+    return out
+
+
+def evaluate(path: str | Path, seeds: int = 5, episodes: int = 128, tasks: tuple[str, ...] | None = None,
+             device: str = "cpu", randomization=None, progress=None, record: bool = False) -> dict:
+    policy = LoadedPolicy(path, device)
+    tasks = tasks or (TRAINING_TASKS + ZERO_SHOT_TASKS)
+    results: dict = {}
+    examples: dict = {}
+    for task in tasks:
+        if task not in TASKS:
+            raise ValueError(f"unknown task {task!r}; known: {', '.join(TASKS)}")
+        per_metric: dict[str, list[torch.Tensor]] = {}
+        returns = []
+        for s in range(seeds):
+            env = policy.make_env(task, episodes, seed=10_000 + s, randomization=randomization)
+            out = rollout(policy, env, record=record and s == 0)
+            if "trajectory" in out:
+                examples[task] = out["trajectory"]
+            for m, v in out["metrics"].items():
+                per_metric.setdefault(m, []).append(v)
+            returns.append(out["return"])
+            if progress:
+                progress(task, s)
+        entry = {}
+        for m, vals in per_metric.items():
+            v = torch.cat(vals)
+            entry[m] = float(v.mean())
+            entry[f"{m}_std"] = float(v.std()) if v.numel() > 1 else 0.0
+        r = torch.cat(returns)
+        entry["return"] = float(r.mean())
+        entry["episodes"] = int(r.numel())
+        results[task] = entry
+    meta = {"checkpoint": str(path), "robot": policy.cfg.robot, "method": policy.cfg.method,
+            "iteration": policy.ckpt["iteration"], "seeds": seeds, "episodes_per_seed": episodes}
+    return {"results": results, "meta": meta, "examples": examples, "history": policy.ckpt.get("history", [])}
+
+
+def _cell(entry: dict | None, metric: str) -> str:
+    if entry is None or metric not in entry:
+        return "-"
+    if metric == "sr":
+        return f"{entry[metric]:.1f} ± {entry[metric + '_std']:.1f}"
+    return f"{entry[metric]:.3f} ± {entry[metric + '_std']:.3f}"
+
+
+def format_tables(results: dict, paper: bool = True) -> str:
+    """The paper's two layouts: the four training tasks, then the zero-shot tasks."""
+    lines = []
+    for title, layout in (("Training tasks", TABLE_TRAIN), ("Zero-shot composition", TABLE_ZERO_SHOT)):
+        cols = [(t, m) for t, ms in layout for m in ms if t in results]
+        if not cols:
+            continue
+        header = [f"{t}/{m}" for t, m in cols]
+        widths = [max(len(h), 17) for h in header]
+        lines.append(title)
+        lines.append("  ".join(f"{'':10s}" if i < 0 else h.rjust(w) for i, (h, w) in
+                               enumerate([("", 10)] + list(zip(header, widths)))).rstrip())
+        row = [_cell(results.get(t), m) for t, m in cols]
+        lines.append("ours      " + "  ".join(c.rjust(w) for c, w in zip(row, widths)))
+        if paper:
+            prow = [str(PAPER_HYPERGNC.get(t, {}).get(m, "-")) for t, m in cols]
+            lines.append("paper IB2 " + "  ".join(c.rjust(w) for c, w in zip(prow, widths)))
+        lines.append("")
+    return "\n".join(lines)
+
+
+def to_json(report: dict) -> dict:
+    out = {task: {k: v for k, v in entry.items() if k not in ("episodes",)} for task, entry in
+           report["results"].items()}
+    out["meta"] = report["meta"]
+    return out
+
+
+def write_plots(report: dict, out_dir: str | Path, checkpoint: str | Path) -> list[Path]:
+    """Return curves per task, example trajectories per task, thruster activations over an episode."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    written = []
+    curves = _return_curves(Path(checkpoint), report.get("history", []))
+    if curves:
+        fig, ax = plt.subplots(figsize=(7, 4))
+        for task, (steps, values) in curves.items():
+            ax.plot(steps, values, label=task)
+        ax.set_xlabel("iteration")
+        ax.set_ylabel("mean episode return")
+        ax.set_title(f"{report['meta']['method']} on {report['meta']['robot']}")
+        ax.legend()
+        ax.grid(alpha=0.3)
+        fig.tight_layout()
+        written.append(out / "returns.png")
+        fig.savefig(written[-1], dpi=120)
+        plt.close(fig)
+    ex = report.get("examples", {})
+    if ex:
+        n = len(ex)
+        cols = min(n, 4)
+        rows = math.ceil(n / cols)
+        fig, axes = plt.subplots(rows, cols, figsize=(4 * cols, 4 * rows), squeeze=False)
+        for ax, (task, tr) in zip(axes.flat, ex.items()):
+            pos = tr["pos"]  # (T, 4, dim)
+            for i in range(pos.shape[1]):
+                ax.plot(pos[:, i, 0], pos[:, i, 1], lw=1)
+                ax.plot(pos[0, i, 0], pos[0, i, 1], "o", ms=3, color="gray")
+            goal = tr.get("goal")
+            if goal is not None:
+                g = goal.reshape(goal.shape[0], -1, goal.shape[-1])
+                ax.plot(g[:, :, 0].T, g[:, :, 1].T, "k*", ms=6)
+            if "obstacles" in tr:
+                opos, orad, oact = tr["obstacles"]
+                for i in range(opos.shape[0]):
+                    for j in range(opos.shape[1]):
+                        if oact[i, j]:
+                            ax.add_patch(plt.Circle(opos[i, j, :2].tolist(), float(orad[i, j]), color="r",
+                                                    alpha=0.3))
+            ax.set_title(task)
+            ax.set_aspect("equal", adjustable="datalim")
+            ax.set_xlabel("x [m]")
+            ax.set_ylabel("y [m]")
+        for ax in list(axes.flat)[n:]:
+            ax.axis("off")
+        fig.tight_layout()
+        written.append(out / "trajectories.png")
+        fig.savefig(written[-1], dpi=110)
+        plt.close(fig)
+        task = "navigation_obstacles" if "navigation_obstacles" in ex else next(iter(ex))
+        acts = ex[task]["actions"][:, 0]  # (T, num_thrusters)
+        fig, ax = plt.subplots(figsize=(8, 3))
+        ax.imshow(acts.T, aspect="auto", interpolation="nearest", cmap="viridis", vmin=0, vmax=1,
+                  extent=(0, acts.shape[0] * 0.2, acts.shape[1] - 0.5, -0.5))
+        ax.set_xlabel("time [s]")
+        ax.set_ylabel("thruster")
+        ax.set_title(f"thruster commands, {task}")
+        fig.tight_layout()
+        written.append(out / "thrusters.png")
+        fig.savefig(written[-1], dpi=120)
+        plt.close(fig)
+    return written
+
+
+def _return_curves(checkpoint: Path, history: list[dict]) -> dict:
+    """Per-task return curves from the run's TensorBoard log (or the checkpoint's history if there is none)."""
+    tb = checkpoint.parent.parent / "tensorboard"
+    if tb.is_dir():
+        try:
+            from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+            acc = EventAccumulator(str(tb))
+            acc.Reload()
+            curves = {}
+            for tag in acc.Tags().get("scalars", []):
+                if tag.startswith("return/"):
+                    ev = acc.Scalars(tag)
+                    curves[tag.split("/", 1)[1]] = ([e.step for e in ev], [e.value for e in ev])
+            if curves:
+                return curves
+        except Exception:  # noqa: BLE001 - fall back to the history stored in the checkpoint
+            pass
+    curves = {}
+    for rec in history:
+        for task, v in rec.get("returns", {}).items():
+            if not math.isnan(v):
+                curves.setdefault(task, ([], []))
+                curves[task][0].append(rec["iteration"])
+                curves[task][1].append(v)
+    return curves

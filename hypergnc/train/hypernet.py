@@ -1,0 +1,145 @@
+"""Context-aware weight modulation: the adaptive linear layer and the hypernetwork MLP [paper §Methodology].
+
+Every adaptive layer has a base weight W (d_out × d_in) and bias b, and its own generator MLP fed the raw 5-D
+semantic embedding e. Four rank-1 heads read the generator features h(e):
+
+    W_dyn = W ∘ (1 + q_ws k_wsᵀ) + q_wa k_waᵀ,        b_dyn = b ∘ (1 + q_bs k_bs) + q_ba k_ba,
+
+with queries q ∈ R^{d_out}, keys k ∈ R^{d_in} for weights and scalar keys for biases.
+
+Choices where the paper and the reference code differ (FACTS §5):
+- Scaling: the reference's (no 1/√d_out); ``head_scaling="sqrt_out"`` gives the paper's.
+- "+1 on the scale outputs" is the 1 in (1 + Ψ_scale): with key/query maps N(0, 1e-4) and zero biases every Ψ
+  starts ≈ 0, so the layer starts as its base network (stable initialization).
+- Generator: (64, 64) ELU, the reference's final configs (the paper's text says 32 neurons; configurable).
+
+Training never builds per-sample matrices; it uses the rank-1 identity
+    (W ∘ q kᵀ) z = q ∘ (W (k ∘ z)),   (q kᵀ) z = q (k · z),
+so a batch costs two matmuls with W plus vector work. ``materialize(e)`` returns W_dyn, b_dyn for one embedding
+(deployment computes them once per embedding change).
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+HEAD_INIT_STD = 1e-4  # key/query map weight std [paper]
+
+
+def activation(name: str) -> nn.Module:
+    table = {"elu": nn.ELU, "tanh": nn.Tanh, "relu": nn.ReLU, "identity": nn.Identity}
+    if name not in table:
+        raise ValueError(f"unknown activation {name!r}; choose from {', '.join(table)}")
+    return table[name]()
+
+
+class Generator(nn.Module):
+    """Embedding → features. Shape: (B, embedding_dim) → (B, hidden[-1])."""
+
+    def __init__(self, embedding_dim: int, hidden: tuple[int, ...], act: str = "elu") -> None:
+        super().__init__()
+        layers: list[nn.Module] = []
+        d = embedding_dim
+        for h in hidden:
+            layers += [nn.Linear(d, h), activation(act)]
+            d = h
+        self.net = nn.Sequential(*layers)
+        self.out_dim = d
+
+    def forward(self, e: torch.Tensor) -> torch.Tensor:
+        return self.net(e)
+
+
+class AdaptiveLinear(nn.Module):
+    def __init__(self, in_features: int, out_features: int, embedding_dim: int = 5,
+                 generator_hidden: tuple[int, ...] = (64, 64), generator_activation: str = "elu",
+                 head_scaling: str = "none") -> None:
+        super().__init__()
+        if head_scaling not in ("none", "sqrt_out"):
+            raise ValueError(f"head_scaling must be 'none' or 'sqrt_out', got {head_scaling!r}")
+        self.in_features = in_features
+        self.out_features = out_features
+        base = nn.Linear(in_features, out_features)  # PyTorch's default init for the base network
+        self.weight = nn.Parameter(base.weight.detach().clone())
+        self.bias = nn.Parameter(base.bias.detach().clone())
+        self.generator = Generator(embedding_dim, tuple(generator_hidden), generator_activation)
+        # One linear map produces all eight head vectors: q_ws, k_ws, q_wa, k_wa (out, in, out, in),
+        # q_bs, k_bs, q_ba, k_ba (out, 1, out, 1).
+        o, i = out_features, in_features
+        self._split = (o, i, o, i, o, 1, o, 1)
+        self.heads = nn.Linear(self.generator.out_dim, sum(self._split))
+        nn.init.normal_(self.heads.weight, std=HEAD_INIT_STD)
+        nn.init.zeros_(self.heads.bias)
+        self.scale = 1.0 / math.sqrt(out_features) if head_scaling == "sqrt_out" else 1.0
+
+    def head_vectors(self, e: torch.Tensor, index: torch.Tensor | None = None) -> tuple[torch.Tensor, ...]:
+        """The eight rank-1 vectors for embeddings e (B, embedding_dim) (optionally gathered by ``index``)."""
+        out = self.heads(self.generator(e))
+        if index is not None:
+            out = torch.index_select(out, 0, index)  # one gather for all eight vectors
+        return torch.split(out, self._split, dim=-1)
+
+    def forward(self, z: torch.Tensor, e: torch.Tensor, index: torch.Tensor | None = None) -> torch.Tensor:
+        """z (B, in), e (B, embedding_dim) → (B, out), via the rank-1 identity (no per-sample matrices).
+
+        With ``index`` (B,), e holds only the distinct embeddings (U, embedding_dim) and sample i uses e[index[i]]:
+        the generator and heads then run U times instead of B times (same numbers, same gradients).
+        """
+        q_ws, k_ws, q_wa, k_wa, q_bs, k_bs, q_ba, k_ba = self.head_vectors(e, index)
+        s = self.scale
+        wz = z @ self.weight.T
+        mod = (k_ws * z) @ self.weight.T
+        out = wz + s * q_ws * mod + s * q_wa * (k_wa * z).sum(-1, keepdim=True)
+        return out + self.bias * (1.0 + s * q_bs * k_bs) + s * q_ba * k_ba
+
+    def materialize(self, e: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """W_dyn (out, in) and b_dyn (out,) for one embedding e (embedding_dim,) or (1, embedding_dim)."""
+        q_ws, k_ws, q_wa, k_wa, q_bs, k_bs, q_ba, k_ba = (v.reshape(-1) for v in self.head_vectors(e.reshape(1, -1)))
+        s = self.scale
+        w = self.weight * (1.0 + s * torch.outer(q_ws, k_ws)) + s * torch.outer(q_wa, k_wa)
+        b = self.bias * (1.0 + s * q_bs * k_bs) + s * q_ba * k_ba
+        return w, b
+
+
+class HyperMLP(nn.Module):
+    """A stack of adaptive layers with an activation between them; the output may be reshaped (Beta: (2, n))."""
+
+    def __init__(self, in_dim: int, out_dim: int | list[int], hidden: tuple[int, ...], act: str = "tanh",
+                 embedding_dim: int = 5, generator_hidden: tuple[int, ...] = (64, 64),
+                 generator_activation: str = "elu", head_scaling: str = "none") -> None:
+        super().__init__()
+        self.out_shape = list(out_dim) if isinstance(out_dim, (list, tuple)) else [out_dim]
+        dims = [in_dim, *hidden, math.prod(self.out_shape)]
+        self.layers = nn.ModuleList(
+            AdaptiveLinear(a, b, embedding_dim, generator_hidden, generator_activation, head_scaling)
+            for a, b in zip(dims[:-1], dims[1:])
+        )
+        self.act = activation(act)
+        self.activation_name = act
+
+    def forward(self, x: torch.Tensor, e: torch.Tensor, index: torch.Tensor | None = None) -> torch.Tensor:
+        for i, layer in enumerate(self.layers):
+            x = layer(x, e, index)
+            if i < len(self.layers) - 1:
+                x = self.act(x)
+        return x.reshape(*x.shape[:-1], *self.out_shape)
+
+    def forward_materialized(self, x: torch.Tensor, e: torch.Tensor) -> torch.Tensor:
+        """Same as forward for one shared embedding, by building W_dyn, b_dyn (reference for tests and export)."""
+        for i, layer in enumerate(self.layers):
+            w, b = layer.materialize(e)
+            x = x @ w.T + b
+            if i < len(self.layers) - 1:
+                x = self.act(x)
+        return x.reshape(*x.shape[:-1], *self.out_shape)
+
+    def base_forward(self, x: torch.Tensor) -> torch.Tensor:
+        """The base network alone (W, b), no modulation."""
+        for i, layer in enumerate(self.layers):
+            x = x @ layer.weight.T + layer.bias
+            if i < len(self.layers) - 1:
+                x = self.act(x)
+        return x.reshape(*x.shape[:-1], *self.out_shape)

@@ -1,0 +1,121 @@
+"""rsl-rl-lib model classes: the hypernetwork actor/critic and the multi-critic baseline.
+
+``HyperModel`` is an ``rsl_rl.models.MLPModel`` whose MLP is a ``HyperMLP``: the observation groups (normalized, as
+rsl_rl does) go through adaptive layers modulated by the raw ``embedding`` observation group. With a
+``BetaDistribution`` (Int-Ball2: α, β = softplus + 1, samples in [0, 1], the mean as the deterministic action) or a
+``GaussianDistribution`` (Floating Platform: mean clipped to [0, 1] and thresholded on the robot) it is an actor.
+"""
+
+from __future__ import annotations
+
+import torch
+from rsl_rl.models import MLPModel
+from rsl_rl.modules import MLP, EmpiricalNormalization
+from rsl_rl.utils import resolve_class, unpad_trajectories
+from tensordict import TensorDict
+from torch import nn
+
+from hypergnc.train.hypernet import HyperMLP
+
+
+class HyperModel(MLPModel):
+    def __init__(
+        self,
+        obs: TensorDict,
+        obs_groups: dict[str, list[str]],
+        obs_set: str,
+        output_dim: int,
+        hidden_dims: tuple[int, ...] | list[int] = (32, 32),
+        activation: str = "tanh",
+        obs_normalization: bool = True,
+        distribution_cfg: dict | None = None,
+        embedding_group: str = "embedding",
+        generator_hidden: tuple[int, ...] | list[int] = (64, 64),
+        generator_activation: str = "elu",
+        head_scaling: str = "none",
+    ) -> None:
+        nn.Module.__init__(self)
+        self.obs_groups, self.obs_dim = self._get_obs_dim(obs, obs_groups, obs_set)
+        if embedding_group not in obs.keys():
+            raise ValueError(f"HyperModel needs the observation group {embedding_group!r}")
+        self.embedding_group = embedding_group
+        self.embedding_dim = obs[embedding_group].shape[-1]
+        self.obs_normalization = obs_normalization
+        self.obs_normalizer = EmpiricalNormalization(self.obs_dim) if obs_normalization else nn.Identity()
+        if distribution_cfg is not None:
+            dist_class, dist_cfg = resolve_class(distribution_cfg)
+            self.distribution = dist_class(output_dim, **dist_cfg)
+            mlp_output_dim = self.distribution.input_dim
+        else:
+            self.distribution = None
+            mlp_output_dim = output_dim
+        self.mlp = HyperMLP(self.obs_dim, mlp_output_dim, tuple(hidden_dims), activation, self.embedding_dim,
+                            tuple(generator_hidden), generator_activation, head_scaling)
+        if isinstance(mlp_output_dim, (list, tuple)) and len(mlp_output_dim) == 2:
+            # Beta head: zero the β half of the last base layer, as rsl_rl does, for a near-uniform start.
+            last = self.mlp.layers[-1]
+            with torch.no_grad():
+                last.weight[mlp_output_dim[1]:].zero_()
+                last.bias[mlp_output_dim[1]:].zero_()
+
+    def forward(self, obs: TensorDict, masks=None, hidden_state=None, stochastic_output: bool = False):
+        obs = unpad_trajectories(obs, masks) if masks is not None else obs
+        latent = self.get_latent(obs, masks, hidden_state)
+        e, index = obs[self.embedding_group], None
+        if "embedding_id" in obs.keys():
+            # Embeddings held per episode repeat across a minibatch: run the generators once per distinct one.
+            ids = obs["embedding_id"].reshape(-1)
+            uniq, inverse = torch.unique(ids, return_inverse=True)
+            if uniq.numel() < 0.75 * ids.numel():
+                e = e.new_zeros(uniq.numel(), e.shape[-1]).index_copy_(0, inverse, e)
+                index = inverse
+        out = self.mlp(latent, e, index)
+        if self.distribution is not None:
+            if stochastic_output:
+                self.distribution.update(out)
+                if torch.is_grad_enabled():
+                    # PPO's update calls forward(stochastic_output=True) only to refresh the distribution and
+                    # discards the sample; drawing 16k Beta samples per minibatch cost ~5% of an iteration.
+                    return self.distribution.mean
+                return self.distribution.sample()
+            return self.distribution.deterministic_output(out)
+        return out
+
+
+class MultiCriticModel(MLPModel):
+    """One critic MLP per task; each sample's value comes from its own task's critic (task_id group, one-hot)."""
+
+    def __init__(
+        self,
+        obs: TensorDict,
+        obs_groups: dict[str, list[str]],
+        obs_set: str,
+        output_dim: int,
+        hidden_dims: tuple[int, ...] | list[int] = (256, 256),
+        activation: str = "elu",
+        obs_normalization: bool = True,
+        distribution_cfg: dict | None = None,
+        task_group: str = "task_id",
+    ) -> None:
+        nn.Module.__init__(self)
+        if distribution_cfg is not None or output_dim != 1:
+            raise ValueError("MultiCriticModel is a critic: output_dim 1, no distribution")
+        self.obs_groups, self.obs_dim = self._get_obs_dim(obs, obs_groups, obs_set)
+        self.task_group = task_group
+        self.num_tasks = obs[task_group].shape[-1]
+        self.obs_normalization = obs_normalization
+        self.obs_normalizer = EmpiricalNormalization(self.obs_dim) if obs_normalization else nn.Identity()
+        self.distribution = None
+        self.critics = nn.ModuleList(MLP(self.obs_dim, 1, tuple(hidden_dims), activation)
+                                     for _ in range(self.num_tasks))
+        self.mlp = self.critics[0]  # for code that inspects model.mlp
+
+    def forward(self, obs: TensorDict, masks=None, hidden_state=None, stochastic_output: bool = False):
+        obs = unpad_trajectories(obs, masks) if masks is not None else obs
+        latent = self.get_latent(obs, masks, hidden_state)
+        values = torch.cat([c(latent) for c in self.critics], dim=-1)  # (B, num_tasks)
+        return (values * obs[self.task_group]).sum(-1, keepdim=True)
+
+
+def count_parameters(module: nn.Module) -> int:
+    return sum(p.numel() for p in module.parameters())

@@ -1,0 +1,311 @@
+"""The training runner: rsl_rl's PPO (or our PCGrad subclass) on the multitask env, with a live progress display,
+TensorBoard logs, atomic checkpoints, Ctrl-C safety and bit-identical resume.
+
+A checkpoint holds the models, the optimizer, the iteration, the full env state (sim, tasks, generators) and the
+torch RNG state as they were at the *start* of the iteration it names, so resuming from it replays exactly what an
+uninterrupted run would have done — also after Ctrl-C in the middle of an iteration.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import math
+import os
+import signal
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+from hypergnc.envs import MultiTaskEnv
+from hypergnc.train.config import METHODS, PAPER_PARAMETERS, TrainCfg, to_yaml
+from hypergnc.train.models import count_parameters
+
+CHECKPOINT_VERSION = 1
+
+
+class TrainError(RuntimeError):
+    pass
+
+
+def rsl_rl_cfg(cfg: TrainCfg, continuous: bool, multi_gpu: dict | None = None) -> dict:
+    """The rsl_rl train config dict of a hypergnc TrainCfg."""
+    m, mc = METHODS[cfg.method], cfg.model
+    if continuous:
+        dist = {"class_name": "rsl_rl.modules.distribution:BetaDistribution", "action_range": (0.0, 1.0)}
+    else:
+        dist = {"class_name": "rsl_rl.modules.distribution:GaussianDistribution", "init_std": mc.gaussian_init_std}
+    hyper_kw = dict(generator_hidden=list(mc.generator_hidden), generator_activation=mc.generator_activation,
+                    head_scaling=mc.head_scaling)
+    if m["actor"] == "hyper":
+        actor = dict(class_name="hypergnc.train.models:HyperModel", **hyper_kw)
+    else:
+        actor = dict(class_name="rsl_rl.models:MLPModel")
+    actor.update(hidden_dims=list(mc.actor_hidden), activation=mc.actor_activation,
+                 obs_normalization=mc.obs_normalization, distribution_cfg=dist)
+    critic_class = {"mlp": "rsl_rl.models:MLPModel", "multi": "hypergnc.train.models:MultiCriticModel",
+                    "hyper": "hypergnc.train.models:HyperModel"}[m["critic"]]
+    critic = dict(class_name=critic_class, hidden_dims=list(mc.critic_hidden), activation=mc.critic_activation,
+                  obs_normalization=mc.obs_normalization)
+    if m["critic"] == "hyper":
+        critic.update(hyper_kw)
+    alg_class = "hypergnc.train.pcgrad:PCGradPPO" if m["alg"] == "pcgrad" else "rsl_rl.algorithms:PPO"
+    p = cfg.ppo
+    algorithm = dict(class_name=alg_class, learning_rate=p.learning_rate, schedule=p.schedule,
+                     desired_kl=p.desired_kl, num_learning_epochs=p.num_learning_epochs,
+                     num_mini_batches=p.num_mini_batches, clip_param=p.clip_param, gamma=p.gamma, lam=p.lam,
+                     value_loss_coef=p.value_loss_coef, use_clipped_value_loss=p.use_clipped_value_loss,
+                     entropy_coef=p.entropy_coef, max_grad_norm=p.max_grad_norm)
+    return {
+        "algorithm": algorithm,
+        "actor": actor,
+        "critic": critic,
+        "obs_groups": {"actor": ["policy", *m["actor_obs"]], "critic": ["policy", *m["critic_obs"]]},
+        "num_steps_per_env": cfg.num_steps_per_env,
+        "multi_gpu": multi_gpu,
+    }
+
+
+def distributed_setup(device: str) -> tuple[dict | None, str]:
+    """rsl_rl's torch.distributed path under torchrun (WORLD_SIZE > 1); a clear error where it cannot run."""
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world <= 1:
+        return None, device
+    if not torch.cuda.is_available():
+        raise TrainError(f"multi-GPU training was requested (WORLD_SIZE={world}) but no CUDA device is available; "
+                         "run without torchrun to train on the CPU")
+    local = int(os.environ.get("LOCAL_RANK", "0"))
+    rank = int(os.environ.get("RANK", str(local)))
+    if local >= torch.cuda.device_count():
+        raise TrainError(f"LOCAL_RANK={local} but only {torch.cuda.device_count()} CUDA devices are visible")
+    torch.cuda.set_device(local)
+    if not torch.distributed.is_initialized():
+        torch.distributed.init_process_group(backend="nccl", rank=rank, world_size=world)
+    return {"global_rank": rank, "local_rank": local, "world_size": world}, f"cuda:{local}"
+
+
+def _atomic_save(obj, path: Path) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(obj, tmp)
+    os.replace(tmp, path)
+
+
+def _atomic_write(text: str, path: Path) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def latest_checkpoint(run_dir: Path) -> Path | None:
+    ckpts = sorted((run_dir / "checkpoints").glob("model_*.pt"))
+    return ckpts[-1] if ckpts else None
+
+
+class Runner:
+    def __init__(self, cfg: TrainCfg, run_dir: str | Path | None = None, device: str = "cpu",
+                 quiet: bool = False) -> None:
+        from rsl_rl.algorithms import PPO
+
+        if cfg.method not in METHODS:
+            raise TrainError(f"unknown method {cfg.method!r}; choose from {', '.join(METHODS)}")
+        if device.startswith("cuda") and not torch.cuda.is_available():
+            raise TrainError(f"--device {device}: no CUDA device is available on this machine")
+        self.multi_gpu, device = distributed_setup(device)
+        self.rank = self.multi_gpu["global_rank"] if self.multi_gpu else 0
+        self.cfg = cfg
+        self.device = device
+        self.quiet = quiet or self.rank != 0
+        self.run_dir = Path(run_dir) if run_dir else None
+        seed = cfg.seed + self.rank
+        torch.manual_seed(seed)
+        cfg.env.seed = seed
+        cfg.env.robot = cfg.robot
+        cfg.env.curriculum_steps = cfg.num_steps_per_env * (cfg.curriculum_iterations or cfg.iterations)
+        self.env = MultiTaskEnv(cfg.env, device=device)
+        continuous = self.env.robot.action_type == "continuous"
+        self.train_cfg = rsl_rl_cfg(cfg, continuous, self.multi_gpu)
+        obs = self.env.get_observations()
+        with contextlib.redirect_stdout(io.StringIO()):  # rsl_rl prints the models
+            self.alg = PPO.construct_algorithm(obs, self.env, self.train_cfg, device)
+        if hasattr(self.alg, "pcgrad_generator"):
+            self.alg.pcgrad_generator.manual_seed(seed)
+        if cfg.compile_models:
+            self.alg.compile("default")
+        self.iteration = 0
+        self.writer = None
+        self.history: list[dict] = []
+
+    # ------------------------------------------------------------------ info
+    def parameter_counts(self) -> dict[str, int]:
+        actor = count_parameters(self.alg.actor)
+        critic = count_parameters(self.alg.critic)
+        return {"actor": actor, "critic": critic, "total": actor + critic}
+
+    def describe(self) -> str:
+        counts = self.parameter_counts()
+        paper = PAPER_PARAMETERS.get(self.cfg.method)
+        ref = f" (paper: {paper:,})" if paper else ""
+        return (f"{self.cfg.method} on {self.cfg.robot}: {self.env.num_envs} envs "
+                f"({', '.join(self.env.task_names)}), parameters actor {counts['actor']:,} + critic "
+                f"{counts['critic']:,} = {counts['total']:,}{ref}")
+
+    # ------------------------------------------------------------------ checkpoints
+    def _snapshot(self) -> dict:
+        return {"env": self.env.state_dict(), "torch_rng": torch.get_rng_state(),
+                "pcgrad_rng": (self.alg.pcgrad_generator.get_state()
+                               if hasattr(self.alg, "pcgrad_generator") else None)}
+
+    def checkpoint(self, snapshot: dict | None = None) -> dict:
+        return {
+            "version": CHECKPOINT_VERSION,
+            "iteration": self.iteration,
+            "alg": self.alg.save(),
+            "learning_rate": self.alg.learning_rate,
+            "state": snapshot or self._snapshot(),
+            "config_yaml": to_yaml(self.cfg),
+            "spec_json": self.env.spec.to_json(),
+            "history": self.history,
+        }
+
+    def save(self, snapshot: dict | None = None) -> Path | None:
+        if self.run_dir is None or self.rank != 0:
+            return None
+        path = self.run_dir / "checkpoints" / f"model_{self.iteration:06d}.pt"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        _atomic_save(self.checkpoint(snapshot), path)
+        return path
+
+    def load(self, path: str | Path) -> None:
+        try:
+            ckpt = torch.load(path, map_location=self.device, weights_only=False)
+        except (OSError, RuntimeError, EOFError) as exc:
+            raise TrainError(f"cannot read checkpoint {path}: {exc}") from None
+        if not isinstance(ckpt, dict) or ckpt.get("version") != CHECKPOINT_VERSION:
+            raise TrainError(f"{path}: not a hypergnc checkpoint of version {CHECKPOINT_VERSION}")
+        self.alg.load(ckpt["alg"], None, strict=True)
+        self.alg.learning_rate = ckpt["learning_rate"]
+        for group in self.alg.optimizer.param_groups:
+            group["lr"] = self.alg.learning_rate
+        self.env.load_state_dict(ckpt["state"]["env"])
+        torch.set_rng_state(ckpt["state"]["torch_rng"].cpu())
+        if ckpt["state"].get("pcgrad_rng") is not None and hasattr(self.alg, "pcgrad_generator"):
+            self.alg.pcgrad_generator.set_state(ckpt["state"]["pcgrad_rng"])
+        self.iteration = ckpt["iteration"]
+        self.history = list(ckpt.get("history", []))
+
+    # ------------------------------------------------------------------ training
+    def _open_writer(self):
+        if self.run_dir is None or self.rank != 0 or self.writer is not None:
+            return
+        try:
+            from torch.utils.tensorboard import SummaryWriter
+        except ImportError:  # tensorboard not installed: train without logs
+            return
+        self.writer = SummaryWriter(log_dir=str(self.run_dir / "tensorboard"), purge_step=self.iteration)
+
+    def learn(self, iterations: int | None = None, progress=None) -> list[dict]:
+        """Train until iteration ``iterations`` (default cfg.iterations). Returns the per-iteration history."""
+        total = iterations if iterations is not None else self.cfg.iterations
+        if self.run_dir is not None and self.rank == 0:
+            self.run_dir.mkdir(parents=True, exist_ok=True)
+            _atomic_write(to_yaml(self.cfg), self.run_dir / "config.yaml")
+            _atomic_write(self.env.spec.to_json(), self.run_dir / "spec.json")
+        self._open_writer()
+        alg, env = self.alg, self.env
+        alg.train_mode()
+        if self.multi_gpu:
+            alg.broadcast_parameters()
+        steps_per_iter = env.num_envs * self.cfg.num_steps_per_env
+        interrupted = False
+        previous = signal.getsignal(signal.SIGTERM)
+        if self.rank == 0 and previous in (signal.SIG_DFL, None):
+            signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
+        try:
+            while self.iteration < total:
+                snapshot = self._snapshot() if self.run_dir is not None else None
+                try:
+                    record = self._iteration(steps_per_iter)
+                except KeyboardInterrupt:
+                    interrupted = True
+                    path = self.save(snapshot)
+                    if not self.quiet:
+                        print(f"\ninterrupted: checkpoint of iteration {self.iteration} written to {path}",
+                              file=sys.stderr)
+                    break
+                self.iteration += 1
+                self.history.append(record)
+                self._log(record)
+                if progress is not None:
+                    progress(self, record, total)
+                if self.iteration % self.cfg.save_interval == 0 or self.iteration == total:
+                    self.save()
+        finally:
+            if self.rank == 0 and previous in (signal.SIG_DFL, None):
+                signal.signal(signal.SIGTERM, signal.SIG_DFL)
+            if self.writer is not None:
+                self.writer.flush()
+        if interrupted:
+            raise KeyboardInterrupt
+        return self.history
+
+    def _iteration(self, steps_per_iter: int) -> dict:
+        alg, env = self.alg, self.env
+        t0 = time.perf_counter()
+        obs = env.get_observations()
+        term_sums: dict[str, float] = {}
+        with torch.inference_mode():
+            for _ in range(self.cfg.num_steps_per_env):
+                actions = alg.act(obs)
+                obs, rewards, dones, extras = env.step(actions)
+                alg.process_env_step(obs, rewards, dones, extras)
+                for k, v in extras["log"].items():
+                    term_sums[k] = term_sums.get(k, 0.0) + v
+            alg.compute_returns(obs)
+        t1 = time.perf_counter()
+        losses = alg.update()
+        t2 = time.perf_counter()
+        returns = env.pop_episode_stats()
+        return {
+            "iteration": self.iteration + 1,
+            "env_steps": (self.iteration + 1) * steps_per_iter,
+            "rollout_s": t1 - t0,
+            "update_s": t2 - t1,
+            "env_steps_per_s": steps_per_iter / (t2 - t0),
+            "learning_rate": alg.learning_rate,
+            "losses": {k: float(v) for k, v in losses.items()},
+            "returns": returns,
+            "reward_terms": {k: float(v) / self.cfg.num_steps_per_env for k, v in term_sums.items()},
+        }
+
+    def _log(self, r: dict) -> None:
+        w = self.writer
+        if w is None:
+            return
+        it = r["iteration"]
+        for k, v in r["losses"].items():
+            w.add_scalar(f"loss/{k}", v, it)
+        for task, v in r["returns"].items():
+            if not math.isnan(v):
+                w.add_scalar(f"return/{task}", v, it)
+        for k, v in r["reward_terms"].items():
+            w.add_scalar(k, v, it)
+        w.add_scalar("perf/env_steps_per_s", r["env_steps_per_s"], it)
+        w.add_scalar("perf/rollout_s", r["rollout_s"], it)
+        w.add_scalar("perf/update_s", r["update_s"], it)
+        w.add_scalar("train/learning_rate", r["learning_rate"], it)
+
+
+def load_checkpoint(path: str | Path, map_location="cpu") -> dict:
+    """Read a checkpoint file with a clear error for anything else."""
+    path = Path(path)
+    if not path.exists():
+        raise TrainError(f"checkpoint {path} does not exist")
+    try:
+        ckpt = torch.load(path, map_location=map_location, weights_only=False)
+    except Exception as exc:  # noqa: BLE001 - any unreadable file
+        raise TrainError(f"cannot read checkpoint {path}: {exc}") from None
+    if not isinstance(ckpt, dict) or ckpt.get("version") != CHECKPOINT_VERSION or "config_yaml" not in ckpt:
+        raise TrainError(f"{path}: not a hypergnc checkpoint of version {CHECKPOINT_VERSION}")
+    return ckpt

@@ -1,0 +1,221 @@
+"""Hypernet layer, methods, PCGrad, checkpoint/resume, learning, evaluation."""
+
+import os
+
+import pytest
+import torch
+
+from hypergnc.train.config import METHODS, ConfigError, apply_override, load_yaml, preset, to_yaml
+from hypergnc.train.hypernet import AdaptiveLinear, HyperMLP
+from hypergnc.train.pcgrad import pcgrad_project
+from hypergnc.train.runner import Runner, TrainError, latest_checkpoint
+
+
+def tiny(method="hypergnc", robot="intball2", envs_per_task=8, tasks=None, **kw):
+    cfg = preset(method, robot)
+    if tasks:
+        cfg.env.tasks = tasks
+    cfg.env.envs_per_task = envs_per_task
+    cfg.ppo.num_mini_batches = 2
+    cfg.ppo.num_learning_epochs = 2
+    for k, v in kw.items():
+        setattr(cfg, k, v)
+    return cfg
+
+
+def test_rank1_forward_equals_materialized():
+    torch.manual_seed(0)
+    net = HyperMLP(12, [2, 4], (16, 16), "tanh", 5, (8, 8)).double()
+    for layer in net.layers:  # make the modulation large, as after training
+        torch.nn.init.normal_(layer.heads.weight, std=0.3)
+        torch.nn.init.normal_(layer.heads.bias, std=0.3)
+    x = torch.randn(50, 12, dtype=torch.float64)
+    for _ in range(3):
+        e = torch.rand(5, dtype=torch.float64)
+        fast = net(x, e.expand(50, 5))
+        slow = net.forward_materialized(x, e)
+        assert (fast - slow).abs().max() < 1e-6
+        assert (fast - net.base_forward(x)).abs().max() > 1e-2, "modulation should matter here"
+
+
+def test_hypernet_starts_as_its_base_network():
+    torch.manual_seed(1)
+    net = HyperMLP(20, 8, (32, 32), "tanh")
+    x = torch.randn(64, 20)
+    e = torch.rand(64, 5)
+    assert (net(x, e) - net.base_forward(x)).abs().max() < 1e-5
+    layer = AdaptiveLinear(4, 3)
+    w, b = layer.materialize(torch.rand(5))
+    assert torch.allclose(w, layer.weight, atol=1e-6) and torch.allclose(b, layer.bias, atol=1e-6)
+
+
+def test_distinct_embedding_index_path_matches():
+    torch.manual_seed(2)
+    net = HyperMLP(6, 4, (8,), "tanh", 5, (8,))
+    for layer in net.layers:
+        torch.nn.init.normal_(layer.heads.weight, std=0.3)
+    uniq = torch.rand(3, 5)
+    index = torch.tensor([0, 2, 2, 1, 0, 1])
+    x = torch.randn(6, 6)
+    full = net(x, uniq[index])
+    fast = net(x, uniq, index)
+    torch.testing.assert_close(full, fast)
+    g_full = torch.autograd.grad(full.sum(), list(net.parameters()))
+    g_fast = torch.autograd.grad(net(x, uniq, index).sum(), list(net.parameters()))
+    for a, b in zip(g_full, g_fast):
+        torch.testing.assert_close(a, b)
+
+
+def test_pcgrad_projection_by_hand():
+    g = torch.tensor([[1.0, 0.0], [-1.0, 1.0]])
+    # g1.g2 = -1 < 0: g1' = g1 + 1/2 g2 = (0.5, 0.5); g2' = g2 + g1 = (0, 1).
+    torch.testing.assert_close(pcgrad_project(g), torch.tensor([0.5, 1.5]))
+    agree = torch.tensor([[1.0, 0.0], [1.0, 1.0]])
+    torch.testing.assert_close(pcgrad_project(agree), agree.sum(0))
+
+
+@pytest.mark.parametrize("robot", ["intball2", "floating_platform"])
+@pytest.mark.parametrize("method", list(METHODS))
+def test_every_method_trains_one_iteration(method, robot):
+    runner = Runner(tiny(method, robot, envs_per_task=4))
+    history = runner.learn(1)
+    assert len(history) == 1 and history[0]["env_steps_per_s"] > 0
+    for p in runner.alg.actor.parameters():
+        assert torch.isfinite(p).all()
+    counts = runner.parameter_counts()
+    assert counts["total"] == counts["actor"] + counts["critic"] > 0
+
+
+def test_parameter_counts_near_the_paper():
+    counts = Runner(tiny("hypergnc")).parameter_counts()
+    assert abs(counts["total"] - 128_737) / 128_737 < 0.15  # paper: 128,737 (their observation is smaller)
+
+
+def test_resume_gives_identical_parameters(tmp_path):
+    straight = Runner(tiny(seed=3, save_interval=2), tmp_path / "a")
+    straight.learn(4)
+    first = Runner(tiny(seed=3, save_interval=2), tmp_path / "b")
+    first.learn(2)
+    resumed = Runner(tiny(seed=3, save_interval=2), tmp_path / "b")
+    resumed.load(latest_checkpoint(tmp_path / "b"))
+    assert resumed.iteration == 2
+    resumed.learn(4)
+    sa, sb = straight.alg.save(), resumed.alg.save()
+    for k, v in sa["actor_state_dict"].items():
+        assert torch.equal(v, sb["actor_state_dict"][k]), k
+    for k, v in sa["critic_state_dict"].items():
+        assert torch.equal(v, sb["critic_state_dict"][k]), k
+    opt_a, opt_b = sa["optimizer_state_dict"]["state"], sb["optimizer_state_dict"]["state"]
+    for k in opt_a:
+        assert torch.equal(opt_a[k]["exp_avg"], opt_b[k]["exp_avg"])
+    assert straight.alg.learning_rate == resumed.alg.learning_rate
+
+
+def test_interrupt_mid_iteration_writes_a_checkpoint_that_resumes_exactly(tmp_path):
+    straight = Runner(tiny(seed=4), tmp_path / "a")
+    straight.learn(3)
+    runner = Runner(tiny(seed=4), tmp_path / "b")
+    runner.learn(2)
+    calls = {"n": 0}
+    real_step = runner.env.step
+
+    def flaky(actions):
+        calls["n"] += 1
+        if calls["n"] == 5:
+            raise KeyboardInterrupt
+        return real_step(actions)
+
+    runner.env.step = flaky
+    with pytest.raises(KeyboardInterrupt):
+        runner.learn(3)
+    ckpt = latest_checkpoint(tmp_path / "b")
+    assert ckpt.name == "model_000002.pt"
+    resumed = Runner(tiny(seed=4), tmp_path / "c")
+    resumed.load(ckpt)
+    resumed.learn(3)
+    for k, v in straight.alg.save()["actor_state_dict"].items():
+        assert torch.equal(v, resumed.alg.save()["actor_state_dict"][k]), k
+
+
+def test_config_overrides_are_type_checked():
+    cfg = preset("hypergnc")
+    apply_override(cfg, "ppo.learning_rate=1e-3")
+    apply_override(cfg, "model.actor_hidden=64,64")
+    apply_override(cfg, "env.embedding_sampling=episode")
+    assert cfg.ppo.learning_rate == 1e-3 and cfg.model.actor_hidden == (64, 64)
+    with pytest.raises(ConfigError, match="unknown key 'learning_rat'"):
+        apply_override(cfg, "ppo.learning_rat=1")
+    with pytest.raises(ConfigError, match="cannot read 'abc' as float"):
+        apply_override(cfg, "ppo.learning_rate=abc")
+    with pytest.raises(ConfigError, match="expected key=value"):
+        apply_override(cfg, "ppo.learning_rate")
+    again = load_yaml(to_yaml(cfg))
+    assert again == cfg
+
+
+def test_multi_gpu_on_cpu_is_a_clear_error(monkeypatch):
+    monkeypatch.setenv("WORLD_SIZE", "2")
+    with pytest.raises(TrainError, match="no CUDA device"):
+        Runner(tiny())
+
+
+@pytest.mark.gpu
+def test_trains_on_cuda():
+    runner = Runner(tiny(), device="cuda")
+    assert runner.learn(1)[0]["env_steps_per_s"] > 0
+
+
+def _docking_return(runner, episodes=64, seed=123):
+    from hypergnc.envs import EnvCfg, MultiTaskEnv
+
+    cfg = runner.cfg.env
+    env = MultiTaskEnv(EnvCfg(robot=cfg.robot, tasks=("docking",), envs_per_task=episodes, seed=seed,
+                              episode_length_s=cfg.episode_length_s, randomization=cfg.randomization))
+    obs = env.get_observations()
+    with torch.inference_mode():
+        for _ in range(env.max_episode_length):
+            obs, *_ = env.step(runner.alg.actor(obs))
+    return env.first_episode_return.mean().item()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("method", ["hypergnc", "mtrl"])
+def test_short_run_raises_docking_return(method):
+    cfg = tiny(method, "intball2", envs_per_task=256, tasks=("docking",), seed=0)
+    cfg.env.episode_length_s = 10.0
+    cfg.ppo.num_mini_batches = 4
+    cfg.ppo.num_learning_epochs = 5
+    runner = Runner(cfg)
+    before = _docking_return(runner)
+    runner.learn(40)
+    after = _docking_return(runner)
+    assert after > before + 10.0, (before, after)
+
+
+def test_eval_protocol_on_a_tiny_checkpoint(tmp_path):
+    from hypergnc.train.evaluate import evaluate, format_tables, to_json
+
+    runner = Runner(tiny(save_interval=1), tmp_path / "run")
+    runner.learn(1)
+    report = evaluate(latest_checkpoint(tmp_path / "run"), seeds=2, episodes=3,
+                      tasks=("docking", "inspection", "stabilization"))
+    out = to_json(report)
+    assert set(out["docking"]) >= {"e_p", "e_p_std", "e_o", "e_o_std"}
+    assert set(out["inspection"]) >= {"e_o", "sr", "sr_std"} and 0 <= out["inspection"]["sr"] <= 100
+    assert set(out["stabilization"]) >= {"e_v", "e_w"}
+    assert report["results"]["docking"]["episodes"] == 6
+    text = format_tables(report["results"])
+    assert "docking/e_p" in text and "Zero-shot" in text
+
+
+def test_bad_checkpoint_is_refused(tmp_path):
+    from hypergnc.train.runner import load_checkpoint
+
+    bad = tmp_path / "x.pt"
+    bad.write_bytes(b"not a checkpoint")
+    with pytest.raises(TrainError, match="cannot read checkpoint"):
+        load_checkpoint(bad)
+    with pytest.raises(TrainError, match="does not exist"):
+        load_checkpoint(tmp_path / "missing.pt")
+
+
