@@ -118,3 +118,116 @@ def bench_train(robot: str, methods: tuple[str, ...], num_envs: int = 4096, iter
                     "parameters": runner.parameter_counts()["total"], "compiled": compile,
                     "embedding_sampling": embedding_sampling, "device": str(runner.device)})
     return out
+
+
+def _percentiles(samples) -> tuple[float, float, float]:
+    import numpy as np
+
+    a = np.asarray(samples) * 1e6
+    return float(np.percentile(a, 50)), float(np.percentile(a, 99)), float(a.max())
+
+
+RSS_SCRIPT = """
+import sys, resource
+sys.modules['torch'] = None
+from hypergnc.runtime import Policy
+import numpy as np
+p = Policy.load(sys.argv[1])
+obs = np.zeros(p.obs_dim)
+for _ in range(1000):
+    p.act(obs)
+try:  # peak RSS of this process image (ru_maxrss would include the parent's peak from before exec)
+    hwm = [l for l in open('/proc/self/status') if l.startswith('VmHWM')][0]
+    print(int(hwm.split()[1]) / 1024.0)
+except OSError:
+    print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0)
+"""
+
+
+def bench_runtime(bundle: str, calls: int = 20000, torch_eager: bool = True) -> dict:
+    """p50/p99/max of act() per engine and of set_embedding(); torch eager forward; size; RSS without torch."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    import numpy as np
+
+    from hypergnc.runtime import Policy, load_golden
+
+    golden = load_golden(bundle)
+    obs_set = golden["observations"]
+    out = {"bundle": str(bundle), "calls": calls, "engines": [], "act_p50_us": {}, "act_p99_us": {},
+           "act_max_us": {}}
+    engines = ["numpy"]
+    try:
+        import onnxruntime  # noqa: F401
+
+        engines.append("onnxruntime")
+    except ImportError:
+        pass
+    for engine in engines:
+        p = Policy.load(bundle, engine=engine)
+        p.set_embedding(golden["embeddings"][0])
+        for o in obs_set[:200]:
+            p.act(o)
+        samples = []
+        n = len(obs_set)
+        clock = time.perf_counter
+        for i in range(calls):
+            o = obs_set[i % n]
+            t0 = clock()
+            p.act(o)
+            samples.append(clock() - t0)
+        p50, p99, mx = _percentiles(samples)
+        out["engines"].append(engine)
+        out["act_p50_us"][engine], out["act_p99_us"][engine], out["act_max_us"][engine] = p50, p99, mx
+    p = Policy.load(bundle)
+    rng = np.random.default_rng(0)
+    samples = []
+    for _ in range(2000):
+        e = rng.uniform(0, 1, 5)
+        t0 = time.perf_counter()
+        p.set_embedding(e)
+        samples.append(time.perf_counter() - t0)
+    out["set_embedding_p50_us"], out["set_embedding_p99_us"], out["set_embedding_max_us"] = _percentiles(samples)
+    out["torch_eager_p50_us"] = _torch_eager(bundle, obs_set, golden["embeddings"][0]) if torch_eager else None
+    out["bundle_bytes"] = sum(f.stat().st_size for f in Path(bundle).iterdir() if f.is_file())
+    rss = subprocess.run([sys.executable, "-c", RSS_SCRIPT, str(bundle)], capture_output=True, text=True, check=True)
+    out["rss_mb"] = float(rss.stdout.strip().splitlines()[-1])
+    return out
+
+
+def _torch_eager(bundle: str, obs_set, embedding) -> float | None:
+    """The full hypernet actor in torch eager mode (generators and heads every call), batch 1."""
+    try:
+        import torch
+    except ImportError:
+        return None
+    from pathlib import Path
+
+    import yaml
+
+    from hypergnc.runtime import Policy
+    from hypergnc.train.hypernet import HyperMLP
+
+    p = Policy.load(bundle)
+    net = p.network
+    if net.kind != "hyper":
+        return None
+    cfg = yaml.safe_load(Path(bundle, "config.yaml").read_text())
+    hidden = tuple(layer.shape[0] for layer in net.layers[:-1])
+    gen_hidden = tuple(w.shape[0] for w, _ in net.layers[0].gen)
+    model = HyperMLP(net.obs_dim, net.out_dim, hidden, net.activation, 5, gen_hidden, net.generator_activation,
+                     cfg["model"]["head_scaling"])
+    torch.set_num_threads(1)
+    x = torch.tensor(obs_set[:1], dtype=torch.float32)
+    e = torch.tensor(embedding, dtype=torch.float32).reshape(1, -1)
+    samples = []
+    with torch.inference_mode():
+        for _ in range(200):
+            model(x, e)
+        for _ in range(2000):
+            t0 = time.perf_counter()
+            model(x, e)
+            samples.append(time.perf_counter() - t0)
+    return _percentiles(samples)[0]

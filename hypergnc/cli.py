@@ -98,6 +98,67 @@ def eval_cmd(checkpoint, seeds, episodes, tasks, device, json_path, plot_dir) ->
             click.echo(f"wrote {path}")
 
 
+def _parse_embedding(text: str | None):
+    if text is None:
+        return None
+    try:
+        values = tuple(float(x) for x in text.split(","))
+    except ValueError:
+        raise click.BadParameter(f"{text!r}: expected 5 comma-separated numbers, e.g. 1,1,0,1,0") from None
+    if len(values) != 5:
+        raise click.BadParameter(f"{text!r}: expected 5 numbers [pos, att, vel, brake, safe], got {len(values)}")
+    return values
+
+
+@main.command("export")
+@click.argument("checkpoint", type=click.Path(exists=True, dir_okay=False))
+@click.option("-o", "--output", "out_dir", type=click.Path(file_okay=False), required=True,
+              help="Bundle directory to write.")
+@click.option("--embedding", help="Also write policy_fixed.onnx with this embedding baked in: e1,e2,e3,e4,e5.")
+@click.option("--force", is_flag=True, help="Replace a non-empty output directory.")
+def export_cmd(checkpoint, out_dir, embedding, force) -> None:
+    """Bake a checkpoint into a verified bundle: spec.json, weights.npz, modulate.onnx, policy.onnx,
+    [policy_fixed.onnx], policy.h, golden.npz and manifest.json (SHA-256 of every file)."""
+    from hypergnc.export.bake import ExportError, export_bundle
+    from hypergnc.export.verify import verify_bundle
+    from hypergnc.train.runner import TrainError
+
+    try:
+        manifest = export_bundle(checkpoint, out_dir, _parse_embedding(embedding), overwrite=force)
+    except (ExportError, TrainError, ValueError) as exc:
+        raise click.ClickException(str(exc)) from None
+    size = sum(f["bytes"] for f in manifest["files"].values())
+    click.echo(f"wrote {out_dir}: {len(manifest['files'])} files, {size / 1024:.0f} KiB")
+    report = verify_bundle(out_dir)
+    for engine, r in report["engines"].items():
+        click.echo(f"  {engine:18s} max |delta| {r['max_abs_diff']:.2e}  {'ok' if r['ok'] else 'FAILED'}")
+    if not report["ok"]:
+        raise click.ClickException("the exported bundle does not reproduce the checkpoint's actions")
+
+
+@main.command("verify")
+@click.argument("bundle", type=click.Path(file_okay=False))
+@click.option("--json", "json_path", type=click.Path(dir_okay=False), help="Write the report as JSON.")
+def verify_cmd(bundle, json_path) -> None:
+    """Check a bundle's manifest and run its golden vectors through every available engine."""
+    from hypergnc.export.manifest import BundleError
+    from hypergnc.export.verify import verify_bundle
+
+    try:
+        report = verify_bundle(bundle)
+    except (BundleError, ValueError) as exc:
+        raise click.ClickException(str(exc)) from None
+    click.echo(f"{bundle}: manifest ok ({report['files']} files)")
+    for engine, r in report["engines"].items():
+        click.echo(f"  {engine:18s} max |delta| {r['max_abs_diff']:.2e}  mismatched commands "
+                   f"{r['command_mismatches']}  {'ok' if r['ok'] else 'FAILED'}")
+    for s in report.get("skipped", []):
+        click.echo(f"  skipped: {s}")
+    _write_json(json_path, report)
+    if not report["ok"]:
+        raise SystemExit(1)
+
+
 @main.group()
 def bench() -> None:
     """Measure speed and print figures (optionally as JSON). Nothing here asserts a goal."""
@@ -118,7 +179,8 @@ def bench() -> None:
 def bench_sim(robot: str, num_envs: tuple[int, ...], steps: int, substeps: int, device: str, eager: bool,
               json_path: str | None) -> None:
     """Control steps per second of the batched simulator (all substeps included)."""
-    from hypergnc.bench import bench_mujoco_reference, bench_sim as run
+    from hypergnc.bench import bench_mujoco_reference
+    from hypergnc.bench import bench_sim as run
 
     results = []
     for n in num_envs or (1024, 4096, 16384):
@@ -181,6 +243,26 @@ def bench_train_cmd(robot, methods, num_envs, iterations, embedding_sampling, no
         for r in results:
             r["cost_vs_mtrl"] = by["mtrl"]["env_steps_per_s"] / r["env_steps_per_s"]
     _write_json(json_path, results[0] if len(results) == 1 else results)
+
+
+@bench.command("runtime")
+@click.argument("bundle", type=click.Path(file_okay=False))
+@click.option("--calls", type=click.IntRange(min=100), default=20000, show_default=True)
+@click.option("--no-torch", is_flag=True, help="Skip the torch eager hypernet forward.")
+@click.option("--json", "json_path", type=click.Path(dir_okay=False), help="Write the figures as JSON.")
+def bench_runtime_cmd(bundle, calls, no_torch, json_path) -> None:
+    """Latency of act() per engine and of set_embedding(), a torch eager forward, bundle size, runtime RSS."""
+    from hypergnc.bench import bench_runtime
+
+    r = bench_runtime(bundle, calls, torch_eager=not no_torch)
+    for engine in r["engines"]:
+        click.echo(f"act {engine:12s} p50 {r['act_p50_us'][engine]:7.2f} us  p99 {r['act_p99_us'][engine]:7.2f} us  "
+                   f"max {r['act_max_us'][engine]:8.1f} us")
+    click.echo(f"set_embedding   p50 {r['set_embedding_p50_us']:7.1f} us  p99 {r['set_embedding_p99_us']:7.1f} us")
+    if r.get("torch_eager_p50_us") is not None:
+        click.echo(f"torch eager hypernet forward p50 {r['torch_eager_p50_us']:.1f} us")
+    click.echo(f"bundle {r['bundle_bytes'] / 1024:.0f} KiB; numpy runtime process RSS {r['rss_mb']:.1f} MB")
+    _write_json(json_path, r)
 
 
 @main.command()

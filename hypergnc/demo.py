@@ -18,7 +18,8 @@ def run_demo(robot: str, episodes: int = 8, seed: int = 0, echo=print) -> dict:
     for step in range(env.max_episode_length):
         if step % 50 == 0:
             d, h = task.distance(), task.heading_error()
-            echo(f"{step * env.cfg.sim.control_dt:7.1f} {d.mean():13.4f} {d.max():12.4f} {math.degrees(h.mean()):15.2f}")
+            t = step * env.cfg.sim.control_dt
+            echo(f"{t:7.1f} {d.mean():13.4f} {d.max():12.4f} {math.degrees(h.mean()):15.2f}")
         actions = ctl(task.pos_w, task.att, task.lin_vel_w, task.ang_vel_b, task.goal_pos_w, task.goal_att)
         env.step(actions)
     m = env.first_episode_metrics["docking"]

@@ -68,7 +68,8 @@ class PolicySpec:
     embedding_dims: tuple[str, ...] = EMBEDDING_DIMS
     num_next_goals: int = 2
     num_obstacles_observed: int = 4
-    obstacle_range: float = 3.0  # [m] proximity encoding range, see tasks/common.py
+    obstacle_range: float = 3.0  # [m] proximity encoding range, see tasks/obstacles.py
+    robot_radius: float = 0.0  # [m] collision radius (obstacle clearance is measured from it)
     normalizer: dict[str, list[float]] | None = None  # {"mean": [...], "std": [...]} of the policy observation
     version: int = SPEC_VERSION
     extra: dict[str, Any] = field(default_factory=dict)
@@ -167,6 +168,7 @@ class PolicySpec:
             num_next_goals=_get(data, "num_next_goals", int, "spec"),
             num_obstacles_observed=_get(data, "num_obstacles_observed", int, "spec"),
             obstacle_range=float(_get(data, "obstacle_range", (int, float), "spec")),
+            robot_radius=float(_get(data, "robot_radius", (int, float), "spec")),
             normalizer=norm,
             version=version,
             extra=data.get("extra", {}) or {},

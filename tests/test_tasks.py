@@ -164,7 +164,8 @@ def test_navigation_collision_penalty_and_nearest_first():
 
 def test_metrics_on_a_crafted_trajectory():
     # Zero thrust and no spin: the body-frame velocity never changes, so the track-velocities error is constant over
-    # the episode and its mean equals the first error; docking robots start at rest, so final e_p equals the initial distance.
+    # the episode and its mean equals the first error; docking robots start at rest, so final e_p equals the
+    # initial distance.
     env = MultiTaskEnv(EnvCfg(robot="intball2", tasks=("track_velocities", "docking"), envs_per_task=4,
                               episode_length_s=2.0))
     tv, dock = env.tasks

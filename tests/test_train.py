@@ -1,6 +1,5 @@
 """Hypernet layer, methods, PCGrad, checkpoint/resume, learning, evaluation."""
 
-import os
 
 import pytest
 import torch

@@ -23,7 +23,7 @@ from tensordict import TensorDict
 from hypergnc.robots import load_robot
 from hypergnc.sim import RandomizationCfg, RigidBodySim, SimCfg
 from hypergnc.spec import EMBEDDING_DIMS, ActionSpec, PolicySpec, TaskSpec, embedding_table, observation_slots
-from hypergnc.tasks import FINAL, MEAN, SUCCESS, TASKS, TRAINING_TASKS, TaskContext
+from hypergnc.tasks import MEAN, SUCCESS, TASKS, TRAINING_TASKS, TaskContext
 from hypergnc.tasks.geometry import Geometry
 
 
@@ -103,6 +103,7 @@ def build_spec(cfg: EnvCfg) -> PolicySpec:
         num_next_goals=cfg.num_next_goals,
         num_obstacles_observed=cfg.num_obstacles_observed,
         obstacle_range=cfg.obstacle_range,
+        robot_radius=robot.radius,
     )
 
 
@@ -397,7 +398,8 @@ class MultiTaskEnv(VecEnv):
             current = getattr(objs[prefix], key)
             if isinstance(current, torch.Tensor):
                 if current.shape != value.shape:
-                    raise ValueError(f"env state: {name} has shape {tuple(value.shape)}, env has {tuple(current.shape)}")
+                    raise ValueError(f"env state: {name} has shape {tuple(value.shape)}, "
+                                     f"env has {tuple(current.shape)}")
                 current.copy_(value)
             elif isinstance(current, torch.Generator):
                 current.set_state(value)

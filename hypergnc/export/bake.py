@@ -1,0 +1,156 @@
+"""``hypergnc export``: bake a checkpoint into a verified bundle.
+
+bundle/  spec.json  config.yaml  weights.npz  modulate.onnx  policy.onnx  [policy_fixed.onnx]  policy.h
+         golden.npz  manifest.json
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from hypergnc.export.manifest import BUNDLE_FORMAT_VERSION, sha256_bytes, sha256_file, write_manifest
+from hypergnc.runtime.network import Network
+from hypergnc.spec import PolicySpec
+from hypergnc.tasks import TASKS
+from hypergnc.train.evaluate import LoadedPolicy
+from hypergnc.train.models import HyperModel
+
+
+class ExportError(ValueError):
+    pass
+
+
+def extract(policy: LoadedPolicy) -> tuple[dict[str, np.ndarray], dict]:
+    """NumPy arrays and the network description of a checkpoint's actor."""
+    actor = policy.actor
+    if list(policy.obs_groups["actor"]) != ["policy"]:
+        raise ExportError(f"method {policy.cfg.method!r}: its actor reads {policy.obs_groups['actor']}; export "
+                          "supports actors that read the policy observation only (hypergnc*, mtrl, single)")
+    arrays: dict[str, np.ndarray] = {}
+
+    def put(key, t):
+        arrays[key] = t.detach().cpu().float().numpy()  # float32, exactly the trained parameters
+
+    continuous = policy.spec.action.kind == "continuous"
+    info = {"output": "beta" if continuous else "gaussian", "activation": policy.cfg.model.actor_activation,
+            "generator_activation": policy.cfg.model.generator_activation}
+    if isinstance(actor, HyperModel):
+        layers = actor.mlp.layers
+        info.update(kind="hyper", num_layers=len(layers), head_scale=float(layers[0].scale))
+        for i, layer in enumerate(layers):
+            put(f"l{i}.weight", layer.weight)
+            put(f"l{i}.bias", layer.bias)
+            linears = [m for m in layer.generator.net if isinstance(m, torch.nn.Linear)]
+            for j, lin in enumerate(linears):
+                put(f"l{i}.gen{j}.weight", lin.weight)
+                put(f"l{i}.gen{j}.bias", lin.bias)
+            put(f"l{i}.heads.weight", layer.heads.weight)
+            put(f"l{i}.heads.bias", layer.heads.bias)
+    else:
+        linears = [m for m in actor.mlp if isinstance(m, torch.nn.Linear)]
+        info.update(kind="mlp", num_layers=len(linears))
+        for i, lin in enumerate(linears):
+            put(f"l{i}.weight", lin.weight)
+            put(f"l{i}.bias", lin.bias)
+    norm = actor.obs_normalizer
+    if hasattr(norm, "_mean"):
+        put("norm_mean", norm._mean.reshape(-1))
+        put("norm_std", norm._std.reshape(-1))
+        arrays["norm_eps"] = np.array(float(norm.eps), dtype=np.float32)
+    else:
+        arrays["norm_mean"] = np.zeros(policy.spec.obs_dim, dtype=np.float32)
+        arrays["norm_std"] = np.ones(policy.spec.obs_dim, dtype=np.float32)
+        arrays["norm_eps"] = np.array(0.0, dtype=np.float32)
+    return arrays, info
+
+
+@torch.inference_mode()
+def torch_actions(policy: LoadedPolicy, obs: np.ndarray, embedding: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The checkpoint's own torch actor on (M, obs_dim) observations with one embedding: (raw, command)."""
+    from tensordict import TensorDict
+
+    m = obs.shape[0]
+    o = torch.as_tensor(obs, dtype=torch.float32)
+    td = TensorDict({"policy": o, "critic": o, "embedding": torch.as_tensor(embedding, dtype=torch.float32)
+                     .expand(m, -1).clone()}, batch_size=[m])
+    raw = policy.actor(td).double().numpy()
+    raw = np.clip(raw, 0.0, 1.0) if policy.spec.action.distribution == "gaussian" else raw
+    cmd = (raw > policy.spec.action.threshold).astype(np.float64) if policy.spec.action.kind == "binary" else raw
+    return raw, cmd
+
+
+def sample_observations(policy: LoadedPolicy, per_task: int = 8, steps: int = 20, seed: int = 7) -> np.ndarray:
+    """Realistic observations: every task's env flown by the policy for a few steps."""
+    out = []
+    for i, task in enumerate(TASKS):
+        env = policy.make_env(task, per_task, seed=seed + i)
+        obs = env.get_observations()
+        with torch.inference_mode():
+            for _ in range(steps):
+                obs, *_ = env.step(policy.act(obs))
+        out.append(obs["policy"].double().numpy())
+    return np.concatenate(out)
+
+
+def export_bundle(checkpoint: str | Path, out_dir: str | Path, embedding: tuple[float, ...] | None = None,
+                  overwrite: bool = False) -> dict:
+    from hypergnc.export.c_header import header
+    from hypergnc.export.onnx_writer import modulate_model, policy_model
+    from hypergnc.runtime.policy import validate_embedding
+
+    checkpoint = Path(checkpoint)
+    out = Path(out_dir)
+    if out.exists() and any(out.iterdir()):
+        if not overwrite:
+            raise ExportError(f"{out} is not empty; pass --force to replace it")
+        shutil.rmtree(out)
+    if embedding is not None:
+        embedding = tuple(validate_embedding(embedding))
+    policy = LoadedPolicy(checkpoint)
+    arrays, info = extract(policy)
+    spec_dict = policy.spec.to_dict()
+    spec_dict["normalizer"] = {"mean": arrays["norm_mean"].tolist(), "std": arrays["norm_std"].tolist()}
+    spec_dict["extra"] = {"network": info, "method": policy.cfg.method, "iteration": policy.ckpt["iteration"],
+                          "normalizer_eps": float(arrays["norm_eps"])}
+    spec = PolicySpec.from_dict(json.loads(json.dumps(spec_dict)))
+    out.mkdir(parents=True, exist_ok=True)
+    spec_text = spec.to_json()
+    (out / "spec.json").write_text(spec_text)
+    (out / "config.yaml").write_text(policy.ckpt["config_yaml"])
+    buf = io.BytesIO()
+    np.savez_compressed(buf, **arrays)
+    (out / "weights.npz").write_bytes(buf.getvalue())
+    net = Network(arrays, info)
+    meta = {"hypergnc_format_version": str(BUNDLE_FORMAT_VERSION), "spec_sha256": sha256_bytes(spec_text.encode()),
+            "robot": spec.robot}
+    files = ["spec.json", "config.yaml", "weights.npz", "policy.onnx", "policy.h", "golden.npz"]
+    kind, thr = spec.action.kind, spec.action.threshold
+    import onnx
+
+    if net.kind == "hyper":
+        onnx.save_model(modulate_model(net, meta), out / "modulate.onnx")
+        files.append("modulate.onnx")
+    onnx.save_model(policy_model(net, kind, thr, meta), out / "policy.onnx")
+    if embedding is not None:
+        onnx.save_model(policy_model(net, kind, thr, dict(meta, embedding=json.dumps(list(embedding))),
+                                     fixed=net.modulate(np.array(embedding))), out / "policy_fixed.onnx")
+        files.append("policy_fixed.onnx")
+    (out / "policy.h").write_text(header(net, kind, thr, len(spec.embedding_dims),
+                                         f"hypergnc policy: {spec.robot}, method {policy.cfg.method}, "
+                                         f"iteration {policy.ckpt['iteration']}"))
+    # Golden vectors: every task's mean embedding (plus the baked one) on realistic observations.
+    embeddings = [t.embedding_mean() for t in spec.tasks]
+    if embedding is not None:
+        embeddings.append(embedding)
+    emb = np.array(embeddings, dtype=np.float64)
+    obs = sample_observations(policy)
+    raw, cmd = zip(*(torch_actions(policy, obs, e) for e in emb))
+    np.savez_compressed(out / "golden.npz", embeddings=emb, observations=obs, raw=np.stack(raw), actions=np.stack(cmd))
+    manifest = write_manifest(out, files, sha256_file(checkpoint))
+    return manifest

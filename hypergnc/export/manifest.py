@@ -1,0 +1,80 @@
+"""Bundle manifests (numpy-free, tier 0): SHA-256 of every file, format version, refusal with the file named."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import time
+from pathlib import Path
+
+BUNDLE_FORMAT_VERSION = 1
+MANIFEST = "manifest.json"
+
+
+class BundleError(ValueError):
+    """A bundle that is incomplete, altered or of an unknown format; the message names the file."""
+
+
+def sha256_bytes(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()
+
+
+def sha256_file(path: Path) -> str:
+    return sha256_bytes(Path(path).read_bytes())
+
+
+def write_manifest(bundle: Path, files: list[str], source_sha256: str | None, extra: dict | None = None) -> dict:
+    from hypergnc import __version__
+
+    manifest = {
+        "format_version": BUNDLE_FORMAT_VERSION,
+        "hypergnc_version": __version__,
+        "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "source_checkpoint_sha256": source_sha256,
+        "files": {name: {"sha256": sha256_file(bundle / name), "bytes": (bundle / name).stat().st_size}
+                  for name in sorted(files)},
+    }
+    if extra:
+        manifest.update(extra)
+    tmp = bundle / (MANIFEST + ".tmp")
+    tmp.write_text(json.dumps(manifest, indent=2))
+    tmp.replace(bundle / MANIFEST)
+    return manifest
+
+
+def read_verified(bundle: str | Path, required: tuple[str, ...] = ()) -> tuple[dict, dict[str, bytes]]:
+    """Check the manifest, then return (manifest, {file: bytes}) of every listed file.
+
+    The bytes returned are the bytes that were hashed, so a file cannot change between the check and its use.
+    """
+    bundle = Path(bundle)
+    if not bundle.is_dir():
+        raise BundleError(f"{bundle}: not a bundle directory")
+    mpath = bundle / MANIFEST
+    if not mpath.exists():
+        raise BundleError(f"{mpath}: missing (not an exported bundle?)")
+    try:
+        manifest = json.loads(mpath.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise BundleError(f"{mpath}: not valid JSON ({exc})") from None
+    if not isinstance(manifest, dict) or not isinstance(manifest.get("files"), dict):
+        raise BundleError(f"{mpath}: no 'files' table")
+    version = manifest.get("format_version")
+    if version != BUNDLE_FORMAT_VERSION:
+        raise BundleError(f"{mpath}: unknown bundle format version {version!r} "
+                          f"(this hypergnc reads {BUNDLE_FORMAT_VERSION})")
+    for name in required:
+        if name not in manifest["files"]:
+            raise BundleError(f"{bundle / name}: not listed in {MANIFEST}")
+    contents: dict[str, bytes] = {}
+    for name, entry in manifest["files"].items():
+        path = bundle / name
+        if "/" in name or name.startswith("."):
+            raise BundleError(f"{mpath}: file name {name!r} is not allowed")
+        if not path.exists():
+            raise BundleError(f"{path}: missing (listed in {MANIFEST})")
+        data = path.read_bytes()
+        if sha256_bytes(data) != entry.get("sha256"):
+            raise BundleError(f"{path}: SHA-256 does not match {MANIFEST} (file altered or corrupted)")
+        contents[name] = data
+    return manifest, contents

@@ -1,0 +1,66 @@
+"""``hypergnc verify``: the manifest, then the golden vectors through every available engine (tier 0 + ORT)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from hypergnc.export.manifest import read_verified
+
+TOLERANCE = 1e-5
+
+
+def _compare(raw: np.ndarray, cmd: np.ndarray, g_raw: np.ndarray, g_cmd: np.ndarray, threshold: float,
+             binary: bool) -> dict:
+    d_raw = float(np.abs(raw - g_raw).max())
+    if binary:
+        # A binary command may differ only where the continuous value sits on the threshold (within tolerance).
+        differ = cmd != g_cmd
+        ambiguous = np.abs(g_raw - threshold) <= TOLERANCE
+    else:
+        differ = np.abs(cmd - g_cmd) > TOLERANCE
+        ambiguous = np.zeros_like(differ)
+    return {"max_abs_diff": d_raw, "command_mismatches": int((differ & ~ambiguous).sum()),
+            "ok": d_raw <= TOLERANCE and not (differ & ~ambiguous).any()}
+
+
+def verify_bundle(bundle: str | Path) -> dict:
+    from hypergnc.runtime.policy import Policy, load_golden
+
+    bundle = Path(bundle)
+    manifest, files = read_verified(bundle, required=("golden.npz",))
+    golden = load_golden(bundle)
+    report = {"bundle": str(bundle), "manifest": "ok", "files": len(manifest["files"]), "engines": {}}
+    engines = ["numpy"]
+    try:
+        import onnxruntime  # noqa: F401
+
+        engines.append("onnxruntime")
+    except ImportError:
+        report["skipped"] = ["onnxruntime (not installed)"]
+    for engine in engines:
+        policy = Policy.load(bundle, engine=engine)
+        thr = policy.threshold
+        raw = np.zeros_like(golden["raw"])
+        cmd = np.zeros_like(golden["actions"])
+        for k, e in enumerate(golden["embeddings"]):
+            policy.set_embedding(e)
+            for j, o in enumerate(golden["observations"]):
+                raw[k, j] = policy.act_raw(o)
+                cmd[k, j] = policy.act(o)
+        report["engines"][engine] = _compare(raw, cmd, golden["raw"], golden["actions"], thr, policy.binary)
+    if "policy_fixed.onnx" in files and "onnxruntime" in engines:
+        import onnxruntime as ort
+
+        sess = ort.InferenceSession(files["policy_fixed.onnx"], providers=["CPUExecutionProvider"])
+        meta = sess.get_modelmeta().custom_metadata_map
+        e = np.array(json.loads(meta["embedding"]))
+        k = int(np.argmin(np.abs(golden["embeddings"] - e).sum(-1)))
+        actions, raw = sess.run(["actions", "raw"], {"obs": golden["observations"].astype(np.float32)})
+        ref = Policy.load(bundle)
+        report["engines"]["onnxruntime_fixed"] = _compare(raw, actions, golden["raw"][k], golden["actions"][k],
+                                                          ref.threshold, ref.binary)
+    report["ok"] = all(r["ok"] for r in report["engines"].values())
+    return report

@@ -1,0 +1,150 @@
+"""The exported policy network in NumPy (tier 0): embedding → dynamic weights, observation → thruster command.
+
+``weights.npz`` holds, per layer i, the base ``l{i}.weight`` (out, in) and ``l{i}.bias``, and for a hypernet its
+generator ``l{i}.gen{j}.weight/bias`` and rank-1 heads ``l{i}.heads.weight/bias``; plus the observation normalizer
+``norm_mean``, ``norm_std``, ``norm_eps`` (rsl_rl: (x − mean) / (std + eps)). ``spec.extra["network"]`` says how to
+read them. The formulas are those of ``hypergnc.train.hypernet`` (W_dyn = W ∘ (1 + s q kᵀ) + s q' k'ᵀ, ...).
+"""
+
+from __future__ import annotations
+
+import io
+from dataclasses import dataclass
+
+import numpy as np
+
+
+def _elu(x: np.ndarray) -> np.ndarray:
+    return np.where(x > 0, x, np.expm1(np.minimum(x, 0.0)))
+
+
+ACTIVATIONS = {
+    "tanh": np.tanh,
+    "elu": _elu,
+    "relu": lambda x: np.maximum(x, 0.0),
+    "identity": lambda x: x,
+}
+
+
+class BundleFormatError(ValueError):
+    pass
+
+
+@dataclass
+class Layer:
+    weight: np.ndarray  # (out, in)
+    bias: np.ndarray  # (out,)
+    gen: list[tuple[np.ndarray, np.ndarray]]  # generator layers (weight (h, d), bias (h,))
+    heads_weight: np.ndarray | None  # (8 vectors total, h)
+    heads_bias: np.ndarray | None
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.weight.shape  # type: ignore[return-value]
+
+
+class Network:
+    def __init__(self, arrays: dict[str, np.ndarray], info: dict) -> None:
+        try:
+            self.kind = info["kind"]
+            self.activation = info["activation"]
+            self.generator_activation = info.get("generator_activation", "elu")
+            self.scale = float(info.get("head_scale", 1.0))
+            self.output = info["output"]
+            num_layers = int(info["num_layers"])
+        except KeyError as exc:
+            raise BundleFormatError(f"spec.json: extra.network.{exc.args[0]} missing") from None
+        if self.kind not in ("hyper", "mlp"):
+            raise BundleFormatError(f"spec.json: extra.network.kind must be 'hyper' or 'mlp', got {self.kind!r}")
+        if self.output not in ("beta", "gaussian"):
+            raise BundleFormatError("spec.json: extra.network.output must be 'beta' or 'gaussian'")
+        for name in (self.activation, self.generator_activation):
+            if name not in ACTIVATIONS:
+                raise BundleFormatError(f"spec.json: unknown activation {name!r}")
+
+        def get(key):
+            if key not in arrays:
+                raise BundleFormatError(f"weights.npz: array {key!r} missing")
+            return np.asarray(arrays[key], dtype=np.float64)
+
+        self.layers: list[Layer] = []
+        for i in range(num_layers):
+            gen = []
+            j = 0
+            while f"l{i}.gen{j}.weight" in arrays:
+                gen.append((get(f"l{i}.gen{j}.weight"), get(f"l{i}.gen{j}.bias")))
+                j += 1
+            hyper = self.kind == "hyper"
+            self.layers.append(Layer(get(f"l{i}.weight"), get(f"l{i}.bias"), gen,
+                                     get(f"l{i}.heads.weight") if hyper else None,
+                                     get(f"l{i}.heads.bias") if hyper else None))
+        self.norm_mean = get("norm_mean")
+        self.norm_std = get("norm_std")
+        self.norm_eps = float(get("norm_eps"))
+        self.obs_dim = self.layers[0].shape[1]
+        self.out_dim = self.layers[-1].shape[0]
+        if self.norm_mean.shape != (self.obs_dim,) or self.norm_std.shape != (self.obs_dim,):
+            raise BundleFormatError(f"weights.npz: normalizer size does not match the first layer ({self.obs_dim})")
+
+    @classmethod
+    def from_npz_bytes(cls, data: bytes, info: dict) -> Network:
+        try:
+            with np.load(io.BytesIO(data), allow_pickle=False) as npz:
+                arrays = {k: npz[k] for k in npz.files}
+        except Exception as exc:  # noqa: BLE001 - any malformed archive
+            raise BundleFormatError(f"weights.npz: cannot read ({exc})") from None
+        return cls(arrays, info)
+
+    def head_vectors(self, layer: Layer, e: np.ndarray) -> list[np.ndarray]:
+        h = e
+        act = ACTIVATIONS[self.generator_activation]
+        for w, b in layer.gen:
+            h = act(w @ h + b)
+        flat = layer.heads_weight @ h + layer.heads_bias
+        o, i = layer.shape
+        sizes = [o, i, o, i, o, 1, o, 1]
+        return np.split(flat, np.cumsum(sizes)[:-1])
+
+    def modulate(self, embedding: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Dynamic (W, b) of every layer for one embedding (5,). Plain MLPs return their weights."""
+        e = np.asarray(embedding, dtype=np.float64)
+        out = []
+        for layer in self.layers:
+            if self.kind == "mlp":
+                out.append((layer.weight, layer.bias))
+                continue
+            q_ws, k_ws, q_wa, k_wa, q_bs, k_bs, q_ba, k_ba = self.head_vectors(layer, e)
+            s = self.scale
+            w = layer.weight * (1.0 + s * np.outer(q_ws, k_ws)) + s * np.outer(q_wa, k_wa)
+            b = layer.bias * (1.0 + s * q_bs * k_bs) + s * q_ba * k_ba
+            out.append((w, b))
+        return out
+
+    def forward(self, obs: np.ndarray, dynamic: list[tuple[np.ndarray, np.ndarray]], kind: str = "continuous",
+                threshold: float = 0.5) -> np.ndarray:
+        """Reference forward (batched, float64): obs (B, obs_dim) → thruster commands (B, num_thrusters)."""
+        x = (np.asarray(obs, dtype=np.float64) - self.norm_mean) / (self.norm_std + self.norm_eps)
+        act = ACTIVATIONS[self.activation]
+        for k, (w, b) in enumerate(dynamic):
+            x = x @ w.T + b
+            if k < len(dynamic) - 1:
+                x = act(x)
+        return head(x, self.output, kind, threshold)
+
+
+def softplus(x: np.ndarray) -> np.ndarray:
+    return np.logaddexp(0.0, x)
+
+
+def head(raw: np.ndarray, output: str, kind: str, threshold: float) -> np.ndarray:
+    """Deterministic thruster command from the last layer's output (B, out)."""
+    if output == "beta":
+        n = raw.shape[-1] // 2
+        alpha = softplus(raw[..., :n]) + 1.0
+        beta = softplus(raw[..., n:]) + 1.0
+        cmd = alpha / (alpha + beta)
+    else:
+        cmd = np.clip(raw, 0.0, 1.0)
+    if kind == "binary":
+        cmd = (cmd > threshold).astype(cmd.dtype)
+    return cmd

@@ -1,0 +1,260 @@
+"""``hypergnc.runtime.Policy``: fly an exported bundle with NumPy (default) or ONNX Runtime, no torch.
+
+    policy = Policy.load("models/floating_platform/bundle")     # manifest checked first
+    policy.set_embedding([1, 1, 0, 1, 0])                         # recomputes dynamic weights only on change
+    command = policy.act(obs)                                     # thruster command per the spec
+
+The NumPy engine folds the observation normalizer into the first layer and the biases into augmented weight
+matrices when the embedding changes, so ``act`` is one dot product and one activation per layer on preallocated
+buffers. ``act`` raises ``ValueError`` on a wrongly shaped or non-finite observation; the daemon decides the
+failsafe.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from hypergnc.export.manifest import BundleError, read_verified
+from hypergnc.runtime.network import ACTIVATIONS, BundleFormatError, Network
+from hypergnc.spec import EMBEDDING_DIMS, PolicySpec, SpecError
+
+ENGINES = ("numpy", "onnxruntime")
+
+
+def validate_embedding(e) -> np.ndarray:
+    """5 finite values in [0, 1], else ValueError naming the bad entry."""
+    try:
+        arr = np.asarray(e, dtype=np.float64).reshape(-1)
+    except (TypeError, ValueError):
+        raise ValueError(f"embedding must be {len(EMBEDDING_DIMS)} numbers, got {e!r}") from None
+    if arr.shape != (len(EMBEDDING_DIMS),):
+        raise ValueError(f"embedding must have {len(EMBEDDING_DIMS)} values {list(EMBEDDING_DIMS)}, got {arr.size}")
+    for name, v in zip(EMBEDDING_DIMS, arr):
+        if not math.isfinite(v):
+            raise ValueError(f"embedding {name} is not finite ({v})")
+        if not 0.0 <= v <= 1.0:
+            raise ValueError(f"embedding {name} = {v} is outside [0, 1]")
+    return arr
+
+
+class Policy:
+    def __init__(self, spec: PolicySpec, network: Network, manifest: dict, files: dict[str, bytes],
+                 engine: str = "numpy", bundle_dir: Path | None = None) -> None:
+        if engine not in ENGINES:
+            raise ValueError(f"engine must be one of {ENGINES}, got {engine!r}")
+        self.spec = spec
+        self.network = network
+        self.manifest = manifest
+        self.engine = engine
+        self.bundle_dir = bundle_dir
+        self.obs_dim = spec.obs_dim
+        if network.obs_dim != self.obs_dim:
+            raise BundleFormatError(f"weights.npz: first layer takes {network.obs_dim} inputs, spec.json says "
+                                    f"{self.obs_dim}")
+        self.num_actions = spec.action.num_thrusters
+        self.binary = spec.action.kind == "binary"
+        self.threshold = spec.action.threshold
+        self.embedding: np.ndarray | None = None
+        self._blend: tuple[np.ndarray, np.ndarray, int, int] | None = None
+        self.embedding_updates = 0  # how many times the dynamic weights were recomputed
+        self._act_fn = ACTIVATIONS[network.activation]
+        self._tanh = network.activation == "tanh"
+        self._ort = None
+        if engine == "onnxruntime":
+            self._init_ort(files)
+        default = spec.tasks[0].embedding_mean() if spec.tasks else (1.0,) * len(EMBEDDING_DIMS)
+        self.set_embedding(default)
+
+    # ------------------------------------------------------------------ loading
+    @classmethod
+    def load(cls, bundle_dir: str | Path, engine: str = "numpy") -> Policy:
+        bundle_dir = Path(bundle_dir)
+        manifest, files = read_verified(bundle_dir, required=("spec.json", "weights.npz", "policy.onnx"))
+        try:
+            spec = PolicySpec.from_json(files["spec.json"].decode())
+        except SpecError as exc:
+            raise BundleError(f"{bundle_dir / 'spec.json'}: {exc}") from None
+        info = spec.extra.get("network")
+        if not isinstance(info, dict):
+            raise BundleError(f"{bundle_dir / 'spec.json'}: extra.network missing (not an exported bundle)")
+        try:
+            network = Network.from_npz_bytes(files["weights.npz"], info)
+        except BundleFormatError as exc:
+            raise BundleError(f"{bundle_dir}: {exc}") from None
+        return cls(spec, network, manifest, files, engine, bundle_dir)
+
+    # ------------------------------------------------------------------ embedding
+    def set_embedding(self, embedding, blend_steps: int = 0) -> bool:
+        """Switch the mission embedding. Returns True if the dynamic weights were recomputed.
+
+        ``blend_steps`` > 0 moves linearly from the current to the new embedding over that many ``act`` calls
+        (weights recomputed each of those steps), instead of switching at once.
+        """
+        e = validate_embedding(embedding)
+        if blend_steps < 0:
+            raise ValueError(f"blend_steps must be >= 0, got {blend_steps}")
+        if blend_steps and self.embedding is not None and not np.array_equal(e, self.embedding):
+            self._blend = (self.embedding.copy(), e, 0, int(blend_steps))
+            return False
+        self._blend = None
+        if self.embedding is not None and np.array_equal(e, self.embedding):
+            return False
+        self._apply(e)
+        return True
+
+    def _apply(self, e: np.ndarray) -> None:
+        dyn = self.network.modulate(e) if self.engine == "numpy" or self._ort is None else None
+        if self.engine == "numpy":
+            self._prepare_numpy(dyn)
+        else:
+            self._prepare_ort(e)
+        self.embedding = e.copy()
+        self.embedding_updates += 1
+
+    def _prepare_numpy(self, dyn: list[tuple[np.ndarray, np.ndarray]]) -> None:
+        net = self.network
+        inv = 1.0 / (net.norm_std + net.norm_eps)
+        self._mats = []
+        self._bufs = []
+        for i, (w, b) in enumerate(dyn):
+            if i == 0:  # fold (x - mean) * inv into the first layer
+                w = w * inv
+                b = b - w @ net.norm_mean
+            self._mats.append(np.ascontiguousarray(np.vstack([w.T, b[None, :]])))  # (in + 1, out)
+        for w, _ in dyn:
+            self._bufs.append(np.ones(w.shape[1] + 1))  # last entry stays 1: the bias row
+        self._out = np.empty(dyn[-1][0].shape[0])
+        n = self.num_actions
+        self._sp = np.empty(dyn[-1][0].shape[0])
+        self._den = np.empty(n)
+        self._cmd = np.empty(n)
+
+    # ------------------------------------------------------------------ acting
+    def act(self, obs) -> np.ndarray:
+        """Thruster command (num_thrusters,) for one observation (obs_dim,)."""
+        if self._blend is not None:
+            start, target, k, total = self._blend
+            k += 1
+            self._apply(start + (target - start) * (k / total))
+            self._blend = None if k >= total else (start, target, k, total)
+        obs = np.asarray(obs, dtype=np.float64)
+        if obs.shape != (self.obs_dim,):
+            raise ValueError(f"observation must have shape ({self.obs_dim},), got {obs.shape}")
+        if self.engine == "onnxruntime":
+            return self._act_ort(obs)
+        bufs, mats = self._bufs, self._mats
+        x = bufs[0]
+        x[:-1] = obs
+        if not math.isfinite(x.sum()):
+            bad = [s.name for s in self.spec.obs_slots if not np.isfinite(obs[s.offset : s.offset + s.size]).all()]
+            raise ValueError(f"observation is not finite (slots: {', '.join(bad)})")
+        last = len(mats) - 1
+        for i, m in enumerate(mats):
+            if i < last:
+                h = bufs[i + 1][:-1]
+                np.dot(x, m, out=h)
+                if self._tanh:
+                    np.tanh(h, out=h)
+                else:
+                    h[:] = self._act_fn(h)
+                x = bufs[i + 1]
+            else:
+                np.dot(x, m, out=self._out)
+        raw = self._out
+        cmd = self._cmd
+        if self.network.output == "beta":
+            n = self.num_actions
+            sp = self._sp
+            np.logaddexp(0.0, raw, out=sp)
+            np.add(sp[:n], 1.0, out=cmd)
+            np.add(sp[n:], cmd, out=self._den)
+            self._den += 1.0
+            np.divide(cmd, self._den, out=cmd)
+        else:
+            np.clip(raw, 0.0, 1.0, out=cmd)
+        if self.binary:
+            return (cmd > self.threshold).astype(np.float64)
+        return cmd.copy()
+
+    def act_raw(self, obs) -> np.ndarray:
+        """The command before binary thresholding (equal to ``act`` for continuous robots)."""
+        binary, self.binary = self.binary, False
+        try:
+            return self.act(obs)
+        finally:
+            self.binary = binary
+
+    # ------------------------------------------------------------------ onnxruntime engine
+    def _init_ort(self, files: dict[str, bytes]) -> None:
+        try:
+            import onnxruntime as ort
+        except ImportError:
+            raise ValueError("engine 'onnxruntime' needs the onnxruntime package (pip install hypergnc[export])") \
+                from None
+        opts = ort.SessionOptions()
+        opts.intra_op_num_threads = 1
+        opts.inter_op_num_threads = 1
+        opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
+        opts.log_severity_level = 3
+        # Load the verified bytes themselves (hash, then load the same bytes).
+        self._ort = ort.InferenceSession(files["policy.onnx"], opts, providers=["CPUExecutionProvider"])
+        self._ort_mod = None
+        if "modulate.onnx" in files:
+            self._ort_mod = ort.InferenceSession(files["modulate.onnx"], opts, providers=["CPUExecutionProvider"])
+        self._ort_obs = np.zeros((1, self.obs_dim), dtype=np.float32)
+        self._ort_actions = np.zeros((1, self.num_actions), dtype=np.float32)
+        self._ort_raw = np.zeros((1, self.num_actions), dtype=np.float32)
+        self._ort_binding = self._ort.io_binding()
+        self._ort_module = ort
+
+    def _prepare_ort(self, e: np.ndarray) -> None:
+        ort = self._ort_module
+        if self._ort_mod is not None:
+            outs = self._ort_mod.run(None, {"embedding": e.astype(np.float32).reshape(1, -1)})
+            names = [o.name for o in self._ort_mod.get_outputs()]
+            dyn = dict(zip(names, outs))
+        else:
+            dyn = {}
+            for i, (w, b) in enumerate(self.network.modulate(e)):
+                dyn[f"W{i}"], dyn[f"b{i}"] = w, b
+        binding = self._ort.io_binding()
+        self._ort_keep = {}
+        binding.bind_ortvalue_input("obs", ort.OrtValue.ortvalue_from_numpy(self._ort_obs))
+        for name, value in dyn.items():
+            arr = np.ascontiguousarray(value, dtype=np.float32)
+            self._ort_keep[name] = arr
+            binding.bind_ortvalue_input(name, ort.OrtValue.ortvalue_from_numpy(arr))
+        binding.bind_ortvalue_output("actions", ort.OrtValue.ortvalue_from_numpy(self._ort_actions))
+        binding.bind_ortvalue_output("raw", ort.OrtValue.ortvalue_from_numpy(self._ort_raw))
+        self._ort_binding = binding
+
+    def _act_ort(self, obs: np.ndarray) -> np.ndarray:
+        if not math.isfinite(obs.sum()):
+            bad = [s.name for s in self.spec.obs_slots if not np.isfinite(obs[s.offset : s.offset + s.size]).all()]
+            raise ValueError(f"observation is not finite (slots: {', '.join(bad)})")
+        self._ort_obs[0] = obs
+        self._ort.run_with_iobinding(self._ort_binding)
+        out = self._ort_actions if self.binary else self._ort_raw
+        return out[0].astype(np.float64)
+
+    # ------------------------------------------------------------------ info
+    def describe(self) -> str:
+        s = self.spec
+        return (f"{s.robot} policy ({s.extra.get('method', '?')}, iteration {s.extra.get('iteration', '?')}), "
+                f"{s.obs_dim} observations -> {s.action.num_thrusters} {s.action.kind} thrusters at "
+                f"{1 / s.control_dt:.0f} Hz, engine {self.engine}")
+
+
+def load_golden(bundle_dir: str | Path) -> dict[str, np.ndarray]:
+    _, files = read_verified(bundle_dir, required=("golden.npz",))
+    import io
+
+    with np.load(io.BytesIO(files["golden.npz"]), allow_pickle=False) as npz:
+        return {k: npz[k] for k in npz.files}
+
+
+__all__ = ["ENGINES", "Policy", "load_golden", "validate_embedding", "BundleError", "json"]

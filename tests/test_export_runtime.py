@@ -1,0 +1,187 @@
+"""Export bundles and the NumPy / ONNX Runtime policy: parity, verification, refusal of altered bundles."""
+
+import json
+import shutil
+import subprocess
+import sys
+
+import numpy as np
+import onnx
+import pytest
+import torch
+from click.testing import CliRunner
+
+from hypergnc.cli import main
+from hypergnc.export.bake import export_bundle, torch_actions
+from hypergnc.runtime import BundleError, Policy, load_golden
+from hypergnc.train.config import preset
+from hypergnc.train.evaluate import LoadedPolicy
+from hypergnc.train.runner import Runner, latest_checkpoint
+
+ROBOTS = ("intball2", "floating_platform")
+
+
+def _checkpoint(tmp_path_factory, robot):
+    run = tmp_path_factory.mktemp(f"run_{robot}")
+    cfg = preset("hypergnc", robot)
+    cfg.env.envs_per_task = 8
+    cfg.ppo.num_mini_batches = 2
+    cfg.ppo.num_learning_epochs = 1
+    cfg.save_interval = 1
+    runner = Runner(cfg, run)
+    runner.learn(1)
+    torch.manual_seed(5)
+    with torch.no_grad():  # an untrained hypernet barely modulates: make the modulation matter for parity
+        for layer in runner.alg.actor.mlp.layers:
+            layer.heads.weight.normal_(std=0.05)
+            layer.heads.bias.normal_(std=0.05)
+    runner.iteration += 1
+    runner.save()
+    return latest_checkpoint(run)
+
+
+@pytest.fixture(scope="module", params=ROBOTS)
+def bundle(request, tmp_path_factory):
+    ckpt = _checkpoint(tmp_path_factory, request.param)
+    out = tmp_path_factory.mktemp(f"bundle_{request.param}")
+    export_bundle(ckpt, out, embedding=(1.0, 1.0, 0.0, 1.0, 0.0), overwrite=True)
+    return {"robot": request.param, "dir": out, "ckpt": ckpt}
+
+
+def test_bundle_files_and_onnx_are_valid(bundle):
+    files = {p.name for p in bundle["dir"].iterdir()}
+    assert files == {"spec.json", "config.yaml", "weights.npz", "modulate.onnx", "policy.onnx", "policy_fixed.onnx",
+                     "policy.h", "golden.npz", "manifest.json"}
+    for name in ("modulate.onnx", "policy.onnx", "policy_fixed.onnx"):
+        model = onnx.load(bundle["dir"] / name, load_external_data=False)
+        onnx.checker.check_model(model, full_check=True)
+        assert model.opset_import[0].version == 18
+        meta = {p.key: p.value for p in model.metadata_props}
+        assert meta["hypergnc_format_version"] == "1" and len(meta["spec_sha256"]) == 64
+        for t in model.graph.initializer:
+            assert t.data_location != onnx.TensorProto.EXTERNAL
+    inputs = [i.name for i in onnx.load(bundle["dir"] / "policy.onnx").graph.input]
+    assert inputs[0] == "obs" and "W0" in inputs and "b2" in inputs
+
+
+def test_golden_parity_all_engines(bundle):
+    result = CliRunner().invoke(main, ["verify", str(bundle["dir"])])
+    assert result.exit_code == 0, result.output
+    assert "numpy" in result.output and "onnxruntime_fixed" in result.output
+
+
+def test_random_parity_torch_numpy_onnxruntime(bundle):
+    policy = LoadedPolicy(bundle["ckpt"])
+    rng = np.random.default_rng(0)
+    obs = rng.normal(0, 1.5, size=(1000, policy.spec.obs_dim))
+    engines = {e: Policy.load(bundle["dir"], engine=e) for e in ("numpy", "onnxruntime")}
+    binary = policy.spec.action.kind == "binary"
+    for _ in range(20):
+        e = rng.uniform(0, 1, 5)
+        raw_t, cmd_t = torch_actions(policy, obs, e)
+        for name, p in engines.items():
+            p.set_embedding(e)
+            raw = np.stack([p.act_raw(o) for o in obs])
+            assert np.abs(raw - raw_t).max() <= 1e-5, name
+            if binary:
+                cmd = np.stack([p.act(o) for o in obs[:200]])
+                near = np.abs(raw_t[:200] - 0.5) <= 1e-5
+                assert ((cmd == cmd_t[:200]) | near).all(), name
+
+
+def test_runtime_imports_without_torch(bundle):
+    code = (
+        "import sys; sys.modules['torch'] = None\n"
+        "import numpy as np\n"
+        "from hypergnc.runtime import Policy\n"
+        f"p = Policy.load({str(bundle['dir'])!r})\n"
+        "print(p.act(np.zeros(p.obs_dim)).shape)\n"
+        "assert 'torch' not in [m.split('.')[0] for m in sys.modules if sys.modules[m] is not None]\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    assert "(8,)" in out.stdout
+
+
+def test_flipped_byte_in_any_file_is_refused(bundle, tmp_path):
+    for path in sorted(bundle["dir"].iterdir()):
+        if path.name == "manifest.json":
+            continue
+        copy = tmp_path / path.name.replace(".", "_")
+        shutil.copytree(bundle["dir"], copy)
+        data = bytearray((copy / path.name).read_bytes())
+        data[len(data) // 2] ^= 0x01
+        (copy / path.name).write_bytes(bytes(data))
+        with pytest.raises(BundleError, match=path.name):
+            Policy.load(copy)
+
+
+def test_missing_file_and_unknown_version_are_refused(bundle, tmp_path):
+    copy = tmp_path / "b"
+    shutil.copytree(bundle["dir"], copy)
+    (copy / "weights.npz").unlink()
+    with pytest.raises(BundleError, match="weights.npz: missing"):
+        Policy.load(copy)
+    shutil.rmtree(copy)
+    shutil.copytree(bundle["dir"], copy)
+    m = json.loads((copy / "manifest.json").read_text())
+    m["format_version"] = 7
+    (copy / "manifest.json").write_text(json.dumps(m))
+    with pytest.raises(BundleError, match="unknown bundle format version 7"):
+        Policy.load(copy)
+
+
+def test_verify_fails_on_wrong_golden(bundle, tmp_path):
+    from hypergnc.export.manifest import write_manifest
+
+    copy = tmp_path / "b"
+    shutil.copytree(bundle["dir"], copy)
+    g = load_golden(copy)
+    g["raw"] = g["raw"] + 1e-3
+    np.savez(copy / "golden.npz", **g)
+    m = json.loads((copy / "manifest.json").read_text())
+    write_manifest(copy, list(m["files"]), m["source_checkpoint_sha256"])
+    result = CliRunner().invoke(main, ["verify", str(copy)])
+    assert result.exit_code == 1 and "FAILED" in result.output
+
+
+def test_invalid_embedding_and_observation(bundle):
+    p = Policy.load(bundle["dir"])
+    with pytest.raises(ValueError, match="embedding must have 5 values"):
+        p.set_embedding([1, 0, 0])
+    with pytest.raises(ValueError, match="embedding att is not finite"):
+        p.set_embedding([1, float("nan"), 0, 0, 0])
+    with pytest.raises(ValueError, match=r"embedding vel = 1.5 is outside \[0, 1\]"):
+        p.set_embedding([1, 0, 1.5, 0, 0])
+    with pytest.raises(ValueError, match="observation must have shape"):
+        p.act(np.zeros(p.obs_dim + 1))
+    bad = np.zeros(p.obs_dim)
+    bad[p.spec.slot("goal_pos").offset] = np.inf
+    with pytest.raises(ValueError, match="not finite.*goal_pos"):
+        p.act(bad)
+
+
+def test_set_embedding_recomputes_only_on_change_and_blends(bundle):
+    p = Policy.load(bundle["dir"])
+    n = p.embedding_updates
+    assert p.set_embedding([1, 1, 0, 1, 0]) is True
+    assert p.set_embedding([1, 1, 0, 1, 0]) is False
+    assert p.embedding_updates == n + 1
+    target = np.array([0.0, 0.0, 1.0, 0.0, 0.0])
+    p.set_embedding(target, blend_steps=4)
+    obs = np.zeros(p.obs_dim)
+    p.act(obs)
+    assert np.allclose(p.embedding, [0.75, 0.75, 0.25, 0.75, 0.0])
+    for _ in range(3):
+        p.act(obs)
+    assert np.array_equal(p.embedding, target)
+    ref = Policy.load(bundle["dir"])
+    ref.set_embedding(target)
+    np.testing.assert_allclose(p.act(obs), ref.act(obs), atol=1e-12)
+
+
+def test_export_refuses_a_non_empty_directory(bundle, tmp_path):
+    (tmp_path / "x").write_text("keep me")
+    result = CliRunner().invoke(main, ["export", str(bundle["ckpt"]), "-o", str(tmp_path)])
+    assert result.exit_code != 0 and "--force" in result.output
+    assert (tmp_path / "x").read_text() == "keep me"

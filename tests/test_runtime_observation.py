@@ -1,0 +1,60 @@
+"""The NumPy observation builder equals the torch tasks on random states, for every (robot, task)."""
+
+import numpy as np
+import pytest
+import torch
+
+from hypergnc.envs import EnvCfg, MultiTaskEnv
+from hypergnc.runtime.observation import Mission, ObservationBuilder, RobotState
+from hypergnc.tasks import TASKS
+
+
+def mission_of(task, i: int) -> Mission:
+    name = task.name
+    m = Mission(task=name)
+    if hasattr(task, "goal_pos_w"):
+        m.goal_pos_w = task.goal_pos_w[i].double().numpy()
+    if hasattr(task, "goal_att"):
+        a = task.goal_att[i]
+        m.goal_att = a.double().numpy() if a.dim() else float(a)
+    if name == "inspection":
+        n = int(task.num_goals[i])
+        m.goals = [(task.goals_pos_w[i, k].double().numpy(),
+                    task.goals_att[i, k].double().numpy() if task.goals_att.dim() == 3 else
+                    float(task.goals_att[i, k])) for k in range(n)]
+        m.goal_index = int(task.goal_index[i])
+    if hasattr(task, "target_lin_b"):
+        m.target_lin_vel_b = task.target_lin_b[i].double().numpy()
+        m.target_ang_vel_b = task.target_ang_b[i].double().numpy()
+    if hasattr(task, "field"):
+        f = task.field
+        m.obstacles = [(f.pos_w[i, k].double().numpy(), float(f.radius[i, k]))
+                       for k in range(f.pos_w.shape[1]) if f.active[i, k]]
+    return m
+
+
+@pytest.mark.parametrize("robot", ["intball2", "floating_platform"])
+@pytest.mark.parametrize("task_name", list(TASKS))
+def test_builder_matches_torch_tasks(robot, task_name):
+    env = MultiTaskEnv(EnvCfg(robot=robot, tasks=(task_name,), envs_per_task=12, seed=4))
+    gen = torch.Generator().manual_seed(1)
+    for _ in range(7):
+        env.step(torch.rand(12, 8, generator=gen))
+    builder = ObservationBuilder(env.spec)
+    task, sim = env.tasks[0], env.sim
+    for i in range(12):
+        att = sim.quat_w[i].double().numpy() if sim.dof == 6 else float(sim.yaw[i])
+        state = RobotState(sim.pos_w[i].double().numpy(), att, sim.lin_vel_w[i].double().numpy(),
+                           sim.ang_vel_b[i].double().numpy())
+        obs = builder.build(state, mission_of(task, i), env.prev_actions[i].double().numpy())
+        np.testing.assert_allclose(obs, env.obs_buf[i].double().numpy(), atol=1e-5, rtol=0)
+
+
+def test_builder_errors_are_clear():
+    env = MultiTaskEnv(EnvCfg(robot="intball2", tasks=("docking",), envs_per_task=1))
+    b = ObservationBuilder(env.spec)
+    state = RobotState(np.zeros(3), np.array([1.0, 0, 0, 0]), np.zeros(3), np.zeros(3))
+    with pytest.raises(ValueError, match="needs goal_pos_w"):
+        b.build(state, Mission("docking"), np.zeros(8))
+    with pytest.raises(ValueError, match="not one of this policy's tasks"):
+        b.build(state, Mission("juggling"), np.zeros(8))
