@@ -85,6 +85,24 @@ class Network:
         self.out_dim = self.layers[-1].shape[0]
         if self.norm_mean.shape != (self.obs_dim,) or self.norm_std.shape != (self.obs_dim,):
             raise BundleFormatError(f"weights.npz: normalizer size does not match the first layer ({self.obs_dim})")
+        if self.kind == "hyper":
+            self._stack_generators()
+
+    def _stack_generators(self) -> None:
+        """Every layer's first generator layer reads the same embedding: stack them into one matrix (one matmul
+        instead of one per layer); deeper layers stay per layer (a block-diagonal stack would be 2/3 zeros)."""
+        if any(not layer.gen for layer in self.layers):
+            raise BundleFormatError("weights.npz: every adaptive layer needs a generator")
+        self._gen0 = (np.vstack([layer.gen[0][0] for layer in self.layers]),
+                      np.concatenate([layer.gen[0][1] for layer in self.layers]))
+        # Slices instead of np.split (5 µs a call): set_embedding is a flight-time operation.
+        edges = np.cumsum([0] + [layer.gen[0][0].shape[0] for layer in self.layers])
+        self._gen0_slices = [slice(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:])]
+        self._head_slices = []
+        for layer in self.layers:
+            o, i = layer.shape
+            cuts = np.cumsum([0, o, i, o, i, o, 1, o, 1])
+            self._head_slices.append([slice(int(a), int(b)) for a, b in zip(cuts[:-1], cuts[1:])])
 
     @classmethod
     def from_npz_bytes(cls, data: bytes, info: dict) -> Network:
@@ -105,15 +123,27 @@ class Network:
         sizes = [o, i, o, i, o, 1, o, 1]
         return np.split(flat, np.cumsum(sizes)[:-1])
 
+    def all_head_vectors(self, e: np.ndarray) -> list[list[np.ndarray]]:
+        """Every layer's eight head vectors through the stacked generators (same numbers as head_vectors)."""
+        act = ACTIVATIONS[self.generator_activation]
+        first = act(self._gen0[0] @ e + self._gen0[1])
+        out = []
+        for layer, sl, cuts in zip(self.layers, self._gen0_slices, self._head_slices):
+            h = first[sl]
+            for w, b in layer.gen[1:]:
+                h = act(w @ h + b)
+            flat = layer.heads_weight @ h + layer.heads_bias
+            out.append([flat[c] for c in cuts])
+        return out
+
     def modulate(self, embedding: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
         """Dynamic (W, b) of every layer for one embedding (5,). Plain MLPs return their weights."""
         e = np.asarray(embedding, dtype=np.float64)
+        if self.kind == "mlp":
+            return [(layer.weight, layer.bias) for layer in self.layers]
         out = []
-        for layer in self.layers:
-            if self.kind == "mlp":
-                out.append((layer.weight, layer.bias))
-                continue
-            q_ws, k_ws, q_wa, k_wa, q_bs, k_bs, q_ba, k_ba = self.head_vectors(layer, e)
+        for layer, vectors in zip(self.layers, self.all_head_vectors(e)):
+            q_ws, k_ws, q_wa, k_wa, q_bs, k_bs, q_ba, k_ba = vectors
             s = self.scale
             w = layer.weight * (1.0 + s * np.outer(q_ws, k_ws)) + s * np.outer(q_wa, k_wa)
             b = layer.bias * (1.0 + s * q_bs * k_bs) + s * q_ba * k_ba

@@ -149,7 +149,8 @@ class Policy:
         bufs, mats = self._bufs, self._mats
         x = bufs[0]
         x[:-1] = obs
-        if not math.isfinite(x.sum()):
+        # x·x is inf or nan exactly when an entry is (or |x| > 1e154, garbage all the same): one cheap call.
+        if not math.isfinite(np.dot(x, x)):
             bad = [s.name for s in self.spec.obs_slots if not np.isfinite(obs[s.offset : s.offset + s.size]).all()]
             raise ValueError(f"observation is not finite (slots: {', '.join(bad)})")
         last = len(mats) - 1
@@ -170,10 +171,9 @@ class Policy:
             n = self.num_actions
             sp = self._sp
             np.logaddexp(0.0, raw, out=sp)
-            np.add(sp[:n], 1.0, out=cmd)
-            np.add(sp[n:], cmd, out=self._den)
-            self._den += 1.0
-            np.divide(cmd, self._den, out=cmd)
+            sp += 1.0  # alpha, beta = softplus + 1
+            np.add(sp[:n], sp[n:], out=self._den)
+            np.divide(sp[:n], self._den, out=cmd)
         else:
             np.clip(raw, 0.0, 1.0, out=cmd)
         if self.binary:
