@@ -266,15 +266,37 @@ def bench_runtime_cmd(bundle, calls, no_torch, json_path) -> None:
 
 
 @main.command()
-@click.option("--robot", type=click.Choice(ROBOT_NAMES), multiple=True, help="Robot (default: both).")
-@click.option("--episodes", type=click.IntRange(min=1), default=8, show_default=True, help="Parallel episodes.")
+@click.option("--model", "bundle", type=click.Path(file_okay=False),
+              help="Bundle to fly (default: the shipped Floating Platform policy).")
+@click.option("--mission", "mission_file", type=click.Path(dir_okay=False),
+              help="Mission file (JSON/YAML list of phases; default docking -> inspection -> stabilization).")
 @click.option("--seed", type=int, default=0, show_default=True)
-def demo(robot: tuple[str, ...], episodes: int, seed: int) -> None:
-    """Fly a short docking demo in the simulator with the scripted PD controller and print the errors."""
-    from hypergnc.demo import run_demo
+@click.option("--nominal", is_flag=True, help="Fly the nominal robot (no mass/CoM/wrench perturbation).")
+@click.option("--json", "json_path", type=click.Path(dir_okay=False), help="Write the phase results as JSON.")
+@click.option("--scripted", is_flag=True, help="Instead: the scripted PD controller docks both robots.")
+def demo(bundle, mission_file, seed, nominal, json_path, scripted) -> None:
+    """Fly a shipped policy through a mission with the NumPy runtime in the simulator, switching the mission
+    embedding between phases; print each phase's final errors."""
+    from hypergnc.demo import fly_mission, run_demo, shipped_bundle
+    from hypergnc.export.manifest import BundleError
+    from hypergnc.runtime.mission import MissionError, load_mission_file
 
-    for name in robot or ROBOT_NAMES:
-        run_demo(name, episodes, seed, echo=click.echo)
+    if scripted:
+        for name in ROBOT_NAMES:
+            run_demo(name, 8, seed, echo=click.echo)
+        return
+    bundle = bundle or shipped_bundle("floating_platform")
+    if bundle is None:
+        click.echo("no shipped model found under models/: flying the scripted PD controller instead")
+        for name in ROBOT_NAMES:
+            run_demo(name, 8, seed, echo=click.echo)
+        return
+    try:
+        phases = load_mission_file(mission_file) if mission_file else None
+        result = fly_mission(bundle, phases, seed, echo=click.echo, randomize=not nominal)
+    except (BundleError, MissionError, ValueError) as exc:
+        raise click.ClickException(str(exc)) from None
+    _write_json(json_path, result)
 
 
 def _run() -> None:  # pragma: no cover - entry point helper

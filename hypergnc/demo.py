@@ -1,11 +1,103 @@
-"""``hypergnc demo``: the scripted pose controller docking each robot in the batched simulator."""
+"""``hypergnc demo``: a shipped policy flies a mission through the NumPy runtime, in the torch simulator.
+
+Without a shipped model (or with --scripted) the scripted PD controller docks each robot instead.
+"""
 
 from __future__ import annotations
 
 import math
+from pathlib import Path
+
+import numpy as np
+
+MODELS_DIR = Path(__file__).resolve().parent.parent / "models"
+
+
+def shipped_bundle(robot: str) -> Path | None:
+    path = MODELS_DIR / robot / "bundle"
+    return path if (path / "manifest.json").exists() else None
+
+
+def fly_mission(bundle: str | Path, phases_raw: list[dict] | None = None, seed: int = 0, echo=print,
+                randomize: bool = True) -> dict:
+    """Fly a mission with the runtime Policy on a torch-simulated robot; per-phase final errors."""
+    import torch
+
+    from hypergnc.robots import load_robot
+    from hypergnc.runtime import Policy
+    from hypergnc.runtime.mission import default_mission, parse_phases
+    from hypergnc.runtime.observation import ObservationBuilder, RobotState
+    from hypergnc.sim import RandomizationCfg, RigidBodySim, SimCfg
+
+    policy = Policy.load(bundle)
+    spec = policy.spec
+    phases = parse_phases(phases_raw or default_mission(spec), spec)
+    robot = load_robot(spec.robot)
+    dr = RandomizationCfg.paper() if randomize else RandomizationCfg()
+    sim = RigidBodySim(robot, 1, SimCfg(control_dt=spec.control_dt), dr, seed=seed, dtype=torch.float64)
+    sim.randomize(sim.all_envs)
+    builder = ObservationBuilder(spec)
+    prev = np.zeros(spec.action.num_thrusters)
+    echo(policy.describe())
+    results = []
+    for k, phase in enumerate(phases):
+        m = phase.mission
+        emb = phase.embedding or spec.task(m.task).embedding_mean()
+        policy.set_embedding(emb)
+        if phase.hold_here:
+            m.goal_pos_w = sim.pos_w[0].numpy().copy()
+        steps = round(phase.duration_s / spec.control_dt)
+        fired = 0.0
+        for _ in range(steps):
+            att = sim.quat_w[0].numpy() if spec.dof == 6 else float(sim.yaw[0])
+            state = RobotState(sim.pos_w[0].numpy(), att, sim.lin_vel_w[0].numpy(), sim.ang_vel_b[0].numpy())
+            if m.task == "inspection":
+                gp, ga = m.goals[min(m.goal_index, len(m.goals) - 1)]
+                d = float(np.linalg.norm(gp - state.pos_w))
+                if d < 0.1 and _heading_error(spec, att, ga) < math.pi / 20 and m.goal_index < len(m.goals):
+                    m.goal_index += 1
+            obs = builder.build(state, m, prev)
+            cmd = policy.act(obs)
+            fired += float(cmd.sum())
+            sim.step(torch.as_tensor(cmd).unsqueeze(0))
+            prev = cmd
+        r = _phase_result(spec, sim, m)
+        r.update(task=m.task, duration_s=phase.duration_s, embedding=list(emb),
+                 mean_active_thrusters=fired / steps)
+        results.append(r)
+        detail = ", ".join(f"{key} {value:.3f}" for key, value in r.items() if key in
+                           ("e_p", "e_o", "e_v", "e_w") or key == "goals_reached")
+        echo(f"phase {k + 1} {m.task:18s} {phase.duration_s:5.0f} s  embedding {np.round(emb, 2).tolist()}  "
+             f"-> {detail}")
+    return {"phases": results, "bundle": str(bundle)}
+
+
+def _heading_error(spec, att, goal_att) -> float:
+    if spec.dof == 3:
+        return abs(math.atan2(math.sin(goal_att - att), math.cos(goal_att - att)))
+    from hypergnc.runtime.observation import quat_conj, quat_mul
+
+    q = quat_mul(quat_conj(np.asarray(att)), np.asarray(goal_att))
+    return 2.0 * math.atan2(float(np.linalg.norm(q[1:])), abs(float(q[0])))
+
+
+def _phase_result(spec, sim, m) -> dict:
+    pos = sim.pos_w[0].numpy()
+    att = sim.quat_w[0].numpy() if spec.dof == 6 else float(sim.yaw[0])
+    out = {"e_v": float(np.linalg.norm(sim.lin_vel_w[0].numpy())),
+           "e_w": float(np.linalg.norm(sim.ang_vel_b[0].numpy()))}
+    if m.task == "inspection":
+        out["goals_reached"] = m.goal_index
+        out["goals"] = len(m.goals)
+    elif m.goal_pos_w is not None:
+        out["e_p"] = float(np.linalg.norm(m.goal_pos_w - pos))
+        if m.goal_att is not None:
+            out["e_o"] = _heading_error(spec, att, m.goal_att)
+    return out
 
 
 def run_demo(robot: str, episodes: int = 8, seed: int = 0, echo=print) -> dict:
+    """The scripted PD controller docking ``episodes`` robots at once in the batched simulator."""
     from hypergnc.envs import EnvCfg, MultiTaskEnv
     from hypergnc.tasks.scripted import PoseController
 

@@ -45,7 +45,7 @@ def test_bad_robot_is_a_clear_error():
     assert result.exit_code != 0 and "nope" in result.output
 
 
-def test_demo_runs():
-    result = CliRunner().invoke(main, ["demo", "--robot", "intball2", "--episodes", "2"])
+def test_scripted_demo_runs():
+    result = CliRunner().invoke(main, ["demo", "--scripted"])
     assert result.exit_code == 0, result.output
-    assert "final: e_p" in result.output
+    assert result.output.count("final: e_p") == 2

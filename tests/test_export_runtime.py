@@ -185,3 +185,23 @@ def test_export_refuses_a_non_empty_directory(bundle, tmp_path):
     result = CliRunner().invoke(main, ["export", str(bundle["ckpt"]), "-o", str(tmp_path)])
     assert result.exit_code != 0 and "--force" in result.output
     assert (tmp_path / "x").read_text() == "keep me"
+
+
+def test_demo_flies_a_mission_file(bundle, tmp_path):
+    dim = 3 if bundle["robot"] == "intball2" else 2
+    att = [1, 0, 0, 0] if dim == 3 else 0.5
+    mission = {"phases": [{"task": "docking", "goal": [1.0] * dim, "goal_att": att, "duration_s": 2},
+                          {"task": "stabilization", "duration_s": 1, "embedding": [1, 0, 1, 1, 0]}]}
+    path = tmp_path / "mission.json"
+    path.write_text(json.dumps(mission))
+    out = tmp_path / "result.json"
+    result = CliRunner().invoke(main, ["demo", "--model", str(bundle["dir"]), "--mission", str(path),
+                                       "--json", str(out)])
+    assert result.exit_code == 0, result.output
+    phases = json.loads(out.read_text())["phases"]
+    assert [p["task"] for p in phases] == ["docking", "stabilization"]
+    assert phases[1]["embedding"] == [1, 0, 1, 1, 0] and "e_p" in phases[0]
+    mission["phases"][0]["goal"] = [1.0]
+    path.write_text(json.dumps(mission))
+    result = CliRunner().invoke(main, ["demo", "--model", str(bundle["dir"]), "--mission", str(path)])
+    assert result.exit_code != 0 and "mission phase 1.goal" in result.output
