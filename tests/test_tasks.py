@@ -179,6 +179,9 @@ def test_metrics_on_a_crafted_trajectory():
     assert (env.episodes_completed == 1).all() and env.extras["time_outs"].all()
     torch.testing.assert_close(env.first_episode_metrics["track_velocities"]["e_v"], e_v0, rtol=1e-5, atol=1e-6)
     torch.testing.assert_close(env.first_episode_metrics["docking"]["e_p"], d0, rtol=1e-5, atol=1e-6)
+    # The same finished-episode values reach extras["log"] for the logger.
+    torch.testing.assert_close(env.extras["log"]["episode/docking/e_p"], d0, rtol=1e-5, atol=1e-6)
+    assert env.extras["log"]["episode/docking/return"].shape == (4,)
 
 
 def test_seed_determinism():

@@ -225,7 +225,7 @@ class MultiTaskEnv(VecEnv):
         self.truncated.copy_((self.episode_length_buf >= self.max_episode_length) & ~self.terminated)
         done = self.terminated | self.truncated
         self.episode_return += self.reward_buf
-        self._record_finished(done)
+        self._record_finished(done, log)
         self._set_curriculum()
         self._reset_envs(done)
         self._sample_embedding(done)
@@ -257,7 +257,7 @@ class MultiTaskEnv(VecEnv):
                 total = total + term
         return total
 
-    def _record_finished(self, done: torch.Tensor) -> None:
+    def _record_finished(self, done: torch.Tensor, log: dict) -> None:
         done_f = done.float()
         self.finished_return_sum.index_add_(0, self.task_index, self.episode_return * done_f)
         self.finished_count.index_add_(0, self.task_index, done_f)
@@ -274,6 +274,9 @@ class MultiTaskEnv(VecEnv):
                     value = value * 100.0
                 store = self.first_episode_metrics[task.name][m]
                 store.copy_(torch.where(first_b, value, store))
+                # Finished episodes only (a variable-length tensor: rsl_rl's logger averages the concatenation).
+                log[f"episode/{task.name}/{m}"] = value[done[block]]
+            log[f"episode/{task.name}/return"] = self.episode_return[block][done[block]]
         self.episodes_completed += done.long()
 
     def _reset_envs(self, mask: torch.Tensor) -> None:

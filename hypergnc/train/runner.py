@@ -254,14 +254,14 @@ class Runner:
         alg, env = self.alg, self.env
         t0 = time.perf_counter()
         obs = env.get_observations()
-        term_sums: dict[str, float] = {}
+        logged: dict[str, list[torch.Tensor]] = {}
         with torch.inference_mode():
             for _ in range(self.cfg.num_steps_per_env):
                 actions = alg.act(obs)
                 obs, rewards, dones, extras = env.step(actions)
                 alg.process_env_step(obs, rewards, dones, extras)
                 for k, v in extras["log"].items():
-                    term_sums[k] = term_sums.get(k, 0.0) + v
+                    logged.setdefault(k, []).append(v.reshape(-1))
             alg.compute_returns(obs)
         t1 = time.perf_counter()
         losses = alg.update()
@@ -276,7 +276,10 @@ class Runner:
             "learning_rate": alg.learning_rate,
             "losses": {k: float(v) for k, v in losses.items()},
             "returns": returns,
-            "reward_terms": {k: float(v) / self.cfg.num_steps_per_env for k, v in term_sums.items()},
+            "reward_terms": {k: float(torch.cat(v).mean()) for k, v in logged.items()
+                             if k.startswith("reward/")},
+            "episode": {k: float(torch.cat(v).mean()) for k, v in logged.items()
+                        if k.startswith("episode/") and sum(t.numel() for t in v) > 0},
         }
 
     def _log(self, r: dict) -> None:
@@ -290,6 +293,8 @@ class Runner:
             if not math.isnan(v):
                 w.add_scalar(f"return/{task}", v, it)
         for k, v in r["reward_terms"].items():
+            w.add_scalar(k, v, it)
+        for k, v in r["episode"].items():
             w.add_scalar(k, v, it)
         w.add_scalar("perf/env_steps_per_s", r["env_steps_per_s"], it)
         w.add_scalar("perf/rollout_s", r["rollout_s"], it)
