@@ -152,6 +152,10 @@ def verify_cmd(bundle, json_path) -> None:
     for engine, r in report["engines"].items():
         click.echo(f"  {engine:18s} max |delta| {r['max_abs_diff']:.2e}  mismatched commands "
                    f"{r['command_mismatches']}  {'ok' if r['ok'] else 'FAILED'}")
+    if "modulate_onnx" in report:
+        r = report["modulate_onnx"]
+        status = "ok" if r["ok"] else "FAILED"
+        click.echo(f"  modulate.onnx      max |delta W| / max|W| {r['max_rel_diff']:.2e}  {status}")
     for s in report.get("skipped", []):
         click.echo(f"  skipped: {s}")
     _write_json(json_path, report)

@@ -72,14 +72,19 @@ def extract(policy: LoadedPolicy) -> tuple[dict[str, np.ndarray], dict]:
 
 @torch.inference_mode()
 def torch_actions(policy: LoadedPolicy, obs: np.ndarray, embedding: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The checkpoint's own torch actor on (M, obs_dim) observations with one embedding: (raw, command)."""
+    """The checkpoint's own torch actor (its rank-1 training forward, run in float64 so that the golden values
+    carry no float32 rounding) on (M, obs_dim) observations with one embedding: (raw, command)."""
+    import copy
+
     from tensordict import TensorDict
 
+    if not hasattr(policy, "_actor64"):
+        policy._actor64 = copy.deepcopy(policy.actor).double()
     m = obs.shape[0]
-    o = torch.as_tensor(obs, dtype=torch.float32)
-    td = TensorDict({"policy": o, "critic": o, "embedding": torch.as_tensor(embedding, dtype=torch.float32)
+    o = torch.as_tensor(obs, dtype=torch.float64)
+    td = TensorDict({"policy": o, "critic": o, "embedding": torch.as_tensor(embedding, dtype=torch.float64)
                      .expand(m, -1).clone()}, batch_size=[m])
-    raw = policy.actor(td).double().numpy()
+    raw = policy._actor64(td).numpy()
     raw = np.clip(raw, 0.0, 1.0) if policy.spec.action.distribution == "gaussian" else raw
     cmd = (raw > policy.spec.action.threshold).astype(np.float64) if policy.spec.action.kind == "binary" else raw
     return raw, cmd

@@ -51,6 +51,16 @@ def verify_bundle(bundle: str | Path) -> dict:
                 raw[k, j] = policy.act_raw(o)
                 cmd[k, j] = policy.act(o)
         report["engines"][engine] = _compare(raw, cmd, golden["raw"], golden["actions"], thr, policy.binary)
+    if "modulate.onnx" in files and "onnxruntime" in engines:
+        policy = Policy.load(bundle, engine="onnxruntime")
+        worst = 0.0
+        for e in golden["embeddings"]:
+            onnx_w = policy.modulate_onnx(e)
+            for i, (w, b) in enumerate(policy.network.modulate(e)):
+                scale = max(1.0, float(np.abs(w).max()))
+                worst = max(worst, float(np.abs(onnx_w[f"W{i}"] - w).max()) / scale,
+                            float(np.abs(onnx_w[f"b{i}"] - b).max()) / scale)
+        report["modulate_onnx"] = {"max_rel_diff": worst, "ok": worst <= TOLERANCE}
     if "policy_fixed.onnx" in files and "onnxruntime" in engines:
         import onnxruntime as ort
 
@@ -62,5 +72,5 @@ def verify_bundle(bundle: str | Path) -> dict:
         ref = Policy.load(bundle)
         report["engines"]["onnxruntime_fixed"] = _compare(raw, actions, golden["raw"][k], golden["actions"][k],
                                                           ref.threshold, ref.binary)
-    report["ok"] = all(r["ok"] for r in report["engines"].values())
+    report["ok"] = all(r["ok"] for r in report["engines"].values()) and report.get("modulate_onnx", {}).get("ok", True)
     return report

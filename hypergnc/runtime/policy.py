@@ -174,8 +174,12 @@ class Policy:
             sp += 1.0  # alpha, beta = softplus + 1
             np.add(sp[:n], sp[n:], out=self._den)
             np.divide(sp[:n], self._den, out=cmd)
+        elif self.binary:
+            # clip to [0, 1] then "> threshold" (0 < threshold < 1) is just "> threshold" (np.clip costs ~2 µs).
+            return (raw > self.threshold).astype(np.float64)
         else:
-            np.clip(raw, 0.0, 1.0, out=cmd)
+            np.minimum(raw, 1.0, out=cmd)
+            np.maximum(cmd, 0.0, out=cmd)
         if self.binary:
             return (cmd > self.threshold).astype(np.float64)
         return cmd.copy()
@@ -211,16 +215,20 @@ class Policy:
         self._ort_binding = self._ort.io_binding()
         self._ort_module = ort
 
+    def modulate_onnx(self, e) -> dict[str, np.ndarray]:
+        """The dynamic weights from modulate.onnx (float32), for consumers and checks of the pure-ONNX path."""
+        if self._ort_mod is None:
+            raise ValueError("this bundle has no modulate.onnx (plain MLP policy)")
+        outs = self._ort_mod.run(None, {"embedding": np.asarray(e, np.float32).reshape(1, -1)})
+        return dict(zip([o.name for o in self._ort_mod.get_outputs()], outs))
+
     def _prepare_ort(self, e: np.ndarray) -> None:
         ort = self._ort_module
-        if self._ort_mod is not None:
-            outs = self._ort_mod.run(None, {"embedding": e.astype(np.float32).reshape(1, -1)})
-            names = [o.name for o in self._ort_mod.get_outputs()]
-            dyn = dict(zip(names, outs))
-        else:
-            dyn = {}
-            for i, (w, b) in enumerate(self.network.modulate(e)):
-                dyn[f"W{i}"], dyn[f"b{i}"] = w, b
+        # The dynamic weights come from the float64 NumPy modulation (once per embedding change): the float32
+        # modulate.onnx graph adds ~1e-5 of rounding on a trained policy; policy.onnx then runs in float32.
+        dyn = {}
+        for i, (w, b) in enumerate(self.network.modulate(e)):
+            dyn[f"W{i}"], dyn[f"b{i}"] = w, b
         binding = self._ort.io_binding()
         self._ort_keep = {}
         binding.bind_ortvalue_input("obs", ort.OrtValue.ortvalue_from_numpy(self._ort_obs))

@@ -77,7 +77,15 @@ class LoadedPolicy:
 def rollout(policy: LoadedPolicy, env: MultiTaskEnv, record: bool = False) -> dict:
     """One episode in every env; returns first-episode metrics (and trajectories when ``record``)."""
     obs = env.reset()
-    traj = {"pos": [], "actions": [], "goal": []} if record else None
+    traj = {"pos": [], "actions": []} if record else None
+    if record:  # goals and obstacles of the first episode (an auto-reset would replace them)
+        task = env.tasks[0]
+        for name in ("goal_pos_w", "goals_pos_w"):
+            if hasattr(task, name):
+                traj["goal"] = getattr(task, name)[:4].cpu().clone()
+        if hasattr(task, "field"):
+            traj["obstacles"] = (task.field.pos_w[:4].cpu().clone(), task.field.radius[:4].cpu().clone(),
+                                 task.field.active[:4].cpu().clone())
     alive = torch.ones(min(4, env.num_envs), 1, dtype=torch.bool, device=env.device)
     for _ in range(env.max_episode_length):
         actions = policy.act(obs)
@@ -90,14 +98,10 @@ def rollout(policy: LoadedPolicy, env: MultiTaskEnv, record: bool = False) -> di
     out = {"metrics": {k: v.clone() for k, v in env.first_episode_metrics[env.task_names[0]].items()},
            "return": env.first_episode_return.clone()}
     if record:
-        task = env.tasks[0]
         out["trajectory"] = {"pos": torch.stack(traj["pos"]).cpu(), "actions": torch.stack(traj["actions"]).cpu()}
-        for name in ("goal_pos_w", "goals_pos_w"):
-            if hasattr(task, name):
-                out["trajectory"]["goal"] = getattr(task, name)[:4].cpu()
-        if hasattr(task, "field"):
-            out["trajectory"]["obstacles"] = (task.field.pos_w[:4].cpu(), task.field.radius[:4].cpu(),
-                                              task.field.active[:4].cpu())
+        for key in ("goal", "obstacles"):
+            if key in traj:
+                out["trajectory"][key] = traj[key]
     return out
 
 

@@ -15,6 +15,7 @@ import os
 import signal
 import sys
 import time
+import warnings
 from pathlib import Path
 
 import torch
@@ -188,10 +189,15 @@ class Runner:
         self.alg.learning_rate = ckpt["learning_rate"]
         for group in self.alg.optimizer.param_groups:
             group["lr"] = self.alg.learning_rate
-        self.env.load_state_dict(ckpt["state"]["env"])
-        torch.set_rng_state(ckpt["state"]["torch_rng"].cpu())
-        if ckpt["state"].get("pcgrad_rng") is not None and hasattr(self.alg, "pcgrad_generator"):
-            self.alg.pcgrad_generator.set_state(ckpt["state"]["pcgrad_rng"])
+        state = ckpt.get("state")
+        if state is None:  # a slim (shipped) checkpoint: models and optimizer only, episodes start afresh
+            warnings.warn(f"{path}: no env state in this checkpoint; training continues with new episodes",
+                          stacklevel=2)
+        else:
+            self.env.load_state_dict(state["env"])
+            torch.set_rng_state(state["torch_rng"].cpu())
+            if state.get("pcgrad_rng") is not None and hasattr(self.alg, "pcgrad_generator"):
+                self.alg.pcgrad_generator.set_state(state["pcgrad_rng"])
         self.iteration = ckpt["iteration"]
         self.history = list(ckpt.get("history", []))
 
@@ -300,6 +306,16 @@ class Runner:
         w.add_scalar("perf/rollout_s", r["rollout_s"], it)
         w.add_scalar("perf/update_s", r["update_s"], it)
         w.add_scalar("train/learning_rate", r["learning_rate"], it)
+
+
+def slim_checkpoint(src: str | Path, dst: str | Path) -> Path:
+    """A copy without the env state and training history (for shipping): it evaluates, exports and fine-tunes."""
+    ckpt = load_checkpoint(src)
+    ckpt.pop("state", None)
+    ckpt["history"] = [{k: h[k] for k in ("iteration", "env_steps", "returns")} for h in ckpt.get("history", [])]
+    dst = Path(dst)
+    _atomic_save(ckpt, dst)
+    return dst
 
 
 def load_checkpoint(path: str | Path, map_location="cpu") -> dict:
