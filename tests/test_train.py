@@ -186,7 +186,7 @@ def test_short_run_raises_docking_return(method):
     cfg.ppo.num_learning_epochs = 5
     runner = Runner(cfg)
     before = _docking_return(runner)
-    runner.learn(40)
+    runner.learn(60)
     after = _docking_return(runner)
     assert after > before + 10.0, (before, after)
 

@@ -132,6 +132,34 @@ class Policy:
         self._sp = np.empty(dyn[-1][0].shape[0])
         self._den = np.empty(n)
         self._cmd = np.empty(n)
+        self._forward = self._make_forward()
+
+    def _make_forward(self):
+        """The hidden layers as a closure over local names: Python attribute lookups were ~40% of act()."""
+        dot, isfinite = np.dot, math.isfinite
+        act = np.tanh if self._tanh else None
+        act_fn = self._act_fn
+        x0 = self._bufs[0]
+        hidden = [(m, self._bufs[i + 1][:-1], self._bufs[i + 1]) for i, m in enumerate(self._mats[:-1])]
+        last, out = self._mats[-1], self._out
+
+        def forward(obs: np.ndarray) -> bool:
+            x0[:-1] = obs
+            # x·x is inf or nan exactly when an entry is (or |x| > 1e154, garbage all the same): one cheap call.
+            if not isfinite(dot(x0, x0)):
+                return False
+            x = x0
+            for m, h, nxt in hidden:
+                dot(x, m, out=h)
+                if act is not None:
+                    act(h, out=h)
+                else:
+                    h[:] = act_fn(h)
+                x = nxt
+            dot(x, last, out=out)
+            return True
+
+        return forward
 
     # ------------------------------------------------------------------ acting
     def act(self, obs) -> np.ndarray:
@@ -146,25 +174,9 @@ class Policy:
             raise ValueError(f"observation must have shape ({self.obs_dim},), got {obs.shape}")
         if self.engine == "onnxruntime":
             return self._act_ort(obs)
-        bufs, mats = self._bufs, self._mats
-        x = bufs[0]
-        x[:-1] = obs
-        # x·x is inf or nan exactly when an entry is (or |x| > 1e154, garbage all the same): one cheap call.
-        if not math.isfinite(np.dot(x, x)):
+        if not self._forward(obs):
             bad = [s.name for s in self.spec.obs_slots if not np.isfinite(obs[s.offset : s.offset + s.size]).all()]
-            raise ValueError(f"observation is not finite (slots: {', '.join(bad)})")
-        last = len(mats) - 1
-        for i, m in enumerate(mats):
-            if i < last:
-                h = bufs[i + 1][:-1]
-                np.dot(x, m, out=h)
-                if self._tanh:
-                    np.tanh(h, out=h)
-                else:
-                    h[:] = self._act_fn(h)
-                x = bufs[i + 1]
-            else:
-                np.dot(x, m, out=self._out)
+            raise ValueError(f"observation is not finite (slots: {', '.join(bad) or 'values beyond 1e154'})")
         raw = self._out
         cmd = self._cmd
         if self.network.output == "beta":
