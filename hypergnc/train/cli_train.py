@@ -24,6 +24,7 @@ class Progress:
     def __init__(self, total: int, start: int, every: int = 10) -> None:
         self.total, self.start, self.every = total, start, every
         self.t0 = time.perf_counter()
+        self.last_returns: dict[str, float] = {}
         self.live = None
         if sys.stdout.isatty():
             try:
@@ -40,7 +41,10 @@ class Progress:
         done = it - self.start
         rate = done / max(time.perf_counter() - self.t0, 1e-9)
         eta = (total - it) / rate if rate > 0 else float("inf")
-        rets = " ".join(f"{k[:12]} {v:8.2f}" for k, v in record["returns"].items() if not math.isnan(v))
+        for k, v in record["returns"].items():  # tasks whose episodes did not end this iteration keep their last
+            if not math.isnan(v):
+                self.last_returns[k] = v
+        rets = " ".join(f"{k[:12]} {v:8.2f}" for k, v in self.last_returns.items())
         line = (f"it {it:5d}/{total}  {record['env_steps_per_s']:8,.0f} steps/s  "
                 f"lr {record['learning_rate']:.1e}  return: {rets or '(no episode finished yet)'}  "
                 f"ETA {_fmt_eta(eta)}")

@@ -66,6 +66,9 @@ class TrainCfg:
     seed: int = 0
     curriculum_iterations: int = 0
     """Iterations over which the obstacle curriculum ramps (0: the whole run)."""
+    random_episode_start: bool = True
+    """Start training with random episode lengths (as rsl_rl's init_at_random_ep_len) so that the envs' episodes do
+    not all end on the same step."""
     compile_models: bool = False
     """torch.compile the actor and critic (~1.3x faster iterations on the CPU after ~30 s of compiling)."""
     env: EnvCfg = field(default_factory=EnvCfg)

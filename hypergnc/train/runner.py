@@ -224,6 +224,9 @@ class Runner:
         if self.multi_gpu:
             alg.broadcast_parameters()
         steps_per_iter = env.num_envs * self.cfg.num_steps_per_env
+        if self.iteration == 0 and self.cfg.random_episode_start and not self.history:
+            env.episode_length_buf.copy_(torch.randint(0, env.max_episode_length, env.episode_length_buf.shape,
+                                                       generator=env.generator, device=env.device))
         interrupted = False
         previous = signal.getsignal(signal.SIGTERM)
         if self.rank == 0 and previous in (signal.SIG_DFL, None):
