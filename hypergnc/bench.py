@@ -17,14 +17,7 @@ def bench_sim(robot: str, num_envs: int, steps: int = 100, substeps: int = 12, d
     sim = RigidBodySim(load_robot(robot), num_envs, cfg, device=device)
     gen = torch.Generator(device=sim.device).manual_seed(0)
     actions = torch.rand(num_envs, sim.num_thrusters, generator=gen, device=sim.device)
-    for _ in range(3):  # warm-up, includes compilation
-        sim.step(actions)
-    _sync(sim.device)
-    t0 = time.perf_counter()
-    for _ in range(steps):
-        sim.step(actions)
-    _sync(sim.device)
-    elapsed = time.perf_counter() - t0
+    elapsed = _time_steps(sim.step, actions, steps, sim.device, warmup=3)
     return {
         "robot": robot,
         "num_envs": num_envs,
@@ -34,6 +27,18 @@ def bench_sim(robot: str, num_envs: int, steps: int = 100, substeps: int = 12, d
         "compiled": compile,
         "torch_threads": torch.get_num_threads(),
     }
+
+
+def _time_steps(step, actions, steps: int, device, warmup: int) -> float:
+    """Seconds for ``steps`` calls of ``step(actions)`` after ``warmup`` calls (which include compilation)."""
+    for _ in range(warmup):
+        step(actions)
+    _sync(device)
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        step(actions)
+    _sync(device)
+    return time.perf_counter() - t0
 
 
 def _sync(device) -> None:
@@ -75,14 +80,7 @@ def bench_env(robot: str, envs_per_task: int, steps: int = 100, device: str = "c
     env = MultiTaskEnv(EnvCfg(robot=robot, envs_per_task=envs_per_task, sim=SimCfg(compile=compile)), device=device)
     gen = torch.Generator(device=env.device).manual_seed(0)
     actions = torch.rand(env.num_envs, env.num_actions, generator=gen, device=env.device)
-    for _ in range(5):
-        env.step(actions)
-    _sync(env.device)
-    t0 = time.perf_counter()
-    for _ in range(steps):
-        env.step(actions)
-    _sync(env.device)
-    elapsed = time.perf_counter() - t0
+    elapsed = _time_steps(env.step, actions, steps, env.device, warmup=5)
     return {
         "robot": robot,
         "num_envs": env.num_envs,

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import torch
 
-from hypergnc.tasks.base import FINAL, Task, TaskContext, velocity_penalty
+from hypergnc.tasks.base import FINAL, Task, TaskContext, pose_terms
 
 
 @dataclass
@@ -73,16 +73,7 @@ class Docking(Task):
     def step(self):
         cfg = self.cfg
         d_p = self.distance()
-        d_h = self.heading_error()
-        v = torch.linalg.vector_norm(self.lin_vel_w, dim=-1)
-        w = torch.linalg.vector_norm(self.ang_vel_b, dim=-1)
-        terms = {
-            "pose": cfg.pose_weight * torch.exp(-d_p / cfg.pos_scale) * torch.exp(-d_h / cfg.att_scale),
-            "lin_vel": cfg.lin_vel_weight * velocity_penalty(v, *cfg.lin_vel_range),
-            "ang_vel": cfg.ang_vel_weight * velocity_penalty(w, *cfg.ang_vel_range),
-            "boundary": cfg.boundary_weight * torch.exp(-(cfg.max_distance - d_p) / cfg.boundary_scale),
-            "progress": cfg.progress_weight * (self.prev_dist - d_p) * (cfg.max_distance - d_p),
-        }
+        terms = pose_terms(cfg, d_p, self.heading_error(), self.prev_dist, self.lin_vel_w, self.ang_vel_b)
         self.prev_dist.copy_(d_p)
         reward = sum(terms.values())
         return reward, d_p > cfg.max_distance, terms

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import torch
 
-from hypergnc.tasks.base import MEAN, SUCCESS, Task, TaskContext, velocity_penalty
+from hypergnc.tasks.base import MEAN, SUCCESS, Task, TaskContext, pose_terms
 
 
 @dataclass
@@ -100,17 +100,9 @@ class Inspection(Task):
         cfg = self.cfg
         d_p = self.distance()
         d_h = self.heading_error()
-        v = torch.linalg.vector_norm(self.lin_vel_w, dim=-1)
-        w = torch.linalg.vector_norm(self.ang_vel_b, dim=-1)
         reached = (d_p < cfg.reach_distance) & (d_h < cfg.reach_angle)
-        terms = {
-            "pose": cfg.pose_weight * torch.exp(-d_p / cfg.pos_scale) * torch.exp(-d_h / cfg.att_scale),
-            "progress": cfg.progress_weight * (self.prev_dist - d_p) * (cfg.max_distance - d_p),
-            "lin_vel": cfg.lin_vel_weight * velocity_penalty(v, *cfg.lin_vel_range),
-            "ang_vel": cfg.ang_vel_weight * velocity_penalty(w, *cfg.ang_vel_range),
-            "boundary": cfg.boundary_weight * torch.exp(-(cfg.max_distance - d_p) / cfg.boundary_scale),
-            "goal_reached": cfg.goal_bonus * reached.to(d_p.dtype),
-        }
+        terms = pose_terms(cfg, d_p, d_h, self.prev_dist, self.lin_vel_w, self.ang_vel_b)
+        terms["goal_reached"] = cfg.goal_bonus * reached.to(d_p.dtype)
         self.goal_index.add_(reached.long())
         self.goals_reached.add_(reached.long())
         self.all_reached.copy_(self.goal_index >= self.num_goals)

@@ -18,6 +18,15 @@ from torch import nn
 from hypergnc.train.hypernet import HyperMLP
 
 
+def _init_inputs(model: MLPModel, obs: TensorDict, obs_groups: dict[str, list[str]], obs_set: str,
+                 obs_normalization: bool) -> None:
+    """What every model here sets up as rsl_rl's MLPModel does: the groups it reads and their normalizer."""
+    nn.Module.__init__(model)
+    model.obs_groups, model.obs_dim = model._get_obs_dim(obs, obs_groups, obs_set)
+    model.obs_normalization = obs_normalization
+    model.obs_normalizer = EmpiricalNormalization(model.obs_dim) if obs_normalization else nn.Identity()
+
+
 class HyperModel(MLPModel):
     def __init__(
         self,
@@ -34,14 +43,11 @@ class HyperModel(MLPModel):
         generator_activation: str = "elu",
         head_scaling: str = "none",
     ) -> None:
-        nn.Module.__init__(self)
-        self.obs_groups, self.obs_dim = self._get_obs_dim(obs, obs_groups, obs_set)
+        _init_inputs(self, obs, obs_groups, obs_set, obs_normalization)
         if embedding_group not in obs.keys():
             raise ValueError(f"HyperModel needs the observation group {embedding_group!r}")
         self.embedding_group = embedding_group
         self.embedding_dim = obs[embedding_group].shape[-1]
-        self.obs_normalization = obs_normalization
-        self.obs_normalizer = EmpiricalNormalization(self.obs_dim) if obs_normalization else nn.Identity()
         if distribution_cfg is not None:
             dist_class, dist_cfg = resolve_class(distribution_cfg)
             self.distribution = dist_class(output_dim, **dist_cfg)
@@ -97,14 +103,11 @@ class MultiCriticModel(MLPModel):
         distribution_cfg: dict | None = None,
         task_group: str = "task_id",
     ) -> None:
-        nn.Module.__init__(self)
         if distribution_cfg is not None or output_dim != 1:
             raise ValueError("MultiCriticModel is a critic: output_dim 1, no distribution")
-        self.obs_groups, self.obs_dim = self._get_obs_dim(obs, obs_groups, obs_set)
+        _init_inputs(self, obs, obs_groups, obs_set, obs_normalization)
         self.task_group = task_group
         self.num_tasks = obs[task_group].shape[-1]
-        self.obs_normalization = obs_normalization
-        self.obs_normalizer = EmpiricalNormalization(self.obs_dim) if obs_normalization else nn.Identity()
         self.distribution = None
         self.critics = nn.ModuleList(MLP(self.obs_dim, 1, tuple(hidden_dims), activation)
                                      for _ in range(self.num_tasks))
