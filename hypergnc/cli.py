@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import sys
 
 import click
 
@@ -302,6 +301,3 @@ def demo(bundle, mission_file, seed, nominal, json_path, scripted) -> None:
         raise click.ClickException(str(exc)) from None
     _write_json(json_path, result)
 
-
-def _run() -> None:  # pragma: no cover - entry point helper
-    sys.exit(main())

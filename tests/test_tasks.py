@@ -238,3 +238,17 @@ def test_scripted_controller_docks_and_beats_zero_thrust(robot):
             assert m["e_p"].max().item() < 0.01, m["e_p"]
             assert m["e_o"].max().item() < math.radians(5.0), m["e_o"]
     assert returns["pd"] > returns["zero"] + 100.0, returns
+
+
+def test_robot_level_reward_terms_by_hand():
+    env = make_env("intball2", "track_velocities", n=1)
+    cmd = torch.zeros(1, 8)
+    cmd[0, 0] = 1.0  # one propeller at full thrust (0.8 N)
+    _, _, _, extras = env.step(cmd)
+    log = extras["log"]
+    tau = 0.078 * 0.8  # [N·m] its reaction torque
+    assert log["reward/robot/action_rate"].item() == pytest.approx(-0.015 * 1.0)
+    assert log["reward/robot/thruster_torque"].item() == pytest.approx(-0.25 * tau, rel=1e-5)
+    assert log["reward/robot/net_reaction_torque"].item() == pytest.approx(-0.05 * tau, rel=1e-5)
+    env2 = make_env("floating_platform", "track_velocities", n=1)
+    assert not any(k.startswith("reward/robot/") for k in env2.step(cmd)[3]["log"])

@@ -134,6 +134,9 @@ class MultiTaskEnv(VecEnv):
         self.generator.manual_seed(cfg.seed + 1)
         self.geo = Geometry(self.robot.dof, self.generator, self.device)
         self.robot_reward = cfg.robot_reward or RobotRewardCfg.for_robot(cfg.robot)
+        # Signed rotor axes: thrust (N, n) @ this = net rotor reaction torque direction sum (N, 3).
+        pol = torch.tensor(self.robot.reaction_polarity or [0.0] * self.robot.num_thrusters, device=self.device)
+        self._reaction_axes = pol.unsqueeze(-1) * torch.tensor(self.robot.thruster_dir_b, device=self.device)
         slots = {s.name: s for s in self.spec.obs_slots}
         self.obs_dim = self.spec.obs_dim
         kw = dict(device=self.device)
@@ -249,9 +252,7 @@ class MultiTaskEnv(VecEnv):
                 log["reward/robot/thruster_torque"] = term.mean()
                 total = total + term
             if rc.net_reaction_torque:
-                pol = torch.tensor(self.robot.reaction_polarity, device=self.device)
-                dirs = self.sim._thruster_dir_b
-                net = (per_rotor * pol) @ dirs
+                net = per_rotor @ self._reaction_axes
                 term = rc.net_reaction_torque * torch.linalg.vector_norm(net, dim=-1)
                 log["reward/robot/net_reaction_torque"] = term.mean()
                 total = total + term

@@ -12,7 +12,6 @@ failsafe.
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 
@@ -277,4 +276,4 @@ def load_golden(bundle_dir: str | Path) -> dict[str, np.ndarray]:
         return {k: npz[k] for k in npz.files}
 
 
-__all__ = ["ENGINES", "Policy", "load_golden", "validate_embedding", "BundleError", "json"]
+__all__ = ["ENGINES", "BundleError", "Policy", "load_golden", "validate_embedding"]
