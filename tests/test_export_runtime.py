@@ -205,3 +205,30 @@ def test_demo_flies_a_mission_file(bundle, tmp_path):
     path.write_text(json.dumps(mission))
     result = CliRunner().invoke(main, ["demo", "--model", str(bundle["dir"]), "--mission", str(path)])
     assert result.exit_code != 0 and "mission phase 1.goal" in result.output
+
+
+def _tiny_checkpoint(tmp_path, method, robot="intball2"):
+    cfg = preset(method, robot)
+    cfg.env.envs_per_task = 4
+    cfg.ppo.num_mini_batches = 2
+    cfg.ppo.num_learning_epochs = 1
+    cfg.save_interval = 1
+    runner = Runner(cfg, tmp_path / method)
+    runner.learn(1)
+    return latest_checkpoint(tmp_path / method)
+
+
+def test_plain_mlp_policy_exports_and_verifies(tmp_path):
+    out = tmp_path / "bundle"
+    export_bundle(_tiny_checkpoint(tmp_path, "mtrl"), out)
+    assert not (out / "modulate.onnx").exists()
+    result = CliRunner().invoke(main, ["verify", str(out)])
+    assert result.exit_code == 0, result.output
+    p = Policy.load(out, engine="onnxruntime")
+    assert p.act(np.zeros(p.obs_dim)).shape == (8,)
+
+
+def test_export_refuses_actors_that_read_task_ids(tmp_path):
+    result = CliRunner().invoke(main, ["export", str(_tiny_checkpoint(tmp_path, "mtrl_taskid")), "-o",
+                                       str(tmp_path / "b")])
+    assert result.exit_code != 0 and "mtrl_taskid" in result.output and "policy observation only" in result.output
