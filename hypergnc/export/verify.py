@@ -40,8 +40,9 @@ def verify_bundle(bundle: str | Path) -> dict:
         engines.append("onnxruntime")
     except ImportError:
         report["skipped"] = ["onnxruntime (not installed)"]
+    policies = {}
     for engine in engines:
-        policy = Policy.load(bundle, engine=engine)
+        policy = policies[engine] = Policy.load(bundle, engine=engine)
         thr = policy.threshold
         raw = np.zeros_like(golden["raw"])
         cmd = np.zeros_like(golden["actions"])
@@ -52,7 +53,7 @@ def verify_bundle(bundle: str | Path) -> dict:
                 cmd[k, j] = policy.act(o)
         report["engines"][engine] = _compare(raw, cmd, golden["raw"], golden["actions"], thr, policy.binary)
     if "modulate.onnx" in files and "onnxruntime" in engines:
-        policy = Policy.load(bundle, engine="onnxruntime")
+        policy = policies["onnxruntime"]
         worst = 0.0
         for e in golden["embeddings"]:
             onnx_w = policy.modulate_onnx(e)
@@ -69,7 +70,7 @@ def verify_bundle(bundle: str | Path) -> dict:
         e = np.array(json.loads(meta["embedding"]))
         k = int(np.argmin(np.abs(golden["embeddings"] - e).sum(-1)))
         actions, raw = sess.run(["actions", "raw"], {"obs": golden["observations"].astype(np.float32)})
-        ref = Policy.load(bundle)
+        ref = policies["numpy"]
         report["engines"]["onnxruntime_fixed"] = _compare(raw, actions, golden["raw"][k], golden["actions"][k],
                                                           ref.threshold, ref.binary)
     report["ok"] = all(r["ok"] for r in report["engines"].values()) and report.get("modulate_onnx", {}).get("ok", True)

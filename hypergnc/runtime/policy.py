@@ -106,11 +106,11 @@ class Policy:
         return True
 
     def _apply(self, e: np.ndarray) -> None:
-        dyn = self.network.modulate(e) if self.engine == "numpy" or self._ort is None else None
+        dyn = self.network.modulate(e)
         if self.engine == "numpy":
             self._prepare_numpy(dyn)
         else:
-            self._prepare_ort(e)
+            self._prepare_ort(dyn)
         self.embedding = e.copy()
         self.embedding_updates += 1
 
@@ -223,7 +223,6 @@ class Policy:
         self._ort_obs = np.zeros((1, self.obs_dim), dtype=np.float32)
         self._ort_actions = np.zeros((1, self.num_actions), dtype=np.float32)
         self._ort_raw = np.zeros((1, self.num_actions), dtype=np.float32)
-        self._ort_binding = self._ort.io_binding()
         self._ort_module = ort
 
     def modulate_onnx(self, e) -> dict[str, np.ndarray]:
@@ -233,12 +232,12 @@ class Policy:
         outs = self._ort_mod.run(None, {"embedding": np.asarray(e, np.float32).reshape(1, -1)})
         return dict(zip([o.name for o in self._ort_mod.get_outputs()], outs))
 
-    def _prepare_ort(self, e: np.ndarray) -> None:
+    def _prepare_ort(self, layers: list[tuple[np.ndarray, np.ndarray]]) -> None:
         ort = self._ort_module
         # The dynamic weights come from the float64 NumPy modulation (once per embedding change): the float32
         # modulate.onnx graph adds ~1e-5 of rounding on a trained policy; policy.onnx then runs in float32.
         dyn = {}
-        for i, (w, b) in enumerate(self.network.modulate(e)):
+        for i, (w, b) in enumerate(layers):
             dyn[f"W{i}"], dyn[f"b{i}"] = w, b
         binding = self._ort.io_binding()
         self._ort_keep = {}
