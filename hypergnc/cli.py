@@ -301,3 +301,171 @@ def demo(bundle, mission_file, seed, nominal, json_path, scripted) -> None:
         raise click.ClickException(str(exc)) from None
     _write_json(json_path, result)
 
+
+
+# ---------------------------------------------------------------------------------------------- flight and HIL
+def _mission_arg(mission_file):
+    from hypergnc.runtime.mission import MissionError, load_mission_file
+
+    try:
+        return load_mission_file(mission_file) if mission_file else None
+    except MissionError as exc:
+        raise click.ClickException(str(exc)) from None
+
+
+def _default_bundle(bundle):
+    from hypergnc.demo import shipped_bundle
+
+    bundle = bundle or shipped_bundle("floating_platform")
+    if bundle is None:
+        raise click.ClickException("no --model given and no shipped model under models/")
+    return bundle
+
+
+@main.command("hil")
+@click.option("--model", "bundle", type=click.Path(file_okay=False),
+              help="Bundle to fly (default: the shipped Floating Platform policy).")
+@click.option("--link", type=click.Choice(("mavlink", "can")), default="mavlink", show_default=True,
+              help="MAVLink 2 over UDP loopback, or CAN on a python-can virtual bus.")
+@click.option("--plant", type=click.Choice(("twin", "sim")), default="twin", show_default=True,
+              help="The robot on the far side: the MuJoCo twin or the torch simulator.")
+@click.option("--mission", "mission_file", type=click.Path(dir_okay=False),
+              help="Mission file (JSON/YAML phases; default docking -> inspection -> stabilization).")
+@click.option("--fault", "faults", multiple=True, metavar="KIND:START_S:DURATION_S[:ARG]",
+              help="Inject a fault (mission time): link_drop, corrupt[:fraction], delay[:seconds], "
+                   "stuck_thruster[:index]. Repeatable, e.g. --fault link_drop:10:2.")
+@click.option("--time-scale", type=click.FloatRange(min=0.1, max=20), default=1.0, show_default=True,
+              help="Run the mission this many times faster than real time (1 = real time, as on hardware).")
+@click.option("--rate", "rate_hz", type=click.FloatRange(min=0.5, max=100), help="Loop rate [Hz] (default: spec).")
+@click.option("--key", "key_file", type=click.Path(dir_okay=False), help="MAVLink signing key file (both ends).")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--nominal", is_flag=True, help="Nominal robot (no domain randomization).")
+@click.option("--json", "json_path", type=click.Path(dir_okay=False), help="Write the report as JSON.")
+@click.option("--log/--no-log", "show_log", default=True, show_default=True, help="Print the daemon's event log.")
+def hil_cmd(bundle, link, plant, mission_file, faults, time_scale, rate_hz, key_file, seed, nominal, json_path,
+            show_log) -> None:
+    """Hardware-in-the-loop: the flight daemon flies a bundle over a real link (MAVLink UDP loopback or a CAN
+    virtual bus) against a simulated robot and thruster board, with optional faults; prints the report (task
+    metrics, latency, loop timing, each fault's time to all-off and recovery, frames rejected)."""
+    from hypergnc.export.manifest import BundleError
+    from hypergnc.hil.harness import HilError, format_report, parse_fault, run_hil
+    from hypergnc.runtime.mission import MissionError
+
+    bundle = _default_bundle(bundle)
+    phases = _mission_arg(mission_file)
+    key = None
+    try:
+        if key_file:
+            from hypergnc.hil.mavlink import read_key
+
+            key = read_key(key_file)
+        parsed = [parse_fault(f) for f in faults]
+        result = run_hil(bundle, link, plant, phases, parsed, seed, time_scale, key, randomize=not nominal,
+                         rate_hz=rate_hz, echo=click.echo)
+    except (BundleError, MissionError, HilError, ValueError, RuntimeError) as exc:
+        raise click.ClickException(str(exc)) from None
+    if show_log:
+        for line in result["log"]:
+            click.echo(f"  {line}")
+    click.echo(format_report(result))
+    _write_json(json_path, result)
+
+
+@main.command("run")
+@click.option("--model", "bundle", type=click.Path(file_okay=False), required=True, help="Bundle to fly.")
+@click.option("--mavlink", "mavlink_url", metavar="URL",
+              help="MAVLink link, pymavlink syntax: udpin:0.0.0.0:14550, udpout:HOST:PORT, /dev/ttyACM0,57600 ...")
+@click.option("--can", "can_channel", metavar="CHANNEL", help="CAN channel (can0; a name on the virtual bus).")
+@click.option("--can-interface", type=click.Choice(("socketcan", "virtual")), default="socketcan",
+              show_default=True)
+@click.option("--mission", "mission_file", type=click.Path(dir_okay=False), help="Mission file (JSON/YAML phases).")
+@click.option("--rate", "rate_hz", type=click.FloatRange(min=0.5, max=100), help="Loop rate [Hz] (default: spec).")
+@click.option("--stale-periods", type=click.FloatRange(min=1), default=3.0, show_default=True,
+              help="All thrusters off after this many periods without fresh state.")
+@click.option("--key", "key_file", type=click.Path(dir_okay=False),
+              help="MAVLink signing key (32 bytes raw or 64 hex): sign out, drop unsigned commands.")
+@click.option("--arm", is_flag=True, help="Arm at start (default: wait for an arm command).")
+@click.option("--duration", type=click.FloatRange(min=0), help="Stop after this many seconds (default: run on).")
+@click.option("--log", "log_path", type=click.Path(dir_okay=False), help="CSV log, one line per cycle.")
+@click.option("--json", "json_path", type=click.Path(dir_okay=False), help="Write the final report as JSON.")
+def run_cmd(bundle, mavlink_url, can_channel, can_interface, mission_file, rate_hz, stale_periods, key_file, arm,
+            duration, log_path, json_path) -> None:
+    """The flight daemon: fixed-rate loop, state in, thruster commands out, mission switch by command, failsafes.
+    Stops on SIGTERM/SIGINT with all thrusters off. Under systemd use Type=notify and WatchdogSec
+    (docs/hypergnc.service is an example)."""
+    import signal
+
+    from hypergnc.export.manifest import BundleError
+    from hypergnc.runtime import Policy
+    from hypergnc.runtime.daemon import Daemon, DaemonCfg
+    from hypergnc.runtime.mission import MissionError
+
+    if bool(mavlink_url) == bool(can_channel):
+        raise click.UsageError("give exactly one of --mavlink URL or --can CHANNEL")
+    phases = _mission_arg(mission_file)
+    try:
+        policy = Policy.load(bundle)
+        spec = policy.spec
+        if mavlink_url:
+            from hypergnc.hil.mavlink import MavlinkTransport, read_key
+
+            key = read_key(key_file) if key_file else None
+            transport = MavlinkTransport(mavlink_url, spec.dof, spec.action.num_thrusters, key=key)
+        else:
+            from hypergnc.hil.can import CanTransport
+
+            transport = CanTransport(spec.dof, spec.action.kind == "binary", channel=can_channel,
+                                     interface=can_interface)
+        daemon = Daemon(policy, transport, phases, DaemonCfg(rate_hz=rate_hz, stale_periods=stale_periods,
+                                                             arm_on_start=arm, log_path=log_path),
+                        echo=click.echo)
+    except (BundleError, MissionError, ValueError, RuntimeError) as exc:
+        raise click.ClickException(str(exc)) from None
+    click.echo(f"{policy.describe()}; link {transport.name}; {'armed' if arm else 'waiting for an arm command'}")
+
+    def _stop(signum, _frame):
+        click.echo(f"signal {signum}: stopping")
+        daemon.stop()
+
+    signal.signal(signal.SIGTERM, _stop)
+    signal.signal(signal.SIGINT, _stop)
+    try:
+        report = daemon.run(duration_s=duration)
+    finally:
+        transport.close()
+    c = report["counters"]
+    click.echo(f"stopped after {c.get('cycles', 0)} cycles: overruns {c.get('overruns', 0)}, slips "
+               f"{c.get('cycle_slips', 0)}, safe cycles {c.get('safe_cycles', 0)}, bad states "
+               f"{c.get('bad_states', 0)}, frames rejected {report['link_counters'].get('frames_rejected', 0)}")
+    _write_json(json_path, report)
+
+
+@bench.command("link")
+@click.option("--link", type=click.Choice(("mavlink", "can")), default="mavlink", show_default=True)
+@click.option("--model", "bundle", type=click.Path(file_okay=False), help="Bundle (default: shipped platform).")
+@click.option("--rate", "rate_hz", type=click.FloatRange(min=1, max=100), default=50.0, show_default=True)
+@click.option("--seconds", type=click.FloatRange(min=1), default=60.0, show_default=True)
+@click.option("--json", "json_path", type=click.Path(dir_okay=False), help="Write the figures as JSON.")
+def bench_link(link, bundle, rate_hz, seconds, json_path) -> None:
+    """State-to-command latency and loop lateness of the daemon over a real link at RATE Hz (torch-sim plant
+    sending state at 60 Hz; real time)."""
+    from hypergnc.hil.harness import run_hil
+    from hypergnc.runtime import Policy
+
+    bundle = _default_bundle(bundle)
+    dof = Policy.load(bundle).spec.dof
+    phase = {"task": "docking", "goal": [0.5, 0.5] if dof == 3 else [0.5, 0.5, 0.0],
+             "goal_att": 0.0 if dof == 3 else [1, 0, 0, 0], "duration_s": seconds}
+    r = run_hil(bundle, link, "sim", [phase], [], 0, 1.0, None, rate_hz=rate_hz, echo=click.echo)
+    out = {"link": link, "rate_hz": rate_hz, "seconds": seconds, "latency_us": r["latency_us"],
+           "link_roundtrip_us": r["link_roundtrip_us"], "loop_lateness_us": r["loop_lateness_us"],
+           "loop_work_us": r["loop_work_us"], "counters": r["daemon"]["counters"]}
+    for key in ("latency_us", "link_roundtrip_us", "loop_lateness_us", "loop_work_us"):
+        d = out[key]
+        if d:
+            click.echo(f"{key:18s} p50 {d['p50']:9.0f}  p99 {d['p99']:9.0f}  max {d['max']:9.0f}")
+    _write_json(json_path, out)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,433 @@
+"""CAN bridge: the hypergnc DBC (``hypergnc/hil/hypergnc.dbc``), its CRC-8, the frame codec, and the two link ends.
+
+Frames (classic CAN, 8 bytes, little-endian; the DBC is the reference, ``cantools`` reads it):
+
+- ``HGNC_THRUSTER_CMD`` 0x100 (control loop → board): mode 0 = valve mask, 1 = duty 0-3, 2 = duty 4-7 (a duty
+  command is both halves with the same sequence number), ``seq``, ``ttl`` (10 ms units), ``crc``.
+- ``HGNC_BOARD_STATUS`` 0x101 (board → loop): outputs on, last accepted seq, state, rejected/expired counters.
+- ``HGNC_STATE_POS/ATT/VEL/RATE`` 0x120-0x123 (state source → loop): one state = four frames with the same ``seq``.
+- ``HGNC_COMMAND`` 0x130 (ground → loop): arm, disarm, set mission (5-number embedding in steps of 0.004, task).
+
+Every frame ends in CRC-8/SAE-J1850 (poly 0x1D, init 0xFF, xorout 0xFF) over the 11-bit id as two little-endian
+bytes followed by bytes 0-6, so a frame cannot be taken for another id. ``CanTransport`` is the control loop's end
+(state and ground commands in, thruster commands out); ``BoardEmulator`` is the thruster board's logic in Python,
+the same as ``firmware_ref/thruster_board.c``.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from hypergnc.runtime.transport import ArmRequest, MissionRequest, StateSample, Transport
+
+DBC_PATH = Path(__file__).with_name("hypergnc.dbc")
+
+ID_THRUSTER_CMD = 0x100
+ID_BOARD_STATUS = 0x101
+ID_STATE_POS, ID_STATE_ATT, ID_STATE_VEL, ID_STATE_RATE = 0x120, 0x121, 0x122, 0x123
+ID_COMMAND = 0x130
+STATE_IDS = (ID_STATE_POS, ID_STATE_ATT, ID_STATE_VEL, ID_STATE_RATE)
+MODE_VALVES, MODE_DUTY_LO, MODE_DUTY_HI = 0, 1, 2
+BOARD_SAFE, BOARD_ACTIVE, BOARD_EXPIRED, BOARD_REJECTED = 0, 1, 2, 3
+CMD_ARM, CMD_DISARM, CMD_SET_MISSION = 1, 2, 3
+POS_SCALE, QUAT_SCALE, VEL_SCALE, RATE_SCALE = 0.0002, 1.0 / 32767.0, 0.0005, 0.001
+EMB_SCALE = 0.004
+TTL_UNIT_MS = 10
+
+
+class FrameError(ValueError):
+    """A frame that fails its checks (length, CRC, field range); the message says which."""
+
+
+def _crc_table() -> list[int]:
+    table = []
+    for byte in range(256):
+        crc = byte
+        for _ in range(8):
+            crc = ((crc << 1) ^ 0x1D) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
+        table.append(crc)
+    return table
+
+
+_CRC_TABLE = _crc_table()
+
+
+def crc8(data: bytes, init: int = 0xFF) -> int:
+    """CRC-8/SAE-J1850: check value of b"123456789" is 0x4B."""
+    crc = init
+    for b in data:
+        crc = _CRC_TABLE[crc ^ b]
+    return crc ^ 0xFF
+
+
+def frame_crc(can_id: int, payload7: bytes) -> int:
+    return crc8(bytes((can_id & 0xFF, (can_id >> 8) & 0x07)) + payload7)
+
+
+def seal(can_id: int, payload7: bytes) -> bytes:
+    if len(payload7) != 7:
+        raise ValueError("payload must be 7 bytes before the CRC")
+    return payload7 + bytes((frame_crc(can_id, payload7),))
+
+
+def check(can_id: int, data: bytes) -> bytes:
+    """The 7 payload bytes of a valid frame, else FrameError."""
+    if len(data) != 8:
+        raise FrameError(f"id 0x{can_id:03x}: {len(data)} bytes, expected 8")
+    if frame_crc(can_id, bytes(data[:7])) != data[7]:
+        raise FrameError(f"id 0x{can_id:03x}: CRC mismatch")
+    return bytes(data[:7])
+
+
+# ---------------------------------------------------------------------------------------------- thruster command
+def quantize_duty(values) -> list[int]:
+    out = []
+    for v in values:
+        v = float(v)
+        if not math.isfinite(v):
+            raise ValueError("duty command is not finite")
+        out.append(int(round(min(max(v, 0.0), 1.0) * 255)))
+    return out
+
+
+def encode_thruster_cmd(command, seq: int, ttl_ms: int, binary: bool) -> list[bytes]:
+    """One frame (binary: valve mask) or two (duty 0-3, 4-7) for an 8-thruster command in [0, 1]."""
+    cmd = list(command)
+    if len(cmd) != 8:
+        raise ValueError(f"the CAN thruster frame carries 8 thrusters, got {len(cmd)}")
+    ttl = min(max(int(math.ceil(ttl_ms / TTL_UNIT_MS)), 1), 255)
+    seq &= 0xFF
+    if binary:
+        mask = 0
+        for i, v in enumerate(cmd):
+            if not math.isfinite(float(v)):
+                raise ValueError("valve command is not finite")
+            if float(v) > 0.5:
+                mask |= 1 << i
+        return [seal(ID_THRUSTER_CMD, bytes((MODE_VALVES, seq, ttl, mask, 0, 0, 0)))]
+    q = quantize_duty(cmd)
+    return [seal(ID_THRUSTER_CMD, bytes((MODE_DUTY_LO, seq, ttl, *q[:4]))),
+            seal(ID_THRUSTER_CMD, bytes((MODE_DUTY_HI, seq, ttl, *q[4:])))]
+
+
+@dataclass
+class ThrusterFrame:
+    mode: int
+    seq: int
+    ttl_ms: int
+    values: tuple[float, ...]  # valves: 8 values 0/1; duty: 4 values for this half
+
+
+def decode_thruster_cmd(data: bytes) -> ThrusterFrame:
+    p = check(ID_THRUSTER_CMD, data)
+    mode, seq, ttl = p[0], p[1], p[2]
+    if ttl == 0:
+        raise FrameError("thruster command: time-to-live 0")
+    if mode == MODE_VALVES:
+        if p[4] or p[5] or p[6]:
+            raise FrameError("thruster command: reserved bytes not zero")
+        return ThrusterFrame(mode, seq, ttl * TTL_UNIT_MS, tuple(float((p[3] >> i) & 1) for i in range(8)))
+    if mode in (MODE_DUTY_LO, MODE_DUTY_HI):
+        return ThrusterFrame(mode, seq, ttl * TTL_UNIT_MS, tuple(b / 255.0 for b in p[3:7]))
+    raise FrameError(f"thruster command: unknown mode {mode}")
+
+
+# ---------------------------------------------------------------------------------------------- board status
+@dataclass
+class BoardStatus:
+    outputs: int
+    last_seq: int
+    state: int
+    rejected: int
+    expired: int
+    fault_mask: int
+    counter: int
+
+
+def encode_status(s: BoardStatus) -> bytes:
+    return seal(ID_BOARD_STATUS, bytes((s.outputs & 0xFF, s.last_seq & 0xFF, s.state & 0xFF, s.rejected & 0xFF,
+                                        s.expired & 0xFF, s.fault_mask & 0xFF, s.counter & 0xFF)))
+
+
+def decode_status(data: bytes) -> BoardStatus:
+    p = check(ID_BOARD_STATUS, data)
+    if p[2] > BOARD_REJECTED:
+        raise FrameError(f"board status: unknown state {p[2]}")
+    return BoardStatus(*p)
+
+
+# ---------------------------------------------------------------------------------------------- state frames
+def _i16(value: float, scale: float, name: str) -> int:
+    if not math.isfinite(value):
+        raise ValueError(f"state {name} is not finite")
+    q = int(round(value / scale))
+    if not -32768 <= q <= 32767:
+        raise ValueError(f"state {name} = {value:g} is outside the frame's range ±{32767 * scale:g}")
+    return q
+
+
+def encode_state(pos, quat, lin_vel_w, ang_vel_b, seq: int) -> list[bytes]:
+    """Four frames for a 6-DOF state (3-DOF: pad z with 0 and use a yaw quaternion)."""
+    q = np.asarray(quat, dtype=np.float64)
+    q = q / np.linalg.norm(q)
+    if q[0] < 0:
+        q = -q
+    seq &= 0xFF
+    out = []
+    for can_id, vec, scale, name in ((ID_STATE_POS, pos, POS_SCALE, "position"), (ID_STATE_ATT, q[1:], QUAT_SCALE,
+                                     "attitude"), (ID_STATE_VEL, lin_vel_w, VEL_SCALE, "velocity"),
+                                     (ID_STATE_RATE, ang_vel_b, RATE_SCALE, "angular velocity")):
+        vals = [_i16(float(v), scale, name) for v in vec]
+        out.append((can_id, seal(can_id, struct.pack("<hhhB", *vals, seq))))
+    return out
+
+
+def decode_state_frame(can_id: int, data: bytes) -> tuple[int, np.ndarray]:
+    p = check(can_id, data)
+    x, y, z, seq = struct.unpack("<hhhB", p)
+    scale = {ID_STATE_POS: POS_SCALE, ID_STATE_ATT: QUAT_SCALE, ID_STATE_VEL: VEL_SCALE, ID_STATE_RATE: RATE_SCALE}
+    return seq, np.array([x, y, z], dtype=np.float64) * scale[can_id]
+
+
+# ---------------------------------------------------------------------------------------------- ground command
+def encode_command(command: int, embedding=(0, 0, 0, 0, 0), task: int = 255) -> bytes:
+    emb = [int(round(min(max(float(e), 0.0), 1.0) / EMB_SCALE)) for e in embedding]
+    return seal(ID_COMMAND, bytes((command, *emb, task & 0xFF)))
+
+
+def decode_command(data: bytes) -> tuple[int, tuple[float, ...], int]:
+    p = check(ID_COMMAND, data)
+    if p[0] not in (CMD_ARM, CMD_DISARM, CMD_SET_MISSION):
+        raise FrameError(f"ground command: unknown command {p[0]}")
+    emb = tuple(b * EMB_SCALE for b in p[1:6])
+    if any(e > 1.0 + 1e-9 for e in emb):
+        raise FrameError("ground command: embedding value above 1")
+    return p[0], emb, p[6]
+
+
+# ---------------------------------------------------------------------------------------------- DBC (cantools)
+def load_dbc():
+    import cantools
+
+    return cantools.database.load_file(str(DBC_PATH))
+
+
+# ---------------------------------------------------------------------------------------------- buses
+def open_bus(channel: str = "hypergnc", interface: str = "virtual", **kwargs):
+    """A python-can bus: ``virtual`` (in-process, default) or ``socketcan`` on request."""
+    try:
+        import can
+    except ImportError:
+        raise RuntimeError("the CAN link needs python-can (pip install hypergnc[hil])") from None
+    try:
+        if interface == "virtual":
+            return can.Bus(channel=channel, interface="virtual", receive_own_messages=False, **kwargs)
+        return can.Bus(channel=channel, interface=interface, **kwargs)
+    except Exception as exc:  # noqa: BLE001 - python-can raises many kinds
+        raise RuntimeError(f"cannot open CAN bus {interface}:{channel} ({exc})") from None
+
+
+def _send(bus, can_id: int, data: bytes) -> None:
+    import can
+
+    bus.send(can.Message(arbitration_id=can_id, data=data, is_extended_id=False))
+
+
+class _StateAssembler:
+    """Four frames with one seq → one state; a frame from a newer seq drops an incomplete older one."""
+
+    def __init__(self) -> None:
+        self.seq: int | None = None
+        self.parts: dict[int, np.ndarray] = {}
+
+    def add(self, can_id: int, seq: int, vec: np.ndarray) -> dict[int, np.ndarray] | None:
+        if seq != self.seq:
+            self.seq, self.parts = seq, {}
+        self.parts[can_id] = vec
+        if len(self.parts) == 4:
+            parts, self.parts, self.seq = self.parts, {}, None
+            return parts
+        return None
+
+
+class CanTransport(Transport):
+    """The control loop's end of the CAN link."""
+
+    name = "can"
+
+    def __init__(self, dof: int, binary: bool, channel: str = "hypergnc", interface: str = "virtual",
+                 bus=None, ttl_ms: int = 500) -> None:
+        super().__init__()
+        self.dof = dof
+        self.binary = binary
+        self.ttl_ms = ttl_ms
+        self.bus = bus if bus is not None else open_bus(channel, interface)
+        self._asm = _StateAssembler()
+        self._seq = 0
+        self._lock = threading.Lock()
+        self.board_status: BoardStatus | None = None
+
+    def poll(self) -> list:
+        import can
+
+        events = []
+        while True:
+            try:
+                msg = self.bus.recv(timeout=0.0)
+            except can.CanError as exc:
+                self.count("link_errors", f"bus error: {exc}")
+                break
+            if msg is None:
+                break
+            if msg.is_error_frame:
+                self.count("link_errors", "CAN error frame")
+                continue
+            try:
+                ev = self._decode(msg.arbitration_id, bytes(msg.data))
+            except (FrameError, ValueError) as exc:
+                self.count("frames_rejected", str(exc))
+                continue
+            if ev is not None:
+                events.append(ev)
+        return events
+
+    def _decode(self, can_id: int, data: bytes):
+        if can_id in STATE_IDS:
+            seq, vec = decode_state_frame(can_id, data)
+            parts = self._asm.add(can_id, seq, vec)
+            if parts is None:
+                return None
+            qv = parts[ID_STATE_ATT]
+            w2 = 1.0 - float(qv @ qv)
+            if w2 < -1e-3:
+                raise FrameError("state attitude: quaternion vector part longer than 1")
+            quat = np.concatenate(([math.sqrt(max(w2, 0.0))], qv))
+            pos, vel, rate = parts[ID_STATE_POS], parts[ID_STATE_VEL], parts[ID_STATE_RATE]
+            if self.dof == 3:
+                yaw = 2.0 * math.atan2(quat[3], quat[0])
+                return StateSample(pos[:2], yaw, vel[:2], rate[2:3], stamp=seq, t_rx=time.monotonic())
+            return StateSample(pos, quat, vel, rate, stamp=seq, t_rx=time.monotonic())
+        if can_id == ID_COMMAND:
+            cmd, emb, task = decode_command(data)
+            if cmd in (CMD_ARM, CMD_DISARM):
+                return ArmRequest(cmd == CMD_ARM)
+            return MissionRequest(embedding=emb, task_index=None if task == 255 else task)
+        if can_id == ID_BOARD_STATUS:
+            self.board_status = decode_status(data)
+            return None
+        if can_id == ID_THRUSTER_CMD:
+            return None  # our own commands seen on a shared bus
+        self.count("frames_ignored")
+        return None
+
+    def send_command(self, command: np.ndarray) -> None:
+        with self._lock:
+            self._seq = (self._seq + 1) & 0xFF
+            for data in encode_thruster_cmd(command, self._seq, self.ttl_ms, self.binary):
+                try:
+                    _send(self.bus, ID_THRUSTER_CMD, data)
+                except Exception as exc:  # noqa: BLE001 - bus-off and friends: link loss, counted
+                    self.count("link_errors", f"send failed: {exc}")
+
+    def close(self) -> None:
+        try:
+            self.bus.shutdown()
+        except Exception:  # noqa: BLE001
+            pass
+
+
+@dataclass
+class BoardEmulator:
+    """The thruster board's rules (same as firmware_ref/thruster_board.c): a valid newer frame sets outputs until
+    its time-to-live passes; a bad frame or an expiry turns every output off."""
+
+    outputs: list[float] = field(default_factory=lambda: [0.0] * 8)
+    last_seq: list[int | None] = field(default_factory=lambda: [None, None, None])
+    expiry_ms: float = 0.0
+    state: int = BOARD_SAFE
+    rejected: int = 0
+    expired: int = 0
+    counter: int = 0
+
+    def all_off(self) -> None:
+        self.outputs = [0.0] * 8
+
+    def receive(self, data: bytes, now_ms: float) -> bool:
+        try:
+            f = decode_thruster_cmd(data)
+        except FrameError:
+            self.rejected += 1
+            self.state = BOARD_REJECTED
+            self.all_off()
+            return False
+        last = self.last_seq[f.mode]
+        if last is not None and not 0 < ((f.seq - last) & 0xFF) < 128:  # duplicate or older
+            self.rejected += 1
+            self.state = BOARD_REJECTED
+            self.all_off()
+            return False
+        self.last_seq[f.mode] = f.seq
+        if f.mode == MODE_VALVES:
+            self.outputs = list(f.values)
+        else:
+            base = 0 if f.mode == MODE_DUTY_LO else 4
+            self.outputs[base : base + 4] = list(f.values)
+        self.expiry_ms = now_ms + f.ttl_ms
+        self.state = BOARD_ACTIVE
+        return True
+
+    def tick(self, now_ms: float) -> None:
+        if self.state == BOARD_ACTIVE and now_ms >= self.expiry_ms:
+            self.all_off()
+            self.expired += 1
+            self.state = BOARD_EXPIRED
+
+    def status(self) -> BoardStatus:
+        self.counter = (self.counter + 1) & 0xFF
+        mask = sum(1 << i for i, v in enumerate(self.outputs) if v > 0)
+        seq = next((s for s in self.last_seq if s is not None), 0)
+        return BoardStatus(mask, seq, self.state, self.rejected, self.expired, 0, self.counter)
+
+
+class CanPlantLink:
+    """The robot's end in the harness: state frames out, thruster frames in through a BoardEmulator."""
+
+    def __init__(self, channel: str = "hypergnc", interface: str = "virtual", bus=None) -> None:
+        self.bus = bus if bus is not None else open_bus(channel, interface)
+        self.board = BoardEmulator()
+        self._seq = 0
+        self.commands_rx = 0
+
+    def send_state(self, pos, quat, lin_vel_w, ang_vel_b, corrupt: bool = False) -> None:
+        self._seq = (self._seq + 1) & 0xFF
+        for can_id, data in encode_state(pos, quat, lin_vel_w, ang_vel_b, self._seq):
+            if corrupt:
+                data = bytes((data[0] ^ 0x5A,)) + data[1:]
+            _send(self.bus, can_id, data)
+
+    def send_ground(self, data: bytes) -> None:
+        _send(self.bus, ID_COMMAND, data)
+
+    def poll(self, now_ms: float) -> None:
+        while True:
+            msg = self.bus.recv(timeout=0.0)
+            if msg is None:
+                break
+            if msg.arbitration_id == ID_THRUSTER_CMD:
+                self.commands_rx += 1
+                self.board.receive(bytes(msg.data), now_ms)
+                _send(self.bus, ID_BOARD_STATUS, encode_status(self.board.status()))
+        self.board.tick(now_ms)
+
+    def outputs(self) -> np.ndarray:
+        return np.asarray(self.board.outputs, dtype=np.float64)
+
+    def close(self) -> None:
+        self.bus.shutdown()

@@ -1,0 +1,370 @@
+"""Hardware-in-the-loop harness: the daemon flies a bundle over a real link against a simulated robot + board.
+
+The plant (torch simulator or MuJoCo twin) plays the robot and its thruster board on the far side of a MAVLink UDP
+loopback link or a python-can virtual bus; the daemon (``hypergnc.runtime.daemon``) runs in its own thread exactly
+as on the flight computer. The harness arms it over the link, flies the mission, injects faults, and reports.
+
+Faults (``KIND:START_S:DURATION_S[:ARG]``, mission time):
+
+- ``link_drop``: nothing crosses the link either way (the board's time-to-live turns the thrusters off);
+- ``corrupt``: the state frames are damaged (ARG: the fraction damaged, default 1), the daemon drops them;
+- ``delay``: the state frames arrive ARG seconds late (default 1.0);
+- ``stuck_thruster``: thruster ARG (default 0) is stuck open in the plant; the loop has to fly against it.
+"""
+
+from __future__ import annotations
+
+import collections
+import math
+import socket
+import threading
+import time
+import uuid
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+FAULT_KINDS = ("link_drop", "corrupt", "delay", "stuck_thruster")
+PHASE_TOLERANCE = {  # mission_ok: what a phase's end state must meet
+    "docking": {"e_p": 0.10, "e_o": 0.15},
+    "navigation_obstacles": {"e_p": 0.15},
+    "point_navigation": {"e_p": 0.15},
+    "docking_obstacles": {"e_p": 0.15},
+    "stabilization": {"e_v": 0.05},
+}
+
+
+class HilError(ValueError):
+    pass
+
+
+@dataclass
+class Fault:
+    kind: str
+    start_s: float
+    duration_s: float
+    arg: float | None = None
+
+    @property
+    def end_s(self) -> float:
+        return self.start_s + self.duration_s
+
+    def active(self, t: float) -> bool:
+        return self.start_s <= t < self.end_s
+
+    def text(self) -> str:
+        return f"{self.kind}:{self.start_s:g}:{self.duration_s:g}" + ("" if self.arg is None else f":{self.arg:g}")
+
+
+def parse_fault(text: str, num_thrusters: int | None = None) -> Fault:
+    parts = text.split(":")
+    if len(parts) not in (3, 4):
+        raise HilError(f"fault {text!r}: expected KIND:START_S:DURATION_S[:ARG], e.g. link_drop:10:2")
+    kind = parts[0]
+    if kind not in FAULT_KINDS:
+        raise HilError(f"fault {text!r}: kind must be one of {', '.join(FAULT_KINDS)}")
+    try:
+        nums = [float(p) for p in parts[1:]]
+    except ValueError:
+        raise HilError(f"fault {text!r}: START_S, DURATION_S and ARG must be numbers") from None
+    if not all(math.isfinite(x) for x in nums) or nums[0] < 0 or nums[1] <= 0:
+        raise HilError(f"fault {text!r}: START_S must be >= 0 and DURATION_S > 0")
+    arg = nums[2] if len(nums) == 3 else None
+    if kind == "corrupt" and arg is not None and not 0 < arg <= 1:
+        raise HilError(f"fault {text!r}: the corrupted fraction must be in (0, 1]")
+    if kind == "delay" and arg is not None and arg <= 0:
+        raise HilError(f"fault {text!r}: the delay must be > 0 s")
+    if kind == "stuck_thruster" and arg is not None:
+        if arg != int(arg) or (num_thrusters is not None and not 0 <= arg < num_thrusters):
+            raise HilError(f"fault {text!r}: the thruster index must be an integer in [0, {num_thrusters})")
+    return Fault(kind, nums[0], nums[1], arg)
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _heading_error(dof, att, goal_att) -> float:
+    if dof == 3:
+        return abs(math.atan2(math.sin(goal_att - att), math.cos(goal_att - att)))
+    from hypergnc.runtime.observation import quat_conj, quat_mul
+
+    q = quat_mul(quat_conj(np.asarray(att)), np.asarray(goal_att))
+    return 2.0 * math.atan2(float(np.linalg.norm(q[1:])), abs(float(q[0])))
+
+
+def phase_metrics(dof: int, mission, state) -> dict:
+    pos, att, vel, rate = state
+    out = {"task": mission.task, "e_v": float(np.linalg.norm(vel)), "e_w": float(np.linalg.norm(rate))}
+    if mission.task == "inspection":
+        out["goals_reached"] = mission.goal_index
+        out["goals"] = len(mission.goals)
+    elif mission.goal_pos_w is not None:
+        out["e_p"] = float(np.linalg.norm(mission.goal_pos_w - pos))
+        if mission.goal_att is not None and mission.task in ("docking", "docking_obstacles"):
+            out["e_o"] = _heading_error(dof, att, mission.goal_att)
+    tol = PHASE_TOLERANCE.get(mission.task, {})
+    ok = all(out.get(k, 0.0) <= v for k, v in tol.items())
+    if mission.task == "inspection":
+        ok = mission.goal_index >= len(mission.goals)
+    out["ok"] = bool(ok)
+    return out
+
+
+def _goal_error(mission, pos) -> float | None:
+    if mission.task == "inspection" and mission.goals:
+        gp, _ = mission.goals[min(mission.goal_index, len(mission.goals) - 1)]
+        return float(np.linalg.norm(gp - pos))
+    if mission.goal_pos_w is not None:
+        return float(np.linalg.norm(mission.goal_pos_w - pos))
+    return None
+
+
+class _Link:
+    """The plant's end of either link, with the same three calls."""
+
+    def __init__(self, kind: str, spec, key: bytes | None, clock_synced: bool):
+        self.kind = kind
+        self.n = spec.action.num_thrusters
+        self.dof = spec.dof
+        if kind == "mavlink":
+            from hypergnc.hil.mavlink import CMD_ARM_DISARM, MavlinkPlantLink, MavlinkTransport
+
+            port = free_udp_port()
+            self.plant = MavlinkPlantLink(f"udpin:127.0.0.1:{port}", self.n, key=key)
+            self.transport = MavlinkTransport(f"udpout:127.0.0.1:{port}", spec.dof, self.n, key=key,
+                                              clock_synced=clock_synced)
+            self._arm = lambda: self.plant.send_command_long(CMD_ARM_DISARM, 1.0)
+        elif kind == "can":
+            from hypergnc.hil.can import CMD_ARM, CanPlantLink, CanTransport, encode_command
+
+            channel = f"hgnc-{uuid.uuid4().hex[:8]}"
+            self.plant = CanPlantLink(channel)
+            self.transport = CanTransport(spec.dof, spec.action.kind == "binary", channel=channel)
+            self._arm = lambda: self.plant.send_ground(encode_command(CMD_ARM))
+        else:
+            raise HilError(f"link must be 'mavlink' or 'can', got {kind!r}")
+
+    def arm(self) -> None:
+        self._arm()
+
+    def send_state(self, state, quat, corrupt: bool) -> None:
+        pos, _, vel, rate = state
+        if self.kind == "mavlink":
+            self.plant.send_state(int(time.monotonic() * 1e6), pos, quat, vel, rate, corrupt=corrupt)
+        else:
+            pad = (lambda v: np.concatenate((v, [0.0]))) if self.dof == 3 else (lambda v: v)
+            r = np.array([0.0, 0.0, rate[0]]) if self.dof == 3 else rate
+            self.plant.send_state(pad(pos), quat, pad(vel), r, corrupt=corrupt)
+
+    def poll(self, now_s: float) -> None:
+        if self.kind == "mavlink":
+            self.plant.poll(now_s)
+        else:
+            self.plant.poll(now_s * 1e3)
+
+    def drain(self) -> None:
+        """Link down: whatever was in flight is lost."""
+        bus = self.plant.conn if self.kind == "mavlink" else self.plant.bus
+        if self.kind == "mavlink":
+            while bus.recv_msg() is not None:
+                pass
+        else:
+            while bus.recv(timeout=0.0) is not None:
+                pass
+
+    def outputs(self) -> np.ndarray:
+        return self.plant.outputs()
+
+    def expired(self) -> bool:
+        if self.kind == "mavlink":
+            return self.plant._last_cmd_t is None or not self.plant.outputs().any()
+        from hypergnc.hil.can import BOARD_ACTIVE
+
+        return self.plant.board.state != BOARD_ACTIVE
+
+    def close(self) -> None:
+        self.transport.close()
+        self.plant.close()
+
+
+def run_hil(bundle: str | Path, link: str = "mavlink", plant: str = "sim", phases_raw: list[dict] | None = None,
+            faults: list[Fault] | None = None, seed: int = 0, time_scale: float = 1.0, key: bytes | None = None,
+            randomize: bool = True, rate_hz: float | None = None, echo=print) -> dict:
+    from hypergnc.hil.plant import PLANT_DT, make_plant
+    from hypergnc.runtime import Policy
+    from hypergnc.runtime.daemon import Daemon, DaemonCfg, _percentiles
+
+    faults = list(faults or [])
+    policy = Policy.load(bundle)
+    spec = policy.spec
+    # State at 20 Hz (4x the 5 Hz loop); at faster loops, at the physics rate (60 Hz).
+    plant_dt = PLANT_DT if not rate_hz or rate_hz <= 10 else 1.0 / 60.0
+    robot_plant = make_plant(plant, spec.robot, seed, randomize, plant_dt)
+    lk = _Link(link, spec, key, clock_synced=True)
+    daemon = Daemon(policy, lk.transport, phases_raw, DaemonCfg(time_scale=time_scale, rate_hz=rate_hz))
+    total_s = sum(p.duration_s for p in daemon.phases)
+    echo(f"hil: {policy.describe()}")
+    echo(f"hil: link {link}, plant {plant}, mission {' -> '.join(p.mission.task for p in daemon.phases)} "
+         f"({total_s:.0f} s), time scale {time_scale:g}x, faults: {', '.join(f.text() for f in faults) or 'none'}")
+    log_lines = []
+    daemon.echo = lambda line: log_lines.append(line)
+    thread = threading.Thread(target=daemon.run, name="hgnc-daemon", daemon=True)
+    thread.start()
+
+    dt = robot_plant.dt
+    wall_dt = dt / time_scale
+    delayed: collections.deque = collections.deque()
+    rng = np.random.default_rng(seed)
+    trace = []  # (t, outputs all off, safe at the plant side, daemon safe reason, armed, goal error, speed)
+    phase_results = []
+    seen_phase, seen_mission = daemon.phase_index, daemon.mission
+    armed_at = None
+    t_arm = None
+    t0 = time.monotonic()
+    k = 0
+    try:
+        while True:
+            t = k * dt  # plant (mission) time since start
+            deadline = t0 + k * wall_dt
+            now = time.monotonic()
+            if now < deadline:
+                time.sleep(deadline - now)
+            if t_arm is None and daemon.armed:
+                t_arm = t
+            mission_t = -1.0 if t_arm is None else t - t_arm  # the mission clock starts when the daemon arms
+            active = [f for f in faults if f.active(mission_t)]
+            down = any(f.kind == "link_drop" for f in active)
+            robot_plant.stuck = {int(f.arg or 0): 1.0 for f in active if f.kind == "stuck_thruster"}
+            if down:
+                lk.drain()
+                lk.poll(t)  # only the board's own time-to-live runs
+            else:
+                lk.poll(t)
+            if armed_at is None and k >= 2 and not down:
+                lk.arm()
+                armed_at = t
+            out = lk.outputs()
+            robot_plant.step(out)
+            state = robot_plant.state()
+            corrupt = any(f.kind == "corrupt" and rng.random() < (f.arg or 1.0) for f in active)
+            delay = max([f.arg or 1.0 for f in active if f.kind == "delay"], default=0.0)
+            if not down:
+                quat = robot_plant.quat()
+                if delay > 0 or delayed:
+                    delayed.append((t + delay, state, quat, corrupt))
+                    while delayed and delayed[0][0] <= t:
+                        _, s_, q_, c_ = delayed.popleft()
+                        lk.send_state(s_, q_, c_)
+                else:
+                    lk.send_state(state, quat, corrupt)
+            # Phase bookkeeping (the daemon runs the mission; we read what it is doing).
+            if daemon.phase_index != seen_phase:
+                phase_results.append(phase_metrics(spec.dof, seen_mission, state) | {"phase": seen_phase + 1})
+                seen_phase = daemon.phase_index
+            seen_mission = daemon.mission
+            plant_safe = lk.expired() or daemon.safe_reason is not None
+            trace.append((mission_t, not out.any(), plant_safe, daemon.safe_reason, daemon.armed,
+                          _goal_error(daemon.mission, state[0]), float(np.linalg.norm(state[2]))))
+            k += 1
+            if daemon.mission_complete or t > total_s + 10.0:
+                break
+            if not thread.is_alive():
+                raise HilError("the daemon stopped during the mission")
+    finally:
+        daemon.stop()
+        thread.join(timeout=5.0)
+        final_state = robot_plant.state()
+        lk_counters = dict(lk.transport.counters)
+        roundtrip = []
+        if link == "mavlink":
+            roundtrip = [arr * 1e6 - stamp for arr, stamp in lk.plant.echo_stamps if stamp > 0]
+        lk.close()
+    if not phase_results or phase_results[-1]["phase"] != daemon.phase_index + 1:
+        phase_results.append(phase_metrics(spec.dof, daemon.mission, final_state) | {"phase": daemon.phase_index + 1})
+
+    fault_reports = [_fault_report(f, trace) for f in faults]
+    report = daemon.report()
+    frames_rejected = int(lk_counters.get("frames_rejected", 0)) + int(report["counters"].get("bad_states", 0))
+    mission_ok = bool(report["mission_complete"] and all(p["ok"] for p in phase_results)
+                      and all(f["ended_safe"] and f["recovered"] for f in fault_reports))
+    result = {
+        "mission_ok": mission_ok,
+        "link": link,
+        "plant": plant,
+        "bundle": str(bundle),
+        "time_scale": time_scale,
+        "metrics": {"phases": phase_results},
+        "latency_us": report["latency_us"],
+        "link_roundtrip_us": _percentiles(roundtrip) if roundtrip else None,
+        "loop_lateness_us": report["lateness_us"],
+        "loop_work_us": report["work_us"],
+        "faults": fault_reports,
+        "frames_rejected": frames_rejected,
+        "daemon": {k: v for k, v in report.items() if k not in ("latency_us", "lateness_us", "work_us")},
+        "link_counters": lk_counters,
+        "log": log_lines,
+    }
+    return result
+
+
+def _fault_report(f: Fault, trace) -> dict:
+    during = [r for r in trace if f.start_s <= r[0] < f.end_s + 5.0]
+    after = [r for r in trace if f.end_s <= r[0] <= f.end_s + 5.0]
+    out = {"kind": f.kind, "start_s": f.start_s, "duration_s": f.duration_s, "arg": f.arg}
+    if f.kind == "stuck_thruster":
+        # The loop cannot switch a stuck valve off: it flies against it. Safe = the speed stays bounded and the loop
+        # stays in control; recovered = within 15 s of the fault's end the robot is back within 15 cm of its goal.
+        start = next((r for r in trace if r[0] >= f.start_s), None)
+        back = [r for r in trace if f.end_s <= r[0] <= f.end_s + 15.0 and r[5] is not None]
+        e0 = start[5] if start else None
+        e1 = min((r[5] for r in back), default=None)
+        max_speed = max((r[6] for r in during), default=0.0)
+        out.update(time_to_safe_s=None, max_speed_mps=max_speed, goal_error_at_start_m=e0,
+                   goal_error_after_m=e1, ended_safe=bool(max_speed < 1.0),
+                   recovered=bool(e1 is not None and e1 <= 0.15))
+        return out
+    t_safe = next((r[0] for r in during if r[0] >= f.start_s and r[1] and r[2]), None)
+    resumed = next((r[0] for r in after if r[4] and r[3] is None), None)
+    out.update(time_to_safe_s=None if t_safe is None else round(t_safe - f.start_s, 3),
+               recovery_s=None if resumed is None else round(resumed - f.end_s, 3),
+               ended_safe=t_safe is not None, recovered=resumed is not None)
+    if f.kind == "delay" and t_safe is None:
+        out["note"] = "the delayed states were flown (the link gives no way to tell their age)"
+    return out
+
+
+def format_report(r: dict) -> str:
+    lines = [f"HIL report: {r['link']} link, {r['plant']} plant, {r['bundle']}"]
+    for p in r["metrics"]["phases"]:
+        vals = ", ".join(f"{k} {p[k]:.3f}" for k in ("e_p", "e_o", "e_v", "e_w") if k in p)
+        if "goals" in p:
+            vals = f"goals {p['goals_reached']}/{p['goals']}, " + vals
+        lines.append(f"  phase {p['phase']} {p['task']:20s} {vals}  {'ok' if p['ok'] else 'NOT MET'}")
+
+    def pct(d):
+        return "n/a" if not d or d.get("p50") is None else f"p50 {d['p50']:.0f}  p99 {d['p99']:.0f}  max {d['max']:.0f}"
+
+    lines.append(f"  state-to-command latency [us]: {pct(r['latency_us'])}")
+    if r.get("link_roundtrip_us"):
+        lines.append(f"  link round trip (state sent -> command back) [us]: {pct(r['link_roundtrip_us'])}")
+    lines.append(f"  loop lateness [us]: {pct(r['loop_lateness_us'])}   work [us]: {pct(r['loop_work_us'])}")
+    c = r["daemon"]["counters"]
+    lines.append(f"  cycles {c.get('cycles', 0)}, overruns {c.get('overruns', 0)}, slips {c.get('cycle_slips', 0)}, "
+                 f"safe cycles {c.get('safe_cycles', 0)}, frames rejected {r['frames_rejected']}")
+    for f in r["faults"]:
+        if f["kind"] == "stuck_thruster":
+            lines.append(f"  fault {f['kind']} at {f['start_s']:g} s for {f['duration_s']:g} s: flown against, "
+                         f"max speed {f['max_speed_mps']:.3f} m/s, goal error at start "
+                         f"{f['goal_error_at_start_m'] or 0:.3f} m, best within 15 s after "
+                         f"{f['goal_error_after_m'] or 0:.3f} m, recovered {f['recovered']}")
+        else:
+            tts = "never" if f["time_to_safe_s"] is None else f"{f['time_to_safe_s']:.2f} s"
+            rec = "no" if not f["recovered"] else f"{f['recovery_s']:.2f} s after"
+            lines.append(f"  fault {f['kind']} at {f['start_s']:g} s for {f['duration_s']:g} s: all-off after {tts}, "
+                         f"recovered {rec}" + (f" ({f['note']})" if f.get("note") else ""))
+    lines.append(f"  mission_ok: {r['mission_ok']}")
+    return "\n".join(lines)

@@ -1,0 +1,432 @@
+"""The flight daemon (numpy only): a fixed-rate loop on absolute deadlines that turns state into thruster commands.
+
+Each cycle: take every event the transport received (state, arm/disarm, mission switch: they take effect in this
+cycle), check the newest state, build the observation for the current mission phase, run the policy, clip to the
+spec's limits and send. Safety, in order:
+
+- not armed → no thrust commands (one all-off frame on disarm);
+- no fresh state for ``stale_periods`` periods → all-off every cycle until fresh state returns;
+- a non-finite or out-of-range state → all-off for that cycle, counted (the state is not used);
+- the policy refusing the observation → all-off, counted;
+- a watchdog thread forces all-off when the loop itself stops ticking for ``watchdog_periods`` periods, and
+  systemd's watchdog (``WatchdogSec``, ``sd_notify WATCHDOG=1`` each cycle) restarts a stalled process;
+- on exit, all-off.
+
+Timing is counted per cycle: lateness (wake − deadline), work time, overruns (work > period) and cycle slips
+(whole periods missed: the loop skips to the next deadline instead of bursting).
+"""
+
+from __future__ import annotations
+
+import collections
+import csv
+import math
+import os
+import socket
+import threading
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from hypergnc.runtime.mission import Phase, default_mission, parse_phases
+from hypergnc.runtime.observation import Mission, ObservationBuilder, RobotState, quat_conj, quat_mul
+from hypergnc.runtime.policy import Policy, validate_embedding
+from hypergnc.runtime.transport import ArmRequest, MissionRequest, StateSample, Transport
+
+
+@dataclass
+class DaemonCfg:
+    rate_hz: float | None = None  # default: the spec's control rate (5 Hz); up to 100 Hz
+    stale_periods: float = 3.0  # no fresh state for this many periods -> all-off
+    watchdog_periods: float = 3.0  # the loop has not ticked for this many periods -> all-off from the watchdog
+    time_scale: float = 1.0  # harness only: run the mission this many times faster than real time
+    arm_on_start: bool = False
+    max_pos_m: float = 20.0  # |position| beyond this is an out-of-range state
+    max_speed_mps: float = 2.0
+    max_rate_rps: float = 6.0
+    goal_tolerance_m: float = 0.1  # inspection: a goal counts as reached within this distance ...
+    goal_tolerance_rad: float = math.pi / 20  # ... and heading error
+    log_path: str | None = None  # CSV, one line per cycle, flushed every cycle
+    history: int = 100_000  # cycles kept in memory for the report
+
+
+def _percentiles(values, qs=(50, 99)) -> dict:
+    if not len(values):
+        return {f"p{q}": None for q in qs} | {"max": None}
+    arr = np.asarray(values, dtype=np.float64)
+    return {f"p{q}": float(np.percentile(arr, q)) for q in qs} | {"max": float(arr.max())}
+
+
+def sd_notify(message: str) -> bool:
+    """systemd's notify protocol without libsystemd: a datagram to $NOTIFY_SOCKET (no-op when unset)."""
+    addr = os.environ.get("NOTIFY_SOCKET")
+    if not addr:
+        return False
+    if addr.startswith("@"):
+        addr = "\0" + addr[1:]
+    try:
+        with socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM) as s:
+            s.sendto(message.encode(), addr)
+        return True
+    except OSError:
+        return False
+
+
+class Daemon:
+    def __init__(self, policy: Policy, transport: Transport, phases_raw: list[dict] | None = None,
+                 cfg: DaemonCfg | None = None, echo=None) -> None:
+        self.policy = policy
+        self.spec = policy.spec
+        self.transport = transport
+        self.cfg = cfg or DaemonCfg()
+        rate = self.cfg.rate_hz or 1.0 / self.spec.control_dt
+        if not 0 < rate <= 100:
+            raise ValueError(f"rate must be in (0, 100] Hz, got {rate}")
+        if not self.cfg.time_scale > 0:
+            raise ValueError("time_scale must be > 0")
+        self.period_s = 1.0 / rate  # mission time per cycle
+        self.wall_period_s = self.period_s / self.cfg.time_scale
+        self.phases: list[Phase] = parse_phases(phases_raw or default_mission(self.spec), self.spec)
+        self.builder = ObservationBuilder(self.spec)
+        self.echo = echo or (lambda *_: None)
+        self.n = self.spec.action.num_thrusters
+        self.zero = np.zeros(self.n)
+        self.prev_action = np.zeros(self.n)
+        self.armed = False
+        self.phase_index = 0
+        self.phase_cycles = 0
+        self.mission_cycles = 0
+        self.mission_complete = False
+        self.mission: Mission | None = None
+        self.embedding: np.ndarray | None = None
+        self.state: StateSample | None = None
+        self.safe_reason = "disarmed"
+        self.counters: collections.Counter = collections.Counter()
+        self.events: list[tuple[float, str]] = []  # (mission time, what happened)
+        keep = self.cfg.history
+        self.lateness_us: collections.deque = collections.deque(maxlen=keep)
+        self.work_us: collections.deque = collections.deque(maxlen=keep)
+        self.latency_us: collections.deque = collections.deque(maxlen=keep)
+        self.records: collections.deque = collections.deque(maxlen=keep)
+        self._last_tick = time.monotonic()
+        self._stop = threading.Event()
+        self._send_lock = threading.Lock()
+        self._watchdog_tripped = False
+        self._log_file = None
+        self._log = None
+        self._enter_phase(0, announce=False)
+        if self.cfg.arm_on_start:
+            self._arm(True)
+
+    # ------------------------------------------------------------------ mission
+    @property
+    def mission_time_s(self) -> float:
+        return self.mission_cycles * self.period_s
+
+    def _note(self, what: str) -> None:
+        self.events.append((self.mission_time_s, what))
+        self.echo(f"[{self.mission_time_s:7.1f} s] {what}")
+
+    def _enter_phase(self, k: int, announce: bool = True) -> None:
+        phase = self.phases[k]
+        self.phase_index = k
+        self.phase_cycles = 0
+        m = phase.mission
+        self.mission = Mission(m.task, None if m.goal_pos_w is None else m.goal_pos_w.copy(), m.goal_att,
+                               list(m.goals), 0, m.target_lin_vel_b, m.target_ang_vel_b, list(m.obstacles))
+        if phase.hold_here:
+            self.mission.goal_pos_w = None  # filled from the first state of the phase
+        emb = phase.embedding or self.spec.task(m.task).embedding_mean()
+        self._set_embedding(emb)
+        if announce:
+            self._note(f"phase {k + 1}/{len(self.phases)}: {m.task}, embedding {np.round(emb, 3).tolist()}")
+
+    def _set_embedding(self, emb) -> None:
+        e = validate_embedding(emb)
+        self.policy.set_embedding(e)
+        self.embedding = e
+
+    def _advance_mission(self) -> None:
+        self.phase_cycles += 1
+        self.mission_cycles += 1
+        phase = self.phases[self.phase_index]
+        if self.phase_cycles * self.period_s >= phase.duration_s - 1e-9:
+            if self.phase_index + 1 < len(self.phases):
+                self._enter_phase(self.phase_index + 1)
+            elif not self.mission_complete:
+                self.mission_complete = True
+                self._note("mission complete; holding the last phase")
+
+    def _fill_hold_goal(self, st: StateSample) -> None:
+        m = self.mission
+        if m.task == "stabilization" and m.goal_pos_w is None:
+            m.goal_pos_w = np.asarray(st.pos_w, dtype=np.float64).copy()
+            if m.goal_att is None:
+                m.goal_att = st.att if self.spec.dof == 3 else np.asarray(st.att, dtype=np.float64).copy()
+        if m.task == "inspection" and m.goals and m.goal_index < len(m.goals):
+            gp, ga = m.goals[m.goal_index]
+            if (np.linalg.norm(gp - st.pos_w) < self.cfg.goal_tolerance_m
+                    and self._heading_error(st.att, ga) < self.cfg.goal_tolerance_rad):
+                m.goal_index += 1
+                self._note(f"inspection goal {m.goal_index}/{len(m.goals)} reached")
+
+    def _heading_error(self, att, goal_att) -> float:
+        if self.spec.dof == 3:
+            return abs(math.atan2(math.sin(goal_att - att), math.cos(goal_att - att)))
+        q = quat_mul(quat_conj(np.asarray(att)), np.asarray(goal_att))
+        return 2.0 * math.atan2(float(np.linalg.norm(q[1:])), abs(float(q[0])))
+
+    # ------------------------------------------------------------------ requests
+    def _arm(self, arm: bool) -> None:
+        if arm and not self.armed:
+            self.armed = True
+            self._note("armed")
+        elif not arm and self.armed:
+            self.armed = False
+            self._send(self.zero)
+            self._note("disarmed: all thrusters off")
+
+    def _handle_mission(self, req: MissionRequest) -> tuple[bool, str]:
+        if req.phase_index is not None:
+            if not 0 <= req.phase_index < len(self.phases):
+                return False, f"phase {req.phase_index} does not exist (mission has {len(self.phases)})"
+            self._enter_phase(req.phase_index)
+            self.mission_complete = False
+            return True, f"phase {req.phase_index + 1}"
+        emb = req.embedding
+        if emb is not None:
+            try:
+                emb = validate_embedding(emb)
+            except ValueError as exc:
+                return False, str(exc)
+        if req.task_index is not None:
+            if not 0 <= req.task_index < len(self.spec.tasks):
+                return False, f"task {req.task_index} does not exist (the policy has {len(self.spec.tasks)})"
+            task = self.spec.tasks[req.task_index].name
+            if task != self.mission.task:
+                mission = self._mission_for(task)
+                if mission is None:
+                    return False, f"task {task} needs goals: add a phase with it to the mission"
+                self.mission = mission
+        if emb is None:
+            emb = self.spec.task(self.mission.task).embedding_mean()
+        self._set_embedding(emb)
+        self._note(f"mission switch: {self.mission.task}, embedding {np.round(emb, 3).tolist()}")
+        return True, self.mission.task
+
+    def _mission_for(self, task: str) -> Mission | None:
+        if task == "stabilization":
+            return Mission("stabilization")
+        for phase in self.phases:
+            if phase.mission.task == task:
+                m = phase.mission
+                return Mission(m.task, m.goal_pos_w, m.goal_att, list(m.goals), 0, m.target_lin_vel_b,
+                               m.target_ang_vel_b, list(m.obstacles))
+        return None
+
+    def _state_problem(self, st: StateSample) -> str | None:
+        try:
+            pos = np.asarray(st.pos_w, dtype=np.float64).reshape(-1)
+            att = np.asarray(st.att, dtype=np.float64).reshape(-1)
+            vel = np.asarray(st.lin_vel_w, dtype=np.float64).reshape(-1)
+            rate = np.asarray(st.ang_vel_b, dtype=np.float64).reshape(-1)
+        except (TypeError, ValueError):
+            return "malformed state"
+        dim = 3 if self.spec.dof == 6 else 2
+        if pos.shape != (dim,) or vel.shape != (dim,) or rate.shape != ((3,) if dim == 3 else (1,)) \
+                or att.shape != ((4,) if dim == 3 else (1,)):
+            return "state of the wrong size"
+        allv = np.concatenate((pos, att, vel, rate))
+        if not np.isfinite(allv).all():
+            return "non-finite state"
+        if np.linalg.norm(pos) > self.cfg.max_pos_m:
+            return f"position {np.linalg.norm(pos):.2f} m out of range"
+        if np.linalg.norm(vel) > self.cfg.max_speed_mps:
+            return f"speed {np.linalg.norm(vel):.2f} m/s out of range"
+        if np.abs(rate).max() > self.cfg.max_rate_rps:
+            return f"rate {np.abs(rate).max():.2f} rad/s out of range"
+        if dim == 3 and abs(np.linalg.norm(att) - 1.0) > 0.05:
+            return "attitude quaternion not unit"
+        return None
+
+    # ------------------------------------------------------------------ one cycle
+    def _send(self, command: np.ndarray) -> None:
+        with self._send_lock:
+            self.transport.send_command(command)
+            self.counters["commands_sent"] += 1
+
+    def cycle(self, now: float | None = None) -> np.ndarray | None:
+        """One loop iteration; returns the command sent (None when disarmed)."""
+        now = time.monotonic() if now is None else now
+        bad_state = None
+        try:
+            events = self.transport.poll()
+        except Exception as exc:  # noqa: BLE001 - a broken link must not kill the loop
+            self.counters["link_errors"] += 1
+            self.transport.last_error = str(exc)
+            events = []
+        for ev in events:
+            if isinstance(ev, StateSample):
+                problem = self._state_problem(ev)
+                if problem:
+                    self.counters["bad_states"] += 1
+                    bad_state = problem
+                else:
+                    self.state = ev
+                    self.counters["states"] += 1
+            elif isinstance(ev, ArmRequest):
+                self._arm(ev.arm)
+                self.transport.reply(ev.token, True, "armed" if ev.arm else "disarmed")
+            elif isinstance(ev, MissionRequest):
+                ok, reason = self._handle_mission(ev)
+                if not ok:
+                    self.counters["requests_rejected"] += 1
+                    self._note(f"mission request rejected: {reason}")
+                self.transport.reply(ev.token, ok, reason)
+        cmd = None
+        latency = None
+        reason = None
+        stale_s = self.cfg.stale_periods * self.wall_period_s + 1e-6  # "more than N periods", float-safe
+        if not self.armed:
+            reason = "disarmed"
+        elif bad_state:
+            reason = f"bad state ({bad_state})"
+        elif self.state is None or (now - self.state.t_rx) > stale_s:
+            reason = "no fresh state"
+            self.counters["stale_cycles"] += 1
+        elif self.state.t_src is not None and (now - self.state.t_src) > stale_s:
+            reason = f"state {1e3 * (now - self.state.t_src):.0f} ms old"
+            self.counters["old_state_cycles"] += 1
+        if self.armed and reason is None:
+            st = self.state
+            self._fill_hold_goal(st)
+            try:
+                obs = self.builder.build(RobotState(st.pos_w, st.att, st.lin_vel_w, st.ang_vel_b), self.mission,
+                                         self.prev_action)
+                cmd = self.policy.act(obs)
+                self.transport.set_stamp(st.stamp)
+            except ValueError as exc:
+                self.counters["policy_refused"] += 1
+                reason = f"policy refused ({exc})"
+                cmd = None
+            if cmd is not None:
+                cmd = np.clip(cmd, 0.0, 1.0)
+                if self.spec.action.kind == "binary":
+                    cmd = (cmd > self.spec.action.threshold).astype(np.float64)
+                self._send(cmd)
+                latency = (time.monotonic() - st.t_rx) * 1e6
+                self.latency_us.append(latency)
+                self.prev_action = cmd
+        if reason is not None and reason != "disarmed":
+            self._send(self.zero)  # armed but unsafe: all-off this cycle
+            self.counters["safe_cycles"] += 1
+            self.prev_action = self.zero
+            cmd = self.zero
+        if reason != self.safe_reason:
+            if reason and reason != "disarmed":
+                self._note(f"SAFE: {reason}, all thrusters off")
+            elif reason is None and self.safe_reason not in (None, "disarmed"):
+                self._note(f"resumed after: {self.safe_reason}")
+            self.safe_reason = reason
+        if self.armed:
+            self._advance_mission()
+        self.transport.send_status({"armed": self.armed, "safe": reason, "phase": self.phase_index,
+                                    "task": self.mission.task, "command": cmd if cmd is not None else self.zero,
+                                    "mission_time_s": self.mission_time_s})
+        self.records.append((self.mission_time_s, self.phase_index, reason, cmd))
+        if self._log is not None:
+            self._log.writerow([f"{now:.6f}", f"{self.mission_time_s:.3f}", self.phase_index, self.mission.task,
+                                int(self.armed), reason or "", "" if latency is None else f"{latency:.1f}",
+                                " ".join(f"{c:.4f}" for c in (cmd if cmd is not None else []))])
+            self._log_file.flush()
+        return cmd
+
+    # ------------------------------------------------------------------ loop
+    def stop(self) -> None:
+        self._stop.set()
+
+    def _watchdog(self) -> None:
+        limit = self.cfg.watchdog_periods * self.wall_period_s
+        while not self._stop.wait(self.wall_period_s / 2):
+            if time.monotonic() - self._last_tick > limit:
+                if not self._watchdog_tripped:
+                    self._watchdog_tripped = True
+                    self.counters["watchdog_trips"] += 1
+                    self._note("WATCHDOG: the loop stalled, all thrusters off")
+                if self.armed:
+                    self._send(self.zero)
+            else:
+                self._watchdog_tripped = False
+
+    def run(self, duration_s: float | None = None, cycles: int | None = None) -> dict:
+        """Run until stop(), ``duration_s`` of wall time, or ``cycles`` cycles; always ends with all-off."""
+        if self.cfg.log_path:
+            self._log_file = open(self.cfg.log_path, "w", newline="")  # noqa: SIM115 - closed in finally
+            self._log = csv.writer(self._log_file)
+            self._log.writerow(["t_monotonic", "mission_time_s", "phase", "task", "armed", "safe", "latency_us",
+                                "command"])
+        sd_notify("READY=1")
+        watchdog = threading.Thread(target=self._watchdog, name="hgnc-watchdog", daemon=True)
+        t0 = time.monotonic()
+        self._last_tick = t0
+        watchdog.start()
+        k = 0
+        try:
+            while not self._stop.is_set():
+                deadline = t0 + k * self.wall_period_s
+                now = time.monotonic()
+                if now < deadline:
+                    self._stop.wait(deadline - now)
+                    if self._stop.is_set():
+                        break
+                    now = time.monotonic()
+                late = now - deadline
+                if late > self.wall_period_s:  # whole periods missed: skip them, do not burst
+                    missed = int(late // self.wall_period_s)
+                    self.counters["cycle_slips"] += missed
+                    k += missed
+                    deadline = t0 + k * self.wall_period_s
+                    late = now - deadline
+                self.lateness_us.append(late * 1e6)
+                self._last_tick = now
+                self.cycle(now)
+                work = time.monotonic() - now
+                self.work_us.append(work * 1e6)
+                if work > self.wall_period_s:
+                    self.counters["overruns"] += 1
+                self.counters["cycles"] += 1
+                sd_notify("WATCHDOG=1")
+                k += 1
+                if cycles is not None and self.counters["cycles"] >= cycles:
+                    break
+                if duration_s is not None and time.monotonic() - t0 >= duration_s:
+                    break
+        finally:
+            self._stop.set()
+            sd_notify("STOPPING=1")
+            try:
+                self._send(self.zero)
+                self._note("shutdown: all thrusters off")
+            except Exception as exc:  # noqa: BLE001 - report, the process is ending anyway
+                self._note(f"shutdown: could not send all-off ({exc})")
+            watchdog.join(timeout=1.0)
+            if self._log_file is not None:
+                self._log_file.close()
+        return self.report()
+
+    def report(self) -> dict:
+        return {
+            "cycles": self.counters["cycles"],
+            "rate_hz": 1.0 / self.period_s,
+            "time_scale": self.cfg.time_scale,
+            "mission_time_s": self.mission_time_s,
+            "mission_complete": self.mission_complete,
+            "phase": self.phase_index,
+            "counters": dict(self.counters),
+            "link_counters": dict(self.transport.counters),
+            "lateness_us": _percentiles(self.lateness_us),
+            "work_us": _percentiles(self.work_us),
+            "latency_us": _percentiles(self.latency_us),
+            "events": [{"t_s": round(t, 3), "event": e} for t, e in self.events],
+        }

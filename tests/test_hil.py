@@ -1,0 +1,430 @@
+"""Daemon, MAVLink and CAN bridges, and the HIL harness (shipped Floating Platform bundle, NumPy runtime)."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from hypergnc.hil import can as hcan
+from hypergnc.runtime import Policy
+from hypergnc.runtime.daemon import Daemon, DaemonCfg
+from hypergnc.runtime.observation import Mission, ObservationBuilder, RobotState
+from hypergnc.runtime.transport import ArmRequest, LoopbackTransport, MissionRequest, StateSample
+
+ROOT = Path(__file__).resolve().parent.parent
+FP = ROOT / "models" / "floating_platform" / "bundle"
+DOCK = [{"task": "docking", "goal": [0.5, 0.3], "goal_att": 0.5, "duration_s": 30}]
+
+
+def _states(n, seed=0):
+    rng = np.random.default_rng(seed)
+    return [StateSample(rng.uniform(-1, 1, 2), float(rng.uniform(-3, 3)), rng.uniform(-0.2, 0.2, 2),
+                        rng.uniform(-0.3, 0.3, 1)) for _ in range(n)]
+
+
+# ---------------------------------------------------------------------------------------------- codecs
+def test_crc8_check_value_and_golden_frames():
+    assert hcan.crc8(b"123456789") == 0x4B  # CRC-8/SAE-J1850 check value
+    assert [d.hex() for d in hcan.encode_thruster_cmd([1, 0, 0, 1, 0, 0, 0, 1], 7, 500, True)] == ["0007328900000023"]
+    assert [d.hex() for d in hcan.encode_thruster_cmd([1, .5, 0, .25, 0, 0, .75, 1], 8, 200, False)] == [
+        "010814ff8000405a", "0208140000bfffa7"]
+    frames = hcan.encode_state([0.1, -0.2, 0.3], [1, 0, 0, 0], [0.01, 0.02, -0.03], [0.1, 0, -0.1], 5)
+    assert [(i, d.hex()) for i, d in frames] == [
+        (0x120, "f40118fcdc0505a6"), (0x121, "0000000000000513"), (0x122, "14002800c4ff053d"),
+        (0x123, "640000009cff0592")]
+    assert hcan.encode_command(hcan.CMD_SET_MISSION, (0.9, 0.9, 0, 0.9, 0), 0).hex() == "03e1e100e1000070"
+
+
+def test_can_codec_round_trips_and_agrees_with_the_dbc():
+    db = hcan.load_dbc()
+    cmd = [0.0, 0.2, 0.4, 0.6, 0.8, 1.0, 0.1, 0.9]
+    lo, hi = hcan.encode_thruster_cmd(cmd, 200, 300, binary=False)
+    f_lo, f_hi = hcan.decode_thruster_cmd(lo), hcan.decode_thruster_cmd(hi)
+    assert np.allclose(f_lo.values + f_hi.values, cmd, atol=0.5 / 255)
+    assert f_lo.seq == 200 and f_lo.ttl_ms == 300
+    d = db.decode_message(hcan.ID_THRUSTER_CMD, hi)
+    assert d["mode"] == "duty_hi" and d["seq"] == 200 and d["ttl"] == 300
+    assert np.allclose([d[f"duty{i}"] for i in range(4, 8)], cmd[4:], atol=0.5 / 255)
+    assert d["crc"] == hi[7]
+    (valves,) = hcan.encode_thruster_cmd([1, 0, 1, 0, 0, 0, 0, 1], 3, 500, binary=True)
+    assert db.decode_message(hcan.ID_THRUSTER_CMD, valves)["valve_mask"] == 0b10000101
+    frames = hcan.encode_state([1.2, -0.5, 0.25], [0.9, 0.1, -0.2, 0.3], [0.1, -0.05, 0.02], [0.3, -0.2, 0.1], 9)
+    for can_id, data in frames:
+        seq, vec = hcan.decode_state_frame(can_id, data)
+        dbc = db.decode_message(can_id, data)
+        assert seq == 9 == dbc["seq"]
+        assert np.allclose(vec, [v for k, v in dbc.items() if k not in ("seq", "crc")], atol=1e-9)
+    status = hcan.BoardStatus(0x81, 4, hcan.BOARD_ACTIVE, 2, 1, 0, 77)
+    assert hcan.decode_status(hcan.encode_status(status)) == status
+    bad = bytearray(valves)
+    bad[3] ^= 1
+    with pytest.raises(hcan.FrameError, match="CRC"):
+        hcan.decode_thruster_cmd(bytes(bad))
+    with pytest.raises(ValueError, match="range"):
+        hcan.encode_state([10.0, 0, 0], [1, 0, 0, 0], [0, 0, 0], [0, 0, 0], 1)
+
+
+def test_board_emulator_ttl_sequence_and_bad_frames():
+    b = hcan.BoardEmulator()
+    (f1,) = hcan.encode_thruster_cmd([1] * 8, 1, 100, True)
+    assert b.receive(f1, 0.0) and b.outputs == [1.0] * 8
+    assert not b.receive(f1, 10.0) and b.outputs == [0.0] * 8  # replayed seq: rejected, all off
+    (f2,) = hcan.encode_thruster_cmd([1] * 8, 2, 100, True)
+    assert b.receive(f2, 20.0)
+    b.tick(119.0)
+    assert b.outputs == [1.0] * 8
+    b.tick(120.0)  # time-to-live passed
+    assert b.outputs == [0.0] * 8 and b.state == hcan.BOARD_EXPIRED and b.expired == 1
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.binary(min_size=0, max_size=12))
+def test_fuzzed_frames_never_set_board_outputs_unless_valid(data):
+    b = hcan.BoardEmulator()
+    accepted = b.receive(data, 0.0)
+    try:
+        hcan.decode_thruster_cmd(data)
+        valid = True
+    except hcan.FrameError:
+        valid = False
+    assert accepted == valid
+    if not valid:
+        assert b.outputs == [0.0] * 8
+
+
+def test_mavlink_odometry_round_trip():
+    from hypergnc.hil.harness import free_udp_port
+    from hypergnc.hil.mavlink import MavlinkPlantLink, MavlinkTransport, yaw_quat
+
+    port = free_udp_port()
+    plant = MavlinkPlantLink(f"udpin:127.0.0.1:{port}", 8)
+    tr = MavlinkTransport(f"udpout:127.0.0.1:{port}", 3, 8)
+    try:
+        tr.send_command(np.zeros(8))  # the plant learns our address from the first datagram
+        _wait(lambda: (plant.poll(0.0), plant.commands_rx)[1] > 0)
+        plant.send_state(123456, [0.4, -0.3], yaw_quat(0.7), [0.05, -0.02], [0.1])
+        events = _wait(tr.poll)
+        (s,) = events
+        assert np.allclose(s.pos_w, [0.4, -0.3], atol=1e-6) and abs(s.att - 0.7) < 1e-6
+        assert np.allclose(s.lin_vel_w, [0.05, -0.02], atol=1e-7) and np.allclose(s.ang_vel_b, [0.1], atol=1e-7)
+        assert s.stamp == 123456
+    finally:
+        tr.close()
+        plant.close()
+
+
+def _wait(fn, timeout=2.0):
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout:
+        out = fn()
+        if out:
+            return out
+        time.sleep(0.005)
+    raise AssertionError("timed out waiting for the link")
+
+
+# ---------------------------------------------------------------------------------------------- daemon
+@pytest.fixture(scope="module")
+def policy():
+    return Policy.load(FP)
+
+
+def _daemon(policy, **cfg):
+    tr = LoopbackTransport()
+    d = Daemon(policy, tr, DOCK, DaemonCfg(**cfg))
+    return d, tr
+
+
+def test_daemon_commands_equal_the_policy_on_the_same_states(policy):
+    d, tr = _daemon(policy, arm_on_start=True)
+    ref = Policy.load(FP)
+    ref.set_embedding(policy.spec.task("docking").embedding_mean())
+    builder = ObservationBuilder(policy.spec)
+    mission = Mission("docking", goal_pos_w=np.array([0.5, 0.3]), goal_att=0.5)
+    prev = np.zeros(8)
+    t = time.monotonic()
+    for k, s in enumerate(_states(40)):
+        s.t_rx = t + k * d.wall_period_s
+        tr.push(s)
+        cmd = d.cycle(s.t_rx + 1e-3)
+        expected = ref.act(builder.build(RobotState(s.pos_w, s.att, s.lin_vel_w, s.ang_vel_b), mission, prev))
+        assert np.array_equal(cmd, expected)
+        assert np.array_equal(tr.sent[-1][1], expected)
+        prev = expected
+    assert len(tr.sent) == 40
+
+
+def test_link_loss_turns_thrusters_off_within_one_period_of_the_stale_threshold(policy):
+    d, tr = _daemon(policy, arm_on_start=True, stale_periods=3)
+    T = d.wall_period_s
+    t0 = 1000.0
+    (s,) = _states(1)
+    s.t_rx = t0
+    tr.push(s)
+    d.cycle(t0)
+    cmds = []
+    for k in range(1, 8):
+        d.cycle(t0 + k * T)
+        cmds.append(tr.sent[-1][1])
+    # fresh for ages 1T..3T (threshold: more than 3 periods), all-off from the first cycle past it, every cycle.
+    first_off = next(k for k, c in enumerate(cmds, start=1) if not c.any() and d.records[k][2] == "no fresh state")
+    assert first_off == 4  # age 4T: the first cycle after the 3T threshold
+    assert all(d.records[k][2] == "no fresh state" and not tr.sent[k][1].any() for k in range(4, 8))
+    # fresh state again: flying resumes
+    (s2,) = _states(1, seed=1)
+    s2.t_rx = t0 + 8 * T
+    tr.push(s2)
+    d.cycle(t0 + 8 * T)
+    assert d.safe_reason is None
+
+
+def test_bad_states_are_dropped_counted_and_go_safe(policy):
+    d, tr = _daemon(policy, arm_on_start=True)
+    t = time.monotonic()
+    good = _states(1)[0]
+    good.t_rx = t
+    tr.push(good)
+    d.cycle(t)
+    for bad in (StateSample(np.array([np.nan, 0.0]), 0.0, np.zeros(2), np.zeros(1), t_rx=t),
+                StateSample(np.array([50.0, 0.0]), 0.0, np.zeros(2), np.zeros(1), t_rx=t),
+                StateSample(np.zeros(3), 0.0, np.zeros(2), np.zeros(1), t_rx=t)):
+        tr.push(bad)
+        cmd = d.cycle(t + 0.01)
+        assert not cmd.any() and d.safe_reason.startswith("bad state")
+    assert d.counters["bad_states"] == 3
+
+
+def test_disarmed_sends_nothing_and_shutdown_sends_all_off(policy):
+    d, tr = _daemon(policy)
+    for s in _states(3):
+        tr.push(s)
+        assert d.cycle() is None
+    assert tr.sent == []
+    tr.push(ArmRequest(True, token="a"))
+    tr.push(_states(1, seed=3)[0])
+    d.cycle()
+    assert d.armed and tr.replies[-1] == ("a", True, "armed") and len(tr.sent) == 1
+    report = d.run(cycles=3)
+    assert not tr.sent[-1][1].any() and "shutdown: all thrusters off" in [e["event"] for e in report["events"]]
+    assert report["counters"]["cycles"] == 3
+
+
+def test_mission_switch_takes_effect_on_the_next_cycle(policy):
+    d, tr = _daemon(policy, arm_on_start=True)
+    new = (0.5, 0.9, 0.2, 0.6, 0.0)
+    states = _states(3)
+    t = time.monotonic()
+    for k, s in enumerate(states[:2]):
+        s.t_rx = t + k * 0.01
+        tr.push(s)
+        d.cycle(s.t_rx)
+    tr.push(MissionRequest(embedding=new, token="m"))
+    states[2].t_rx = t + 0.02
+    tr.push(states[2])
+    cmd = d.cycle(states[2].t_rx)
+    assert tr.replies[-1][:2] == ("m", True) and np.allclose(policy.embedding, new)
+    ref = Policy.load(FP)
+    ref.set_embedding(new)
+    s = states[2]
+    obs = ObservationBuilder(policy.spec).build(RobotState(s.pos_w, s.att, s.lin_vel_w, s.ang_vel_b),
+                                                Mission("docking", np.array([0.5, 0.3]), 0.5), d.records[-2][3])
+    assert np.array_equal(cmd, ref.act(obs))
+    tr.push(MissionRequest(embedding=(2.0, 0, 0, 0, 0), token="bad"))
+    d.cycle()
+    assert tr.replies[-1][:2] == ("bad", False) and "outside" in tr.replies[-1][2]
+    tr.push(MissionRequest(task_index=1, token="t"))  # track_velocities: the mission has no targets for it
+    d.cycle()
+    assert tr.replies[-1][:2] == ("t", False) and "needs goals" in tr.replies[-1][2]
+
+
+def test_watchdog_forces_all_off_when_the_loop_stalls(policy):
+    d, tr = _daemon(policy, arm_on_start=True, rate_hz=50, watchdog_periods=2)
+    import threading
+
+    stalled = threading.Event()
+    real_cycle = d.cycle
+
+    def cycle(now=None):
+        if d.counters["cycles"] == 3:
+            stalled.set()
+            time.sleep(0.3)  # the loop hangs for 15 periods
+        return real_cycle(now)
+
+    d.cycle = cycle
+    report = d.run(cycles=6)
+    assert report["counters"]["watchdog_trips"] >= 1
+    assert any("WATCHDOG" in e["event"] for e in report["events"])
+
+
+# ---------------------------------------------------------------------------------------------- links
+def test_daemon_over_mavlink_matches_the_policy_and_rejects_unsigned_commands(policy, tmp_path):
+    from hypergnc.hil.harness import free_udp_port
+    from hypergnc.hil.mavlink import CMD_ARM_DISARM, MavlinkPlantLink, MavlinkTransport, read_key, yaw_quat
+
+    key_file = tmp_path / "k.key"
+    key_file.write_text(os.urandom(32).hex())
+    key = read_key(key_file)
+    port = free_udp_port()
+    plant_unsigned = MavlinkPlantLink(f"udpin:127.0.0.1:{port}", 8)
+    tr = MavlinkTransport(f"udpout:127.0.0.1:{port}", 3, 8, key=key)
+    d = Daemon(policy, tr, DOCK, DaemonCfg())
+    try:
+        tr.send_status({"armed": False, "command": np.zeros(8)})
+        _wait(lambda: (plant_unsigned.poll(0.0), plant_unsigned.last_heartbeat or True)[1])
+        plant_unsigned.send_command_long(CMD_ARM_DISARM, 1.0)
+        time.sleep(0.05)
+        d.cycle()
+        assert not d.armed and tr.counters["unsigned_rejected"] >= 1
+        plant_unsigned.close()
+        plant = MavlinkPlantLink(f"udpin:127.0.0.1:{port}", 8, key=key)
+        tr.send_status({"armed": False, "command": np.zeros(8)})
+        _wait(lambda: (plant.poll(0.0), True)[1])
+        plant.send_command_long(CMD_ARM_DISARM, 1.0)
+        time.sleep(0.05)
+        d.cycle()
+        assert d.armed
+        _wait(lambda: (plant.poll(0.0), plant.acks)[1])
+        assert plant.acks[-1] == (CMD_ARM_DISARM, 0)  # MAV_RESULT_ACCEPTED
+        ref = Policy.load(FP)
+        ref.set_embedding(policy.spec.task("docking").embedding_mean())
+        builder = ObservationBuilder(policy.spec)
+        mission = Mission("docking", goal_pos_w=np.array([0.5, 0.3]), goal_att=0.5)
+        prev = np.zeros(8)
+        for k, s in enumerate(_states(10, seed=5)):
+            plant.send_state(1000 + k, s.pos_w, yaw_quat(s.att), s.lin_vel_w, s.ang_vel_b)
+            time.sleep(0.02)
+            cmd = d.cycle()
+            got = _wait(lambda k=k: (plant.poll(0.0), plant.echo_stamps and plant.echo_stamps[-1][1] == 1000 + k)[1])
+            assert got
+            # the daemon saw float32 state values (MAVLink fields are float32)
+            f32 = RobotState(np.float32(s.pos_w).astype(float), float(np.float32(s.att)),
+                             np.float32(s.lin_vel_w).astype(float), np.float32(s.ang_vel_b).astype(float))
+            expected = ref.act(builder.build(f32, mission, prev))
+            assert np.array_equal(cmd, expected) and np.array_equal(plant.outputs(), expected)
+            prev = expected
+    finally:
+        tr.close()
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow,
+                                                                  HealthCheck.function_scoped_fixture])
+@given(st.lists(st.tuples(st.sampled_from([0x100, 0x101, 0x120, 0x121, 0x122, 0x123, 0x130, 0x7FF]),
+                          st.binary(min_size=0, max_size=8)), min_size=1, max_size=20))
+def test_fuzzed_can_frames_never_crash_the_daemon_or_reach_the_thrusters(policy, frames):
+    import can
+
+    channel = f"fuzz-{os.getpid()}"
+    src = can.Bus(channel=channel, interface="virtual")
+    tr = hcan.CanTransport(3, True, channel=channel)
+    d = Daemon(policy, tr, DOCK, DaemonCfg(arm_on_start=True))
+    sent = []
+    tr.send_command = lambda c: sent.append(np.array(c))
+    try:
+        for can_id, data in frames:
+            src.send(can.Message(arbitration_id=can_id, data=data, is_extended_id=False))
+        d.cycle()
+        # random bytes never make a valid 4-frame state, so nothing but all-off may go out
+        assert all(not c.any() for c in sent)
+    finally:
+        tr.close()
+        src.shutdown()
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow,
+                                                                  HealthCheck.function_scoped_fixture])
+@given(st.lists(st.binary(min_size=1, max_size=300), min_size=1, max_size=10))
+def test_fuzzed_mavlink_datagrams_never_crash_the_daemon(policy, datagrams):
+    import socket
+
+    from hypergnc.hil.harness import free_udp_port
+    from hypergnc.hil.mavlink import MavlinkTransport
+
+    port = free_udp_port()
+    tr = MavlinkTransport(f"udpin:127.0.0.1:{port}", 3, 8)
+    d = Daemon(policy, tr, DOCK, DaemonCfg(arm_on_start=True))
+    sent = []
+    tr.send_command = lambda c: sent.append(np.array(c))
+    try:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            for data in datagrams:
+                s.sendto(b"\xfd" + data, ("127.0.0.1", port))
+        time.sleep(0.01)
+        d.cycle()
+        assert all(not c.any() for c in sent)
+    finally:
+        tr.close()
+
+
+# ---------------------------------------------------------------------------------------------- harness
+@pytest.mark.parametrize("link", ["mavlink", "can"])
+def test_harness_flies_and_every_fault_ends_safe(link):
+    from hypergnc.hil.harness import parse_fault, run_hil
+
+    mission = [{"task": "docking", "goal": [0.6, 0.4], "goal_att": 0.8, "duration_s": 24}]
+    faults = [parse_fault("link_drop:6:2"), parse_fault("corrupt:12:2")]
+    r = run_hil(FP, link, "sim", mission, faults, seed=0, time_scale=4.0, echo=lambda *_: None)
+    assert r["daemon"]["mission_complete"]
+    for f in r["faults"]:
+        assert f["ended_safe"] and f["recovered"], f
+        assert f["time_to_safe_s"] <= 3 * 0.2 + 0.5 + 0.25  # stale threshold (3 periods) or board TTL, + slack
+    assert r["frames_rejected"] > 0  # the corrupted frames
+    assert r["latency_us"]["p50"] is not None and r["metrics"]["phases"][0]["task"] == "docking"
+    assert r["metrics"]["phases"][0]["e_p"] < 0.2
+
+
+def test_parse_fault_errors():
+    from hypergnc.hil.harness import HilError, parse_fault
+
+    assert parse_fault("stuck_thruster:1:2:3").arg == 3
+    for bad, msg in (("link_drop:1", "expected"), ("boom:1:2", "kind"), ("delay:a:2", "numbers"),
+                     ("corrupt:1:2:5", "fraction"), ("link_drop:1:0", "DURATION")):
+        with pytest.raises(HilError, match=msg):
+            parse_fault(bad)
+
+
+def test_run_command_flies_against_the_plant(tmp_path):
+    from hypergnc.hil.harness import free_udp_port
+    from hypergnc.hil.mavlink import MavlinkPlantLink, yaw_quat
+
+    port = free_udp_port()
+    plant = MavlinkPlantLink(f"udpin:127.0.0.1:{port}", 8)
+    log = tmp_path / "cycles.csv"
+    proc = subprocess.Popen([sys.executable, "-m", "hypergnc.cli", "run", "--model", str(FP), "--mavlink",
+                             f"udpout:127.0.0.1:{port}", "--arm", "--rate", "20", "--duration", "4", "--log",
+                             str(log), "--mission", str(_mission_file(tmp_path))], stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True)
+    try:
+        t0 = time.monotonic()
+        while proc.poll() is None and time.monotonic() - t0 < 60:
+            plant.poll(time.monotonic())
+            plant.send_state(int(time.monotonic() * 1e6), [0.0, 0.0], yaw_quat(0.0), [0.0, 0.0], [0.0])
+            time.sleep(0.02)
+        out, _ = proc.communicate(timeout=30)
+        for _ in range(20):
+            plant.poll(time.monotonic())
+            time.sleep(0.01)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        plant.close()
+    assert proc.returncode == 0, out
+    assert plant.commands_rx > 10 and plant.heartbeats >= 1
+    assert plant.last_heartbeat.type == 45  # MAV_TYPE_SPACECRAFT_ORBITER
+    assert not plant.outputs().any()  # the last command: all off
+    assert "stopped after" in out and log.read_text().count("\n") > 10
+
+
+def _mission_file(tmp_path):
+    import json
+
+    path = tmp_path / "m.json"
+    path.write_text(json.dumps(DOCK))
+    return path
