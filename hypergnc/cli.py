@@ -467,5 +467,91 @@ def bench_link(link, bundle, rate_hz, seconds, json_path) -> None:
     _write_json(json_path, out)
 
 
+
+# ---------------------------------------------------------------------------------------------- MuJoCo twin
+@main.group()
+def twin() -> None:
+    """The MuJoCo twin: the robots in MuJoCo from the same robot files, for offline checks of exported bundles."""
+
+
+@twin.command("xml")
+@click.option("--robot", type=click.Choice(ROBOT_NAMES), required=True)
+@click.option("-o", "--output", type=click.Path(dir_okay=False), help="Write the MJCF here (default: stdout).")
+def twin_xml(robot, output) -> None:
+    """Write the robot's MJCF (opens in MuJoCo's viewer: python -m mujoco.viewer --mjcf FILE)."""
+    from hypergnc.robots import load_robot
+    from hypergnc.twin.mjcf import build_mjcf
+
+    text = build_mjcf(load_robot(robot))
+    if output:
+        with open(output, "w") as fh:
+            fh.write(text)
+        click.echo(f"wrote {output}")
+    else:
+        click.echo(text, nl=False)
+
+
+@twin.command("run")
+@click.option("--model", "bundle", type=click.Path(file_okay=False), help="Bundle (default: shipped platform).")
+@click.option("--task", type=click.Choice(TASK_NAMES), help="Fly episodes of one task (eval's tasks and metrics).")
+@click.option("--mission", "mission_file", type=click.Path(dir_okay=False), help="Or fly a mission file.")
+@click.option("--episodes", type=click.IntRange(min=1), default=4, show_default=True)
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--json", "json_path", type=click.Path(dir_okay=False), help="Write the metrics as JSON.")
+@click.option("--plot", "plot_path", type=click.Path(dir_okay=False), help="Trajectory + thruster PNG.")
+@click.option("--video", "video_path", type=click.Path(dir_okay=False),
+              help="Offscreen MP4 (MUJOCO_GL=egl; skipped with a message where no GL is available).")
+def twin_run(bundle, task, mission_file, episodes, seed, json_path, plot_path, video_path) -> None:
+    """Fly a bundle through hypergnc.runtime.Policy on the MuJoCo twin; print the metric table."""
+    from pathlib import Path
+
+    from hypergnc.export.manifest import BundleError
+    from hypergnc.runtime.mission import MissionError
+
+    if bool(task) == bool(mission_file):
+        raise click.UsageError("give exactly one of --task T or --mission FILE")
+    bundle = Path(_default_bundle(bundle))
+    from hypergnc.twin.runner import plot_trajectory, render_video, run_mission, run_task
+
+    record = bool(plot_path or video_path)
+    try:
+        if task:
+            r = run_task(bundle, task, episodes, seed, record=record)
+            click.echo(f"twin: {task}, {r['episodes']} episodes, {bundle}")
+            for k, v in r["metrics"].items():
+                if not k.endswith("_std"):
+                    click.echo(f"  {k:12s} {v:10.4f} ± {r['metrics'][k + '_std']:.4f}")
+            click.echo(f"  return       {r['return']:10.2f}   hull contacts {r['contacts']}")
+        else:
+            r = run_mission(bundle, _mission_arg(mission_file), seed, record=record, echo=click.echo)
+    except (BundleError, MissionError, ValueError, RuntimeError) as exc:
+        raise click.ClickException(str(exc)) from None
+    traj = r.pop("trajectory", None)
+    if traj is not None and plot_path:
+        from hypergnc.runtime import Policy
+
+        dt = Policy.load(bundle).spec.control_dt
+        click.echo(f"wrote {plot_trajectory(traj, task or 'mission', plot_path, dt)}")
+    if traj is not None and video_path:
+        from hypergnc.runtime import Policy
+
+        path, why = render_video(bundle, traj["states"], Policy.load(bundle).spec.robot, video_path)
+        click.echo(f"wrote {path}" if path else why)
+    _write_json(json_path, r)
+
+
+@twin.command("compare")
+@click.option("--robot", type=click.Choice(ROBOT_NAMES), required=True)
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--json", "json_path", type=click.Path(dir_okay=False), help="Write the gaps as JSON.")
+def twin_compare(robot, seed, json_path) -> None:
+    """Sim-to-sim gap: the torch simulator and the twin under the same open-loop thrust sequences (nominal and
+    randomized) and one closed-loop controller; position, attitude and velocity gaps after 10 s and 60 s."""
+    from hypergnc.twin.compare import compare, format_compare
+
+    r = compare(robot, seed)
+    click.echo(format_compare(r))
+    _write_json(json_path, r)
+
 if __name__ == "__main__":
     main()

@@ -31,7 +31,7 @@ PHASE_TOLERANCE = {  # mission_ok: what a phase's end state must meet
     "navigation_obstacles": {"e_p": 0.15},
     "point_navigation": {"e_p": 0.15},
     "docking_obstacles": {"e_p": 0.15},
-    "stabilization": {"e_v": 0.05},
+    "stabilization": {"e_p": 0.15, "e_v": 0.15},  # holds its place: within 15 cm, under 15 cm/s at the end
 }
 
 

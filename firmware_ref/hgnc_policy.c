@@ -1,0 +1,230 @@
+/* hgnc_policy.c: see hgnc_policy.h. Only <math.h> from libc. */
+#include "hgnc_policy.h"
+
+#include <math.h>
+
+#if !HGNC_HYPER
+#error "hgnc_policy needs a hypernetwork bundle (HGNC_HYPER 1); a plain MLP needs no generators"
+#endif
+
+#define HGNC_MAX_GEN 3
+#define HGNC_MAX_WIDTH 128 /* widest layer or generator layer */
+#if HGNC_L1_HEADS_OUT > HGNC_L0_HEADS_OUT
+#define HGNC_MAX_HEADS_01 HGNC_L1_HEADS_OUT
+#else
+#define HGNC_MAX_HEADS_01 HGNC_L0_HEADS_OUT
+#endif
+#if HGNC_NUM_LAYERS == 3 && HGNC_L2_HEADS_OUT > HGNC_MAX_HEADS_01
+#define HGNC_MAX_HEADS HGNC_L2_HEADS_OUT
+#else
+#define HGNC_MAX_HEADS HGNC_MAX_HEADS_01
+#endif
+/* compile-time size checks (a negative array size fails the build) */
+typedef char hgnc_check_width[(HGNC_L0_IN <= HGNC_MAX_WIDTH && HGNC_L0_OUT <= HGNC_MAX_WIDTH &&
+                               HGNC_L1_OUT <= HGNC_MAX_WIDTH && HGNC_L0_GEN0_OUT <= HGNC_MAX_WIDTH) ? 1 : -1];
+
+typedef struct {
+    int in, out, ngen;
+    const float *w, *b;
+    const float *gw[HGNC_MAX_GEN], *gb[HGNC_MAX_GEN];
+    int gin[HGNC_MAX_GEN], gout[HGNC_MAX_GEN];
+    const float *hw, *hb;
+    int hout;
+} layer_t;
+
+#if HGNC_L0_GEN_LAYERS > HGNC_MAX_GEN || HGNC_L1_GEN_LAYERS > HGNC_MAX_GEN
+#error "at most 3 generator layers"
+#endif
+
+#if HGNC_L0_GEN_LAYERS == 2
+#define GENS(L) {hgnc_l##L##_gen0_weight, hgnc_l##L##_gen1_weight, 0}, {hgnc_l##L##_gen0_bias, hgnc_l##L##_gen1_bias, 0}, \
+                {HGNC_L##L##_GEN0_IN, HGNC_L##L##_GEN1_IN, 0}, {HGNC_L##L##_GEN0_OUT, HGNC_L##L##_GEN1_OUT, 0}
+#elif HGNC_L0_GEN_LAYERS == 1
+#define GENS(L) {hgnc_l##L##_gen0_weight, 0, 0}, {hgnc_l##L##_gen0_bias, 0, 0}, {HGNC_L##L##_GEN0_IN, 0, 0}, \
+                {HGNC_L##L##_GEN0_OUT, 0, 0}
+#else
+#define GENS(L) {hgnc_l##L##_gen0_weight, hgnc_l##L##_gen1_weight, hgnc_l##L##_gen2_weight}, \
+                {hgnc_l##L##_gen0_bias, hgnc_l##L##_gen1_bias, hgnc_l##L##_gen2_bias}, \
+                {HGNC_L##L##_GEN0_IN, HGNC_L##L##_GEN1_IN, HGNC_L##L##_GEN2_IN}, \
+                {HGNC_L##L##_GEN0_OUT, HGNC_L##L##_GEN1_OUT, HGNC_L##L##_GEN2_OUT}
+#endif
+#define LAYER(L) {HGNC_L##L##_IN, HGNC_L##L##_OUT, HGNC_L##L##_GEN_LAYERS, hgnc_l##L##_weight, hgnc_l##L##_bias, \
+                  GENS(L), hgnc_l##L##_heads_weight, hgnc_l##L##_heads_bias, HGNC_L##L##_HEADS_OUT}
+
+static const layer_t LAYERS[HGNC_NUM_LAYERS] = {
+    LAYER(0), LAYER(1),
+#if HGNC_NUM_LAYERS == 3
+    LAYER(2),
+#endif
+};
+
+/* Every layer has the same generator depth (the exporter writes one per layer, same config). */
+#if HGNC_L1_GEN_LAYERS != HGNC_L0_GEN_LAYERS
+#error "layers with different generator depths are not supported"
+#endif
+
+static double act_fn(int id, double x) {
+    switch (id) {
+    case 1: return tanh(x);
+    case 2: return x > 0.0 ? x : expm1(x);
+    case 3: return x > 0.0 ? x : 0.0;
+    default: return x;
+    }
+}
+
+void hgnc_init(hgnc_ctx_t *ctx) {
+    int i;
+    for (i = 0; i < HGNC_DYN_WEIGHTS; ++i) ctx->weight[i] = 0.0f;
+    for (i = 0; i < HGNC_DYN_BIASES; ++i) ctx->bias[i] = 0.0f;
+    for (i = 0; i < HGNC_EMBEDDING_DIM; ++i) ctx->embedding[i] = 0.0f;
+    ctx->ready = 0;
+}
+
+/* The eight rank-1 vectors of one layer, in double, into `heads` (q_ws, k_ws, q_wa, k_wa, q_bs, k_bs, q_ba, k_ba). */
+static void head_vectors(const layer_t *L, const float *e, double *heads) {
+    double h[2][HGNC_MAX_WIDTH];
+    int cur = 0, j, o, i, n = HGNC_EMBEDDING_DIM;
+    for (i = 0; i < n; ++i) h[0][i] = e[i];
+    for (j = 0; j < L->ngen; ++j) {
+        const float *w = L->gw[j], *b = L->gb[j];
+        for (o = 0; o < L->gout[j]; ++o) {
+            double acc = b[o];
+            for (i = 0; i < L->gin[j]; ++i) acc += (double)w[o * L->gin[j] + i] * h[cur][i];
+            h[1 - cur][o] = act_fn(HGNC_GEN_ACTIVATION, acc);
+        }
+        cur = 1 - cur;
+        n = L->gout[j];
+    }
+    for (o = 0; o < L->hout; ++o) {
+        double acc = L->hb[o];
+        for (i = 0; i < n; ++i) acc += (double)L->hw[o * n + i] * h[cur][i];
+        heads[o] = acc;
+    }
+}
+
+int hgnc_set_embedding(hgnc_ctx_t *ctx, const float *e) {
+    /* Pass 1 checks the embedding and every generated vector before any weight is written, so a refused
+     * embedding keeps the previous weights; pass 2 recomputes one layer at a time and writes it (2 KB of stack
+     * for one layer's vectors instead of all three: set_embedding is rare, RAM is not). */
+    double heads[HGNC_MAX_HEADS];
+    int l, i, o, pass, woff = 0, boff = 0;
+    const double s = HGNC_HEAD_SCALE;
+    for (i = 0; i < HGNC_EMBEDDING_DIM; ++i) {
+        if (!isfinite(e[i]) || e[i] < 0.0f || e[i] > 1.0f) return HGNC_ERR_EMBEDDING;
+    }
+    for (pass = 0; pass < 2; ++pass) {
+        for (l = 0; l < HGNC_NUM_LAYERS; ++l) {
+            const layer_t *L = &LAYERS[l];
+            const int O = L->out, I = L->in;
+            const double *q_ws = heads, *k_ws = q_ws + O, *q_wa = k_ws + I, *k_wa = q_wa + O;
+            const double *q_bs = k_wa + I, *k_bs = q_bs + O, *q_ba = k_bs + 1, *k_ba = q_ba + O;
+            head_vectors(L, e, heads);
+            if (pass == 0) {
+                for (i = 0; i < L->hout; ++i) {
+                    if (!isfinite(heads[i])) return HGNC_ERR_NUMERIC;
+                }
+                continue;
+            }
+            for (o = 0; o < O; ++o) {
+                double folded = 0.0; /* first layer: b - W_dyn * mean / (std + eps) */
+                for (i = 0; i < I; ++i) {
+                    double w = (double)L->w[o * I + i] * (1.0 + s * q_ws[o] * k_ws[i]) + s * q_wa[o] * k_wa[i];
+                    if (l == 0) {
+                        w /= (double)hgnc_norm_std[i] + (double)HGNC_NORM_EPS;
+                        folded += w * (double)hgnc_norm_mean[i];
+                    }
+                    ctx->weight[woff + i * O + o] = (float)w;
+                }
+                ctx->bias[boff + o] = (float)((double)L->b[o] * (1.0 + s * q_bs[o] * k_bs[0]) + s * q_ba[o] * k_ba[0]
+                                              - folded);
+            }
+            woff += I * O;
+            boff += O;
+        }
+    }
+    for (i = 0; i < HGNC_EMBEDDING_DIM; ++i) ctx->embedding[i] = e[i];
+    ctx->ready = 1;
+    return HGNC_OK;
+}
+
+static float act_f(float x) {
+#if HGNC_ACTIVATION == 1
+    return tanhf(x);
+#elif HGNC_ACTIVATION == 2
+    return x > 0.0f ? x : expm1f(x);
+#elif HGNC_ACTIVATION == 3
+    return x > 0.0f ? x : 0.0f;
+#else
+    return x;
+#endif
+}
+
+#if HGNC_OUTPUT_BETA
+static float softplusf(float x) { return x > 0.0f ? x + log1pf(expf(-x)) : log1pf(expf(x)); }
+#endif
+
+static inline void dense(const float *w, const float *bias, const float *x, float *y, const int I, const int O,
+                         const int hidden) {
+    int i, o;
+    for (o = 0; o < O; ++o) y[o] = bias[o];
+    for (i = 0; i < I; ++i) {
+        const float xi = x[i];
+        const float *row = w + i * O;
+        for (o = 0; o < O; ++o) y[o] += row[o] * xi;
+    }
+    if (hidden) {
+        for (o = 0; o < O; ++o) y[o] = act_f(y[o]);
+    }
+}
+
+static int forward(const hgnc_ctx_t *ctx, const float *obs, float *out, int threshold) {
+    float a[HGNC_MAX_WIDTH], b[HGNC_MAX_WIDTH];
+    float *x = a, *y = b;
+    const float *w = ctx->weight, *bias = ctx->bias;
+    int i, o;
+    if (!ctx->ready) {
+        for (i = 0; i < HGNC_NUM_ACTIONS; ++i) out[i] = 0.0f;
+        return HGNC_ERR_NOT_READY;
+    }
+    for (i = 0; i < HGNC_OBS_DIM; ++i) {
+        if (!isfinite(obs[i])) {
+            for (o = 0; o < HGNC_NUM_ACTIONS; ++o) out[o] = 0.0f;
+            return HGNC_ERR_OBSERVATION;
+        }
+        x[i] = obs[i];
+    }
+    /* One call per layer with the sizes as compile-time constants: the compiler unrolls and vectorizes the
+     * axpy loops at -O2 (a loop over a runtime layer table does not vectorize under GCC's -O2 cost model). */
+    dense(w, bias, x, y, HGNC_L0_IN, HGNC_L0_OUT, 1);
+    w += HGNC_L0_IN * HGNC_L0_OUT;
+    bias += HGNC_L0_OUT;
+#if HGNC_NUM_LAYERS == 3
+    dense(w, bias, y, x, HGNC_L1_IN, HGNC_L1_OUT, 1);
+    w += HGNC_L1_IN * HGNC_L1_OUT;
+    bias += HGNC_L1_OUT;
+    dense(w, bias, x, y, HGNC_L2_IN, HGNC_L2_OUT, 0);
+    x = y; /* the output layer's values */
+#else
+    dense(w, bias, y, x, HGNC_L1_IN, HGNC_L1_OUT, 0);
+#endif
+#if HGNC_OUTPUT_BETA
+    for (i = 0; i < HGNC_NUM_ACTIONS; ++i) {
+        const float alpha = softplusf(x[i]) + 1.0f, beta = softplusf(x[HGNC_NUM_ACTIONS + i]) + 1.0f;
+        out[i] = alpha / (alpha + beta);
+    }
+#else
+    for (i = 0; i < HGNC_NUM_ACTIONS; ++i) out[i] = x[i] < 0.0f ? 0.0f : (x[i] > 1.0f ? 1.0f : x[i]);
+#endif
+#if HGNC_BINARY
+    if (threshold) {
+        for (i = 0; i < HGNC_NUM_ACTIONS; ++i) out[i] = out[i] > HGNC_THRESHOLD ? 1.0f : 0.0f;
+    }
+#else
+    (void)threshold;
+#endif
+    return HGNC_OK;
+}
+
+int hgnc_act(const hgnc_ctx_t *ctx, const float *obs, float *out) { return forward(ctx, obs, out, 1); }
+
+int hgnc_act_raw(const hgnc_ctx_t *ctx, const float *obs, float *out) { return forward(ctx, obs, out, 0); }

@@ -1,0 +1,254 @@
+"""``hypergnc twin run``: fly an exported bundle on the MuJoCo twin, with ``hypergnc eval``'s tasks and metrics.
+
+Task mode: a ``MultiTaskEnv`` with one task draws the episodes (starts, goals, obstacles, randomization) and
+computes the observations, rewards and metrics exactly as in ``hypergnc eval``, but its physics step is replaced by
+one MuJoCo twin per episode (the env's state tensors are overwritten with the twin's state after every step, and
+every reset is copied into the twins). The policy is the bundle through ``hypergnc.runtime.Policy`` (NumPy).
+Mission mode: the phases of a mission file, flown on one twin (``hypergnc.demo``'s bookkeeping).
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+
+def _env_for_bundle(bundle: Path, task: str, episodes: int, seed: int):
+    from hypergnc.envs import EnvCfg, MultiTaskEnv
+    from hypergnc.sim import SimCfg
+    from hypergnc.train.config import load_yaml
+
+    cfg = load_yaml((bundle / "config.yaml").read_text())
+    env_cfg = EnvCfg(robot=cfg.robot, tasks=(task,), envs_per_task=episodes, seed=seed,
+                     episode_length_s=cfg.env.episode_length_s, embedding_sampling="episode",
+                     num_next_goals=cfg.env.num_next_goals, num_obstacles_observed=cfg.env.num_obstacles_observed,
+                     obstacle_range=cfg.env.obstacle_range, curriculum_steps=0,
+                     sim=SimCfg(control_dt=cfg.env.sim.control_dt, physics_dt=cfg.env.sim.physics_dt, compile=False),
+                     randomization=cfg.env.randomization, robot_reward=cfg.env.robot_reward,
+                     task_id_tasks=tuple(cfg.env.tasks))
+    return MultiTaskEnv(env_cfg)
+
+
+class _TwinBackedSim:
+    """Replaces env.sim.step: MuJoCo twins integrate, the torch tensors are overwritten with their state."""
+
+    def __init__(self, env, obstacles_from_task: bool = True) -> None:
+        from hypergnc.twin.sim import Twin
+
+        self.env = env
+        self.sim = env.sim
+        self.Twin = Twin
+        self.twins: list = [None] * env.num_envs
+        self._orig_step = self.sim.step
+        self.sim.step = self.step
+        self.contacts = np.zeros(env.num_envs, dtype=np.int64)
+        self.sync_all()
+
+    def _obstacles(self, i):
+        task = self.env.tasks[0]
+        if not hasattr(task, "field"):
+            return None
+        f = task.field
+        act = f.active[i].cpu().numpy()
+        return [(p, float(r)) for p, r, a in zip(f.pos_w[i].cpu().numpy(), f.radius[i].cpu().numpy(), act) if a]
+
+    def sync(self, i: int) -> None:
+        s = self.sim
+        twin = self.Twin(s.robot, mass=float(s.mass[i, 0]), com_b=s.com_offset_b[i].cpu().numpy(),
+                         thrust_scale=s.thrust_scale[i].cpu().numpy(), ext_force_w=s.ext_force_w[i].cpu().numpy(),
+                         ext_torque_b=s.ext_torque_b[i].cpu().numpy(), obstacles=self._obstacles(i), walls=False)
+        att = s.quat_w[i].cpu().numpy() if s.dof == 6 else float(s.yaw[i])
+        twin.set_state(s.pos_w[i].cpu().numpy(), att, s.lin_vel_w[i].cpu().numpy(), s.ang_vel_b[i].cpu().numpy())
+        self.twins[i] = twin
+
+    def sync_all(self) -> None:
+        for i in range(self.env.num_envs):
+            self.sync(i)
+
+    def step(self, actions) -> None:
+        import torch
+
+        s = self.sim
+        thrust = s.thrust_from_actions(actions.to(s.dtype))  # counts non-finite rows, sets s.thrust for rewards
+        s.thrust.copy_(thrust)
+        cmd = actions.detach().cpu().numpy()
+        for i, twin in enumerate(self.twins):
+            twin.step(np.nan_to_num(cmd[i], nan=0.0), s.cfg.control_dt)
+            pos, att, vel, rate = twin.state()
+            self.contacts[i] += twin.contacts() > 0
+            s.pos_w[i] = torch.as_tensor(pos, dtype=s.dtype)
+            if s.dof == 6:
+                s.quat_w[i] = torch.as_tensor(att, dtype=s.dtype)
+            else:
+                s.yaw[i] = float(att)
+            s.lin_vel_w[i] = torch.as_tensor(vel, dtype=s.dtype)
+            s.ang_vel_b[i] = torch.as_tensor(rate, dtype=s.dtype)
+
+
+def run_task(bundle: str | Path, task: str, episodes: int = 4, seed: int = 0, record: bool = False,
+             progress=None) -> dict:
+    import torch
+
+    from hypergnc.runtime import Policy
+
+    bundle = Path(bundle)
+    env = _env_for_bundle(bundle, task, episodes, seed)
+    policies = [Policy.load(bundle) for _ in range(env.num_envs)]
+    obs = env.reset()
+    backed = _TwinBackedSim(env)
+    traj = {"pos": [], "actions": []}
+    goal = None
+    t = env.tasks[0]
+    for name in ("goal_pos_w", "goals_pos_w"):
+        if hasattr(t, name):
+            goal = getattr(t, name)[0].cpu().numpy().copy()
+    obstacles = backed._obstacles(0)
+    alive = np.ones(env.num_envs, dtype=bool)
+    for step in range(env.max_episode_length):
+        o = obs["policy"].cpu().numpy().astype(np.float64)
+        e = obs["embedding"].cpu().numpy().astype(np.float64)
+        actions = np.zeros((env.num_envs, env.num_actions))
+        for i, p in enumerate(policies):
+            p.set_embedding(np.clip(e[i], 0.0, 1.0))
+            actions[i] = p.act(o[i])
+        if record and alive[0]:
+            traj["pos"].append(env.sim.pos_w[0].cpu().numpy().copy())
+            traj["actions"].append(actions[0].copy())
+            traj.setdefault("states", []).append(backed.twins[0].state())
+        obs, _, dones, _ = env.step(torch.as_tensor(actions, dtype=torch.float32))
+        done = dones.cpu().numpy().astype(bool)
+        alive &= ~done
+        for i in np.flatnonzero(done):
+            backed.sync(i)  # the env reset this episode: copy its new start into the twin
+        if progress:
+            progress(step, env.max_episode_length)
+        if not alive.any():
+            break
+    metrics = {k: v.cpu().numpy() for k, v in env.first_episode_metrics[task].items()}
+    out = {"task": task, "episodes": env.num_envs,
+           "metrics": {k: float(v.mean()) for k, v in metrics.items()}
+           | {f"{k}_std": float(v.std()) for k, v in metrics.items()},
+           "return": float(env.first_episode_return.mean()), "contacts": int(backed.contacts.sum())}
+    if record:
+        out["trajectory"] = {"pos": np.array(traj["pos"]), "actions": np.array(traj["actions"]), "goal": goal,
+                             "states": traj.get("states", []),
+                             "obstacles": obstacles}
+    return out
+
+
+def run_mission(bundle: str | Path, phases_raw: list[dict] | None, seed: int = 0, randomize: bool = True,
+                record: bool = False, echo=print) -> dict:
+    """A mission on one twin: per-phase final errors, as ``hypergnc demo`` reports them."""
+    from hypergnc.hil.harness import phase_metrics
+    from hypergnc.runtime import Policy
+    from hypergnc.runtime.mission import default_mission, parse_phases
+    from hypergnc.runtime.observation import ObservationBuilder, RobotState
+    from hypergnc.twin.plant import TwinPlant
+
+    policy = Policy.load(bundle)
+    spec = policy.spec
+    phases = parse_phases(phases_raw or default_mission(spec), spec)
+    plant = TwinPlant(spec.robot, seed, randomize, dt=spec.control_dt)
+    builder = ObservationBuilder(spec)
+    prev = np.zeros(spec.action.num_thrusters)
+    results, pos_log, act_log, goals, states = [], [], [], [], []
+    for k, phase in enumerate(phases):
+        m = phase.mission
+        emb = phase.embedding or spec.task(m.task).embedding_mean()
+        policy.set_embedding(emb)
+        if phase.hold_here:
+            m.goal_pos_w = plant.state()[0].copy()
+        goals += [g for g, _ in m.goals] if m.goals else ([m.goal_pos_w] if m.goal_pos_w is not None else [])
+        for _ in range(round(phase.duration_s / spec.control_dt)):
+            pos, att, vel, rate = plant.state()
+            if m.task == "inspection" and m.goal_index < len(m.goals):
+                gp, ga = m.goals[m.goal_index]
+                from hypergnc.hil.harness import _heading_error
+
+                if np.linalg.norm(gp - pos) < 0.1 and _heading_error(spec.dof, att, ga) < math.pi / 20:
+                    m.goal_index += 1
+            cmd = policy.act(builder.build(RobotState(pos, att, vel, rate), m, prev))
+            plant.step(cmd)
+            prev = cmd
+            pos_log.append(pos.copy())
+            act_log.append(cmd.copy())
+            states.append((pos, att, vel, rate))
+        r = phase_metrics(spec.dof, m, plant.state()) | {"phase": k + 1, "duration_s": phase.duration_s}
+        results.append(r)
+        echo(f"phase {k + 1} {m.task:18s} " + ", ".join(f"{key} {r[key]:.3f}" for key in ("e_p", "e_o", "e_v")
+                                                         if key in r)
+             + (f", goals {r['goals_reached']}/{r['goals']}" if "goals" in r else ""))
+    out = {"phases": results, "bundle": str(bundle), "randomization": {k: np.asarray(v).tolist() for k, v in
+                                                                       plant.params.items()}}
+    if record:
+        out["trajectory"] = {"pos": np.array(pos_log), "actions": np.array(act_log),
+                             "goal": np.array(goals) if goals else None, "obstacles": None, "states": states}
+    return out
+
+
+def plot_trajectory(traj: dict, title: str, path: str | Path, dt: float) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    pos, acts = traj["pos"], traj["actions"]
+    fig, (ax, ax2) = plt.subplots(1, 2, figsize=(11, 4.5))
+    ax.plot(pos[:, 0], pos[:, 1], lw=1.5, label="robot (CoM)")
+    ax.plot(pos[0, 0], pos[0, 1], "ko", ms=4, label="start")
+    goal = traj.get("goal")
+    if goal is not None:
+        g = np.atleast_2d(goal)
+        ax.plot(g[:, 0], g[:, 1], "g*", ms=12, label="goal(s)")
+    for c, r in traj.get("obstacles") or []:
+        ax.add_patch(plt.Circle((c[0], c[1]), r, color="r", alpha=0.4))
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.legend(loc="best", fontsize=8)
+    ax.set_title(title)
+    t = np.arange(len(acts)) * dt
+    ax2.imshow(acts.T, aspect="auto", interpolation="nearest", cmap="Greys", vmin=0, vmax=1,
+               extent=(0, t[-1] if len(t) else 1, acts.shape[1] - 0.5, -0.5))
+    ax2.set_xlabel("time [s]")
+    ax2.set_ylabel("thruster")
+    ax2.set_title("thruster commands")
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def render_video(bundle: str | Path, traj_states: list, robot_name: str, path: str | Path, fps: int = 5):
+    """Offscreen video of recorded states; returns None with a reason when no GL context can be made."""
+    import os
+    import warnings
+
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    try:
+        import mujoco
+
+        from hypergnc.robots import load_robot
+        from hypergnc.twin.sim import Twin
+
+        twin = Twin(load_robot(robot_name))
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            renderer = mujoco.Renderer(twin.model, 480, 640)
+    except Exception as exc:  # noqa: BLE001 - no EGL/OSMesa/GLFW: skip with a message
+        return None, f"video skipped: no OpenGL context ({type(exc).__name__}: {str(exc)[:80]})"
+    frames = []
+    for pos, att, vel, rate in traj_states:
+        twin.set_state(pos, att, vel, rate)
+        renderer.update_scene(twin.data)
+        frames.append(renderer.render())
+    try:
+        import imageio.v2 as imageio
+
+        imageio.mimsave(str(path), frames, fps=fps)
+    except Exception as exc:  # noqa: BLE001
+        return None, f"video skipped: cannot write {path} ({exc})"
+    return Path(path), None

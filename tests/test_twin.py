@@ -1,0 +1,130 @@
+"""The MuJoCo twin: models from the robot files, the sim-to-sim gap, flights of a bundle, the Gymnasium env."""
+
+from __future__ import annotations
+
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+mujoco = pytest.importorskip("mujoco")
+
+from hypergnc.robots import load_robot  # noqa: E402
+from hypergnc.twin.compare import closed_loop, open_loop  # noqa: E402
+from hypergnc.twin.mjcf import build_mjcf  # noqa: E402
+from hypergnc.twin.sim import Twin  # noqa: E402
+
+ROOT = Path(__file__).resolve().parent.parent
+FP = ROOT / "models" / "floating_platform" / "bundle"
+ROBOTS = ("floating_platform", "intball2")
+
+
+@pytest.mark.parametrize("name", ROBOTS)
+def test_mjcf_has_the_robot_files_mass_inertia_and_thrusters(name):
+    robot = load_robot(name)
+    model = mujoco.MjModel.from_xml_string(build_mjcf(robot))
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    body = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "robot")
+    assert model.body_mass[body] == pytest.approx(robot.mass)
+    if robot.dof == 6:
+        assert np.allclose(model.body_inertia[body], robot.inertia)
+    else:
+        assert model.body_inertia[body][2] == pytest.approx(robot.inertia[0])
+    assert model.nu == robot.num_thrusters
+    d = 3 if robot.dof == 6 else 2
+    for i in range(robot.num_thrusters):
+        site = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, f"t{i}")
+        z_axis = data.site_xmat[site].reshape(3, 3)[:, 2]
+        assert np.allclose(z_axis[:d], robot.thruster_dir_b[i][:d], atol=1e-9)
+        assert np.allclose(data.site_xpos[site][:d] - data.xpos[body][:d], robot.thruster_pos_b[i][:d])
+        gear = model.actuator_gear[i]
+        assert gear[2] == 1.0 and model.actuator_gainprm[i][0] == pytest.approx(robot.max_thrust)
+        if robot.dof == 6:
+            assert gear[5] == pytest.approx(robot.reaction_coef * robot.reaction_polarity[i])
+
+
+@pytest.mark.parametrize("name", ROBOTS)
+def test_one_thruster_gives_the_allocation_matrix_wrench(name):
+    robot = load_robot(name)
+    alloc = robot.allocation_matrix()
+    d = 3 if robot.dof == 6 else 2
+    for i in range(robot.num_thrusters):
+        twin = Twin(robot)
+        cmd = np.zeros(robot.num_thrusters)
+        cmd[i] = 1.0
+        dt = 1.0 / 240.0
+        twin.step(cmd, dt)  # one MuJoCo step from rest: a = F/m, alpha = tau/I
+        _, _, v, w = twin.state()
+        inertia = np.asarray(robot.inertia)
+        assert np.allclose(v / dt * robot.mass, alloc[:d, i] * robot.max_thrust, rtol=1e-3, atol=1e-6)
+        assert np.allclose(w / dt * inertia, alloc[d:, i] * robot.max_thrust, rtol=1e-3, atol=1e-6)
+
+
+# Tolerances held (nominal robot, random open-loop thrust from rest, 10 s): the gap is the torch simulator's own
+# integration error (1/60 s steps; MuJoCo RK4 at 1/240 s is the reference). See the twin note in docs/results.md.
+OPEN_LOOP_10S = {"floating_platform": {"pos_gap_m": 0.02, "att_gap_rad": 1e-6, "vel_gap_mps": 2e-3},
+                 "intball2": {"pos_gap_m": 0.02, "att_gap_rad": 1e-3, "vel_gap_mps": 2e-3}}
+
+
+@pytest.mark.parametrize("name", ROBOTS)
+def test_open_loop_gap_is_within_tolerance(name):
+    gaps = open_loop(name, seconds=(10.0,))[10.0]
+    for key, tol in OPEN_LOOP_10S[name].items():
+        assert gaps[key] <= tol, (key, gaps)
+
+
+@pytest.mark.parametrize("name", ROBOTS)
+def test_scripted_controller_docks_in_the_twin(name):
+    g = closed_loop(name, seconds=(30.0,))[30.0]
+    assert g["twin_goal_error_m"] < 0.05 and g["sim_goal_error_m"] < 0.05 and g["pos_gap_m"] < 0.02
+
+
+def test_bundle_flies_a_short_mission_on_the_twin():
+    from hypergnc.twin.runner import run_mission
+
+    r = run_mission(FP, [{"task": "docking", "goal": [0.5, 0.3], "goal_att": 0.5, "duration_s": 25},
+                         {"task": "stabilization", "embedding": [0.9, 0.9, 0.0, 0.9, 0.0], "duration_s": 6}],
+                    seed=0, echo=lambda *_: None)
+    dock, hold = r["phases"]
+    assert dock["e_p"] < 0.15 and dock["e_o"] < 0.2
+    assert "e_v" in hold and np.isfinite(hold["e_p"])
+
+
+def test_twin_run_task_gives_eval_metrics():
+    from hypergnc.twin.runner import run_task
+
+    r = run_task(FP, "docking", episodes=1, seed=0)
+    assert set(r["metrics"]) >= {"e_p", "e_o"} and r["episodes"] == 1
+    assert r["metrics"]["e_p"] < 0.2
+
+
+def test_twin_plant_in_the_hil_harness():
+    from hypergnc.hil.harness import run_hil
+
+    r = run_hil(FP, "mavlink", "twin", [{"task": "docking", "goal": [0.4, -0.3], "goal_att": 0.3,
+                                         "duration_s": 20}], [], seed=1, time_scale=4.0, echo=lambda *_: None)
+    assert r["daemon"]["mission_complete"] and r["metrics"]["phases"][0]["e_p"] < 0.2
+
+
+@pytest.mark.parametrize("name", ROBOTS)
+def test_gymnasium_env_passes_check_env(name):
+    pytest.importorskip("gymnasium")
+    from gymnasium.utils.env_checker import check_env
+
+    from hypergnc.twin.gym_env import TwinEnv
+
+    env = TwinEnv(name, task="docking", episode_length_s=4.0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        check_env(env, skip_render_check=True)
+    obs, info = env.reset(seed=3)
+    assert obs.shape == env.observation_space.shape and "goal" in info
+    total = 0.0
+    for _ in range(25):
+        obs, r, term, trunc, _ = env.step(env.action_space.sample())
+        total += r
+        if term or trunc:
+            break
+    assert trunc and np.isfinite(total)
