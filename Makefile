@@ -17,7 +17,7 @@ test: setup
 	$(BIN)/python -m pytest -q
 
 demo: setup
-	$(BIN)/hypergnc demo
+	$(BIN)/hypergnc hil
 
 bench: setup
 	$(BIN)/hypergnc bench sim --robot intball2 --num-envs 4096
