@@ -444,26 +444,22 @@ def run_cmd(bundle, mavlink_url, can_channel, can_interface, mission_file, rate_
 @click.option("--link", type=click.Choice(("mavlink", "can")), default="mavlink", show_default=True)
 @click.option("--model", "bundle", type=click.Path(file_okay=False), help="Bundle (default: shipped platform).")
 @click.option("--rate", "rate_hz", type=click.FloatRange(min=1, max=100), default=50.0, show_default=True)
+@click.option("--state-rate", "state_hz", type=click.FloatRange(min=1, max=1000), default=100.0, show_default=True)
 @click.option("--seconds", type=click.FloatRange(min=1), default=60.0, show_default=True)
 @click.option("--json", "json_path", type=click.Path(dir_okay=False), help="Write the figures as JSON.")
-def bench_link(link, bundle, rate_hz, seconds, json_path) -> None:
-    """State-to-command latency and loop lateness of the daemon over a real link at RATE Hz (torch-sim plant
-    sending state at 60 Hz; real time)."""
-    from hypergnc.hil.harness import run_hil
-    from hypergnc.runtime import Policy
+def bench_link(link, bundle, rate_hz, state_hz, seconds, json_path) -> None:
+    """State-to-command latency and loop lateness of the daemon over a real link at RATE Hz, fed by a light state
+    pump at STATE-RATE Hz (no physics in the process: the figures are the daemon's and the link's). Real time."""
+    from hypergnc.hil.harness import run_link_bench
 
-    bundle = _default_bundle(bundle)
-    dof = Policy.load(bundle).spec.dof
-    phase = {"task": "docking", "goal": [0.5, 0.5] if dof == 3 else [0.5, 0.5, 0.0],
-             "goal_att": 0.0 if dof == 3 else [1, 0, 0, 0], "duration_s": seconds}
-    r = run_hil(bundle, link, "sim", [phase], [], 0, 1.0, None, rate_hz=rate_hz, echo=click.echo)
-    out = {"link": link, "rate_hz": rate_hz, "seconds": seconds, "latency_us": r["latency_us"],
-           "link_roundtrip_us": r["link_roundtrip_us"], "loop_lateness_us": r["loop_lateness_us"],
-           "loop_work_us": r["loop_work_us"], "counters": r["daemon"]["counters"]}
+    out = run_link_bench(_default_bundle(bundle), link, rate_hz, seconds, state_hz, echo=click.echo)
     for key in ("latency_us", "link_roundtrip_us", "loop_lateness_us", "loop_work_us"):
         d = out[key]
         if d:
             click.echo(f"{key:18s} p50 {d['p50']:9.0f}  p99 {d['p99']:9.0f}  max {d['max']:9.0f}")
+    c = out["counters"]
+    click.echo(f"cycles {c.get('cycles', 0)}, overruns {c.get('overruns', 0)}, slips {c.get('cycle_slips', 0)}, "
+               f"safe cycles {c.get('safe_cycles', 0)}")
     _write_json(json_path, out)
 
 

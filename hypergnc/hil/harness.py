@@ -368,3 +368,48 @@ def format_report(r: dict) -> str:
                          f"recovered {rec}" + (f" ({f['note']})" if f.get("note") else ""))
     lines.append(f"  mission_ok: {r['mission_ok']}")
     return "\n".join(lines)
+
+
+def run_link_bench(bundle: str | Path, link: str = "mavlink", rate_hz: float = 50.0, seconds: float = 60.0,
+                   state_hz: float = 100.0, echo=print) -> dict:
+    """The daemon alone over a real link: a light state pump (a held state with a little noise, ``state_hz``)
+    instead of a physics plant, so the figures are the daemon's and the link's, not the plant's."""
+    from hypergnc.runtime import Policy
+    from hypergnc.runtime.daemon import Daemon, DaemonCfg, _percentiles
+
+    policy = Policy.load(bundle)
+    spec = policy.spec
+    d = 3 if spec.dof == 6 else 2
+    goal = [0.3] * d
+    phase = {"task": "docking", "goal": goal, "goal_att": 0.0 if d == 2 else [1, 0, 0, 0],
+             "duration_s": seconds + 10}
+    lk = _Link(link, spec, None, clock_synced=True)
+    daemon = Daemon(policy, lk.transport, [phase], DaemonCfg(rate_hz=rate_hz, arm_on_start=True))
+    thread = threading.Thread(target=daemon.run, kwargs={"duration_s": seconds}, name="hgnc-daemon", daemon=True)
+    echo(f"bench link: {link}, loop {rate_hz:g} Hz, state {state_hz:g} Hz, {seconds:g} s, {policy.describe()}")
+    rng = np.random.default_rng(0)
+    quat = np.array([1.0, 0.0, 0.0, 0.0])
+    thread.start()
+    t0 = time.monotonic()
+    k = 0
+    lk.transport.send_status({"armed": True, "command": np.zeros(spec.action.num_thrusters)})
+    while thread.is_alive():
+        deadline = t0 + k / state_hz
+        now = time.monotonic()
+        if now < deadline:
+            time.sleep(deadline - now)
+        pos = np.zeros(d) + rng.normal(0, 0.01, d)
+        state = (pos, 0.0, rng.normal(0, 0.005, d), rng.normal(0, 0.005, 3 if d == 3 else 1))
+        lk.send_state(state, quat, False)
+        lk.poll(time.monotonic())
+        k += 1
+    thread.join()
+    roundtrip = []
+    if link == "mavlink":
+        roundtrip = [arr * 1e6 - stamp for arr, stamp in lk.plant.echo_stamps if stamp > 0]
+    report = daemon.report()
+    lk.close()
+    return {"link": link, "rate_hz": rate_hz, "state_hz": state_hz, "seconds": seconds,
+            "latency_us": report["latency_us"], "link_roundtrip_us": _percentiles(roundtrip) if roundtrip else None,
+            "loop_lateness_us": report["lateness_us"], "loop_work_us": report["work_us"],
+            "counters": report["counters"]}

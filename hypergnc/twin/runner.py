@@ -88,7 +88,9 @@ class _TwinBackedSim:
 
 
 def run_task(bundle: str | Path, task: str, episodes: int = 4, seed: int = 0, record: bool = False,
-             progress=None) -> dict:
+             progress=None, physics: str = "twin") -> dict:
+    """``physics="twin"``: MuJoCo integrates; ``"sim"``: the env's own torch simulator (the bundle through the
+    NumPy runtime in the training physics: the shipped models' regression check)."""
     import torch
 
     from hypergnc.runtime import Policy
@@ -97,14 +99,16 @@ def run_task(bundle: str | Path, task: str, episodes: int = 4, seed: int = 0, re
     env = _env_for_bundle(bundle, task, episodes, seed)
     policies = [Policy.load(bundle) for _ in range(env.num_envs)]
     obs = env.reset()
-    backed = _TwinBackedSim(env)
+    if physics not in ("twin", "sim"):
+        raise ValueError(f"physics must be 'twin' or 'sim', got {physics!r}")
+    backed = _TwinBackedSim(env) if physics == "twin" else None
     traj = {"pos": [], "actions": []}
     goal = None
     t = env.tasks[0]
     for name in ("goal_pos_w", "goals_pos_w"):
         if hasattr(t, name):
             goal = getattr(t, name)[0].cpu().numpy().copy()
-    obstacles = backed._obstacles(0)
+    obstacles = _TwinBackedSim._obstacles(backed, 0) if backed else None
     alive = np.ones(env.num_envs, dtype=bool)
     for step in range(env.max_episode_length):
         o = obs["policy"].cpu().numpy().astype(np.float64)
@@ -116,11 +120,12 @@ def run_task(bundle: str | Path, task: str, episodes: int = 4, seed: int = 0, re
         if record and alive[0]:
             traj["pos"].append(env.sim.pos_w[0].cpu().numpy().copy())
             traj["actions"].append(actions[0].copy())
-            traj.setdefault("states", []).append(backed.twins[0].state())
+            if backed:
+                traj.setdefault("states", []).append(backed.twins[0].state())
         obs, _, dones, _ = env.step(torch.as_tensor(actions, dtype=torch.float32))
         done = dones.cpu().numpy().astype(bool)
         alive &= ~done
-        for i in np.flatnonzero(done):
+        for i in np.flatnonzero(done if backed else []):
             backed.sync(i)  # the env reset this episode: copy its new start into the twin
         if progress:
             progress(step, env.max_episode_length)
@@ -130,7 +135,8 @@ def run_task(bundle: str | Path, task: str, episodes: int = 4, seed: int = 0, re
     out = {"task": task, "episodes": env.num_envs,
            "metrics": {k: float(v.mean()) for k, v in metrics.items()}
            | {f"{k}_std": float(v.std()) for k, v in metrics.items()},
-           "return": float(env.first_episode_return.mean()), "contacts": int(backed.contacts.sum())}
+           "return": float(env.first_episode_return.mean()),
+           "contacts": int(backed.contacts.sum()) if backed else None, "physics": physics}
     if record:
         out["trajectory"] = {"pos": np.array(traj["pos"]), "actions": np.array(traj["actions"]), "goal": goal,
                              "states": traj.get("states", []),

@@ -5,6 +5,7 @@ iterations: 1500
 save_interval: 25
 seed: 0
 curriculum_iterations: 0
+random_episode_start: true
 compile_models: true
 env:
   robot: intball2
