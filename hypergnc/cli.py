@@ -274,7 +274,8 @@ def bench_runtime_cmd(bundle, calls, no_torch, json_path) -> None:
 @click.option("--mission", "mission_file", type=click.Path(dir_okay=False),
               help="Mission file (JSON/YAML list of phases; default docking -> inspection -> stabilization).")
 @click.option("--seed", type=int, default=0, show_default=True)
-@click.option("--nominal", is_flag=True, help="Fly the nominal robot (no mass/CoM/wrench perturbation).")
+@click.option("--nominal", is_flag=True,
+              help="Fly the nominal robot (default: randomized as the policy was trained, from bundle/config.yaml).")
 @click.option("--json", "json_path", type=click.Path(dir_okay=False), help="Write the phase results as JSON.")
 @click.option("--scripted", is_flag=True, help="Instead: the scripted PD controller docks both robots.")
 def demo(bundle, mission_file, seed, nominal, json_path, scripted) -> None:
@@ -339,7 +340,8 @@ def _default_bundle(bundle):
 @click.option("--rate", "rate_hz", type=click.FloatRange(min=0.5, max=100), help="Loop rate [Hz] (default: spec).")
 @click.option("--key", "key_file", type=click.Path(dir_okay=False), help="MAVLink signing key file (both ends).")
 @click.option("--seed", type=int, default=0, show_default=True)
-@click.option("--nominal", is_flag=True, help="Nominal robot (no domain randomization).")
+@click.option("--nominal", is_flag=True,
+              help="Nominal robot (default: randomized as the policy was trained, from bundle/config.yaml).")
 @click.option("--json", "json_path", type=click.Path(dir_okay=False), help="Write the report as JSON.")
 @click.option("--log/--no-log", "show_log", default=True, show_default=True, help="Print the daemon's event log.")
 def hil_cmd(bundle, link, plant, mission_file, faults, time_scale, rate_hz, key_file, seed, nominal, json_path,

@@ -33,7 +33,9 @@ def fly_mission(bundle: str | Path, phases_raw: list[dict] | None = None, seed: 
     spec = policy.spec
     phases = parse_phases(phases_raw or default_mission(spec), spec)
     robot = load_robot(spec.robot)
-    dr = RandomizationCfg.paper() if randomize else RandomizationCfg()
+    from hypergnc.hil.plant import bundle_randomization
+
+    dr = bundle_randomization(bundle) if randomize else RandomizationCfg()  # as the policy was trained
     sim = RigidBodySim(robot, 1, SimCfg(control_dt=spec.control_dt), dr, seed=seed, dtype=torch.float64)
     sim.randomize(sim.all_envs)
     builder = ObservationBuilder(spec)

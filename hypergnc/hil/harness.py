@@ -194,7 +194,7 @@ class _Link:
 def run_hil(bundle: str | Path, link: str = "mavlink", plant: str = "sim", phases_raw: list[dict] | None = None,
             faults: list[Fault] | None = None, seed: int = 0, time_scale: float = 1.0, key: bytes | None = None,
             randomize: bool = True, rate_hz: float | None = None, echo=print) -> dict:
-    from hypergnc.hil.plant import PLANT_DT, make_plant
+    from hypergnc.hil.plant import PLANT_DT, bundle_randomization, make_plant
     from hypergnc.runtime import Policy
     from hypergnc.runtime.daemon import Daemon, DaemonCfg, _percentiles
 
@@ -203,7 +203,9 @@ def run_hil(bundle: str | Path, link: str = "mavlink", plant: str = "sim", phase
     spec = policy.spec
     # State at 20 Hz (4x the 5 Hz loop); at faster loops, at the physics rate (60 Hz).
     plant_dt = PLANT_DT if not rate_hz or rate_hz <= 10 else 1.0 / 60.0
-    robot_plant = make_plant(plant, spec.robot, seed, randomize, plant_dt)
+    # The plant is randomized as the policy was trained (bundle/config.yaml); --nominal turns it off.
+    dr = bundle_randomization(bundle) if randomize else False
+    robot_plant = make_plant(plant, spec.robot, seed, dr, plant_dt)
     lk = _Link(link, spec, key, clock_synced=True)
     daemon = Daemon(policy, lk.transport, phases_raw, DaemonCfg(time_scale=time_scale, rate_hz=rate_hz))
     total_s = sum(p.duration_s for p in daemon.phases)

@@ -11,6 +11,24 @@ import numpy as np
 PLANT_DT = 0.05  # [s] state rate 20 Hz (3 physics steps of 1/60 s), 4x the 5 Hz control rate
 
 
+def bundle_randomization(bundle_dir):
+    """The randomization the bundle's policy was trained with (bundle/config.yaml), as a RandomizationCfg; the
+    nominal robot when the bundle has no config. Flying a policy against perturbations it never saw (Int-Ball2 is
+    trained without any) says little about it."""
+    from pathlib import Path
+
+    from hypergnc.sim.randomization import RandomizationCfg
+
+    path = Path(bundle_dir) / "config.yaml"
+    if not path.exists():
+        return RandomizationCfg()
+    import yaml
+
+    data = (yaml.safe_load(path.read_text()) or {}).get("env", {}).get("randomization") or {}
+    fields = RandomizationCfg.__dataclass_fields__
+    return RandomizationCfg(**{k: float(v) for k, v in data.items() if k in fields})
+
+
 class Plant:
     dof: int
     num_thrusters: int
@@ -42,7 +60,8 @@ class Plant:
 
 
 class SimPlant(Plant):
-    def __init__(self, robot_name: str, seed: int = 0, randomize: bool = True, dt: float = PLANT_DT) -> None:
+    def __init__(self, robot_name: str, seed: int = 0, randomize=True, dt: float = PLANT_DT) -> None:
+        """``randomize``: True (the paper's deployed setting), False (nominal) or a RandomizationCfg."""
         super().__init__()
         import torch
 
@@ -54,7 +73,8 @@ class SimPlant(Plant):
         self.dof = self.robot.dof
         self.num_thrusters = self.robot.num_thrusters
         self.dt = dt
-        dr = RandomizationCfg.paper() if randomize else RandomizationCfg()
+        dr = randomize if isinstance(randomize, RandomizationCfg) else (
+            RandomizationCfg.paper() if randomize else RandomizationCfg())
         self.sim = RigidBodySim(self.robot, 1, SimCfg(control_dt=dt), dr, seed=seed, dtype=torch.float64)
         self.sim.randomize(self.sim.all_envs)
 
@@ -67,7 +87,7 @@ class SimPlant(Plant):
         return s.pos_w[0].numpy().copy(), att, s.lin_vel_w[0].numpy().copy(), s.ang_vel_b[0].numpy().copy()
 
 
-def make_plant(kind: str, robot: str, seed: int = 0, randomize: bool = True, dt: float = PLANT_DT) -> Plant:
+def make_plant(kind: str, robot: str, seed: int = 0, randomize=True, dt: float = PLANT_DT) -> Plant:
     if kind == "sim":
         return SimPlant(robot, seed, randomize, dt)
     if kind == "twin":

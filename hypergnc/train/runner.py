@@ -132,7 +132,9 @@ class Runner:
             self.alg = PPO.construct_algorithm(obs, self.env, self.train_cfg, device)
         if hasattr(self.alg, "pcgrad_generator"):
             self.alg.pcgrad_generator.manual_seed(seed)
-        if cfg.compile_models:
+        # PCGrad takes one backward per task through the same graph (retain_graph=True), which torch.compile's
+        # compiled backward refuses ("non-empty donated buffers"): its models run eager; the simulator stays compiled.
+        if cfg.compile_models and not hasattr(self.alg, "pcgrad_generator"):
             self.alg.compile("default")
         self.iteration = 0
         self.writer = None

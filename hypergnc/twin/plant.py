@@ -9,7 +9,8 @@ from hypergnc.twin.sim import Twin
 
 
 class TwinPlant(Plant):
-    def __init__(self, robot_name: str, seed: int = 0, randomize: bool = True, dt: float = PLANT_DT) -> None:
+    def __init__(self, robot_name: str, seed: int = 0, randomize=True, dt: float = PLANT_DT) -> None:
+        """``randomize``: True (the paper's deployed setting), False (nominal) or a RandomizationCfg."""
         super().__init__()
         from hypergnc.robots import load_robot
         from hypergnc.sim.randomization import RandomizationCfg
@@ -20,7 +21,8 @@ class TwinPlant(Plant):
         self.dt = dt
         d = 3 if robot.dof == 6 else 2
         rng = np.random.default_rng(seed)
-        dr = RandomizationCfg.paper() if randomize else RandomizationCfg()
+        dr = randomize if isinstance(randomize, RandomizationCfg) else (
+            RandomizationCfg.paper() if randomize else RandomizationCfg())
 
         def vec(k, max_norm):  # uniform direction, uniform norm in [0, max_norm] (as the simulator draws them)
             v = rng.normal(size=k)

@@ -156,7 +156,9 @@ def run_mission(bundle: str | Path, phases_raw: list[dict] | None, seed: int = 0
     policy = Policy.load(bundle)
     spec = policy.spec
     phases = parse_phases(phases_raw or default_mission(spec), spec)
-    plant = TwinPlant(spec.robot, seed, randomize, dt=spec.control_dt)
+    from hypergnc.hil.plant import bundle_randomization
+
+    plant = TwinPlant(spec.robot, seed, bundle_randomization(bundle) if randomize else False, dt=spec.control_dt)
     builder = ObservationBuilder(spec)
     prev = np.zeros(spec.action.num_thrusters)
     results, pos_log, act_log, goals, states = [], [], [], [], []
@@ -256,5 +258,5 @@ def render_video(bundle: str | Path, traj_states: list, robot_name: str, path: s
 
         imageio.mimsave(str(path), frames, fps=fps)
     except Exception as exc:  # noqa: BLE001
-        return None, f"video skipped: cannot write {path} ({exc})"
+        return None, f"video skipped: cannot write {path} ({exc}; pip install imageio[ffmpeg])"
     return Path(path), None
