@@ -180,8 +180,9 @@ class _Link:
         return self.plant.outputs()
 
     def expired(self) -> bool:
+        """The board side has gone safe on its own (time-to-live passed, or a rejected frame)."""
         if self.kind == "mavlink":
-            return self.plant._last_cmd_t is None or not self.plant.outputs().any()
+            return self.plant.ttl_expired
         from hypergnc.hil.can import BOARD_ACTIVE
 
         return self.plant.board.state != BOARD_ACTIVE
@@ -246,8 +247,8 @@ def run_hil(bundle: str | Path, link: str = "mavlink", plant: str = "sim", phase
                 lk.poll(t)  # only the board's own time-to-live runs
             else:
                 lk.poll(t)
-            if armed_at is None and k >= 2 and not down:
-                lk.arm()
+            if t_arm is None and not down and k >= 2 and (armed_at is None or t - armed_at >= 0.2):
+                lk.arm()  # repeated until the daemon has armed: a datagram sent before the link is up is lost
                 armed_at = t
             out = lk.outputs()
             robot_plant.step(out)

@@ -308,6 +308,7 @@ class MavlinkPlantLink:
         self.ttl_s = ttl_s
         self._outputs = np.zeros(num_thrusters)
         self._last_cmd_t: float | None = None
+        self.ttl_expired = True  # no valid command within ttl_s: every output is off
         self.expired = 0
         self.commands_rx = 0
         self.acks: list[tuple[int, int]] = []
@@ -351,6 +352,7 @@ class MavlinkPlantLink:
                 if np.isfinite(c).all():
                     self._outputs = np.clip(c, 0.0, 1.0)
                     self._last_cmd_t = now
+                    self.ttl_expired = False
                     self.commands_rx += 1
                     self.echo_stamps.append((time.monotonic(), int(msg.time_usec)))
             elif kind == "COMMAND_ACK":
@@ -360,9 +362,9 @@ class MavlinkPlantLink:
             elif kind == "HEARTBEAT":
                 self.heartbeats += 1
                 self.last_heartbeat = msg
-        if self._last_cmd_t is not None and now - self._last_cmd_t > self.ttl_s:
-            if self._outputs.any():
-                self.expired += 1
+        if self._last_cmd_t is not None and now - self._last_cmd_t > self.ttl_s and not self.ttl_expired:
+            self.expired += 1
+            self.ttl_expired = True
             self._outputs = np.zeros(self.n)
 
     def outputs(self) -> np.ndarray:
