@@ -525,16 +525,15 @@ def twin_run(bundle, task, mission_file, episodes, seed, json_path, plot_path, v
     except (BundleError, MissionError, ValueError, RuntimeError) as exc:
         raise click.ClickException(str(exc)) from None
     traj = r.pop("trajectory", None)
-    if traj is not None and plot_path:
+    if traj is not None:
         from hypergnc.runtime import Policy
 
-        dt = Policy.load(bundle).spec.control_dt
-        click.echo(f"wrote {plot_trajectory(traj, task or 'mission', plot_path, dt)}")
-    if traj is not None and video_path:
-        from hypergnc.runtime import Policy
-
-        path, why = render_video(bundle, traj["states"], Policy.load(bundle).spec.robot, video_path)
-        click.echo(f"wrote {path}" if path else why)
+        spec = Policy.load(bundle).spec
+        if plot_path:
+            click.echo(f"wrote {plot_trajectory(traj, task or 'mission', plot_path, spec.control_dt)}")
+        if video_path:
+            path, why = render_video(bundle, traj["states"], spec.robot, video_path)
+            click.echo(f"wrote {path}" if path else why)
     _write_json(json_path, r)
 
 

@@ -26,7 +26,7 @@ def fly_mission(bundle: str | Path, phases_raw: list[dict] | None = None, seed: 
     from hypergnc.robots import load_robot
     from hypergnc.runtime import Policy
     from hypergnc.runtime.mission import default_mission, parse_phases
-    from hypergnc.runtime.observation import ObservationBuilder, RobotState
+    from hypergnc.runtime.observation import ObservationBuilder, RobotState, advance_inspection
     from hypergnc.sim import RandomizationCfg, RigidBodySim, SimCfg
 
     policy = Policy.load(bundle)
@@ -53,11 +53,7 @@ def fly_mission(bundle: str | Path, phases_raw: list[dict] | None = None, seed: 
         for _ in range(steps):
             att = sim.quat_w[0].numpy() if spec.dof == 6 else float(sim.yaw[0])
             state = RobotState(sim.pos_w[0].numpy(), att, sim.lin_vel_w[0].numpy(), sim.ang_vel_b[0].numpy())
-            if m.task == "inspection":
-                gp, ga = m.goals[min(m.goal_index, len(m.goals) - 1)]
-                d = float(np.linalg.norm(gp - state.pos_w))
-                if d < 0.1 and _heading_error(spec, att, ga) < math.pi / 20 and m.goal_index < len(m.goals):
-                    m.goal_index += 1
+            advance_inspection(m, spec.dof, state.pos_w, att)
             obs = builder.build(state, m, prev)
             cmd = policy.act(obs)
             fired += float(cmd.sum())
@@ -74,15 +70,6 @@ def fly_mission(bundle: str | Path, phases_raw: list[dict] | None = None, seed: 
     return {"phases": results, "bundle": str(bundle)}
 
 
-def _heading_error(spec, att, goal_att) -> float:
-    if spec.dof == 3:
-        return abs(math.atan2(math.sin(goal_att - att), math.cos(goal_att - att)))
-    from hypergnc.runtime.observation import quat_conj, quat_mul
-
-    q = quat_mul(quat_conj(np.asarray(att)), np.asarray(goal_att))
-    return 2.0 * math.atan2(float(np.linalg.norm(q[1:])), abs(float(q[0])))
-
-
 def _phase_result(spec, sim, m) -> dict:
     pos = sim.pos_w[0].numpy()
     att = sim.quat_w[0].numpy() if spec.dof == 6 else float(sim.yaw[0])
@@ -94,7 +81,9 @@ def _phase_result(spec, sim, m) -> dict:
     elif m.goal_pos_w is not None:
         out["e_p"] = float(np.linalg.norm(m.goal_pos_w - pos))
         if m.goal_att is not None:
-            out["e_o"] = _heading_error(spec, att, m.goal_att)
+            from hypergnc.runtime.observation import heading_error
+
+            out["e_o"] = heading_error(spec.dof, att, m.goal_att)
     return out
 
 

@@ -25,6 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
+from hypergnc.runtime.observation import heading_error
+
 FAULT_KINDS = ("link_drop", "corrupt", "delay", "stuck_thruster")
 PHASE_TOLERANCE = {  # mission_ok: what a phase's end state must meet
     "docking": {"e_p": 0.10, "e_o": 0.15},
@@ -87,15 +89,6 @@ def free_udp_port() -> int:
         return s.getsockname()[1]
 
 
-def _heading_error(dof, att, goal_att) -> float:
-    if dof == 3:
-        return abs(math.atan2(math.sin(goal_att - att), math.cos(goal_att - att)))
-    from hypergnc.runtime.observation import quat_conj, quat_mul
-
-    q = quat_mul(quat_conj(np.asarray(att)), np.asarray(goal_att))
-    return 2.0 * math.atan2(float(np.linalg.norm(q[1:])), abs(float(q[0])))
-
-
 def phase_metrics(dof: int, mission, state) -> dict:
     pos, att, vel, rate = state
     out = {"task": mission.task, "e_v": float(np.linalg.norm(vel)), "e_w": float(np.linalg.norm(rate))}
@@ -105,7 +98,7 @@ def phase_metrics(dof: int, mission, state) -> dict:
     elif mission.goal_pos_w is not None:
         out["e_p"] = float(np.linalg.norm(mission.goal_pos_w - pos))
         if mission.goal_att is not None and mission.task in ("docking", "docking_obstacles"):
-            out["e_o"] = _heading_error(dof, att, mission.goal_att)
+            out["e_o"] = heading_error(dof, att, mission.goal_att)
     tol = PHASE_TOLERANCE.get(mission.task, {})
     ok = all(out.get(k, 0.0) <= v for k, v in tol.items())
     if mission.task == "inspection":
@@ -168,12 +161,11 @@ class _Link:
 
     def drain(self) -> None:
         """Link down: whatever was in flight is lost."""
-        bus = self.plant.conn if self.kind == "mavlink" else self.plant.bus
         if self.kind == "mavlink":
-            while bus.recv_msg() is not None:
+            while self.plant.conn.recv_msg() is not None:
                 pass
         else:
-            while bus.recv(timeout=0.0) is not None:
+            while self.plant.bus.recv(timeout=0.0) is not None:
                 pass
 
     def outputs(self) -> np.ndarray:

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import collections
 import csv
-import math
 import os
 import socket
 import threading
@@ -30,7 +29,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from hypergnc.runtime.mission import Phase, default_mission, parse_phases
-from hypergnc.runtime.observation import Mission, ObservationBuilder, RobotState, quat_conj, quat_mul
+from hypergnc.runtime.observation import (
+    INSPECTION_TOLERANCE_M,
+    INSPECTION_TOLERANCE_RAD,
+    Mission,
+    ObservationBuilder,
+    RobotState,
+    advance_inspection,
+)
 from hypergnc.runtime.policy import Policy, validate_embedding
 from hypergnc.runtime.transport import ArmRequest, MissionRequest, StateSample, Transport
 
@@ -45,8 +51,8 @@ class DaemonCfg:
     max_pos_m: float = 20.0  # |position| beyond this is an out-of-range state
     max_speed_mps: float = 2.0
     max_rate_rps: float = 6.0
-    goal_tolerance_m: float = 0.1  # inspection: a goal counts as reached within this distance ...
-    goal_tolerance_rad: float = math.pi / 20  # ... and heading error
+    goal_tolerance_m: float = INSPECTION_TOLERANCE_M  # inspection: a goal is reached within this distance ...
+    goal_tolerance_rad: float = INSPECTION_TOLERANCE_RAD  # ... and heading error
     log_path: str | None = None  # CSV, one line per cycle, flushed every cycle
     history: int = 100_000  # cycles kept in memory for the report
 
@@ -164,18 +170,9 @@ class Daemon:
             m.goal_pos_w = np.asarray(st.pos_w, dtype=np.float64).copy()
             if m.goal_att is None:
                 m.goal_att = st.att if self.spec.dof == 3 else np.asarray(st.att, dtype=np.float64).copy()
-        if m.task == "inspection" and m.goals and m.goal_index < len(m.goals):
-            gp, ga = m.goals[m.goal_index]
-            if (np.linalg.norm(gp - st.pos_w) < self.cfg.goal_tolerance_m
-                    and self._heading_error(st.att, ga) < self.cfg.goal_tolerance_rad):
-                m.goal_index += 1
-                self._note(f"inspection goal {m.goal_index}/{len(m.goals)} reached")
-
-    def _heading_error(self, att, goal_att) -> float:
-        if self.spec.dof == 3:
-            return abs(math.atan2(math.sin(goal_att - att), math.cos(goal_att - att)))
-        q = quat_mul(quat_conj(np.asarray(att)), np.asarray(goal_att))
-        return 2.0 * math.atan2(float(np.linalg.norm(q[1:])), abs(float(q[0])))
+        if advance_inspection(m, self.spec.dof, st.pos_w, st.att, self.cfg.goal_tolerance_m,
+                              self.cfg.goal_tolerance_rad):
+            self._note(f"inspection goal {m.goal_index}/{len(m.goals)} reached")
 
     # ------------------------------------------------------------------ requests
     def _arm(self, arm: bool) -> None:

@@ -39,6 +39,30 @@ def rot_cols(q: np.ndarray) -> np.ndarray:
                      2 * (x * y - w * z), 1 - 2 * (x * x + z * z), 2 * (y * z + w * x)])
 
 
+def heading_error(dof: int, att, goal_att) -> float:
+    """Attitude error [rad]: |wrapped yaw difference| (3-DOF) or the rotation angle of q⁻¹⊗q_goal (6-DOF)."""
+    if dof == 3:
+        return abs(math.atan2(math.sin(goal_att - att), math.cos(goal_att - att)))
+    q = quat_mul(quat_conj(np.asarray(att)), np.asarray(goal_att))
+    return 2.0 * math.atan2(float(np.linalg.norm(q[1:])), abs(float(q[0])))
+
+
+INSPECTION_TOLERANCE_M = 0.1  # a goal counts as reached within this distance ...
+INSPECTION_TOLERANCE_RAD = math.pi / 20  # ... and heading error (the task's own rule)
+
+
+def advance_inspection(mission, dof: int, pos, att, tol_m: float = INSPECTION_TOLERANCE_M,
+                       tol_rad: float = INSPECTION_TOLERANCE_RAD) -> bool:
+    """Inspection: step to the next goal when the current one is reached. True if it stepped."""
+    if mission.task != "inspection" or mission.goal_index >= len(mission.goals):
+        return False
+    gp, ga = mission.goals[mission.goal_index]
+    if np.linalg.norm(np.asarray(gp) - pos) < tol_m and heading_error(dof, att, ga) < tol_rad:
+        mission.goal_index += 1
+        return True
+    return False
+
+
 @dataclass
 class RobotState:
     pos_w: np.ndarray  # (3,) or (2,) [m]

@@ -6,8 +6,6 @@ z axis (the thruster direction) and, where the robot file has one, the rotor rea
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from hypergnc.robots.base import RobotCfg
@@ -116,8 +114,3 @@ def build_mjcf(robot: RobotCfg, mass: float | None = None, com_b=None, thrust_sc
     lines.append('  </actuator>')
     lines.append('</mujoco>')
     return "\n".join(lines) + "\n"
-
-
-def yaw_from_quat(q) -> float:
-    w, x, y, z = q
-    return math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))

@@ -9,7 +9,6 @@ Mission mode: the phases of a mission file, flown on one twin (``hypergnc.demo``
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 import numpy as np
@@ -34,14 +33,13 @@ def _env_for_bundle(bundle: Path, task: str, episodes: int, seed: int):
 class _TwinBackedSim:
     """Replaces env.sim.step: MuJoCo twins integrate, the torch tensors are overwritten with their state."""
 
-    def __init__(self, env, obstacles_from_task: bool = True) -> None:
+    def __init__(self, env) -> None:
         from hypergnc.twin.sim import Twin
 
         self.env = env
         self.sim = env.sim
         self.Twin = Twin
         self.twins: list = [None] * env.num_envs
-        self._orig_step = self.sim.step
         self.sim.step = self.step
         self.contacts = np.zeros(env.num_envs, dtype=np.int64)
         self.sync_all()
@@ -108,7 +106,7 @@ def run_task(bundle: str | Path, task: str, episodes: int = 4, seed: int = 0, re
     for name in ("goal_pos_w", "goals_pos_w"):
         if hasattr(t, name):
             goal = getattr(t, name)[0].cpu().numpy().copy()
-    obstacles = _TwinBackedSim._obstacles(backed, 0) if backed else None
+    obstacles = backed._obstacles(0) if backed else None
     alive = np.ones(env.num_envs, dtype=bool)
     for step in range(env.max_episode_length):
         o = obs["policy"].cpu().numpy().astype(np.float64)
@@ -150,7 +148,7 @@ def run_mission(bundle: str | Path, phases_raw: list[dict] | None, seed: int = 0
     from hypergnc.hil.harness import phase_metrics
     from hypergnc.runtime import Policy
     from hypergnc.runtime.mission import default_mission, parse_phases
-    from hypergnc.runtime.observation import ObservationBuilder, RobotState
+    from hypergnc.runtime.observation import ObservationBuilder, RobotState, advance_inspection
     from hypergnc.twin.plant import TwinPlant
 
     policy = Policy.load(bundle)
@@ -171,12 +169,7 @@ def run_mission(bundle: str | Path, phases_raw: list[dict] | None, seed: int = 0
         goals += [g for g, _ in m.goals] if m.goals else ([m.goal_pos_w] if m.goal_pos_w is not None else [])
         for _ in range(round(phase.duration_s / spec.control_dt)):
             pos, att, vel, rate = plant.state()
-            if m.task == "inspection" and m.goal_index < len(m.goals):
-                gp, ga = m.goals[m.goal_index]
-                from hypergnc.hil.harness import _heading_error
-
-                if np.linalg.norm(gp - pos) < 0.1 and _heading_error(spec.dof, att, ga) < math.pi / 20:
-                    m.goal_index += 1
+            advance_inspection(m, spec.dof, pos, att)
             cmd = policy.act(builder.build(RobotState(pos, att, vel, rate), m, prev))
             plant.step(cmd)
             prev = cmd

@@ -32,6 +32,7 @@ class Twin:
         self.model = self.mj.MjModel.from_xml_string(self.xml)
         self.data = self.mj.MjData(self.model)
         self.body = self.mj.mj_name2id(self.model, self.mj.mjtObj.mjOBJ_BODY, "robot")
+        self.hull = self.mj.mj_name2id(self.model, self.mj.mjtObj.mjOBJ_GEOM, "hull")
         d = 2 if self.dof == 3 else 3
         self.com_b = np.zeros(3)
         if com_b is not None:
@@ -114,6 +115,5 @@ class Twin:
 
     def contacts(self) -> int:
         """Contacts involving the robot's hull (obstacle or wall hits)."""
-        hull = self.mj.mj_name2id(self.model, self.mj.mjtObj.mjOBJ_GEOM, "hull")
-        return sum(1 for k in range(self.data.ncon) if hull in (self.data.contact[k].geom1,
-                                                               self.data.contact[k].geom2))
+        return sum(1 for k in range(self.data.ncon) if self.hull in (self.data.contact[k].geom1,
+                                                                    self.data.contact[k].geom2))
