@@ -253,3 +253,82 @@ def test_cuda_matches_cpu():
             sim.step(a.to(device))
         out.append(sim.pos_w.cpu())
     torch.testing.assert_close(out[0], out[1], atol=1e-5, rtol=1e-5)
+
+
+def _pure_force_action(sim, force_b):
+    """Thruster command that makes exactly ``force_b`` (body frame) and no torque about the CoM."""
+    robot = sim.robot
+    wrench = np.zeros(robot.wrench_dim)
+    wrench[: len(force_b)] = force_b
+    thrust = robot.allocate(wrench)
+    assert thrust.max() <= robot.max_thrust
+    return torch.tensor(thrust / robot.max_thrust, dtype=sim.dtype).unsqueeze(0)
+
+
+def _spinning_force_closed_form(f_xy, w, t, mass):
+    """Constant body force (fx, fy) on a body spinning at constant rate w about z, from rest at yaw 0:
+    v(t) = (1/(m w)) [[sin wt, cos wt - 1], [1 - cos wt, sin wt]] f   (a circle of radius |f|/(m w)),
+    p(t) = (1/(m w²)) [[1 - cos wt, sin wt - wt], [wt - sin wt, 1 - cos wt]] f."""
+    s, c = math.sin(w * t), math.cos(w * t)
+    fx, fy = f_xy
+    v = np.array([s * fx + (c - 1) * fy, (1 - c) * fx + s * fy]) / (mass * w)
+    p = np.array([(1 - c) * fx + (s - w * t) * fy, (w * t - s) * fx + (1 - c) * fy]) / (mass * w * w)
+    return p, v
+
+
+@pytest.mark.parametrize("name,rate", [("floating_platform", 0.8), ("intball2", 2.5), ("intball2", 40.0)])
+def test_body_force_on_a_spinning_body_matches_the_closed_form(name, rate):
+    """The thrust turns with the body. Against the closed form, after 20 s: the old start-of-substep force
+    direction was off by ~rate·dt/2 in the velocity's phase (0.9 mm/s and 7 mm here for the platform); the
+    exponential-path update is exact for a constant rate, so round-off is all that is left. At 40 rad/s
+    (θ = 0.67 rad per 1/60 s substep) it must not alias either."""
+    sim = make(name, n=1)
+    if name == "floating_platform":
+        action = torch.zeros(1, 8, dtype=sim.dtype)
+        action[0, 1] = action[0, 4] = 1.0  # two 1 N thrusters along (0.707, -0.707): a pure force, no torque
+        f_xy, fz = (math.sqrt(2.0), -math.sqrt(2.0)), 0.0
+        sim.set_state(sim.all_envs, ang_vel_b=torch.tensor([[rate]], dtype=sim.dtype))
+    else:
+        f_xy, fz = (0.03, -0.02), 0.01
+        action = _pure_force_action(sim, [*f_xy, fz])
+        sim.set_state(sim.all_envs, ang_vel_b=torch.tensor([[0.0, 0.0, rate]], dtype=sim.dtype))
+    steps = 100
+    for _ in range(steps):
+        sim.step(action)
+    t = steps * DT
+    p, v = _spinning_force_closed_form(f_xy, rate, t, sim.robot.mass)
+    np.testing.assert_allclose(sim.lin_vel_w[0, :2].numpy(), v, atol=1e-10)
+    np.testing.assert_allclose(sim.pos_w[0, :2].numpy(), p, atol=1e-9)
+    if name == "intball2":  # the z force is along the spin axis: plain constant acceleration
+        assert sim.pos_w[0, 2].item() == pytest.approx(0.5 * fz / sim.robot.mass * t * t, rel=1e-9)
+        yaw = 2.0 * math.atan2(sim.quat_w[0, 3].item(), sim.quat_w[0, 0].item())
+        assert math.remainder(yaw - rate * t, 2 * math.pi) == pytest.approx(0.0, abs=1e-8)
+
+
+def _tumble_error(physics_dt, seconds=10.0):
+    """Int-Ball2 tumbling (rate changing through Euler's equations and a torque) under a constant body force,
+    position error against the fine-step RK4 reference."""
+    from hypergnc.twin.reference import ReferencePlant
+
+    robot = load_robot("intball2")
+    sim = RigidBodySim(robot, 1, SimCfg(physics_dt=physics_dt), dtype=torch.float64)
+    w0 = [0.3, 2.0, 0.2]
+    sim.set_state(sim.all_envs, ang_vel_b=torch.tensor([w0], dtype=torch.float64))
+    wrench = np.zeros(6)
+    wrench[:3] = [0.03, -0.02, 0.01]
+    wrench[3:] = [1e-4, 0.0, -2e-4]
+    cmd = robot.allocate(wrench) / robot.max_thrust
+    ref = ReferencePlant(robot, dt=1.0 / 4800.0)
+    ref.set_state(np.zeros(3), [1, 0, 0, 0], np.zeros(3), w0)
+    action = torch.tensor(cmd, dtype=torch.float64).unsqueeze(0)
+    for _ in range(round(seconds / DT)):
+        sim.step(action)
+        ref.step(cmd, DT)
+    return float(np.linalg.norm(sim.pos_w[0].numpy() - ref.state()[0]))
+
+
+def test_convergence_order_is_two_or_better():
+    """Halving the physics step divides the position error by 4 or more (second order)."""
+    e = [_tumble_error(dt) for dt in (1 / 30, 1 / 60, 1 / 120)]
+    assert e[1] < 2e-5, e  # measured 4.6e-6 m at the training step, 1/60 s
+    assert e[0] / e[1] >= 3.8 and e[1] / e[2] >= 3.8, e

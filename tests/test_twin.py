@@ -32,7 +32,8 @@ def test_mjcf_has_the_robot_files_mass_inertia_and_thrusters(name):
         assert np.allclose(model.body_inertia[body], robot.inertia)
     else:
         assert model.body_inertia[body][2] == pytest.approx(robot.inertia[0])
-    assert model.nu == robot.num_thrusters
+    assert model.nu == robot.num_thrusters + 1  # the thrusters, then the body-frame disturbance torque
+    assert np.all(model.actuator_gear[robot.num_thrusters] == 0.0)  # nominal robot: no disturbance
     d = 3 if robot.dof == 6 else 2
     for i in range(robot.num_thrusters):
         site = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, f"t{i}")
@@ -43,6 +44,27 @@ def test_mjcf_has_the_robot_files_mass_inertia_and_thrusters(name):
         assert gear[2] == 1.0 and model.actuator_gainprm[i][0] == pytest.approx(robot.max_thrust)
         if robot.dof == 6:
             assert gear[5] == pytest.approx(robot.reaction_coef * robot.reaction_polarity[i])
+
+
+@pytest.mark.parametrize("name", ROBOTS)
+def test_disturbance_torque_stays_fixed_in_the_body(name):
+    """A constant body-frame torque on a body spinning about another axis: the torque must turn with the body.
+    Int-Ball2: spin about z at 3 rad/s, torque about body x. In the body frame the x rate then grows linearly
+    (Euler's equations with wz constant to first order: ẇx = τx/Ix − (Iz − Iy)/Ix wy wz, wy small)."""
+    robot = load_robot(name)
+    tau = [0.0, 0.0, 2e-4] if robot.dof == 3 else [2e-4, 0.0, 0.0]
+    twin = Twin(robot, ext_torque_b=tau[2:] if robot.dof == 3 else tau, walls=False)
+    rate = [0.0] if robot.dof == 3 else [0.0, 0.0, 3.0]
+    twin.set_state(np.zeros(2 if robot.dof == 3 else 3), 0.0 if robot.dof == 3 else [1, 0, 0, 0],
+                   np.zeros(2 if robot.dof == 3 else 3), rate)
+    twin.step(np.zeros(robot.num_thrusters), 0.5)
+    _, _, _, w = twin.state()
+    inertia = np.asarray(robot.inertia)
+    if robot.dof == 3:
+        assert w[0] == pytest.approx(2e-4 / inertia[0] * 0.5, rel=1e-6)
+    else:
+        # A world-fixed torque (the old xfrc_applied path) would average out over 1.5 rad of spin: wx ≈ 0.66 of this.
+        assert w[0] == pytest.approx(2e-4 / inertia[0] * 0.5, rel=0.02)
 
 
 @pytest.mark.parametrize("name", ROBOTS)
@@ -62,16 +84,28 @@ def test_one_thruster_gives_the_allocation_matrix_wrench(name):
         assert np.allclose(w / dt * inertia, alloc[d:, i] * robot.max_thrust, rtol=1e-3, atol=1e-6)
 
 
-# Tolerances held (nominal robot, random open-loop thrust from rest, 10 s): the gap is the torch simulator's own
-# integration error (1/60 s steps; MuJoCo RK4 at 1/240 s is the reference). See the twin note in docs/results.md.
-OPEN_LOOP_10S = {"floating_platform": {"pos_gap_m": 0.02, "att_gap_rad": 1e-6, "vel_gap_mps": 2e-3},
-                 "intball2": {"pos_gap_m": 0.02, "att_gap_rad": 1e-3, "vel_gap_mps": 2e-3}}
+# Tolerances: ~4x what is measured after 10 s of random open-loop thrust from rest (seed 0). Nominal sim vs twin:
+# platform 5.5e-5 m / 2e-9 rad / 3.4e-6 m/s, Int-Ball2 4.6e-5 m / 2.5e-5 rad / 6.7e-6 m/s. Randomized (paper
+# ranges), each plant against the fine-step RK4 reference: simulator 9.6e-5 / 8.0e-5 m, twin 8.7e-9 / 1.4e-7 m.
+OPEN_LOOP_10S = {"floating_platform": {"pos_gap_m": 2e-4, "att_gap_rad": 1e-8, "vel_gap_mps": 1.5e-5},
+                 "intball2": {"pos_gap_m": 2e-4, "att_gap_rad": 1e-4, "vel_gap_mps": 3e-5}}
+RANDOMIZED_10S = {"floating_platform": {"sim_ref_pos_gap_m": 4e-4, "twin_ref_pos_gap_m": 1e-7,
+                                        "sim_ref_att_gap_rad": 1e-8},
+                  "intball2": {"sim_ref_pos_gap_m": 4e-4, "twin_ref_pos_gap_m": 6e-7, "sim_ref_att_gap_rad": 1e-3}}
 
 
 @pytest.mark.parametrize("name", ROBOTS)
 def test_open_loop_gap_is_within_tolerance(name):
-    gaps = open_loop(name, seconds=(10.0,))[10.0]
+    gaps = open_loop(name, seconds=(10.0,), reference=False)[10.0]
     for key, tol in OPEN_LOOP_10S[name].items():
+        assert gaps[key] <= tol, (key, gaps)
+
+
+@pytest.mark.parametrize("name", ROBOTS)
+def test_randomized_plants_match_the_reference(name):
+    """CoM offset, mass, thrust scale and the external wrench (world force, body torque) in all three plants."""
+    gaps = open_loop(name, seconds=(10.0,), randomize=True)[10.0]
+    for key, tol in RANDOMIZED_10S[name].items():
         assert gaps[key] <= tol, (key, gaps)
 
 

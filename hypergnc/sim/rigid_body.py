@@ -8,12 +8,14 @@ Two bodies share one interface:
   (N, 1) (about z).
 
 One call of ``step(actions)`` is one control period: the thruster command (N, num_thrusters) in [0, 1] is held
-(zero-order hold) over ``substeps = control_dt / physics_dt`` physics steps. Integration per physics step:
-translation by velocity Verlet with the force at the start of the step (exact for a constant world force),
-rotation by an explicit midpoint step of Euler's equations I·ω̇ = τ − ω × Iω and the exponential map of the
-midpoint rate for the attitude (the quaternion stays unit by construction; it is renormalized once per control step
-against round-off). Thrust acts through the robot's allocation matrix about the geometric centre; a CoM offset c
-(body frame) turns that into the torque about the CoM, τ_com = τ_geo − c × F.
+(zero-order hold) over ``substeps = control_dt / physics_dt`` physics steps. Integration per physics step: rotation
+by an explicit midpoint step of Euler's equations I·ω̇ = τ − ω × Iω and the exponential map of the midpoint rate for
+the attitude (the quaternion stays unit by construction; it is renormalized once per control step against
+round-off); translation along that same rotation path in closed form — the body-fixed thrust turns with the body,
+and the velocity and position increments are the exact first and second integrals of the turning force (exact for
+a constant rate at any rate × dt, second order overall; world-frame forces are integrated exactly). Thrust acts
+through the robot's allocation matrix about the geometric centre; a CoM offset c (body frame) turns that into the
+torque about the CoM, τ_com = τ_geo − c × F. Accuracy against a fine-step RK4 reference: ``docs/results.md``.
 
 Non-finite commands are replaced by zero thrust and counted in ``nonfinite_actions`` (a tensor, no host sync).
 With ``SimCfg.compile`` the substep loop is fused by ``torch.compile`` into one kernel (2-5× faster on the CPU).
@@ -51,6 +53,14 @@ class SimCfg:
         return n
 
 
+def _rotate(qw, qx, qy, qz, vx, vy, vz):
+    """R(q) v component by component (v + w t + u x t, t = 2 u x v)."""
+    t1 = 2.0 * (qy * vz - qz * vy)
+    t2 = 2.0 * (qz * vx - qx * vz)
+    t3 = 2.0 * (qx * vy - qy * vx)
+    return vx + qw * t1 + (qy * t3 - qz * t2), vy + qw * t2 + (qz * t1 - qx * t3), vz + qw * t3 + (qx * t2 - qy * t1)
+
+
 def _integrate_6dof(pos, quat, vel, omega, force_b, torque_b, ext_force_w, ext_torque_b, inv_mass, inertia,
                     inv_inertia, dt: float, substeps: int):
     """Integrate ``substeps`` physics steps with a constant body wrench. Pure function (compile-friendly).
@@ -68,36 +78,63 @@ def _integrate_6dof(pos, quat, vel, omega, force_b, torque_b, ext_force_w, ext_t
     im = inv_mass[:, 0]
     jx, jy, jz = inertia.unbind(-1)
     ijx, ijy, ijz = inv_inertia.unbind(-1)
+    # Euler's equations for principal axes: w_dot_x = tau_x / Ix - (Iz - Iy) / Ix * wy * wz (and cyclic).
+    ux, uy, uz = tx * ijx, ty * ijy, tz * ijz
+    kx, ky, kz = (jz - jy) * ijx, (jx - jz) * ijy, (jy - jx) * ijz
     h = 0.5 * dt
+    hdt = h * dt
+    dt3, dt4 = dt ** 3, dt ** 4
+    # World-frame external force: constant, so its velocity / position increments are exact.
+    evx, evy, evz = ex * im * dt, ey * im * dt, ez * im * dt
+    # World acceleration from the body force, carried from step to step along the exact rotation path (below).
+    ax, ay, az = _rotate(qw, qx, qy, qz, fx * im, fy * im, fz * im)
     for _ in range(substeps):
-        # World force: rotate the body force by q (v + w t + u x t, t = 2 u x v).
-        t1 = 2.0 * (qy * fz - qz * fy)
-        t2 = 2.0 * (qz * fx - qx * fz)
-        t3 = 2.0 * (qx * fy - qy * fx)
-        ax = (fx + qw * t1 + (qy * t3 - qz * t2) + ex) * im
-        ay = (fy + qw * t2 + (qz * t1 - qx * t3) + ey) * im
-        az = (fz + qw * t3 + (qx * t2 - qy * t1) + ez) * im
-        # Velocity Verlet with the start-of-step acceleration.
-        px = px + vx * dt + ax * (h * dt)
-        py = py + vy * dt + ay * (h * dt)
-        pz = pz + vz * dt + az * (h * dt)
-        vx = vx + ax * dt
-        vy = vy + ay * dt
-        vz = vz + az * dt
-        # Euler's equations, explicit midpoint: w_dot = I^-1 (tau - w x I w).
-        d1x = (tx - (wy * jz * wz - wz * jy * wy)) * ijx
-        d1y = (ty - (wz * jx * wx - wx * jz * wz)) * ijy
-        d1z = (tz - (wx * jy * wy - wy * jx * wx)) * ijz
-        mx = wx + d1x * h
-        my = wy + d1y * h
-        mz = wz + d1z * h
-        d2x = (tx - (my * jz * mz - mz * jy * my)) * ijx
-        d2y = (ty - (mz * jx * mx - mx * jz * mz)) * ijy
-        d2z = (tz - (mx * jy * my - my * jx * mx)) * ijz
-        # Attitude: q <- q (x) exp(1/2 w_mid dt); sinc avoids a special case at w = 0.
-        half_angle = torch.sqrt(mx * mx + my * my + mz * mz) * h
+        # Euler's equations, explicit midpoint.
+        mx = wx + (ux - kx * wy * wz) * h
+        my = wy + (uy - ky * wz * wx) * h
+        mz = wz + (uz - kz * wx * wy) * h
+        # Over the step the attitude follows R(s) = R(q) exp([w_mid]x s), so the body force turns about the world
+        # axis w_w = R(q) w_mid. With a the world acceleration from the body force at the start of the step, the
+        # velocity and position increments are the first and second integrals of exp([w_w]x s) a:
+        #   dv = dt a + A (w_w x a) + B (w_w x (w_w x a)),  dp = v dt + dt²/2 a + B (w_w x a) + C (w_w x (w_w x a))
+        # with A = dt² sinc²(θ/2) / 2, B = dt³ (θ - sin θ)/θ³, C = dt⁴ (θ²/2 - 1 + cos θ)/θ⁴, θ = |w_mid| dt, and
+        # a at the end of the step is a + dt sinc(θ/2) cos(θ/2) (w_w x a) + A (w_w x (w_w x a)). Exact for any spin
+        # rate along that path (no aliasing at high rate x dt); second order overall through w_mid.
+        theta2 = (mx * mx + my * my + mz * mz) * (dt * dt)
+        inv_theta = torch.rsqrt(theta2 + 1e-30)
+        half_angle = 0.5 * theta2 * inv_theta
         c = torch.cos(half_angle)
-        s = h * torch.sinc(half_angle / torch.pi)
+        sin_h = torch.sin(half_angle)
+        # One small-angle branch for the three ratios that are 0/0 at θ = 0 (Taylor series to θ⁶, < 1e-8 relative
+        # at the θ² = 0.25 switch, so float32 sees no seam); the closed forms above it.
+        small = theta2 < 0.25
+        q2 = theta2 * 0.25
+        sinc_h = torch.where(small, 1.0 - q2 * (1.0 / 6.0 - q2 * (1.0 / 120.0 - q2 / 5040.0)), 2.0 * sin_h * inv_theta)
+        inv_t2 = inv_theta * inv_theta
+        coef_b = torch.where(small, 1.0 / 6.0 - theta2 * (1.0 / 120.0 - theta2 * (1.0 / 5040.0 - theta2 / 362880.0)),
+                             (theta2 * inv_theta - 2.0 * sin_h * c) * inv_t2 * inv_theta) * dt3
+        coef_c = torch.where(small, 1.0 / 24.0 - theta2 * (1.0 / 720.0 - theta2 * (1.0 / 40320.0 - theta2 / 3628800.0)),
+                             (0.5 * theta2 - 2.0 * sin_h * sin_h) * inv_t2 * inv_t2) * dt4
+        s = h * sinc_h
+        coef_a = hdt * sinc_h * sinc_h
+        coef_d = dt * sinc_h * c
+        rx, ry, rz = _rotate(qw, qx, qy, qz, mx, my, mz)
+        c1x = ry * az - rz * ay
+        c1y = rz * ax - rx * az
+        c1z = rx * ay - ry * ax
+        c2x = ry * c1z - rz * c1y
+        c2y = rz * c1x - rx * c1z
+        c2z = rx * c1y - ry * c1x
+        px = px + vx * dt + hdt * ax + coef_b * c1x + coef_c * c2x + evx * h
+        py = py + vy * dt + hdt * ay + coef_b * c1y + coef_c * c2y + evy * h
+        pz = pz + vz * dt + hdt * az + coef_b * c1z + coef_c * c2z + evz * h
+        vx = vx + dt * ax + coef_a * c1x + coef_b * c2x + evx
+        vy = vy + dt * ay + coef_a * c1y + coef_b * c2y + evy
+        vz = vz + dt * az + coef_a * c1z + coef_b * c2z + evz
+        ax = ax + coef_d * c1x + coef_a * c2x
+        ay = ay + coef_d * c1y + coef_a * c2y
+        az = az + coef_d * c1z + coef_a * c2z
+        # Attitude: q <- q (x) exp(1/2 w_mid dt); sinc avoids a special case at w = 0.
         bx, by, bz = mx * s, my * s, mz * s
         qw, qx, qy, qz = (
             qw * c - qx * bx - qy * by - qz * bz,
@@ -105,9 +142,9 @@ def _integrate_6dof(pos, quat, vel, omega, force_b, torque_b, ext_force_w, ext_t
             qw * by - qx * bz + qy * c + qz * bx,
             qw * bz + qx * by - qy * bx + qz * c,
         )
-        wx = wx + d2x * dt
-        wy = wy + d2y * dt
-        wz = wz + d2z * dt
+        wx = wx + (ux - kx * my * mz) * dt
+        wy = wy + (uy - ky * mz * mx) * dt
+        wz = wz + (uz - kz * mx * my) * dt
     inv_norm = torch.rsqrt(qw * qw + qx * qx + qy * qy + qz * qz)
     return (
         torch.stack((px, py, pz), dim=-1),
@@ -128,16 +165,36 @@ def _integrate_3dof(pos, yaw, vel, omega, force_b, torque_b, ext_force_w, ext_to
     w = omega[:, 0]
     alpha = (torque_b[:, 0] + ext_torque_b[:, 0]) * inv_inertia[:, 0]
     h = 0.5 * dt
+    dt2 = dt * dt
+    evx, evy = ex * im * dt, ey * im * dt
+    # World acceleration from the body force, carried along the exact rotation path (as in _integrate_6dof).
+    c, s = torch.cos(yaw), torch.sin(yaw)
+    ax = (c * fx - s * fy) * im
+    ay = (s * fx + c * fy) * im
     for _ in range(substeps):
-        c, s = torch.cos(yaw), torch.sin(yaw)
-        ax = (c * fx - s * fy + ex) * im
-        ay = (s * fx + c * fy + ey) * im
-        px = px + vx * dt + ax * (h * dt)
-        py = py + vy * dt + ay * (h * dt)
-        vx = vx + ax * dt
-        vy = vy + ay * dt
-        yaw = yaw + (w + alpha * h) * dt
+        # The rotation is exact (constant torque): the yaw advances by θ = (w + α dt/2) dt. Along the constant-rate
+        # path with that advance, a(s) = R(θ s/dt) a, whose integrals are, with J the 90° rotation,
+        #   dv = dt (S a + K J a),  dp = v dt + dt² (P a + Q J a),
+        #   S = sin θ / θ, K = (1 - cos θ) / θ, P = (1 - cos θ) / θ², Q = (θ - sin θ) / θ²:
+        # exact for zero torque at any rate, second order otherwise. Series below |θ| = 0.5 (0/0 at θ = 0).
+        theta = (w + alpha * h) * dt
+        yaw = yaw + theta
         w = w + alpha * dt
+        t2 = theta * theta
+        ct, st = torch.cos(theta), torch.sin(theta)
+        small = t2 < 0.25
+        inv_t = 1.0 / torch.where(small, torch.ones_like(theta), theta)
+        cs = torch.where(small, 1.0 - t2 * (1.0 / 6.0 - t2 * (1.0 / 120.0 - t2 / 5040.0)), st * inv_t)
+        ck = torch.where(small, theta * (0.5 - t2 * (1.0 / 24.0 - t2 * (1.0 / 720.0 - t2 / 40320.0))),
+                         (1.0 - ct) * inv_t)
+        cp = torch.where(small, 0.5 - t2 * (1.0 / 24.0 - t2 * (1.0 / 720.0 - t2 / 40320.0)), (1.0 - ct) * inv_t * inv_t)
+        cq = torch.where(small, theta * (1.0 / 6.0 - t2 * (1.0 / 120.0 - t2 * (1.0 / 5040.0 - t2 / 362880.0))),
+                         (theta - st) * inv_t * inv_t)
+        px = px + vx * dt + dt2 * (cp * ax - cq * ay) + evx * h
+        py = py + vy * dt + dt2 * (cp * ay + cq * ax) + evy * h
+        vx = vx + dt * (cs * ax - ck * ay) + evx
+        vy = vy + dt * (cs * ay + ck * ax) + evy
+        ax, ay = ct * ax - st * ay, st * ax + ct * ay
     yaw = torch.atan2(torch.sin(yaw), torch.cos(yaw))
     return torch.stack((px, py), dim=-1), yaw, torch.stack((vx, vy), dim=-1), w.unsqueeze(-1)
 

@@ -1,8 +1,11 @@
 """Sim-to-sim gap: the torch simulator and the MuJoCo twin driven by the same thrust sequences.
 
 Open loop: piecewise-constant random thruster commands (a new one every control period), from rest, nominal robot
-and one randomized robot (the same mass, CoM, wrench and thrust scale in both). Closed loop: the scripted PD pose
-controller flies each plant from its own state. Gaps are the norms of the differences after 10 s and 60 s.
+and one randomized robot (the same mass, CoM, wrench and thrust scale in both; both plants start with their centre
+of mass at the same state). A third, independent plant — fine-step RK4 on the continuous equations
+(``twin/reference.py``) — is driven by the same commands, and each plant's gap to it is reported, so the figures say
+which plant is off. Closed loop: the scripted PD pose controller flies each plant from its own state. Gaps are the
+norms of the differences after 10 s and 60 s.
 """
 
 from __future__ import annotations
@@ -35,7 +38,18 @@ def _sim_and_twin(robot_name: str, randomize: bool, seed: int):
     twin = Twin(robot, mass=float(sim.mass[0, 0]), com_b=sim.com_offset_b[0].numpy(),
                 thrust_scale=sim.thrust_scale[0].numpy(), ext_force_w=sim.ext_force_w[0].numpy(),
                 ext_torque_b=sim.ext_torque_b[0].numpy(), walls=False)  # the simulator has no walls
+    twin.set_state(*_sim_state(sim))  # the same CoM state (the twin's body origin sits off the CoM by c)
     return robot, sim, twin
+
+
+def _reference(robot, sim):
+    from hypergnc.twin.reference import ReferencePlant
+
+    ref = ReferencePlant(robot, mass=float(sim.mass[0, 0]), com_b=sim.com_offset_b[0].numpy(),
+                         thrust_scale=sim.thrust_scale[0].numpy(), ext_force_w=sim.ext_force_w[0].numpy(),
+                         ext_torque_b=sim.ext_torque_b[0].numpy())
+    ref.set_state(*_sim_state(sim))
+    return ref
 
 
 def _sim_state(sim):
@@ -49,12 +63,13 @@ def _gaps(dof, s, t) -> dict:
 
 
 def open_loop(robot_name: str, seconds=(10.0, 60.0), randomize: bool = False, seed: int = 0,
-              duty: float = 0.15) -> dict:
-    """Random commands: each thruster on (binary) / at a random level (continuous) with probability ``duty``, in
-    pairs chosen so the robot does not spin up without bound over 60 s."""
+              duty: float = 0.15, reference: bool = True) -> dict:
+    """Random commands: each thruster on (binary) / at a random level (continuous) with probability ``duty``.
+    With ``reference``, also the gaps of each plant to the fine-step reference (``sim_ref_*``, ``twin_ref_*``)."""
     import torch
 
     robot, sim, twin = _sim_and_twin(robot_name, randomize, seed)
+    ref = _reference(robot, sim) if reference else None
     rng = np.random.default_rng(seed)
     dt = sim.cfg.control_dt
     out = {}
@@ -66,8 +81,15 @@ def open_loop(robot_name: str, seconds=(10.0, 60.0), randomize: bool = False, se
             cmd *= rng.random(robot.num_thrusters)
         sim.step(torch.as_tensor(cmd).unsqueeze(0))
         twin.step(cmd, dt)
+        if ref is not None:
+            ref.step(cmd, dt)
         if k in marks:
-            out[marks[k]] = _gaps(robot.dof, _sim_state(sim), twin.state())
+            g = _gaps(robot.dof, _sim_state(sim), twin.state())
+            if ref is not None:
+                r = ref.state()
+                g.update({f"sim_ref_{key}": v for key, v in _gaps(robot.dof, _sim_state(sim), r).items()})
+                g.update({f"twin_ref_{key}": v for key, v in _gaps(robot.dof, twin.state(), r).items()})
+            out[marks[k]] = g
     return out
 
 
@@ -124,9 +146,14 @@ def compare(robot_name: str, seed: int = 0) -> dict:
 
 def format_compare(r: dict) -> str:
     lines = [f"sim-to-sim gap, torch simulator vs MuJoCo twin: {r['robot']}",
-             f"{'case':22s} {'t':>4s} {'pos [m]':>11s} {'att [rad]':>11s} {'vel [m/s]':>11s} {'rate [rad/s]':>12s}"]
+             f"{'case':22s} {'t':>4s} {'pos [m]':>11s} {'att [rad]':>11s} {'vel [m/s]':>11s} {'rate [rad/s]':>12s}"
+             f" {'sim-ref pos':>12s} {'twin-ref pos':>12s}"]
     for case in ("open_loop", "open_loop_randomized", "closed_loop"):
         for t in r[case]["pos_gap_m"]:
-            lines.append(f"{case:22s} {t:>4s} {r[case]['pos_gap_m'][t]:11.2e} {r[case]['att_gap_rad'][t]:11.2e} "
-                         f"{r[case]['vel_gap_mps'][t]:11.2e} {r[case]['rate_gap_rps'][t]:12.2e}")
+            line = (f"{case:22s} {t:>4s} {r[case]['pos_gap_m'][t]:11.2e} {r[case]['att_gap_rad'][t]:11.2e} "
+                    f"{r[case]['vel_gap_mps'][t]:11.2e} {r[case]['rate_gap_rps'][t]:12.2e}")
+            if "sim_ref_pos_gap_m" in r[case]:
+                line += f" {r[case]['sim_ref_pos_gap_m'][t]:12.2e} {r[case]['twin_ref_pos_gap_m'][t]:12.2e}"
+            lines.append(line)
+    lines.append("ref: fine-step RK4 reference (1/2400 s); the plant with the larger gap to it is the inaccurate one")
     return "\n".join(lines)

@@ -32,9 +32,14 @@ def _zaxis_quat(d: np.ndarray) -> np.ndarray:
 
 
 def build_mjcf(robot: RobotCfg, mass: float | None = None, com_b=None, thrust_scale=None,
-               goals: list | None = None, obstacles: list | None = None, walls: bool = True) -> str:
+               goals: list | None = None, obstacles: list | None = None, walls: bool = True,
+               ext_torque_b=None) -> str:
     """MJCF text. ``mass``/``com_b``/``thrust_scale``: domain randomization of one episode (nominal if None);
-    ``goals``: positions (with optional yaw/quaternion) drawn as markers; ``obstacles``: (centre, radius)."""
+    ``goals``: positions (with optional yaw/quaternion) drawn as markers; ``obstacles``: (centre, radius).
+    ``ext_torque_b``: a constant body-frame disturbance torque [N·m], as the last actuator (``disturbance``, held at
+    ctrl = 1). A body-fixed torque must be an actuator: ``xfrc_applied`` is a world-frame wrench held over each RK4
+    step, so a body torque written there once per step turns first order in rate × dt (0.09 m after 60 s of the
+    randomized Int-Ball2 open-loop case against a fine-step reference)."""
     m = robot.mass if mass is None else float(mass)
     scale = m / robot.mass  # the simulator scales the inertia with the mass
     inertia = np.asarray(robot.inertia, dtype=np.float64) * scale
@@ -102,6 +107,7 @@ def build_mjcf(robot: RobotCfg, mass: float | None = None, com_b=None, thrust_sc
         p[:d], dv[:d] = pos_b[i][:d], dir_b[i][:d]
         lines.append(f'      <site name="t{i}" pos="{_fmt(p)}" quat="{_fmt(_zaxis_quat(dv))}" size="0.01" '
                      'type="sphere" rgba="1 .5 0 1"/>')
+    lines.append(f'      <site name="disturbance" pos="{_fmt(com)}" size="0.005" type="sphere" rgba="0 0 0 0"/>')
     lines.append('    </body>')
     lines.append('  </worldbody>')
     lines.append('  <actuator>')
@@ -111,6 +117,12 @@ def build_mjcf(robot: RobotCfg, mass: float | None = None, com_b=None, thrust_sc
         gain = robot.max_thrust * ts[i]
         lines.append(f'    <general name="thruster{i}" site="t{i}" gear="0 0 1 0 0 {c:.9g}" ctrlrange="0 1" '
                      f'gainprm="{gain:.9g}" biasprm="0 0 0"/>')
+    tq = np.zeros(3)
+    if ext_torque_b is not None:
+        t = np.asarray(ext_torque_b, dtype=np.float64).reshape(-1)
+        tq[2 if planar else slice(0, 3)] = t[0] if planar else t[:3]
+    lines.append(f'    <general name="disturbance" site="disturbance" gear="0 0 0 {_fmt(tq)}" ctrlrange="0 1" '
+                 'gainprm="1" biasprm="0 0 0"/>')
     lines.append('  </actuator>')
     lines.append('</mujoco>')
     return "\n".join(lines) + "\n"

@@ -28,7 +28,7 @@ class Twin:
         self.mj = _mujoco()
         self.robot = robot
         self.dof = robot.dof
-        self.xml = build_mjcf(robot, mass, com_b, thrust_scale, goals, obstacles, walls)
+        self.xml = build_mjcf(robot, mass, com_b, thrust_scale, goals, obstacles, walls, ext_torque_b)
         self.model = self.mj.MjModel.from_xml_string(self.xml)
         self.data = self.mj.MjData(self.model)
         self.body = self.mj.mj_name2id(self.model, self.mj.mjtObj.mjOBJ_BODY, "robot")
@@ -84,6 +84,11 @@ class Twin:
 
     def state(self):
         mj, dat = self.mj, self.data
+        # After mj_step the derived quantities (xipos, xmat, cvel) are those of the step's start, not of the new
+        # qpos/qvel; at high spin rates that mismatch reads as a wrong CoM velocity (1.2 m/s at 427 rad/s).
+        mj.mj_kinematics(self.model, dat)
+        mj.mj_comPos(self.model, dat)
+        mj.mj_comVel(self.model, dat)
         vel = np.zeros(6)
         mj.mj_objectVelocity(self.model, dat, mj.mjtObj.mjOBJ_BODY, self.body, vel, 0)  # at the CoM, world axes
         com = dat.xipos[self.body].copy()
@@ -104,12 +109,13 @@ class Twin:
 
     def step(self, cmd, duration: float) -> None:
         mj, m, dat = self.mj, self.model, self.data
-        dat.ctrl[:] = self.ctrl_from_command(cmd)
+        nt = self.robot.num_thrusters
+        dat.ctrl[:nt] = self.ctrl_from_command(cmd)
+        dat.ctrl[nt] = 1.0  # the body-frame disturbance torque (an actuator, see build_mjcf)
+        # The world-frame disturbance force is constant: xfrc_applied (at the CoM) is exact for it.
+        dat.xfrc_applied[self.body, :3] = self.ext_force_w
         n = max(1, round(duration / TIMESTEP))
         for _ in range(n):
-            rot = dat.xmat[self.body].reshape(3, 3)
-            dat.xfrc_applied[self.body, :3] = self.ext_force_w
-            dat.xfrc_applied[self.body, 3:] = rot @ self.ext_torque_b
             mj.mj_step(m, dat)
         self.time += n * TIMESTEP
 
