@@ -386,11 +386,20 @@ def hil_cmd(bundle, link, plant, mission_file, faults, time_scale, rate_hz, key_
               help="All thrusters off after this many periods without fresh state.")
 @click.option("--key", "key_file", type=click.Path(dir_okay=False),
               help="MAVLink signing key (32 bytes raw or 64 hex): sign out, drop unsigned commands.")
+@click.option("--system-id", type=click.IntRange(1, 255), default=1, show_default=True,
+              help="This daemon's MAVLink system id: COMMAND_LONG must target it.")
+@click.option("--component-id", type=click.IntRange(1, 255), default=1, show_default=True,
+              help="This daemon's MAVLink component id (commands target it or 0).")
+@click.option("--ground-system", "ground_systems", type=click.IntRange(1, 255), multiple=True,
+              help="Accept MAVLink commands only from this system id (repeatable; default: any, with a warning).")
+@click.option("--signing-state", type=click.Path(dir_okay=False),
+              help="Replay table of the signed link, kept across restarts (default: the key file + '.state').")
 @click.option("--arm", is_flag=True, help="Arm at start (default: wait for an arm command).")
 @click.option("--duration", type=click.FloatRange(min=0), help="Stop after this many seconds (default: run on).")
 @click.option("--log", "log_path", type=click.Path(dir_okay=False), help="CSV log, one line per cycle.")
 @click.option("--json", "json_path", type=click.Path(dir_okay=False), help="Write the final report as JSON.")
-def run_cmd(bundle, mavlink_url, can_channel, can_interface, mission_file, rate_hz, stale_periods, key_file, arm,
+def run_cmd(bundle, mavlink_url, can_channel, can_interface, mission_file, rate_hz, stale_periods, key_file,
+            system_id, component_id, ground_systems, signing_state, arm,
             duration, log_path, json_path) -> None:
     """The flight daemon: fixed-rate loop, state in, thruster commands out, mission switch by command, failsafes.
     Stops on SIGTERM/SIGINT with all thrusters off. Under systemd use Type=notify and WatchdogSec
@@ -412,7 +421,12 @@ def run_cmd(bundle, mavlink_url, can_channel, can_interface, mission_file, rate_
             from hypergnc.hil.mavlink import MavlinkTransport, read_key
 
             key = read_key(key_file) if key_file else None
-            transport = MavlinkTransport(mavlink_url, spec.dof, spec.action.num_thrusters, key=key)
+            transport = MavlinkTransport(
+                mavlink_url, spec.dof, spec.action.num_thrusters, key=key, system_id=system_id,
+                component_id=component_id, allowed_senders=ground_systems or None,
+                signing_state_path=(signing_state or f"{key_file}.state") if key_file else None)
+            for warning in transport.warnings:
+                click.echo(f"warning: {warning}", err=True)
         else:
             from hypergnc.hil.can import CanTransport
 

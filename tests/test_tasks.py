@@ -118,6 +118,25 @@ def test_track_velocities_reward_by_hand():
     assert not terminated.any()
 
 
+def test_inspection_progress_is_the_authors_plain_delta():
+    """Inspection pays 3.0·Δd (authors' code), not 3.0·Δd·(30 − d) (paper table): at d = 2 m after gaining 0.1 m
+    the term is 0.3, where the table's form gives 8.4."""
+    env = make_env("intball2", "inspection", n=1)
+    task = env.tasks[0]
+    goal0 = task.goals_pos_w[0, 0].clone()
+    _set_pose(task, (goal0 + torch.tensor([2.0, 0.0, 0.0])).unsqueeze(0), task.goals_att[:, 0],
+              torch.zeros(1, 3), torch.zeros(1, 3))
+    task.prev_dist[:] = 2.1
+    _, _, terms = task.step()
+    assert terms["progress"].item() == pytest.approx(3.0 * 0.1, rel=1e-5)
+    heading = task.heading_error().item()
+    assert terms["pose"].item() == pytest.approx(0.3 * math.exp(-2.0 / 0.5) * math.exp(-heading / 0.5), rel=1e-5)
+    task.cfg.progress_distance_factor = True  # the paper's table, kept as an option
+    task.prev_dist[:] = 2.1
+    _, _, terms = task.step()
+    assert terms["progress"].item() == pytest.approx(3.0 * 0.1 * 28.0, rel=1e-5)
+
+
 def test_inspection_reach_bonus_and_goal_advance():
     env = make_env("intball2", "inspection", n=1)
     task = env.tasks[0]
@@ -172,12 +191,16 @@ def test_metrics_on_a_crafted_trajectory():
     tv.ang_vel_b.zero_()  # no spin: the body frame, hence the body-frame error, stays put
     env._compute_observations()
     lin_err, ang_err = tv.errors()
-    e_v0 = torch.linalg.vector_norm(lin_err, dim=-1)
+    e_v0 = lin_err.abs().mean(-1)  # the authors' metric: mean |error| per axis
+    e_v0_norm = torch.linalg.vector_norm(lin_err, dim=-1)
     d0 = dock.distance().clone()
     for _ in range(10):
         env.step(torch.zeros(8, 8))
     assert (env.episodes_completed == 1).all() and env.extras["time_outs"].all()
     torch.testing.assert_close(env.first_episode_metrics["track_velocities"]["e_v"], e_v0, rtol=1e-5, atol=1e-6)
+    torch.testing.assert_close(env.first_episode_metrics["track_velocities"]["e_v_norm"], e_v0_norm, rtol=1e-5,
+                               atol=1e-6)
+    assert (e_v0_norm > e_v0 * 1.05).all()  # the two differ on these random commands
     torch.testing.assert_close(env.first_episode_metrics["docking"]["e_p"], d0, rtol=1e-5, atol=1e-6)
     # The same finished-episode values reach extras["log"] for the logger.
     torch.testing.assert_close(env.extras["log"]["episode/docking/e_p"], d0, rtol=1e-5, atol=1e-6)

@@ -218,3 +218,78 @@ def test_bad_checkpoint_is_refused(tmp_path):
         load_checkpoint(tmp_path / "missing.pt")
 
 
+
+
+def test_per_task_advantage_normalization():
+    """'task': each task's block of advantages has mean 0 and std 1 on its own; 'batch': only the whole batch."""
+    import rsl_rl.algorithms
+
+    for mode in ("task", "batch"):
+        cfg = tiny(envs_per_task=16)
+        cfg.ppo.advantage_normalization = mode
+        runner = Runner(cfg)
+        alg, env = runner.alg, runner.env
+        obs = env.get_observations()
+        with torch.inference_mode():
+            for _ in range(cfg.num_steps_per_env):
+                obs, rew, dones, extras = env.step(alg.act(obs))
+                # Scale one task's reward up 50x, as inspection's was: the batch statistics then follow that task.
+                rew = rew.clone()
+                rew[env.blocks[2]] *= 50.0
+                alg.process_env_step(obs, rew, dones, extras)
+            alg.compute_returns(obs)
+        adv = alg.storage.advantages
+        stds = [adv[:, b].std().item() for b in env.blocks]
+        if mode == "task":
+            for b in env.blocks:
+                assert abs(adv[:, b].mean().item()) < 1e-5 and abs(adv[:, b].std().item() - 1.0) < 1e-4
+        else:
+            assert abs(adv.mean().item()) < 1e-5 and abs(adv.std().item() - 1.0) < 1e-4
+            assert stds[2] > 5 * max(stds[i] for i in (0, 1, 3)), stds  # the scaled task dominates
+        assert set(alg.task_stats) >= {f"{t}/advantage_std" for t in env.task_names}
+        assert isinstance(alg, rsl_rl.algorithms.PPO)
+
+
+def test_modulation_penalty_adds_its_gradient():
+    """The penalty's gradient reaches the generators exactly as λ·∇energy, added to the PPO loss's."""
+    from hypergnc.train.models import _AddLoss
+
+    torch.manual_seed(0)
+    mlp = HyperMLP(6, 4, (8,), embedding_dim=5)
+    with torch.no_grad():
+        for layer in mlp.layers:
+            layer.heads.weight.normal_(std=0.3)  # a non-trivial modulation
+    x, e = torch.randn(10, 6), torch.rand(10, 5)
+
+    def flat_grad():
+        return torch.cat([(p.grad if p.grad is not None else torch.zeros_like(p)).reshape(-1)
+                          for p in mlp.parameters()])
+
+    def grads(lam):
+        mlp.zero_grad()
+        mlp.set_track_energy(True)
+        out = mlp(x, e)
+        energy = mlp.energy()
+        mlp.set_track_energy(False)
+        out = _AddLoss.apply(out, lam * energy) if lam else out
+        (out.pow(2).sum()).backward()
+        return flat_grad(), energy.detach()
+
+    g0, energy = grads(0.0)
+    g1, _ = grads(0.5)
+    mlp.zero_grad()
+    mlp.set_track_energy(True)
+    mlp(x, e)
+    (0.5 * mlp.energy()).backward()
+    mlp.set_track_energy(False)
+    g_pen = flat_grad()
+    torch.testing.assert_close(g1, g0 + g_pen)
+    assert energy.item() > 0 and g_pen.abs().max() > 0
+    # By hand for layer 0: Σ |q|²|k|² averaged over the batch.
+    v = mlp.layers[0].head_vectors(e)
+    sq = [t.pow(2).sum(-1) for t in v]
+    mlp.set_track_energy(True)
+    mlp(x, e)
+    expected = (sq[0] * sq[1] + sq[2] * sq[3] + sq[4] * sq[5] + sq[6] * sq[7]).mean()
+    torch.testing.assert_close(mlp.layers[0].energy, expected)
+    mlp.set_track_energy(False)

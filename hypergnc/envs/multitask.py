@@ -60,6 +60,9 @@ class EnvCfg:
     """Episode length [s] (300 control steps at 5 Hz); reaching it truncates (bootstrapped)."""
     embedding_sampling: str = "step"
     """'step': resample each env's embedding every step (reference code); 'episode': once per episode."""
+    embedding_noise: float = 0.0
+    """Training only: each inactive embedding dimension (the task's range is exactly 0) is drawn U(0, noise) instead
+    of 0, so the generators see a neighbourhood of each task's embedding, not four isolated points."""
     embedding_override: tuple[float, ...] | None = None
     """Use this embedding for every env instead of sampling (zero-shot evaluation)."""
     num_next_goals: int = 2
@@ -158,6 +161,11 @@ class MultiTaskEnv(VecEnv):
             ts = self.spec.task(name)
             emb_low[start:stop] = torch.tensor(ts.embedding_low, **kw)
             emb_high[start:stop] = torch.tensor(ts.embedding_high, **kw)
+        if not 0.0 <= cfg.embedding_noise <= 1.0:
+            raise ValueError(f"env.embedding_noise must be in [0, 1], got {cfg.embedding_noise}")
+        if cfg.embedding_noise > 0.0:
+            inactive = emb_high == 0.0
+            emb_high = torch.where(inactive, torch.full_like(emb_high, cfg.embedding_noise), emb_high)
         self.emb_low, self.emb_high = emb_low, emb_high
         # Buffers.
         self.obs_buf = torch.zeros(n, self.obs_dim, **kw)

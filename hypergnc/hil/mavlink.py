@@ -21,13 +21,20 @@ Control loop (``MavlinkTransport``):
 
 - signing (MAVLink 2): with a key file (32 raw bytes or 64 hex characters) outgoing messages are signed and an
   unsigned or badly signed ``COMMAND_LONG`` is dropped and counted; state messages may be unsigned (motion-capture
-  bridges rarely sign) unless ``sign_state`` is set.
+  bridges rarely sign) unless ``sign_state`` is set. Signatures and replays are checked here (``verify_signature``,
+  ``SigningState``), not by pymavlink, which records a packet's timestamp before checking its signature.
+- ``COMMAND_LONG`` must be addressed to this system / component (``target_system`` = our system id,
+  ``target_component`` = ours or 0) and, with ``allowed_senders``, come from one of those system ids. Unknown
+  commands are answered MAV_RESULT_UNSUPPORTED.
+- UDP (``udpin:`` / ``udpout:``): each datagram is parsed on its own and stamped with its kernel arrival time. Other
+  pymavlink URLs (serial, TCP) are byte streams: parsed as a stream and stamped when read.
 """
 
 from __future__ import annotations
 
 import math
 import os
+import sys
 import threading
 import time
 from pathlib import Path
@@ -104,102 +111,394 @@ def _rotate(q, v) -> np.ndarray:
 
 
 class _MocapDiff:
-    """Velocities from successive ATT_POS_MOCAP samples (first-order low-pass on the differences)."""
+    """Velocities from successive ATT_POS_MOCAP samples (first-order low-pass on the differences), over the
+    samples' arrival times. None until two samples less than ``max_gap_s`` apart have arrived (after a gap the
+    velocity is unknown, not zero)."""
 
-    def __init__(self, alpha: float = 0.5) -> None:
+    def __init__(self, alpha: float = 0.5, max_gap_s: float = 0.5) -> None:
         self.alpha = alpha
+        self.max_gap_s = max_gap_s
         self.prev = None
-        self.v = np.zeros(3)
-        self.w = np.zeros(3)
+        self.v: np.ndarray | None = None
+        self.w: np.ndarray | None = None
 
-    def update(self, t: float, pos: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def update(self, t: float, pos: np.ndarray, q: np.ndarray):
+        out = (None, None)
         if self.prev is not None:
             t0, p0, q0 = self.prev
             dt = t - t0
-            if dt > 1e-4:
+            if dt > self.max_gap_s or dt <= 1e-4:
+                self.v = self.w = None  # a gap (or two samples at once): start over
+            else:
                 v = (pos - p0) / dt
                 dq = np.array([q0[0] * q[0] + q0[1:] @ q[1:],
                                *(q0[0] * q[1:] - q[0] * q0[1:] - np.cross(q0[1:], q[1:]))])  # q0* ⊗ q
                 if dq[0] < 0:
                     dq = -dq
                 w = 2.0 * dq[1:] / dt
-                self.v = self.alpha * v + (1 - self.alpha) * self.v
-                self.w = self.alpha * w + (1 - self.alpha) * self.w
+                self.v = v if self.v is None else self.alpha * v + (1 - self.alpha) * self.v
+                self.w = w if self.w is None else self.alpha * w + (1 - self.alpha) * self.w
+                out = (self.v.copy(), self.w.copy())
         self.prev = (t, pos, q)
-        return self.v.copy(), self.w.copy()
+        return out
+
+
+MAX_DATAGRAMS_PER_POLL = 4096  # a flood cannot hold the loop: at most this many datagrams ...
+POLL_BUDGET_S = 0.005  # ... or this long per poll; the rest waits for the next cycle (their arrival time is kept)
+MAX_COMMANDS_PER_POLL = 8  # COMMAND_LONGs acted on per poll; more are dropped and counted
+SIGNING_WINDOW = 6000 * 1000  # [10 µs] a new signing stream may be at most 1 minute behind our clock
+_SIGNING_EPOCH = 1420070400.0  # MAVLink 2 signing timestamps: 10 µs units since 2015-01-01 00:00 UTC
+
+
+def signing_now() -> int:
+    return int((time.time() - _SIGNING_EPOCH) * 1e5)
+
+
+def verify_signature(key: bytes, msgbuf: bytes) -> tuple[bool, int, int]:
+    """(valid, link_id, timestamp) of a signed MAVLink 2 packet: SHA-256(key ‖ packet without the last 6 bytes),
+    first 6 bytes, must equal the packet's last 6 bytes. Checks nothing else (replay is ``SigningState``'s)."""
+    import hashlib
+    import hmac
+
+    if len(msgbuf) < 12 + 13 or msgbuf[0] != 0xFD or not (msgbuf[2] & 0x01):
+        return False, -1, -1
+    link_id = msgbuf[-13]
+    timestamp = int.from_bytes(msgbuf[-12:-6], "little")
+    digest = hashlib.sha256(key + bytes(msgbuf[:-6])).digest()[:6]
+    return hmac.compare_digest(digest, bytes(msgbuf[-6:])), link_id, timestamp
+
+
+class SigningState:
+    """Replay protection for signed MAVLink 2 that survives restarts.
+
+    A stream is (link_id, system, component). A signed packet is accepted only after its signature checks out, and
+    only if its timestamp is newer than the newest accepted on that stream (a new stream: not more than a minute
+    behind our clock). Nothing is recorded for a packet whose signature fails, so a forged packet cannot block later
+    genuine ones. With ``path`` the table and our outgoing timestamp are written atomically after every accepted
+    command and on close, so a command captured before a restart is still a replay after it.
+    """
+
+    def __init__(self, path: str | Path | None = None) -> None:
+        self.path = Path(path) if path else None
+        self.streams: dict[tuple[int, int, int], int] = {}
+        self.tx_timestamp = 0
+        if self.path is not None and self.path.exists():
+            import json
+
+            try:
+                data = json.loads(self.path.read_text())
+                self.tx_timestamp = int(data.get("tx_timestamp", 0))
+                for k, v in data.get("streams", {}).items():
+                    link, sysid, compid = (int(x) for x in k.split(":"))
+                    self.streams[(link, sysid, compid)] = int(v)
+            except (ValueError, TypeError, AttributeError) as exc:
+                raise ValueError(f"signing state {self.path} is unreadable ({exc}); remove it only if no captured "
+                                 "command can be replayed (it holds the replay table)") from None
+
+    def floor(self) -> int:
+        """Our clock for the new-stream rule: never behind what we have seen or sent."""
+        newest = max(self.streams.values(), default=0)
+        return max(signing_now(), self.tx_timestamp, newest)
+
+    def accept(self, link_id: int, sysid: int, compid: int, timestamp: int) -> tuple[bool, str]:
+        key = (link_id, sysid, compid)
+        last = self.streams.get(key)
+        if last is not None and timestamp <= last:
+            return False, "replayed or old signing timestamp"
+        if last is None and timestamp + SIGNING_WINDOW < self.floor():
+            return False, "signing timestamp more than a minute old"
+        self.streams[key] = timestamp
+        return True, ""
+
+    def save(self) -> None:
+        if self.path is None:
+            return
+        import json
+
+        tmp = self.path.with_name(self.path.name + ".tmp")
+        tmp.write_text(json.dumps({"tx_timestamp": self.tx_timestamp,
+                                   "streams": {f"{a}:{b}:{c}": v for (a, b, c), v in self.streams.items()}}))
+        os.replace(tmp, self.path)
+
+
+def _parse_udp_url(url: str):
+    """(mode, host, port) for udpin:/udp:/udpout: URLs, else None."""
+    for prefix, mode in (("udpin:", "in"), ("udp:", "in"), ("udpout:", "out")):
+        if url.startswith(prefix):
+            host, _, port = url[len(prefix):].rpartition(":")
+            try:
+                return mode, host or "0.0.0.0", int(port)
+            except ValueError:
+                raise RuntimeError(f"MAVLink URL {url!r}: the port must be a number") from None
+    return None
+
+
+class _UdpEndpoint:
+    """One UDP socket. Every datagram is read with its kernel arrival time (SO_TIMESTAMPNS), so a datagram read late
+    (a loop stall, a flood ahead of it) keeps the age it really has. ``udpin``: replies go to the single peer that
+    last sent an accepted message (no list of clients that grows with every sender)."""
+
+    def __init__(self, mode: str, host: str, port: int) -> None:
+        import socket
+
+        self.socket_mod = socket
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.setblocking(False)
+        # Linux's SO_TIMESTAMPNS (= SCM_TIMESTAMPNS = 35); Python's socket module does not name it. Elsewhere the
+        # arrival time is the read time (a backlog then reads fresher than it is; documented in docs/safety.md).
+        self._so_ts = getattr(socket, "SO_TIMESTAMPNS", 35 if sys.platform.startswith("linux") else None)
+        self.kernel_stamps = False
+        if self._so_ts is not None:
+            try:
+                self.sock.setsockopt(socket.SOL_SOCKET, self._so_ts, 1)
+                self.kernel_stamps = True
+            except OSError:
+                pass
+        self.peer = None
+        try:
+            if mode == "in":
+                self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+                self.sock.bind((host, port))
+            else:
+                self.peer = (host, port)
+        except OSError as exc:
+            self.sock.close()
+            raise RuntimeError(f"cannot open MAVLink UDP {mode} {host}:{port} ({exc})") from None
+        self.fixed_peer = mode == "out"
+
+    def recv(self):
+        """One datagram (data, arrival time on time.monotonic(), address) or None when the socket is empty."""
+        socket = self.socket_mod
+        try:
+            if self.kernel_stamps:
+                data, anc, _flags, addr = self.sock.recvmsg(65535, socket.CMSG_SPACE(16))
+            else:
+                data, addr = self.sock.recvfrom(65535)
+                anc = ()
+        except (BlockingIOError, InterruptedError):
+            return None
+        t = time.monotonic()
+        for level, kind, raw in anc:
+            if level == socket.SOL_SOCKET and kind == self._so_ts and len(raw) >= 16:
+                sec, nsec = int.from_bytes(raw[:8], "little", signed=True), int.from_bytes(raw[8:16], "little",
+                                                                                         signed=True)
+                t = t - max(0.0, time.time() - (sec + nsec * 1e-9))  # age since arrival, on the monotonic clock
+        return data, t, addr
+
+    def accept_peer(self, addr) -> None:
+        if not self.fixed_peer:
+            self.peer = addr
+
+    def write(self, buf) -> None:
+        if self.peer is not None:
+            self.sock.sendto(bytes(buf), self.peer)
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+class _StreamEndpoint:
+    """Any other pymavlink URL (serial, TCP): a byte stream; arrival time is the read time."""
+
+    def __init__(self, url: str, system_id: int) -> None:
+        self.conn = connect(url, system_id, 1)
+
+    def recv(self):
+        data = self.conn.recv(4096)
+        return (bytes(data), time.monotonic(), None) if data else None
+
+    def accept_peer(self, addr) -> None:
+        pass
+
+    def write(self, buf) -> None:
+        self.conn.write(bytes(buf))
+
+    def close(self) -> None:
+        self.conn.close()
 
 
 class MavlinkTransport(Transport):
-    """The control loop's end of a MAVLink link."""
+    """The control loop's end of a MAVLink link.
+
+    Trust nothing on the link: each UDP datagram is parsed on its own (a fragment cannot swallow the next datagram),
+    a state's age is its kernel arrival time (a backlog is not fresh), states whose ``time_usec`` goes backwards are
+    dropped, a ``COMMAND_LONG`` acts only if it is addressed to this system and component, comes from an allowed
+    sender, and (with a key) carries a valid signature that is not a replay — checked before anything is recorded.
+    """
 
     name = "mavlink"
 
     def __init__(self, url: str, dof: int, num_thrusters: int = 8, key: bytes | None = None,
                  sign_state: bool = False, system_id: int = 1, target_system: int = 0,
-                 clock_synced: bool = False) -> None:
+                 clock_synced: bool = False, component_id: int = 1, allowed_senders=None,
+                 signing_state_path: str | Path | None = None) -> None:
         super().__init__()
         if num_thrusters > 8:
             raise ValueError("SET_ACTUATOR_CONTROL_TARGET carries 8 controls")
+        for what, v in (("system id", system_id), ("component id", component_id)):
+            if not 1 <= int(v) <= 255:
+                raise ValueError(f"MAVLink {what} must be in 1..255, got {v}")
+        mavutil = _mavutil()
+        self.mavlink = mavutil.mavlink
+        self.enums = mavutil.mavlink
         self.dof = dof
         self.n = num_thrusters
         self.target_system = target_system
-        self.clock_synced = clock_synced  # time_usec is on our time.monotonic() clock: check the state's age
-        self.conn = connect(url, system_id, 1)
+        self.system_id, self.component_id = int(system_id), int(component_id)
+        self.allowed_senders = None if allowed_senders is None else {int(x) for x in allowed_senders}
+        self.clock_synced = clock_synced  # time_usec is on our time.monotonic() clock: check the state's age too
+        self.key = key
         self.signed = key is not None
-        state_ids = {331, 138, 0}
-        _setup_signing(self.conn, key, (lambda _m, msg_id: (msg_id in state_ids and not sign_state)))
-        mavutil = _mavutil()
-        self.mav = self.conn.mav
-        self.enums = mavutil.mavlink
+        self.sign_state = sign_state
+        udp = _parse_udp_url(url)
+        self.endpoint = _UdpEndpoint(*udp) if udp else _StreamEndpoint(url, system_id)
+        self.datagrams = udp is not None
+        self._stream_parser = None if udp else self._new_parser()
+        self.mav = self.mavlink.MAVLink(self.endpoint, self.system_id, self.component_id)
+        self.signing = SigningState(signing_state_path) if key is not None else None
+        if key is not None:
+            self.mav.signing.secret_key = key
+            self.mav.signing.sign_outgoing = True
+            self.mav.signing.timestamp = max(signing_now(), self.signing.tx_timestamp + 1)
+        self.warnings: list[str] = []
+        if key is None:
+            self.warnings.append("MAVLink commands are not authenticated (no --key): anyone on this link can arm")
+        if self.allowed_senders is None:
+            self.warnings.append("MAVLink commands are accepted from any system id (no --ground-system)")
         self._mocap = _MocapDiff()
         self._lock = threading.Lock()
         self._last_heartbeat = 0.0
         self._stamp = 0
+        self._last_state_stamp: int | None = None
         self.heartbeat_period_s = 1.0
+        self._commands_this_poll = 0
+
+    def _new_parser(self):
+        parser = self.mavlink.MAVLink(None)
+        parser.robust_parsing = True
+        return parser
 
     # ------------------------------------------------------------------ in
     def poll(self) -> list:
-        events = []
-        for _ in range(1000):  # bounded: a flood cannot hold the loop
+        events: list = []
+        self._commands_this_poll = 0
+        t_end = time.monotonic() + POLL_BUDGET_S
+        for k in range(MAX_DATAGRAMS_PER_POLL):
+            if k and time.monotonic() > t_end:
+                self.count("poll_budget_exhausted")
+                break
             try:
-                msg = self.conn.recv_msg()
-            except Exception as exc:  # noqa: BLE001 - socket errors, decode errors: counted, not fatal
+                got = self.endpoint.recv()
+            except Exception as exc:  # noqa: BLE001 - socket errors: counted, not fatal
                 self.count("link_errors", str(exc))
                 break
-            if msg is None:
+            if got is None:
                 break
-            kind = msg.get_type()
-            if kind == "BAD_DATA":
-                reason = getattr(msg, "reason", "bad data")
-                self.count("frames_rejected", reason)
-                if "signature" in str(reason).lower():
-                    self.count("unsigned_rejected", reason)
+            data, t_rx, addr = got
+            if not data:
+                self.count("empty_datagrams")
                 continue
+            parser = self._new_parser() if self.datagrams else self._stream_parser
             try:
-                ev = self._event(kind, msg)
-            except (ValueError, TypeError, IndexError) as exc:
-                self.count("frames_rejected", f"{kind}: {exc}")
+                msgs = parser.parse_buffer(data) or []
+            except Exception as exc:  # noqa: BLE001 - pymavlink raises many kinds on garbage
+                self.count("frames_rejected", f"undecodable datagram: {exc}")
                 continue
-            if ev is not None:
-                events.append(ev)
+            if self.datagrams and (parser.buf_len() if hasattr(parser, "buf_len") else 0):
+                self.count("frames_rejected", "datagram ends inside a message")
+            for msg in msgs:
+                ev, accepted = self._checked_event(msg, t_rx)
+                if accepted:
+                    self.endpoint.accept_peer(addr)
+                if ev is not None:
+                    events.append(ev)
         return events
 
-    def _event(self, kind: str, msg):
-        t_rx = time.monotonic()
+    def _checked_event(self, msg, t_rx: float):
+        """(event or None, accepted) after the link checks; counts every rejection."""
+        kind = msg.get_type()
+        if kind == "BAD_DATA":
+            self.count("frames_rejected", getattr(msg, "reason", "bad data"))
+            return None, False
+        is_command = kind == "COMMAND_LONG"
+        is_state = kind in ("ODOMETRY", "ATT_POS_MOCAP")
+        if self.key is not None and (is_command or (is_state and self.sign_state)):
+            buf = bytes(msg.get_msgbuf())
+            ok, link_id, ts = verify_signature(self.key, buf)
+            if not ok:
+                self.count("unsigned_rejected", f"{kind}: unsigned or bad signature")
+                self.count("frames_rejected", f"{kind}: unsigned or bad signature")
+                return None, False
+            fresh, why = self.signing.accept(link_id, msg.get_srcSystem(), msg.get_srcComponent(), ts)
+            if not fresh:
+                self.count("replays_rejected", f"{kind}: {why}")
+                self.count("frames_rejected", f"{kind}: {why}")
+                return None, False
+            if is_command:
+                self.signing.save()
+        if is_command:
+            if msg.target_system != self.system_id or msg.target_component not in (self.component_id, 0):
+                self.count("foreign_target", f"COMMAND_LONG for {msg.target_system}/{msg.target_component}")
+                return None, False
+            if self.allowed_senders is not None and msg.get_srcSystem() not in self.allowed_senders:
+                self.count("foreign_sender", f"COMMAND_LONG from system {msg.get_srcSystem()}")
+                return None, False
+            self._commands_this_poll += 1
+            if self._commands_this_poll > MAX_COMMANDS_PER_POLL:
+                self.count("commands_throttled")
+                return None, False
+        if not (is_command or is_state):
+            return None, kind == "HEARTBEAT"
+        try:
+            return self._event(kind, msg, t_rx), True
+        except (ValueError, TypeError, IndexError) as exc:
+            self.count("frames_rejected", f"{kind}: {exc}")
+            return None, False
+
+    def _fresh_stamp(self, stamp: int) -> bool:
+        """States whose time_usec goes backwards are old: dropped (a jump back of more than 10 s is a restarted
+        source and starts over)."""
+        last = self._last_state_stamp
+        if last is not None and stamp <= last and last - stamp < 10_000_000:
+            self.count("old_states_dropped", f"time_usec {stamp} after {last}")
+            return False
+        self._last_state_stamp = stamp
+        return True
+
+    def _quat(self, q) -> np.ndarray:
+        q = np.asarray(q, dtype=np.float64)
+        if not np.isfinite(q).all() or abs(float(np.linalg.norm(q)) - 1.0) > 0.05:
+            raise ValueError("attitude quaternion not unit")
+        return q
+
+    def _event(self, kind: str, msg, t_rx: float):
         if kind == "ODOMETRY":
-            q = np.asarray(msg.q, dtype=np.float64)
-            pos = np.array([msg.x, msg.y, msg.z], dtype=np.float64)
-            vel = np.array([msg.vx, msg.vy, msg.vz], dtype=np.float64)
+            if msg.frame_id != MAV_FRAME_LOCAL_FRD or msg.child_frame_id not in (MAV_FRAME_LOCAL_FRD,
+                                                                                 MAV_FRAME_BODY_FRD):
+                raise ValueError(f"frame_id {msg.frame_id} / child_frame_id {msg.child_frame_id}: expected "
+                                 f"MAV_FRAME_LOCAL_FRD ({MAV_FRAME_LOCAL_FRD}) / LOCAL_FRD or BODY_FRD")
+            fields = np.array([msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz, msg.rollspeed, msg.pitchspeed,
+                               msg.yawspeed], dtype=np.float64)
+            if not np.isfinite(fields).all():
+                raise ValueError("non-finite ODOMETRY field")
+            q = self._quat(msg.q)
+            pos, vel, rate = fields[:3], fields[3:6], fields[6:]
             if msg.child_frame_id == MAV_FRAME_BODY_FRD:
                 vel = _rotate(q, vel)
-            rate = np.array([msg.rollspeed, msg.pitchspeed, msg.yawspeed], dtype=np.float64)
+            if not self._fresh_stamp(int(msg.time_usec)):
+                return None
             return self._sample(pos, q, vel, rate, msg.time_usec, t_rx)
         if kind == "ATT_POS_MOCAP":
-            q = np.asarray(msg.q, dtype=np.float64)
             pos = np.array([msg.x, msg.y, msg.z], dtype=np.float64)
-            if not (np.isfinite(q).all() and np.isfinite(pos).all()):
-                return self._sample(pos, q, np.full(3, np.nan), np.full(3, np.nan), msg.time_usec, t_rx)
-            vel, rate = self._mocap.update(msg.time_usec * 1e-6, pos, q)
+            if not np.isfinite(pos).all():
+                raise ValueError("non-finite ATT_POS_MOCAP position")
+            q = self._quat(msg.q)
+            if not self._fresh_stamp(int(msg.time_usec)):
+                return None
+            # Velocities by differences over the samples' *arrival* times: the sender's stamps are not trusted.
+            vel, rate = self._mocap.update(t_rx, pos, q)
+            if vel is None:
+                return None
             return self._sample(pos, q, vel, rate, msg.time_usec, t_rx)
         if kind == "COMMAND_LONG":
             token = (msg.command, msg.get_srcSystem(), msg.get_srcComponent())
@@ -217,15 +516,14 @@ class MavlinkTransport(Transport):
                     self.reply(token, False, "phase index is not finite")
                     return None
                 return MissionRequest(phase_index=int(msg.param1), token=token)
-            self.reply(token, False, f"command {msg.command} is not supported")
+            self.reply(token, None, f"command {msg.command} is not supported")
             return None
         return None
 
     def _sample(self, pos, q, vel, rate, stamp, t_rx) -> StateSample:
         t_src = stamp * 1e-6 if self.clock_synced else None
         if self.dof == 3:
-            yaw = quat_yaw(q) if np.isfinite(q).all() else float("nan")
-            return StateSample(pos[:2], yaw, vel[:2], rate[2:3], stamp, t_rx, t_src)
+            return StateSample(pos[:2], quat_yaw(q), vel[:2], rate[2:3], stamp, t_rx, t_src)
         return StateSample(pos, q, vel, rate, stamp, t_rx, t_src)
 
     # ------------------------------------------------------------------ out
@@ -264,18 +562,22 @@ class MavlinkTransport(Transport):
                         sys_status = e.MAV_STATE_ACTIVE
                     self.mav.heartbeat_send(e.MAV_TYPE_SPACECRAFT_ORBITER, e.MAV_AUTOPILOT_GENERIC, mode,
                                             int(status.get("phase", 0)), sys_status)
+                    if self.signing is not None:
+                        self.signing.tx_timestamp = self.mav.signing.timestamp
             except OSError as exc:
                 self.count("link_errors", f"send failed: {exc}")
 
-    def reply(self, token, accepted: bool, reason: str = "") -> None:
+    def reply(self, token, accepted: bool | None, reason: str = "") -> None:
+        """COMMAND_ACK: accepted, denied, or (accepted None) unsupported."""
         if token is None:
             return
         command, sysid, compid = token
         e = self.enums
+        result = e.MAV_RESULT_ACCEPTED if accepted else (e.MAV_RESULT_UNSUPPORTED if accepted is None
+                                                         else e.MAV_RESULT_DENIED)
         with self._lock:
             try:
-                self.mav.command_ack_send(command, e.MAV_RESULT_ACCEPTED if accepted else e.MAV_RESULT_DENIED,
-                                          0, 0, sysid, compid)
+                self.mav.command_ack_send(command, result, 0, 0, sysid, compid)
                 if not accepted and reason:
                     self.mav.statustext_send(e.MAV_SEVERITY_WARNING, f"denied: {reason}"[:50].encode())
             except OSError as exc:
@@ -289,8 +591,14 @@ class MavlinkTransport(Transport):
                 self.count("link_errors")
 
     def close(self) -> None:
+        if self.signing is not None:
+            self.signing.tx_timestamp = max(self.signing.tx_timestamp, self.mav.signing.timestamp)
+            try:
+                self.signing.save()
+            except OSError:
+                pass
         try:
-            self.conn.close()
+            self.endpoint.close()
         except Exception:  # noqa: BLE001
             pass
 

@@ -301,9 +301,11 @@ class Daemon:
             try:
                 obs = self.builder.build(RobotState(st.pos_w, st.att, st.lin_vel_w, st.ang_vel_b), self.mission,
                                          self.prev_action)
-                cmd = self.policy.act(obs)
+                cmd = np.asarray(self.policy.act(obs), dtype=np.float64)
+                if cmd.shape != self.zero.shape or not np.isfinite(cmd).all():
+                    raise ValueError("policy output is not a finite command of the right size")
                 self.transport.set_stamp(st.stamp)
-            except ValueError as exc:
+            except Exception as exc:  # noqa: BLE001 - whatever the policy does, the loop goes safe and lives
                 self.counters["policy_refused"] += 1
                 reason = f"policy refused ({exc})"
                 cmd = None

@@ -47,7 +47,9 @@ def velocity_penalty(speed: torch.Tensor, low: float, high: float) -> torch.Tens
 def pose_terms(cfg, d_p: torch.Tensor, d_h: torch.Tensor, prev_dist: torch.Tensor, lin_vel_w: torch.Tensor,
                ang_vel_b: torch.Tensor) -> dict[str, torch.Tensor]:
     """The terms docking and inspection share [paper reward tables (a), (c)]: pose, velocity penalties, boundary
-    and progress, with the weights and scales of ``cfg`` (same field names in both configs)."""
+    and progress, with the weights and scales of ``cfg`` (same field names in both configs). The progress term is
+    α·Δd·(d_max − d) where ``cfg.progress_distance_factor`` (the paper's tables; docking) and α·Δd otherwise (the
+    authors' inspection code)."""
     v = torch.linalg.vector_norm(lin_vel_w, dim=-1)
     w = torch.linalg.vector_norm(ang_vel_b, dim=-1)
     return {
@@ -55,7 +57,8 @@ def pose_terms(cfg, d_p: torch.Tensor, d_h: torch.Tensor, prev_dist: torch.Tenso
         "lin_vel": cfg.lin_vel_weight * velocity_penalty(v, *cfg.lin_vel_range),
         "ang_vel": cfg.ang_vel_weight * velocity_penalty(w, *cfg.ang_vel_range),
         "boundary": cfg.boundary_weight * torch.exp(-(cfg.max_distance - d_p) / cfg.boundary_scale),
-        "progress": cfg.progress_weight * (prev_dist - d_p) * (cfg.max_distance - d_p),
+        "progress": cfg.progress_weight * (prev_dist - d_p) * (
+            (cfg.max_distance - d_p) if cfg.progress_distance_factor else 1.0),
     }
 
 

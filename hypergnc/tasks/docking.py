@@ -30,6 +30,7 @@ class DockingCfg:
     boundary_weight: float = -10.0  # α_bnd
     boundary_scale: float = 1.0  # λ_b [m]
     progress_weight: float = 1.5  # α_prog
+    progress_distance_factor: bool = True  # progress α·Δd·(d_max − d) [paper table (a)]
     max_distance: float = 10.0  # d_max [m]: boundary and failure distance
     start_distance: tuple[float, float] = (0.5, 5.0)  # [m] initial distance from the goal
     goal_box: float = 2.0  # [m] goal positions U(−goal_box, goal_box) per axis (translation invariant anyway)

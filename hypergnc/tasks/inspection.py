@@ -1,7 +1,12 @@
 """Inspection (GoThroughPoses3D): visit a sequence of poses in order [paper reward table (c), appendix].
 
-Reward r = 0.3·exp(−d_p/1)·exp(−d_h/1) + 3.0·Δd_p·(30 − d_p) − 0.005·clip(v − 0.5, 0, 1.5)
-           − 0.005·clip(ω − 0.5, 0, 19.5) − 10·exp(−(30 − d_p)/1) + 10·1(goal reached),
+Reward r = 0.3·exp(−d_p/0.5)·exp(−d_h/0.5) + 3.0·Δd_p − 0.005·clip(v − 0.5, 0, 1.5)
+           − 0.05·clip(ω − 0.5, 0, 19.5) − 10·exp(−(30 − d_p)/1) + 10·1(goal reached).
+The pose scales (0.5 m, 0.5 rad) and the angular-velocity weight (−0.05) are the authors' inspection config
+(``go_through_poses_6DoF_cfg.py``); the paper's table gives 1 m, 1 rad and −0.005.
+The progress term follows the authors' inspection code (3.0·Δd_p), not the paper's table (3.0·Δd_p·(30 − d_p)):
+with the factor, inspection paid ~6 reward/step against ~0.7 for velocity tracking and its value loss (~1000) and
+KL dominated the shared update (measured in the 49 M-step Int-Ball2 run); ``progress_distance_factor`` restores it.
 distances to the current goal; a goal is reached when d_p < 0.1 m and d_h < π/20, then the next becomes current
 (the progress baseline restarts from the new goal, so switching goals earns no progress jump). 6–10 goals, each
 1–5 m from the previous; start 0.5–5 m from the first. The episode ends (terminated, success) when all goals are
@@ -22,12 +27,13 @@ from hypergnc.tasks.base import MEAN, SUCCESS, Task, TaskContext, pose_terms
 @dataclass
 class InspectionCfg:
     pose_weight: float = 0.3
-    pos_scale: float = 1.0
-    att_scale: float = 1.0
+    pos_scale: float = 0.5  # [m] authors' code (paper table: 1)
+    att_scale: float = 0.5  # [rad] authors' code (paper table: 1)
     progress_weight: float = 3.0
+    progress_distance_factor: bool = False  # authors' code: 3.0·Δd (the paper's table: ·(d_max − d))
     lin_vel_weight: float = -0.005
     lin_vel_range: tuple[float, float] = (0.5, 2.0)
-    ang_vel_weight: float = -0.005
+    ang_vel_weight: float = -0.05  # authors' code (paper table: −0.005)
     ang_vel_range: tuple[float, float] = (0.5, 20.0)
     boundary_weight: float = -10.0
     boundary_scale: float = 1.0

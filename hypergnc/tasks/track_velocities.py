@@ -2,8 +2,9 @@
 
 Reward r = Σ over the 6 axes (3 for the platform) 0.2·exp(−|e_k|/1), e_k the target minus the current body-frame
 linear or angular velocity. The command is constant over an episode, as in the reference code; target |v| ≤ 1 m/s and
-|ω| ≤ 0.4 rad/s; initial |v| U(0, 2) m/s and |ω| U(0, 1.5) rad/s [paper appendix]. Never terminates. Metrics: mean
-|linear error| e_v and mean |angular error| e_w over the trajectory [ref].
+|ω| ≤ 0.4 rad/s; initial |v| U(0, 2) m/s and |ω| U(0, 1.5) rad/s [paper appendix]. Never terminates. Metrics, as the
+authors compute them: e_v and e_w, the mean absolute error per axis (mean over axes and over the trajectory) [ref];
+e_v_norm and e_w_norm, the trajectory mean of the error vector's norm (what earlier versions reported as e_v/e_w).
 """
 
 from __future__ import annotations
@@ -28,7 +29,7 @@ class TrackVelocitiesCfg:
 class TrackVelocities(Task):
     name = "track_velocities"
     slots = ("vel", "vel_error", "prev_actions")
-    metric_kinds = {"e_v": MEAN, "e_w": MEAN}
+    metric_kinds = {"e_v": MEAN, "e_w": MEAN, "e_v_norm": MEAN, "e_w_norm": MEAN}
 
     def __init__(self, cfg: TrackVelocitiesCfg, ctx: TaskContext) -> None:
         super().__init__(cfg, ctx)
@@ -63,4 +64,6 @@ class TrackVelocities(Task):
 
     def metric_values(self) -> dict[str, torch.Tensor]:
         lin_err, ang_err = self.errors()
-        return {"e_v": torch.linalg.vector_norm(lin_err, dim=-1), "e_w": torch.linalg.vector_norm(ang_err, dim=-1)}
+        return {"e_v": lin_err.abs().mean(-1), "e_w": ang_err.abs().mean(-1),
+                "e_v_norm": torch.linalg.vector_norm(lin_err, dim=-1),
+                "e_w_norm": torch.linalg.vector_norm(ang_err, dim=-1)}

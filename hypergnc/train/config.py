@@ -33,6 +33,9 @@ class PPOCfg:
     entropy_coef: float = 0.005
     """Entropy bonus (paper 0.005; some reference configs 0.01)."""
     max_grad_norm: float = 1.0
+    advantage_normalization: str = "task"
+    """'task': normalize advantages within each task's envs (balance across reward scales); 'batch': over the whole
+    batch (rsl_rl's default). See hypergnc/train/balance.py and docs/learning.md."""
 
 
 @dataclass
@@ -48,6 +51,10 @@ class ModelCfg:
     generator_activation: str = "elu"
     head_scaling: str = "none"
     """'none' (reference code) or 'sqrt_out' (the paper's 1/√d_out)."""
+    modulation_penalty: float = 0.0
+    """Weight λ of a penalty λ·Σ_layers mean_e Σ |q|²|k|² on the actor's rank-1 modulation terms (their squared
+    Frobenius norms), added to the PPO loss: keeps the generated weights near the base network so that unseen
+    embeddings stay in a tame range (zero-shot composition). Export is unchanged."""
     obs_normalization: bool = True
     gaussian_init_std: float = 0.5
     """Initial std of the Gaussian head (Floating Platform)."""

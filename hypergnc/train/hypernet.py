@@ -74,10 +74,18 @@ class AdaptiveLinear(nn.Module):
         nn.init.normal_(self.heads.weight, std=HEAD_INIT_STD)
         nn.init.zeros_(self.heads.bias)
         self.scale = 1.0 / math.sqrt(out_features) if head_scaling == "sqrt_out" else 1.0
+        self.track_energy = False
+        """When set, ``forward`` keeps ``energy``: the mean over the (distinct) embeddings of the squared Frobenius
+        norms of the four rank-1 modulation terms, Σ |q|²|k|² (the size of the modulation, for a penalty)."""
+        self.energy: torch.Tensor | None = None
 
     def head_vectors(self, e: torch.Tensor, index: torch.Tensor | None = None) -> tuple[torch.Tensor, ...]:
         """The eight rank-1 vectors for embeddings e (B, embedding_dim) (optionally gathered by ``index``)."""
         out = self.heads(self.generator(e))
+        if self.track_energy:
+            v = torch.split(out, self._split, dim=-1)
+            sq = [x.pow(2).sum(-1) for x in v]
+            self.energy = (self.scale ** 2) * (sq[0] * sq[1] + sq[2] * sq[3] + sq[4] * sq[5] + sq[6] * sq[7]).mean()
         if index is not None:
             out = torch.index_select(out, 0, index)  # one gather for all eight vectors
         return torch.split(out, self._split, dim=-1)
@@ -126,6 +134,16 @@ class HyperMLP(nn.Module):
             if i < len(self.layers) - 1:
                 x = self.act(x)
         return x.reshape(*x.shape[:-1], *self.out_shape)
+
+    def set_track_energy(self, on: bool) -> None:
+        for layer in self.layers:
+            layer.track_energy = on
+            layer.energy = None
+
+    def energy(self) -> torch.Tensor | None:
+        """Σ over layers of the modulation energy of the last forward (None unless tracking)."""
+        parts = [layer.energy for layer in self.layers if layer.energy is not None]
+        return sum(parts) if parts else None
 
     def forward_materialized(self, x: torch.Tensor, e: torch.Tensor) -> torch.Tensor:
         """Same as forward for one shared embedding, by building W_dyn, b_dyn (reference for tests and export)."""

@@ -27,6 +27,19 @@ def _init_inputs(model: MLPModel, obs: TensorDict, obs_groups: dict[str, list[st
     model.obs_normalizer = EmpiricalNormalization(model.obs_dim) if obs_normalization else nn.Identity()
 
 
+class _AddLoss(torch.autograd.Function):
+    """Identity on ``out``; its backward also sends a gradient of 1 into the scalar ``extra``, so ``extra`` is added
+    to whatever loss ``out`` flows into (once per backward pass) without touching rsl_rl's loss code."""
+
+    @staticmethod
+    def forward(ctx, out, extra):  # noqa: ARG004 - extra is used through its gradient only
+        return out.view_as(out)
+
+    @staticmethod
+    def backward(ctx, grad_out):
+        return grad_out, torch.ones((), dtype=grad_out.dtype, device=grad_out.device)
+
+
 class HyperModel(MLPModel):
     def __init__(
         self,
@@ -42,8 +55,12 @@ class HyperModel(MLPModel):
         generator_hidden: tuple[int, ...] | list[int] = (64, 64),
         generator_activation: str = "elu",
         head_scaling: str = "none",
+        modulation_penalty: float = 0.0,
     ) -> None:
         _init_inputs(self, obs, obs_groups, obs_set, obs_normalization)
+        if modulation_penalty < 0:
+            raise ValueError(f"model.modulation_penalty must be >= 0, got {modulation_penalty}")
+        self.modulation_penalty = float(modulation_penalty)
         if embedding_group not in obs.keys():
             raise ValueError(f"HyperModel needs the observation group {embedding_group!r}")
         self.embedding_group = embedding_group
@@ -75,7 +92,14 @@ class HyperModel(MLPModel):
             if uniq.numel() < 0.75 * ids.numel():
                 e = e.new_zeros(uniq.numel(), e.shape[-1]).index_copy_(0, inverse, e)
                 index = inverse
+        penalize = self.modulation_penalty > 0.0 and torch.is_grad_enabled()
+        if penalize:
+            self.mlp.set_track_energy(True)
         out = self.mlp(latent, e, index)
+        if penalize:
+            self.last_modulation_energy = self.mlp.energy().detach()
+            out = _AddLoss.apply(out, self.modulation_penalty * self.mlp.energy())
+            self.mlp.set_track_energy(False)
         if self.distribution is not None:
             if stochastic_output:
                 self.distribution.update(out)

@@ -9,8 +9,9 @@ adaptive-KL learning rate, gradient clipping).
 from __future__ import annotations
 
 import torch
-from rsl_rl.algorithms import PPO
 from torch import nn
+
+from hypergnc.train.balance import BalancedPPO
 
 
 def pcgrad_project(grads: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
@@ -28,7 +29,7 @@ def pcgrad_project(grads: torch.Tensor, generator: torch.Generator | None = None
     return projected.sum(0)
 
 
-class PCGradPPO(PPO):
+class PCGradPPO(BalancedPPO):
     """PPO whose minibatch gradient is the PCGrad combination of the per-task PPO losses."""
 
     def __init__(self, *args, task_group: str = "task_id", pcgrad_seed: int = 0, **kwargs) -> None:

@@ -41,7 +41,8 @@ def rsl_rl_cfg(cfg: TrainCfg, continuous: bool, multi_gpu: dict | None = None) -
     hyper_kw = dict(generator_hidden=list(mc.generator_hidden), generator_activation=mc.generator_activation,
                     head_scaling=mc.head_scaling)
     if m["actor"] == "hyper":
-        actor = dict(class_name="hypergnc.train.models:HyperModel", **hyper_kw)
+        actor = dict(class_name="hypergnc.train.models:HyperModel", **hyper_kw,
+                     modulation_penalty=mc.modulation_penalty)
     else:
         actor = dict(class_name="rsl_rl.models:MLPModel")
     actor.update(hidden_dims=list(mc.actor_hidden), activation=mc.actor_activation,
@@ -52,13 +53,14 @@ def rsl_rl_cfg(cfg: TrainCfg, continuous: bool, multi_gpu: dict | None = None) -
                   obs_normalization=mc.obs_normalization)
     if m["critic"] == "hyper":
         critic.update(hyper_kw)
-    alg_class = "hypergnc.train.pcgrad:PCGradPPO" if m["alg"] == "pcgrad" else "rsl_rl.algorithms:PPO"
+    alg_class = "hypergnc.train.pcgrad:PCGradPPO" if m["alg"] == "pcgrad" else "hypergnc.train.balance:BalancedPPO"
     p = cfg.ppo
     algorithm = dict(class_name=alg_class, learning_rate=p.learning_rate, schedule=p.schedule,
                      desired_kl=p.desired_kl, num_learning_epochs=p.num_learning_epochs,
                      num_mini_batches=p.num_mini_batches, clip_param=p.clip_param, gamma=p.gamma, lam=p.lam,
                      value_loss_coef=p.value_loss_coef, use_clipped_value_loss=p.use_clipped_value_loss,
-                     entropy_coef=p.entropy_coef, max_grad_norm=p.max_grad_norm)
+                     entropy_coef=p.entropy_coef, max_grad_norm=p.max_grad_norm,
+                     advantage_normalization=p.advantage_normalization)
     return {
         "algorithm": algorithm,
         "actor": actor,
@@ -132,6 +134,8 @@ class Runner:
             self.alg = PPO.construct_algorithm(obs, self.env, self.train_cfg, device)
         if hasattr(self.alg, "pcgrad_generator"):
             self.alg.pcgrad_generator.manual_seed(seed)
+        self.alg.task_blocks = list(self.env.blocks)
+        self.alg.task_names = list(self.env.task_names)
         # PCGrad takes one backward per task through the same graph (retain_graph=True), which torch.compile's
         # compiled backward refuses ("non-empty donated buffers"): its models run eager; the simulator stays compiled.
         if cfg.compile_models and not hasattr(self.alg, "pcgrad_generator"):
@@ -289,6 +293,9 @@ class Runner:
             "returns": returns,
             "reward_terms": {k: float(torch.cat(v).mean()) for k, v in logged.items()
                              if k.startswith("reward/")},
+            "task_stats": dict(getattr(alg, "task_stats", {})),
+            "modulation_energy": (float(alg.actor.last_modulation_energy)
+                                  if getattr(alg.actor, "last_modulation_energy", None) is not None else None),
             "episode": {k: float(torch.cat(v).mean()) for k, v in logged.items()
                         if k.startswith("episode/") and sum(t.numel() for t in v) > 0},
         }
@@ -307,6 +314,10 @@ class Runner:
             w.add_scalar(k, v, it)
         for k, v in r["episode"].items():
             w.add_scalar(k, v, it)
+        for k, v in r.get("task_stats", {}).items():
+            w.add_scalar(f"task/{k}", v, it)
+        if r.get("modulation_energy") is not None:
+            w.add_scalar("loss/modulation_energy", r["modulation_energy"], it)
         w.add_scalar("perf/env_steps_per_s", r["env_steps_per_s"], it)
         w.add_scalar("perf/rollout_s", r["rollout_s"], it)
         w.add_scalar("perf/update_s", r["update_s"], it)

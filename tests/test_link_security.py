@@ -1,0 +1,306 @@
+"""Adversarial tests of the flight link: an attacker or a faulty peer on MAVLink UDP loopback tries to make the
+daemon fire thrusters it should not, or to block the operator. Each test is the attack that worked before the
+link checks (issue items in the docstrings) and asserts the failsafe holds over the real socket."""
+
+from __future__ import annotations
+
+import os
+import socket
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hypergnc.hil.harness import free_udp_port
+from hypergnc.hil.mavlink import (
+    CMD_ARM_DISARM,
+    MAV_FRAME_LOCAL_FRD,
+    MavlinkTransport,
+    SigningState,
+    signing_now,
+    verify_signature,
+    yaw_quat,
+)
+from hypergnc.runtime import Policy
+from hypergnc.runtime.daemon import Daemon, DaemonCfg
+
+ROOT = Path(__file__).resolve().parent.parent
+FP = ROOT / "models" / "floating_platform" / "bundle"
+DOCK = [{"task": "docking", "goal": [0.5, 0.3], "goal_att": 0.5, "duration_s": 30}]
+GROUND = (255, 190)  # the ground station's system / component id
+
+
+class _Bytes:
+    def __init__(self) -> None:
+        self.buf = b""
+
+    def write(self, b) -> None:
+        self.buf += bytes(b)
+
+
+def _encoder(sysid=GROUND[0], compid=GROUND[1], key=None, timestamp=None, link_id=0):
+    from pymavlink.dialects.v20 import common as mavlink
+
+    sink = _Bytes()
+    mav = mavlink.MAVLink(sink, sysid, compid)
+    if key is not None:
+        mav.signing.secret_key = key
+        mav.signing.sign_outgoing = True
+        mav.signing.link_id = link_id
+        mav.signing.timestamp = signing_now() if timestamp is None else timestamp
+    return mav, sink
+
+
+def _packet(build, **kw) -> bytes:
+    mav, sink = _encoder(**kw)
+    build(mav)
+    return sink.buf
+
+
+def arm_packet(arm=True, target=(1, 1), **kw) -> bytes:
+    return _packet(lambda m: m.command_long_send(target[0], target[1], CMD_ARM_DISARM, 0, 1.0 if arm else 0.0,
+                                                 0, 0, 0, 0, 0, 0), **kw)
+
+
+def odometry_packet(time_usec, pos=(1.4, -0.6), yaw=2.0, quat=None, vel=(0.0, 0.0), **kw) -> bytes:
+    q = list(quat) if quat is not None else yaw_quat(yaw)
+    return _packet(lambda m: m.odometry_send(int(time_usec), MAV_FRAME_LOCAL_FRD, MAV_FRAME_LOCAL_FRD, pos[0], pos[1],
+                                             0.0, q, vel[0], vel[1], 0.0, 0.0, 0.0, 0.0, [float("nan")] * 21,
+                                             [float("nan")] * 21), **kw)
+
+
+@pytest.fixture(scope="module")
+def policy():
+    return Policy.load(FP)
+
+
+@pytest.fixture
+def link(policy, tmp_path):
+    """A daemon on udpin loopback (system 1/1), its sent commands captured, and an attacker socket."""
+    made = []
+
+    def make(key=None, arm=False, allowed=None, state_path=None, **cfg):
+        port = free_udp_port()
+        tr = MavlinkTransport(f"udpin:127.0.0.1:{port}", 3, 8, key=key, allowed_senders=allowed,
+                              signing_state_path=state_path)
+        d = Daemon(policy, tr, DOCK, DaemonCfg(arm_on_start=arm, **cfg))
+        sent: list[np.ndarray] = []
+        real_send = tr.send_command
+        tr.send_command = lambda c, stamp=None: (sent.append(np.array(c)), real_send(c, stamp))
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        made.append((tr, sock))
+
+        def send(*datagrams):
+            for data in datagrams:
+                sock.sendto(data, ("127.0.0.1", port))
+            time.sleep(0.02)
+
+        return d, tr, sent, send
+
+    yield make
+    for tr, sock in made:
+        tr.close()
+        sock.close()
+
+
+def _fires(sent) -> bool:
+    return any(np.any(c != 0) for c in sent)
+
+
+def test_the_attack_state_makes_the_policy_fire(link):
+    """Baseline for the tests below: the same state, fresh and valid, does fire thrusters."""
+    d, tr, sent, send = link(arm=True)
+    send(odometry_packet(1000))
+    d.cycle()
+    assert _fires(sent)
+
+
+def test_a_backlog_of_states_is_not_fresh(link):
+    """Item 1: states that waited in the socket (a loop stall, an empty-datagram flood ahead of them) used to be
+    stamped fresh when parsed: the daemon fired on states seconds old. Arrival time is the kernel's now."""
+    d, tr, sent, send = link(arm=True)
+    stale_s = d.cfg.stale_periods * d.wall_period_s
+    send(*[b""] * 100, *[odometry_packet(1000 + k) for k in range(20)], *[b""] * 100)
+    time.sleep(stale_s + 0.2)  # the loop stalls: nothing new arrives
+    d.cycle()
+    assert d.state is not None, "the states were read"
+    assert not _fires(sent) and d.safe_reason == "no fresh state"
+    assert tr.counters["empty_datagrams"] >= 100
+
+
+def test_older_time_usec_does_not_replace_a_newer_state(link):
+    d, tr, sent, send = link(arm=True)
+    send(odometry_packet(5000, pos=(0.5, 0.3), yaw=0.5), odometry_packet(4000, pos=(1.4, -0.6)))
+    d.cycle()
+    assert d.state.stamp == 5000 and tr.counters["old_states_dropped"] == 1
+
+
+def test_forged_signing_timestamp_does_not_block_the_disarm(link):
+    """Item 2: a badly signed COMMAND_LONG with the ground's ids and a timestamp of 2^48 - 2 used to be recorded
+    before its signature was checked, so every genuine command after it was dropped as a replay."""
+    key = os.urandom(32)
+    d, tr, sent, send = link(key=key)
+    send(arm_packet(key=key))
+    d.cycle()
+    assert d.armed
+    send(arm_packet(arm=False, key=os.urandom(32), timestamp=2 ** 48 - 2))
+    d.cycle()
+    assert d.armed and tr.counters["unsigned_rejected"] == 1
+    send(arm_packet(arm=False, key=key))
+    d.cycle()
+    assert not d.armed, "the operator's signed DISARM must get through"
+
+
+def test_a_fragment_does_not_swallow_the_next_datagram(link):
+    """Item 3: three bytes 'fd ff 01' made the stream parser take the next 277 bytes of later datagrams as one
+    message body, eating the next signed command."""
+    key = os.urandom(32)
+    d, tr, sent, send = link(key=key)
+    send(bytes.fromhex("fdff01"), arm_packet(key=key))
+    d.cycle()
+    assert d.armed
+
+
+def test_commands_for_another_system_or_from_an_unknown_sender_are_ignored(link):
+    """Item 4: an ARM for system 42 armed us; any sender could arm."""
+    d, tr, sent, send = link(allowed={GROUND[0]})
+    send(arm_packet(target=(42, 1)), arm_packet(target=(1, 7)))
+    d.cycle()
+    assert not d.armed and tr.counters["foreign_target"] == 2
+    send(arm_packet(sysid=7))
+    d.cycle()
+    assert not d.armed and tr.counters["foreign_sender"] == 1
+    send(arm_packet(target=(1, 0)))  # component 0: all components of system 1
+    d.cycle()
+    assert d.armed
+
+
+def test_an_unauthenticated_link_warns():
+    port = free_udp_port()
+    tr = MavlinkTransport(f"udpin:127.0.0.1:{port}", 3, 8)
+    try:
+        assert any("anyone on this link can arm" in w for w in tr.warnings)
+    finally:
+        tr.close()
+
+
+@pytest.mark.parametrize("quat", [(0.0, 0.0, 0.0, 0.0), (2.0, 0.0, 0.0, 0.0), (0.5, 0.0, 0.0, 0.5)])
+def test_a_non_unit_quaternion_is_not_flown_on_3dof(link, quat):
+    """Item 5: q = 0 read as yaw 0 and the thrusters fired."""
+    d, tr, sent, send = link(arm=True)
+    send(odometry_packet(1000, quat=quat))
+    d.cycle()
+    assert d.state is None and not _fires(sent) and tr.counters["frames_rejected"] == 1
+
+
+def test_nan_in_an_unused_3dof_field_is_rejected(link):
+    d, tr, sent, send = link(arm=True)
+    mav, sink = _encoder()
+    mav.odometry_send(1000, MAV_FRAME_LOCAL_FRD, MAV_FRAME_LOCAL_FRD, 1.4, -0.6, float("nan"), yaw_quat(2.0), 0, 0,
+                      0, 0, 0, 0, [float("nan")] * 21, [float("nan")] * 21)
+    send(sink.buf)
+    d.cycle()
+    assert d.state is None and not _fires(sent)
+
+
+def test_a_ned_odometry_frame_is_rejected(link):
+    d, tr, sent, send = link(arm=True)
+    mav, sink = _encoder()
+    mav.odometry_send(1000, 1, 1, 1.4, -0.6, 0, yaw_quat(2.0), 0, 0, 0, 0, 0, 0, [float("nan")] * 21,
+                      [float("nan")] * 21)  # MAV_FRAME_LOCAL_NED
+    send(sink.buf)
+    d.cycle()
+    assert d.state is None and "frame_id" in tr.last_error
+
+
+def test_mocap_velocities_come_from_arrival_times(link):
+    """Item 6: ATT_POS_MOCAP velocities were differences over the sender's time_usec, so a stamp far in the future
+    gave ~0 velocity that was flown. Now: arrival times, and nothing until two samples arrived."""
+    d, tr, sent, send = link(arm=True)
+
+    def mocap(t_usec, x):
+        return _packet(lambda m: m.att_pos_mocap_send(int(t_usec), [1.0, 0.0, 0.0, 0.0], x, 0.0, 0.0))
+
+    send(mocap(1000, 0.0))
+    assert tr.poll() == []  # one sample: velocity unknown, no state
+    time.sleep(0.1)
+    send(mocap(10 ** 15, 0.02))  # the stamp claims 30 years later
+    (s,) = tr.poll()
+    assert s.lin_vel_w[0] == pytest.approx(0.02 / 0.12, rel=0.5)  # ~0.17 m/s over the real 0.1 s, not 0
+
+
+def test_a_captured_arm_is_a_replay_after_a_restart(link, tmp_path):
+    """Item 8: the replay table lived in memory only: a signed ARM captured earlier armed a restarted daemon."""
+    key = os.urandom(32)
+    state_path = tmp_path / "link.state"
+    captured = arm_packet(key=key)
+    d, tr, sent, send = link(key=key, state_path=state_path)
+    send(captured)
+    d.cycle()
+    assert d.armed
+    tr.close()
+    d2, tr2, sent2, send2 = link(key=key, state_path=state_path)
+    send2(captured)
+    d2.cycle()
+    assert not d2.armed and tr2.counters["replays_rejected"] == 1
+    send2(arm_packet(key=key))  # a new genuine one still works
+    d2.cycle()
+    assert d2.armed
+
+
+def test_signing_state_by_hand():
+    s = SigningState()
+    now = signing_now()
+    assert s.accept(0, 255, 190, now)[0]
+    assert not s.accept(0, 255, 190, now)[0]  # the same timestamp again
+    assert s.accept(1, 255, 190, now - 10)[0]  # another link is its own stream
+    assert not s.accept(0, 254, 190, now - 7000 * 1000)[0]  # a new stream 70 s behind
+    pkt = arm_packet(key=b"k" * 32, timestamp=12345, link_id=3)
+    assert verify_signature(b"k" * 32, pkt) == (True, 3, 12345)
+    assert not verify_signature(b"j" * 32, pkt)[0]
+    assert not verify_signature(b"k" * 32, arm_packet())[0]  # unsigned
+
+
+def test_unknown_commands_are_answered_unsupported(link):
+    from pymavlink.dialects.v20 import common as mavlink
+
+    d, tr, sent, send = link()
+    replies = []
+    tr.reply = lambda token, accepted, reason="": replies.append(accepted)
+    send(_packet(lambda m: m.command_long_send(1, 1, 511, 0, 0, 0, 0, 0, 0, 0, 0)))
+    d.cycle()
+    assert replies == [None] and mavlink.MAV_RESULT_UNSUPPORTED == 3
+
+
+def test_a_command_flood_is_throttled(link):
+    d, tr, sent, send = link()
+    send(b"".join(arm_packet(arm=False) for _ in range(50)))
+    d.cycle()
+    assert tr.counters["commands_throttled"] == 50 - 8
+
+
+class _BadPolicy:
+    def __init__(self, policy, mode):
+        self._p, self.mode = policy, mode
+        self.spec = policy.spec
+
+    def __getattr__(self, name):
+        return getattr(self._p, name)
+
+    def act(self, obs):
+        if self.mode == "nan":
+            return np.full(8, np.nan)
+        raise RuntimeError("engine failure")
+
+
+@pytest.mark.parametrize("mode", ["nan", "raise"])
+def test_a_failing_policy_goes_safe_and_the_loop_lives(policy, link, mode):
+    """Item 11: a NaN command (one inf weight) reached the link, and a non-ValueError from act() ended the loop."""
+    d, tr, sent, send = link(arm=True)
+    d.policy = _BadPolicy(policy, mode)
+    for k in range(3):
+        send(odometry_packet(1000 + k))
+        d.cycle()
+    assert sent and all(np.array_equal(c, np.zeros(8)) for c in sent)
+    assert d.counters["policy_refused"] == 3 and d.safe_reason.startswith("policy refused")
