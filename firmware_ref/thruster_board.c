@@ -28,6 +28,7 @@ static void apply(hgnc_board_t *b) { b->hal.set_outputs(b->outputs, b->hal.user)
 static void all_off(hgnc_board_t *b) {
     int i;
     for (i = 0; i < HGNC_NUM_OUTPUTS; ++i) b->outputs[i] = 0.0f;
+    b->live = 0;
     apply(b);
 }
 
@@ -35,7 +36,8 @@ void hgnc_board_init(hgnc_board_t *b, const hgnc_board_hal_t *hal) {
     int i;
     b->hal = *hal;
     for (i = 0; i < 3; ++i) b->have_seq[i] = b->last_seq[i] = 0;
-    b->expiry_ms = 0;
+    for (i = 0; i < HGNC_NUM_OUTPUTS; ++i) b->expiry_ms[i] = 0;
+    b->live = 0;
     b->state = HGNC_BOARD_SAFE;
     b->rejected = b->expired = b->counter = b->fault_mask = 0;
     all_off(b);
@@ -50,7 +52,9 @@ static int reject(hgnc_board_t *b) {
 
 int hgnc_board_on_frame(hgnc_board_t *b, uint32_t id, const uint8_t *data, uint8_t len) {
     uint8_t mode, seq, ttl;
-    int i;
+    int i, base, count;
+    uint32_t now;
+    if (id & HGNC_CAN_EFF_FLAG) return HGNC_FRAME_IGNORED; /* an extended id is never ours */
     if (id != HGNC_ID_THRUSTER_CMD) return HGNC_FRAME_IGNORED;
     if (len != 8 || data == 0) return reject(b);
     if (hgnc_frame_crc(id, data) != data[7]) return reject(b);
@@ -59,19 +63,20 @@ int hgnc_board_on_frame(hgnc_board_t *b, uint32_t id, const uint8_t *data, uint8
     ttl = data[2];
     if (mode > 2 || ttl == 0) return reject(b);
     if (mode == 0 && (data[4] | data[5] | data[6])) return reject(b);
-    if (b->have_seq[mode]) {
+    if (b->have_seq[mode] && b->live) { /* while commanded: only newer frames (no duplicates, no reordering) */
         uint8_t ahead = (uint8_t)(seq - b->last_seq[mode]);
         if (ahead == 0 || ahead >= 128) return reject(b); /* replayed or older */
     }
     b->have_seq[mode] = 1;
     b->last_seq[mode] = seq;
-    if (mode == 0) {
-        for (i = 0; i < 8; ++i) b->outputs[i] = (data[3] >> i) & 1u ? 1.0f : 0.0f;
-    } else {
-        int base = mode == 1 ? 0 : 4;
-        for (i = 0; i < 4; ++i) b->outputs[base + i] = (float)data[3 + i] / 255.0f;
+    base = mode == 2 ? 4 : 0;
+    count = mode == 0 ? 8 : 4;
+    now = b->hal.now_ms(b->hal.user);
+    for (i = 0; i < count; ++i) {
+        b->outputs[base + i] = mode == 0 ? ((data[3] >> i) & 1u ? 1.0f : 0.0f) : (float)data[3 + i] / 255.0f;
+        b->expiry_ms[base + i] = now + (uint32_t)ttl * 10u;
+        b->live |= (uint8_t)(1u << (base + i));
     }
-    b->expiry_ms = b->hal.now_ms(b->hal.user) + (uint32_t)ttl * 10u;
     b->state = HGNC_BOARD_ACTIVE;
     apply(b);
     return HGNC_FRAME_ACCEPTED;
@@ -79,10 +84,19 @@ int hgnc_board_on_frame(hgnc_board_t *b, uint32_t id, const uint8_t *data, uint8
 
 void hgnc_board_tick(hgnc_board_t *b) {
     uint32_t now = b->hal.now_ms(b->hal.user);
-    if (b->state == HGNC_BOARD_ACTIVE && (int32_t)(now - b->expiry_ms) >= 0) {
+    int i, lapsed = 0;
+    if (b->state != HGNC_BOARD_ACTIVE) return;
+    for (i = 0; i < HGNC_NUM_OUTPUTS; ++i) {
+        if ((b->live >> i) & 1u && (int32_t)(now - b->expiry_ms[i]) >= 0) {
+            b->outputs[i] = 0.0f;
+            b->live &= (uint8_t)~(1u << i);
+            lapsed = 1;
+        }
+    }
+    if (lapsed) {
         b->expired++;
-        b->state = HGNC_BOARD_EXPIRED;
-        all_off(b);
+        if (!b->live) b->state = HGNC_BOARD_EXPIRED;
+        apply(b);
     }
 }
 

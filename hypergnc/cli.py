@@ -437,6 +437,8 @@ def run_cmd(bundle, mavlink_url, can_channel, can_interface, mission_file, rate_
                         echo=click.echo)
     except (BundleError, MissionError, ValueError, RuntimeError) as exc:
         raise click.ClickException(str(exc)) from None
+    for warning in daemon.warnings:
+        click.echo(f"warning: {warning}", err=True)
     click.echo(f"{policy.describe()}; link {transport.name}; {'armed' if arm else 'waiting for an arm command'}")
 
     def _stop(signum, _frame):

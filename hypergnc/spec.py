@@ -9,6 +9,7 @@ dimensions and each task's sampling ranges (paper Table "Semantic Embedding"), a
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -138,6 +139,11 @@ class PolicySpec:
         )
         if action.kind not in ("continuous", "binary"):
             raise SpecError(f"spec.action.kind: must be 'continuous' or 'binary', got {action.kind!r}")
+        if not 0.0 < action.threshold < 1.0:
+            raise SpecError(f"spec.action.threshold: must be in (0, 1) (a valve opens above it), "
+                            f"got {action.threshold}")
+        if not (math.isfinite(action.max_thrust) and action.max_thrust > 0):
+            raise SpecError(f"spec.action.max_thrust: must be a positive number [N], got {action.max_thrust}")
         dims = tuple(_get(data, "embedding_dims", list, "spec"))
         tasks = []
         for i, t in enumerate(_get(data, "tasks", list, "spec")):
@@ -148,6 +154,9 @@ class PolicySpec:
                 raise SpecError(f"{where}.embedding_low/high: need {len(dims)} values")
             tasks.append(TaskSpec(name=_get(t, "name", str, where), embedding_low=lo, embedding_high=hi,
                                   slots=tuple(_get(t, "slots", list, where)), trained=bool(t.get("trained", True))))
+        control_dt = float(_get(data, "control_dt", (int, float), "spec"))
+        if not (math.isfinite(control_dt) and 0.0 < control_dt <= 10.0):
+            raise SpecError(f"spec.control_dt: must be a control period in (0, 10] s, got {control_dt}")
         dof = _get(data, "dof", int, "spec")
         if dof not in (3, 6):
             raise SpecError(f"spec.dof: must be 3 or 6, got {dof}")
@@ -160,7 +169,7 @@ class PolicySpec:
         return cls(
             robot=_get(data, "robot", str, "spec"),
             dof=dof,
-            control_dt=float(_get(data, "control_dt", (int, float), "spec")),
+            control_dt=control_dt,
             obs_slots=tuple(slots),
             action=action,
             tasks=tuple(tasks),

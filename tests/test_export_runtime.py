@@ -1,6 +1,7 @@
 """Export bundles and the NumPy / ONNX Runtime policy: parity, verification, refusal of altered bundles."""
 
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -232,3 +233,41 @@ def test_export_refuses_actors_that_read_task_ids(tmp_path):
     result = CliRunner().invoke(main, ["export", str(_tiny_checkpoint(tmp_path, "mtrl_taskid")), "-o",
                                        str(tmp_path / "b")])
     assert result.exit_code != 0 and "mtrl_taskid" in result.output and "policy observation only" in result.output
+
+
+@pytest.mark.parametrize("tamper", ["version_true", "empty_name", "entry_not_object", "fifo", "directory"])
+def test_tampered_manifests_are_refused_not_crashed(bundle, tmp_path, tamper):
+    """Each of these crashed (IsADirectoryError, AttributeError) or blocked (a FIFO) Policy.load, or passed."""
+    copy = tmp_path / "b"
+    shutil.copytree(bundle["dir"], copy)
+    m = json.loads((copy / "manifest.json").read_text())
+    if tamper == "version_true":
+        m["format_version"] = True
+    elif tamper == "empty_name":
+        m["files"][""] = {"sha256": "0" * 64}
+    elif tamper == "entry_not_object":
+        m["files"]["spec.json"] = 5
+    elif tamper == "fifo":
+        os.mkfifo(copy / "extra.bin")
+        m["files"]["extra.bin"] = {"sha256": "0" * 64}
+    elif tamper == "directory":
+        (copy / "sub").mkdir()
+        m["files"]["sub"] = {"sha256": "0" * 64}
+    (copy / "manifest.json").write_text(json.dumps(m))
+    with pytest.raises(BundleError):
+        Policy.load(copy)
+
+
+@pytest.mark.parametrize("field,value,message", [("control_dt", 0.0, "control_dt"),
+                                                 ("threshold", -1.0, "threshold"),
+                                                 ("threshold", 1.0, "threshold")])
+def test_spec_values_out_of_range_are_refused(bundle, field, value, message):
+    from hypergnc.spec import PolicySpec, SpecError
+
+    data = json.loads(Policy.load(bundle["dir"]).spec.to_json())
+    if field == "threshold":
+        data["action"]["threshold"] = value
+    else:
+        data[field] = value
+    with pytest.raises(SpecError, match=message):
+        PolicySpec.from_dict(data)

@@ -191,3 +191,41 @@ def test_random_frames_never_set_outputs_unless_valid_and_sanitizers_run_clean(t
     assert sets == [0] * len(golden["embeddings"])
     assert np.abs(np.array([r for _, r in raws]).reshape(len(golden["embeddings"]), 8, -1)
                   - golden["raw"][:, :8]).max() <= 1e-5
+
+
+def test_c_board_per_output_ttl_restart_and_extended_ids(tmp_path):
+    """Issue items 7, 9, 10 in the C board, frame for frame against the Python emulator: a duty half renews only its
+    half; a restarted loop (seq from 1) is obeyed once every output is off; an extended id is ignored."""
+    build = _build(tmp_path, BUNDLES["floating_platform"], sanitize=True)
+    lo, hi = hcan.encode_thruster_cmd([1.0] * 8, 1, 100, binary=False)
+    events = [(0, hcan.ID_THRUSTER_CMD, lo), (0, hcan.ID_THRUSTER_CMD, hi)]
+    for k in range(2, 8):
+        events += [(50 * (k - 1), hcan.ID_THRUSTER_CMD, hcan.encode_thruster_cmd([1.0] * 8, k, 100, False)[0]),
+                   (50 * (k - 1), None, None)]
+    events += [(2000, None, None),  # everything expires
+               (2010, hcan.ID_THRUSTER_CMD, hcan.encode_thruster_cmd([1] * 8, 1, 100, True)[0]),  # restart: seq 1
+               (2020, hcan.ID_THRUSTER_CMD | 0x80000000, hcan.encode_thruster_cmd([0] * 8, 2, 100, True)[0])]
+    script, ref = [], []
+    emu = hcan.BoardEmulator()
+    for now, can_id, data in events:
+        if can_id is None:
+            script.append(f"T {now}")
+            emu.tick(now)
+            ref.append((emu.state, list(emu.outputs), None))
+        else:
+            script.append(f"F {now} {can_id:x} {data.hex()}")
+            got = emu.receive(data, now, extended=bool(can_id & 0x80000000))
+            ref.append((emu.state, list(emu.outputs), {True: 1, False: -1, None: 0}[got]))
+    lines = _run(build / "board_test", "\n".join(script) + "\n")
+    for line, (state, outs, rc) in zip(lines, ref):
+        parts = line.split()
+        if parts[0] == "F":
+            assert int(parts[1]) == rc and int(parts[2]) == state, line
+            vals = parts[3:]
+        else:
+            assert int(parts[1]) == state, line
+            vals = parts[2:]
+        assert np.allclose(np.array(vals, dtype=np.float64), outs, atol=1e-6), line
+    assert ref[-2][1] == [1.0] * 8 and ref[-1][2] == 0  # restart obeyed; extended ignored, outputs unchanged
+    half = ref[3]  # after the first tick with only the low half renewed
+    assert half[1][:4] == [1.0] * 4

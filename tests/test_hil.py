@@ -428,3 +428,69 @@ def _mission_file(tmp_path):
     path = tmp_path / "m.json"
     path.write_text(json.dumps(DOCK))
     return path
+
+
+def test_board_one_duty_half_does_not_keep_the_other_half_alive():
+    """Issue item 7: only the 0-3 half arriving kept 4-7 firing for as long as it arrived."""
+    b = hcan.BoardEmulator()
+    lo, hi = hcan.encode_thruster_cmd([1.0] * 8, 1, 100, binary=False)
+    assert b.receive(lo, 0.0) and b.receive(hi, 0.0)
+    for k in range(2, 10):  # only the low half keeps coming, every 50 ms
+        lo_k, _ = hcan.encode_thruster_cmd([1.0] * 8, k, 100, binary=False)
+        assert b.receive(lo_k, 50.0 * (k - 1))
+        b.tick(50.0 * (k - 1))
+    assert b.outputs[:4] == [1.0] * 4 and b.outputs[4:] == [0.0] * 4 and b.state == hcan.BOARD_ACTIVE
+    assert b.expired == 1
+
+
+def test_board_obeys_a_restarted_loop_once_its_outputs_are_off():
+    """Issue item 10: a restarted loop counting seq from 1 was refused for up to ~25 s (no control, though safe)."""
+    b = hcan.BoardEmulator()
+    for k in range(1, 101):
+        b.receive(hcan.encode_thruster_cmd([1] * 8, k, 100, binary=True)[0], 10.0 * k)
+    b.tick(2000.0)  # the loop dies: every output expires
+    assert b.state == hcan.BOARD_EXPIRED and b.outputs == [0.0] * 8
+    assert b.receive(hcan.encode_thruster_cmd([1] * 8, 1, 100, binary=True)[0], 2010.0)  # seq 1 again: taken
+    assert b.outputs == [1.0] * 8
+    # while live, the window still holds: a duplicate is refused and turns everything off
+    assert not b.receive(hcan.encode_thruster_cmd([1] * 8, 1, 100, binary=True)[0], 2020.0)
+    assert b.outputs == [0.0] * 8
+
+
+def test_extended_ids_never_reach_the_daemon_or_the_board(policy):
+    """Issue item 9: a 29-bit id whose low bits read 0x130 armed the daemon."""
+    import can
+
+    channel = f"ext-{os.getpid()}"
+    src = can.Bus(channel=channel, interface="virtual")
+    tr = hcan.CanTransport(3, True, channel=channel)
+    d = Daemon(policy, tr, DOCK, DaemonCfg())
+    try:
+        src.send(can.Message(arbitration_id=hcan.ID_COMMAND, data=hcan.encode_command(hcan.CMD_ARM),
+                             is_extended_id=True))
+        time.sleep(0.01)
+        d.cycle()
+        assert not d.armed and tr.counters["frames_rejected"] == 1
+        src.send(can.Message(arbitration_id=hcan.ID_COMMAND, data=hcan.encode_command(hcan.CMD_ARM),
+                             is_extended_id=False))
+        time.sleep(0.01)
+        d.cycle()
+        assert d.armed
+    finally:
+        tr.close()
+        src.shutdown()
+    b = hcan.BoardEmulator()
+    assert b.receive(hcan.encode_thruster_cmd([1] * 8, 1, 100, binary=True)[0], 0.0, extended=True) is None
+    assert b.outputs == [0.0] * 8
+
+
+def test_log_appends_across_restarts_and_a_rate_mismatch_warns(policy, tmp_path):
+    log = tmp_path / "flight.csv"
+    for _ in range(2):
+        d, tr = _daemon(policy, log_path=str(log))
+        d.run(cycles=2)
+    lines = log.read_text().splitlines()
+    assert lines[0].startswith("t_monotonic") and len(lines) == 1 + 4
+    assert sum(ln.startswith("t_monotonic") for ln in lines) == 1
+    assert _daemon(policy)[0].warnings == []
+    assert "differs from the policy's control period" in _daemon(policy, rate_hz=20)[0].warnings[0]

@@ -1,5 +1,5 @@
 /* Host test driver for thruster_board (used by tests/test_firmware.py).
- *   F now_ms id hex     -> "F rc state o0 .. o7"
+ *   F now_ms id hex     -> "F rc state o0 .. o7"   (id with the 0x80000000 bit: an extended-id frame)
  *   T now_ms            -> "T state o0 .. o7"
  *   S                   -> "S hex" (status frame)
  */

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
+import stat
 import time
 from pathlib import Path
 
@@ -60,7 +62,7 @@ def read_verified(bundle: str | Path, required: tuple[str, ...] = ()) -> tuple[d
     if not isinstance(manifest, dict) or not isinstance(manifest.get("files"), dict):
         raise BundleError(f"{mpath}: no 'files' table")
     version = manifest.get("format_version")
-    if version != BUNDLE_FORMAT_VERSION:
+    if type(version) is not int or version != BUNDLE_FORMAT_VERSION:  # `true == 1` must not pass
         raise BundleError(f"{mpath}: unknown bundle format version {version!r} "
                           f"(this hypergnc reads {BUNDLE_FORMAT_VERSION})")
     for name in required:
@@ -68,13 +70,19 @@ def read_verified(bundle: str | Path, required: tuple[str, ...] = ()) -> tuple[d
             raise BundleError(f"{bundle / name}: not listed in {MANIFEST}")
     contents: dict[str, bytes] = {}
     for name, entry in manifest["files"].items():
-        path = bundle / name
-        if "/" in name or name.startswith("."):
+        if not name or "/" in name or "\\" in name or name.startswith(".") or name == MANIFEST:
             raise BundleError(f"{mpath}: file name {name!r} is not allowed")
-        if not path.exists():
-            raise BundleError(f"{path}: missing (listed in {MANIFEST})")
+        if not isinstance(entry, dict) or not isinstance(entry.get("sha256"), str):
+            raise BundleError(f"{mpath}: entry for {name!r} needs a 'sha256' string")
+        path = bundle / name
+        try:
+            st = os.lstat(path)
+        except FileNotFoundError:
+            raise BundleError(f"{path}: missing (listed in {MANIFEST})") from None
+        if not stat.S_ISREG(st.st_mode):  # a directory, FIFO, device or symlink would crash or block the read
+            raise BundleError(f"{path}: not a regular file")
         data = path.read_bytes()
-        if sha256_bytes(data) != entry.get("sha256"):
+        if sha256_bytes(data) != entry["sha256"]:
             raise BundleError(f"{path}: SHA-256 does not match {MANIFEST} (file altered or corrupted)")
         contents[name] = data
     return manifest, contents

@@ -289,6 +289,11 @@ class CanTransport(Transport):
             if msg.is_error_frame:
                 self.count("link_errors", "CAN error frame")
                 continue
+            if msg.is_extended_id or msg.is_remote_frame:
+                # 29-bit ids are never ours, whatever their low 11 bits (an extended 0x130 used to arm)
+                self.count("frames_rejected", f"{'extended' if msg.is_extended_id else 'remote'} frame "
+                                              f"0x{msg.arbitration_id:x} ignored")
+                continue
             try:
                 ev = self._decode(msg.arbitration_id, bytes(msg.data))
             except (FrameError, ValueError) as exc:
@@ -345,12 +350,14 @@ class CanTransport(Transport):
 
 @dataclass
 class BoardEmulator:
-    """The thruster board's rules (same as firmware_ref/thruster_board.c): a valid newer frame sets outputs until
-    its time-to-live passes; a bad frame or an expiry turns every output off."""
+    """The thruster board's rules (same as firmware_ref/thruster_board.c): a valid newer frame sets its outputs
+    until their own time-to-live passes (a duty half renews only its half); while no output is live any valid frame
+    is taken and re-seeds the sequence (a restarted loop is obeyed at once); a bad frame turns every output off."""
 
     outputs: list[float] = field(default_factory=lambda: [0.0] * 8)
     last_seq: list[int | None] = field(default_factory=lambda: [None, None, None])
-    expiry_ms: float = 0.0
+    expiry_ms: list[float] = field(default_factory=lambda: [0.0] * 8)
+    live: list[bool] = field(default_factory=lambda: [False] * 8)
     state: int = BOARD_SAFE
     rejected: int = 0
     expired: int = 0
@@ -358,8 +365,12 @@ class BoardEmulator:
 
     def all_off(self) -> None:
         self.outputs = [0.0] * 8
+        self.live = [False] * 8
 
-    def receive(self, data: bytes, now_ms: float) -> bool:
+    def receive(self, data: bytes, now_ms: float, extended: bool = False) -> bool | None:
+        """True accepted, False rejected (all off), None an extended-id frame (never ours, ignored)."""
+        if extended:
+            return None
         try:
             f = decode_thruster_cmd(data)
         except FrameError:
@@ -368,26 +379,31 @@ class BoardEmulator:
             self.all_off()
             return False
         last = self.last_seq[f.mode]
-        if last is not None and not 0 < ((f.seq - last) & 0xFF) < 128:  # duplicate or older
+        if any(self.live) and last is not None and not 0 < ((f.seq - last) & 0xFF) < 128:  # duplicate or older
             self.rejected += 1
             self.state = BOARD_REJECTED
             self.all_off()
             return False
         self.last_seq[f.mode] = f.seq
-        if f.mode == MODE_VALVES:
-            self.outputs = list(f.values)
-        else:
-            base = 0 if f.mode == MODE_DUTY_LO else 4
-            self.outputs[base : base + 4] = list(f.values)
-        self.expiry_ms = now_ms + f.ttl_ms
+        base = 4 if f.mode == MODE_DUTY_HI else 0
+        for i, v in enumerate(f.values):
+            self.outputs[base + i] = v
+            self.expiry_ms[base + i] = now_ms + f.ttl_ms
+            self.live[base + i] = True
         self.state = BOARD_ACTIVE
         return True
 
     def tick(self, now_ms: float) -> None:
-        if self.state == BOARD_ACTIVE and now_ms >= self.expiry_ms:
-            self.all_off()
+        if self.state != BOARD_ACTIVE:
+            return
+        lapsed = [i for i in range(8) if self.live[i] and now_ms >= self.expiry_ms[i]]
+        for i in lapsed:
+            self.outputs[i] = 0.0
+            self.live[i] = False
+        if lapsed:
             self.expired += 1
-            self.state = BOARD_EXPIRED
+            if not any(self.live):
+                self.state = BOARD_EXPIRED
 
     def status(self) -> BoardStatus:
         self.counter = (self.counter + 1) & 0xFF
@@ -420,7 +436,7 @@ class CanPlantLink:
             msg = self.bus.recv(timeout=0.0)
             if msg is None:
                 break
-            if msg.arbitration_id == ID_THRUSTER_CMD:
+            if msg.arbitration_id == ID_THRUSTER_CMD and not msg.is_extended_id:
                 self.commands_rx += 1
                 self.board.receive(bytes(msg.data), now_ms)
                 _send(self.bus, ID_BOARD_STATUS, encode_status(self.board.status()))

@@ -98,6 +98,11 @@ class Daemon:
         self.echo = echo or (lambda *_: None)
         self.n = self.spec.action.num_thrusters
         self.zero = np.zeros(self.n)
+        self.warnings: list[str] = []
+        if abs(rate * self.spec.control_dt - 1.0) > 1e-6:
+            self.warnings.append(f"loop rate {rate:g} Hz differs from the policy's control period "
+                                 f"{self.spec.control_dt:g} s ({1.0 / self.spec.control_dt:g} Hz): it was trained "
+                                 "to act at that period")
         self.prev_action = np.zeros(self.n)
         self.armed = False
         self.phase_index = 0
@@ -361,10 +366,13 @@ class Daemon:
     def run(self, duration_s: float | None = None, cycles: int | None = None) -> dict:
         """Run until stop(), ``duration_s`` of wall time, or ``cycles`` cycles; always ends with all-off."""
         if self.cfg.log_path:
-            self._log_file = open(self.cfg.log_path, "w", newline="")  # noqa: SIM115 - closed in finally
+            # Append: a restart must not wipe the log of the run before it (often the one that needs reading).
+            new = not os.path.exists(self.cfg.log_path) or os.path.getsize(self.cfg.log_path) == 0
+            self._log_file = open(self.cfg.log_path, "a", newline="")  # noqa: SIM115 - closed in finally
             self._log = csv.writer(self._log_file)
-            self._log.writerow(["t_monotonic", "mission_time_s", "phase", "task", "armed", "safe", "latency_us",
-                                "command"])
+            if new:
+                self._log.writerow(["t_monotonic", "mission_time_s", "phase", "task", "armed", "safe",
+                                    "latency_us", "command"])
         sd_notify("READY=1")
         watchdog = threading.Thread(target=self._watchdog, name="hgnc-watchdog", daemon=True)
         t0 = time.monotonic()
