@@ -208,6 +208,13 @@ static int forward(const hgnc_ctx_t *ctx, const float *obs, float *out, int thre
 #else
     dense(w, bias, y, x, HGNC_L1_IN, HGNC_L1_OUT, 0);
 #endif
+    /* Finite inputs can still overflow (|obs| ~ 1e38): never hand a NaN to the thrusters. */
+    for (i = 0; i < HGNC_OUT_DIM; ++i) {
+        if (!isfinite(x[i])) {
+            for (o = 0; o < HGNC_NUM_ACTIONS; ++o) out[o] = 0.0f;
+            return HGNC_ERR_OUTPUT;
+        }
+    }
 #if HGNC_OUTPUT_BETA
     for (i = 0; i < HGNC_NUM_ACTIONS; ++i) {
         const float alpha = softplusf(x[i]) + 1.0f, beta = softplusf(x[HGNC_NUM_ACTIONS + i]) + 1.0f;

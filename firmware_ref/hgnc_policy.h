@@ -20,6 +20,7 @@
 #define HGNC_ERR_NOT_READY (-2)   /* hgnc_act before a successful hgnc_set_embedding */
 #define HGNC_ERR_OBSERVATION (-3) /* a non-finite observation: the command is all off */
 #define HGNC_ERR_NUMERIC (-4)     /* the generators produced a non-finite weight: the previous weights are kept */
+#define HGNC_ERR_OUTPUT (-5)      /* the network's output is not finite (overflow on huge inputs): all off */
 
 #if HGNC_NUM_LAYERS < 2 || HGNC_NUM_LAYERS > 3
 #error "hgnc_policy supports 2 or 3 layers (the shipped policies have 3)"

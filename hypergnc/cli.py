@@ -115,15 +115,30 @@ def _parse_embedding(text: str | None):
               help="Bundle directory to write.")
 @click.option("--embedding", help="Also write policy_fixed.onnx with this embedding baked in: e1,e2,e3,e4,e5.")
 @click.option("--force", is_flag=True, help="Replace a non-empty output directory.")
-def export_cmd(checkpoint, out_dir, embedding, force) -> None:
+@click.option("--eval", "eval_json", type=click.Path(exists=True, dir_okay=False),
+              help="`hypergnc eval --json` result of this checkpoint: marks each task validated or not in spec.json "
+                   "(criteria: hypergnc.spec.VALIDATION_CRITERIA); the flight side refuses unvalidated tasks.")
+def export_cmd(checkpoint, out_dir, embedding, force, eval_json) -> None:
     """Bake a checkpoint into a verified bundle: spec.json, weights.npz, modulate.onnx, policy.onnx,
     [policy_fixed.onnx], policy.h, golden.npz and manifest.json (SHA-256 of every file)."""
     from hypergnc.export.bake import ExportError, export_bundle
     from hypergnc.export.verify import verify_bundle
     from hypergnc.train.runner import TrainError
 
+    validated = None
+    if eval_json:
+        from pathlib import Path
+
+        from hypergnc.spec import validated_tasks
+
+        try:
+            validated = validated_tasks(json.loads(Path(eval_json).read_text()))
+        except (ValueError, AttributeError) as exc:
+            raise click.ClickException(f"--eval {eval_json}: not an eval result ({exc})") from None
+        click.echo("validated: " + ", ".join(f"{t} {'yes' if ok else 'NO'}" for t, ok in validated.items()))
     try:
-        manifest = export_bundle(checkpoint, out_dir, _parse_embedding(embedding), overwrite=force)
+        manifest = export_bundle(checkpoint, out_dir, _parse_embedding(embedding), overwrite=force,
+                                 validated=validated)
     except (ExportError, TrainError, ValueError) as exc:
         raise click.ClickException(str(exc)) from None
     size = sum(f["bytes"] for f in manifest["files"].values())
@@ -395,11 +410,13 @@ def hil_cmd(bundle, link, plant, mission_file, faults, time_scale, rate_hz, key_
 @click.option("--signing-state", type=click.Path(dir_okay=False),
               help="Replay table of the signed link, kept across restarts (default: the key file + '.state').")
 @click.option("--arm", is_flag=True, help="Arm at start (default: wait for an arm command).")
+@click.option("--allow-unvalidated", is_flag=True,
+              help="Fly tasks that the bundle marks as not validated (they failed `hypergnc eval`).")
 @click.option("--duration", type=click.FloatRange(min=0), help="Stop after this many seconds (default: run on).")
 @click.option("--log", "log_path", type=click.Path(dir_okay=False), help="CSV log, one line per cycle.")
 @click.option("--json", "json_path", type=click.Path(dir_okay=False), help="Write the final report as JSON.")
 def run_cmd(bundle, mavlink_url, can_channel, can_interface, mission_file, rate_hz, stale_periods, key_file,
-            system_id, component_id, ground_systems, signing_state, arm,
+            system_id, component_id, ground_systems, signing_state, arm, allow_unvalidated,
             duration, log_path, json_path) -> None:
     """The flight daemon: fixed-rate loop, state in, thruster commands out, mission switch by command, failsafes.
     Stops on SIGTERM/SIGINT with all thrusters off. Under systemd use Type=notify and WatchdogSec
@@ -433,7 +450,8 @@ def run_cmd(bundle, mavlink_url, can_channel, can_interface, mission_file, rate_
             transport = CanTransport(spec.dof, spec.action.kind == "binary", channel=can_channel,
                                      interface=can_interface)
         daemon = Daemon(policy, transport, phases, DaemonCfg(rate_hz=rate_hz, stale_periods=stale_periods,
-                                                             arm_on_start=arm, log_path=log_path),
+                                                             arm_on_start=arm, log_path=log_path,
+                                                             allow_unvalidated=allow_unvalidated),
                         echo=click.echo)
     except (BundleError, MissionError, ValueError, RuntimeError) as exc:
         raise click.ClickException(str(exc)) from None

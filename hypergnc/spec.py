@@ -42,6 +42,7 @@ class TaskSpec:
     embedding_high: tuple[float, ...]
     slots: tuple[str, ...]
     trained: bool = True  # False: a zero-shot composition task, never seen in training
+    validated: bool | None = None  # passed VALIDATION_CRITERIA in `hypergnc eval` (None: not evaluated at export)
 
     def embedding_mean(self) -> tuple[float, ...]:
         return tuple(0.5 * (lo + hi) for lo, hi in zip(self.embedding_low, self.embedding_high))
@@ -153,7 +154,8 @@ class PolicySpec:
             if len(lo) != len(dims) or len(hi) != len(dims):
                 raise SpecError(f"{where}.embedding_low/high: need {len(dims)} values")
             tasks.append(TaskSpec(name=_get(t, "name", str, where), embedding_low=lo, embedding_high=hi,
-                                  slots=tuple(_get(t, "slots", list, where)), trained=bool(t.get("trained", True))))
+                                  slots=tuple(_get(t, "slots", list, where)), trained=bool(t.get("trained", True)),
+                                  validated=_optional_bool(t, "validated", where)))
         control_dt = float(_get(data, "control_dt", (int, float), "spec"))
         if not (math.isfinite(control_dt) and 0.0 < control_dt <= 10.0):
             raise SpecError(f"spec.control_dt: must be a control period in (0, 10] s, got {control_dt}")
@@ -195,6 +197,47 @@ class PolicySpec:
     def load(cls, path) -> PolicySpec:
         with open(path) as fh:
             return cls.from_json(fh.read())
+
+
+def _optional_bool(data: dict, key: str, where: str) -> bool | None:
+    value = data.get(key)
+    if value is not None and not isinstance(value, bool):
+        raise SpecError(f"{where}.{key}: expected true, false or null, got {value!r}")
+    return value
+
+
+# What `hypergnc eval` must show for a task to be marked validated in a bundle (metric, "max" or "min", bound):
+# flight-worthy precision for these robots, not the paper's targets. The flight side refuses a mission phase
+# whose task is marked not validated unless forced.
+VALIDATION_CRITERIA: dict[str, tuple[tuple[str, str, float], ...]] = {
+    "docking": (("e_p", "max", 0.05), ("e_o", "max", 0.10)),
+    "track_velocities": (("e_v", "max", 0.15), ("e_w", "max", 0.20)),
+    "inspection": (("sr", "min", 80.0),),
+    "navigation_obstacles": (("e_p", "max", 0.10), ("collided", "max", 0.10)),
+    "docking_obstacles": (("e_p", "max", 0.20), ("collided", "max", 0.10)),
+    "stabilization": (("e_v", "max", 0.05), ("e_w", "max", 0.10)),
+    "point_navigation": (("e_p", "max", 0.10),),
+}
+
+
+def validated_tasks(eval_result: dict) -> dict[str, bool]:
+    """{task: passed} for every task of an `hypergnc eval --json` result that has criteria."""
+    out = {}
+    for task, rules in VALIDATION_CRITERIA.items():
+        metrics = eval_result.get(task)
+        if not isinstance(metrics, dict):
+            continue
+        ok = True
+        for metric, kind, bound in rules:
+            v = metrics.get(metric)
+            if not isinstance(v, (int, float)) or v != v:
+                ok = False
+            elif kind == "max":
+                ok &= v <= bound
+            else:
+                ok &= v >= bound
+        out[task] = bool(ok)
+    return out
 
 
 def _get(data: Any, key: str, kind, where: str):

@@ -229,3 +229,17 @@ def test_c_board_per_output_ttl_restart_and_extended_ids(tmp_path):
     assert ref[-2][1] == [1.0] * 8 and ref[-1][2] == 0  # restart obeyed; extended ignored, outputs unchanged
     half = ref[3]  # after the first tick with only the low half renewed
     assert half[1][:4] == [1.0] * 4
+
+
+def test_c_policy_refuses_overflowing_observations(tmp_path):
+    """Issue item 11: |obs| >= 1e38 is finite but overflows the first layer: the C policy returned HGNC_OK with
+    NaN commands. Now HGNC_ERR_OUTPUT (-5) and all off; an ordinary observation after it acts again."""
+    build = _build(tmp_path, BUNDLES["floating_platform"], sanitize=True)
+    golden = load_golden(BUNDLES["floating_platform"])
+    obs = np.array(golden["observations"][0], dtype=np.float64)
+    huge = np.full_like(obs, 3e38)
+    script = "E " + _fmt(golden["embeddings"][0]) + "\nO " + _fmt(huge) + "\nO " + _fmt(obs) + "\n"
+    sets, acts, raws = _parse(_run(build / "policy_test", script))
+    assert sets == [0]
+    assert acts[0][0] == -5 and not acts[0][1].any() and np.isfinite(acts[0][1]).all()
+    assert acts[1][0] == 0

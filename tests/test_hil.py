@@ -494,3 +494,18 @@ def test_log_appends_across_restarts_and_a_rate_mismatch_warns(policy, tmp_path)
     assert sum(ln.startswith("t_monotonic") for ln in lines) == 1
     assert _daemon(policy)[0].warnings == []
     assert "differs from the policy's control period" in _daemon(policy, rate_hz=20)[0].warnings[0]
+
+
+def test_disarm_repeats_all_off_for_a_lost_datagram(policy):
+    """After DISARM a single all-off frame went out; a lost one left the thrusters on until the board's TTL."""
+    from hypergnc.runtime.daemon import DISARM_ALL_OFF_CYCLES
+
+    d, tr = _daemon(policy, arm_on_start=True)
+    tr.push(_states(1)[0])
+    d.cycle()
+    n0 = len(tr.sent)
+    tr.push(ArmRequest(False))
+    for _ in range(DISARM_ALL_OFF_CYCLES + 3):
+        d.cycle()
+    after = [c for _, c in tr.sent[n0:]]
+    assert not d.armed and len(after) == 1 + DISARM_ALL_OFF_CYCLES and not any(c.any() for c in after)

@@ -304,3 +304,23 @@ def test_a_failing_policy_goes_safe_and_the_loop_lives(policy, link, mode):
         d.cycle()
     assert sent and all(np.array_equal(c, np.zeros(8)) for c in sent)
     assert d.counters["policy_refused"] == 3 and d.safe_reason.startswith("policy refused")
+
+
+def test_a_mission_switch_to_an_unvalidated_task_is_denied(policy, link):
+    """The flight side refuses an embedding never shown to work: SET_MISSION to a task marked not validated."""
+    import dataclasses
+
+    from hypergnc.hil.mavlink import CMD_SET_MISSION
+
+    spec = dataclasses.replace(policy.spec, tasks=tuple(
+        dataclasses.replace(t, validated=(t.name != "point_navigation")) for t in policy.spec.tasks))
+    d, tr, sent, send = link()
+    d.spec = spec
+    replies = []
+    tr.reply = lambda token, accepted, reason="": replies.append((accepted, reason))
+    k = [t.name for t in spec.tasks].index("point_navigation")
+    emb = spec.task("point_navigation").embedding_mean()
+    send(_packet(lambda m: m.command_long_send(1, 1, CMD_SET_MISSION, 0, *emb, k, 0)))
+    d.cycle()
+    assert replies and replies[-1][0] is False and "did not pass evaluation" in replies[-1][1]
+    assert d.mission.task == "docking"

@@ -58,3 +58,28 @@ def test_builder_errors_are_clear():
         b.build(state, Mission("docking"), np.zeros(8))
     with pytest.raises(ValueError, match="not one of this policy's tasks"):
         b.build(state, Mission("juggling"), np.zeros(8))
+
+
+def test_unvalidated_tasks_are_refused_unless_forced():
+    """A bundle exported with an evaluation marks each task validated or not; the flight side refuses the others."""
+    import dataclasses
+    from pathlib import Path
+
+    from hypergnc.runtime import Policy
+    from hypergnc.runtime.mission import MissionError, parse_phases, unvalidated_reason
+    from hypergnc.spec import validated_tasks
+
+    spec = Policy.load(Path(__file__).resolve().parent.parent / "models" / "floating_platform" / "bundle").spec
+    flags = validated_tasks({"docking": {"e_p": 0.01, "e_o": 0.02}, "point_navigation": {"e_p": 0.5}})
+    assert flags == {"docking": True, "point_navigation": False}
+    spec = dataclasses.replace(spec, tasks=tuple(dataclasses.replace(t, validated=flags.get(t.name))
+                                                 for t in spec.tasks))
+    goal = [0.5, 0.3]
+    assert parse_phases([{"task": "docking", "goal": goal, "duration_s": 5}], spec)
+    with pytest.raises(MissionError, match="did not pass evaluation"):
+        parse_phases([{"task": "point_navigation", "goal": goal, "duration_s": 5}], spec)
+    assert parse_phases([{"task": "point_navigation", "goal": goal, "duration_s": 5}], spec, allow_unvalidated=True)
+    # flying it with a validated task's embedding (docking's range) is what was shown to work
+    dock = spec.task("docking").embedding_mean()
+    assert unvalidated_reason(spec, "point_navigation", dock) is None
+    assert unvalidated_reason(spec, "stabilization") is None  # not evaluated: null, not refused

@@ -104,7 +104,9 @@ def sample_observations(policy: LoadedPolicy, per_task: int = 8, steps: int = 20
 
 
 def export_bundle(checkpoint: str | Path, out_dir: str | Path, embedding: tuple[float, ...] | None = None,
-                  overwrite: bool = False) -> dict:
+                  overwrite: bool = False, validated: dict[str, bool] | None = None) -> dict:
+    """``validated``: {task: passed evaluation} (``spec.validated_tasks`` of an eval JSON), written per task into
+    spec.json; tasks not in it stay null (not evaluated)."""
     from hypergnc.export.c_header import header
     from hypergnc.export.onnx_writer import modulate_model, policy_model
     from hypergnc.runtime.policy import validate_embedding
@@ -120,6 +122,8 @@ def export_bundle(checkpoint: str | Path, out_dir: str | Path, embedding: tuple[
     policy = LoadedPolicy(checkpoint)
     arrays, info = extract(policy)
     spec_dict = policy.spec.to_dict()
+    for t in spec_dict["tasks"]:
+        t["validated"] = (validated or {}).get(t["name"])
     spec_dict["normalizer"] = {"mean": arrays["norm_mean"].tolist(), "std": arrays["norm_std"].tolist()}
     spec_dict["extra"] = {"network": info, "method": policy.cfg.method, "iteration": policy.ckpt["iteration"],
                           "normalizer_eps": float(arrays["norm_eps"])}

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hypergnc.runtime.mission import Phase, default_mission, parse_phases
+from hypergnc.runtime.mission import Phase, default_mission, parse_phases, unvalidated_reason
 from hypergnc.runtime.observation import (
     INSPECTION_TOLERANCE_M,
     INSPECTION_TOLERANCE_RAD,
@@ -54,6 +54,7 @@ class DaemonCfg:
     goal_tolerance_m: float = INSPECTION_TOLERANCE_M  # inspection: a goal is reached within this distance ...
     goal_tolerance_rad: float = INSPECTION_TOLERANCE_RAD  # ... and heading error
     log_path: str | None = None  # CSV, one line per cycle, flushed every cycle
+    allow_unvalidated: bool = False  # fly tasks the bundle marks as not validated (mission file and commands)
     history: int = 100_000  # cycles kept in memory for the report
 
 
@@ -62,6 +63,9 @@ def _percentiles(values, qs=(50, 99)) -> dict:
         return {f"p{q}": None for q in qs} | {"max": None}
     arr = np.asarray(values, dtype=np.float64)
     return {f"p{q}": float(np.percentile(arr, q)) for q in qs} | {"max": float(arr.max())}
+
+
+DISARM_ALL_OFF_CYCLES = 5  # all-off frames sent after a disarm, one per cycle, besides the first
 
 
 def sd_notify(message: str) -> bool:
@@ -93,12 +97,17 @@ class Daemon:
             raise ValueError("time_scale must be > 0")
         self.period_s = 1.0 / rate  # mission time per cycle
         self.wall_period_s = self.period_s / self.cfg.time_scale
-        self.phases: list[Phase] = parse_phases(phases_raw or default_mission(self.spec), self.spec)
+        self.phases: list[Phase] = parse_phases(phases_raw or default_mission(self.spec), self.spec,
+                                                allow_unvalidated=self.cfg.allow_unvalidated)
         self.builder = ObservationBuilder(self.spec)
         self.echo = echo or (lambda *_: None)
         self.n = self.spec.action.num_thrusters
         self.zero = np.zeros(self.n)
         self.warnings: list[str] = []
+        wd_usec = os.environ.get("WATCHDOG_USEC")
+        if wd_usec and wd_usec.isdigit() and self.wall_period_s > 0.5 * int(wd_usec) * 1e-6:
+            self.warnings.append(f"systemd WatchdogSec ({int(wd_usec) * 1e-6:g} s) is under two loop periods "
+                                 f"({2 * self.wall_period_s:g} s): systemd will restart a healthy daemon")
         if abs(rate * self.spec.control_dt - 1.0) > 1e-6:
             self.warnings.append(f"loop rate {rate:g} Hz differs from the policy's control period "
                                  f"{self.spec.control_dt:g} s ({1.0 / self.spec.control_dt:g} Hz): it was trained "
@@ -124,6 +133,7 @@ class Daemon:
         self._stop = threading.Event()
         self._send_lock = threading.Lock()
         self._watchdog_tripped = False
+        self._all_off_left = 0
         self._log_file = None
         self._log = None
         self._enter_phase(0, announce=False)
@@ -187,6 +197,7 @@ class Daemon:
         elif not arm and self.armed:
             self.armed = False
             self._send(self.zero)
+            self._all_off_left = DISARM_ALL_OFF_CYCLES  # one datagram can be lost: repeat it for a while
             self._note("disarmed: all thrusters off")
 
     def _handle_mission(self, req: MissionRequest) -> tuple[bool, str]:
@@ -206,6 +217,9 @@ class Daemon:
             if not 0 <= req.task_index < len(self.spec.tasks):
                 return False, f"task {req.task_index} does not exist (the policy has {len(self.spec.tasks)})"
             task = self.spec.tasks[req.task_index].name
+            refused = None if self.cfg.allow_unvalidated else unvalidated_reason(self.spec, task, emb)
+            if refused:
+                return False, refused
             if task != self.mission.task:
                 mission = self._mission_for(task)
                 if mission is None:
@@ -213,6 +227,10 @@ class Daemon:
                 self.mission = mission
         if emb is None:
             emb = self.spec.task(self.mission.task).embedding_mean()
+        elif req.task_index is None and not self.cfg.allow_unvalidated:
+            refused = unvalidated_reason(self.spec, self.mission.task, emb)
+            if refused:
+                return False, refused
         self._set_embedding(emb)
         self._note(f"mission switch: {self.mission.task}, embedding {np.round(emb, 3).tolist()}")
         return True, self.mission.task
@@ -333,6 +351,9 @@ class Daemon:
             elif reason is None and self.safe_reason not in (None, "disarmed"):
                 self._note(f"resumed after: {self.safe_reason}")
             self.safe_reason = reason
+        if not self.armed and self._all_off_left > 0:
+            self._send(self.zero)
+            self._all_off_left -= 1
         if self.armed:
             self._advance_mission()
         self.transport.send_status({"armed": self.armed, "safe": reason, "phase": self.phase_index,

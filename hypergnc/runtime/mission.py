@@ -104,7 +104,23 @@ def _att(value, spec: PolicySpec, where: str):
     return q / n
 
 
-def parse_phases(raw: list[dict], spec: PolicySpec) -> list[Phase]:
+def unvalidated_reason(spec: PolicySpec, task: str, embedding=None) -> str | None:
+    """Why flying ``task`` (with ``embedding``, or the task's own) is refused, or None. A task the bundle marks
+    ``validated: false`` is refused, unless the phase flies an embedding inside the range of a validated task (the
+    embedding is what the policy was shown to fly). Bundles exported without evaluation (null) are not refused."""
+    ts = spec.task(task)
+    if ts.validated is not False:
+        return None
+    if embedding is not None:
+        for other in spec.tasks:
+            if other.validated and all(lo - 1e-9 <= e <= hi + 1e-9 for e, lo, hi in
+                                       zip(embedding, other.embedding_low, other.embedding_high)):
+                return None
+    return (f"task {task!r} did not pass evaluation in this bundle (spec.json validated: false); "
+            "fly it only with --allow-unvalidated")
+
+
+def parse_phases(raw: list[dict], spec: PolicySpec, allow_unvalidated: bool = False) -> list[Phase]:
     from hypergnc.runtime.policy import validate_embedding
 
     dim = 3 if spec.dof == 6 else 2
@@ -149,5 +165,8 @@ def parse_phases(raw: list[dict], spec: PolicySpec) -> list[Phase]:
                 emb = tuple(validate_embedding(emb))
             except ValueError as exc:
                 raise MissionError(f"{where}.embedding: {exc}") from None
+        refused = None if allow_unvalidated else unvalidated_reason(spec, task, emb)
+        if refused:
+            raise MissionError(f"{where}: {refused}")
         phases.append(Phase(m, duration, emb, hold, p))
     return phases

@@ -1,0 +1,117 @@
+"""Learning ablations: short runs at equal budget and seed, one change at a time, then a table and a curves PNG.
+
+    python benchmarks/learning_ablations.py run --out runs/ablations --iterations 100 --num-envs 2048
+    python benchmarks/learning_ablations.py report --out runs/ablations --png docs/learning_curves.png
+
+``run`` trains every variant that has no finished checkpoint yet (resumable: a stopped variant continues) and
+evaluates it (``hypergnc eval``, 1 seed x 32 episodes, all seven tasks); ``report`` prints the markdown table of
+docs/learning.md and draws the per-task return curves from the TensorBoard logs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+# name -> (description, overrides). A0 is the reference every other row changes one thing of.
+VARIANTS = {
+    "A0_batch": ("batch advantage normalization (rsl_rl's)", ["-o", "ppo.advantage_normalization=batch"]),
+    "A1_task": ("per-task advantage normalization", []),
+    "A2_noise": ("A1 + embedding noise U(0, 0.2) on inactive dims", ["-o", "env.embedding_noise=0.2"]),
+    "A3_pen": ("A1 + modulation penalty 1e-4", ["-o", "model.modulation_penalty=1e-4"]),
+}
+METRICS = [("docking", "e_p"), ("docking", "e_o"), ("track_velocities", "e_v"), ("track_velocities", "e_w"),
+           ("inspection", "sr"), ("navigation_obstacles", "e_p"), ("navigation_obstacles", "collided"),
+           ("docking_obstacles", "e_p"), ("stabilization", "e_v"), ("stabilization", "e_w"),
+           ("point_navigation", "e_p")]
+TASKS = ("docking", "track_velocities", "inspection", "navigation_obstacles")
+
+
+def run(args) -> None:
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    for name in args.variants or VARIANTS:
+        _, overrides = VARIANTS[name]
+        run_dir = out / name
+        final = run_dir / "checkpoints" / f"model_{args.iterations:06d}.pt"
+        if not final.exists():
+            cmd = ["hypergnc", "train", "--robot", args.robot, "--num-envs", str(args.num_envs), "--iterations",
+                   str(args.iterations), "--seed", str(args.seed), "--run-dir", str(run_dir), *overrides]
+            if (run_dir / "checkpoints").exists():
+                cmd.append("--resume")
+            print(" ".join(cmd), flush=True)
+            subprocess.run(cmd, check=True)
+        eval_json = out / f"{name}_eval.json"
+        if not eval_json.exists():
+            subprocess.run(["hypergnc", "eval", str(final), "--seeds", "1", "--episodes", "32", "--json",
+                            str(eval_json)], check=True)
+
+
+def _scalars(run_dir: Path) -> dict:
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    ea = EventAccumulator(str(run_dir / "tensorboard"), size_guidance={"scalars": 0})
+    ea.Reload()
+    return {t: [(e.step, e.value) for e in ea.Scalars(t)] for t in ea.Tags()["scalars"]}
+
+
+def report(args) -> None:
+    out = Path(args.out)
+    names = [n for n in VARIANTS if (out / f"{n}_eval.json").exists()]
+    head = "| variant | " + " | ".join(f"{t}.{m}" for t, m in METRICS) + " |"
+    print(head)
+    print("|" + "---|" * (len(METRICS) + 1))
+    for n in names:
+        ev = json.loads((out / f"{n}_eval.json").read_text())
+        cells = []
+        for t, m in METRICS:
+            v = ev.get(t, {}).get(m)
+            cells.append("—" if v is None else (f"{v:.1f}" if m == "sr" else f"{v:.3f}"))
+        print(f"| {n}: {VARIANTS[n][0]} | " + " | ".join(cells) + " |")
+    if args.png:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        fig, axes = plt.subplots(1, len(TASKS) + 1, figsize=(4 * (len(TASKS) + 1), 3.2))
+        for n in names:
+            s = _scalars(out / n)
+            for ax, task in zip(axes, TASKS):
+                xs = s.get(f"return/{task}", [])
+                ax.plot([x for x, _ in xs], [y for _, y in xs], label=n)
+                ax.set_title(f"return: {task}")
+                ax.set_xlabel("iteration")
+            lr = s.get("train/learning_rate", [])
+            axes[-1].plot([x for x, _ in lr], [y for _, y in lr], label=n)
+            axes[-1].set_yscale("log")
+            axes[-1].set_title("adaptive learning rate")
+        axes[0].legend(fontsize=7)
+        fig.tight_layout()
+        fig.savefig(args.png, dpi=110)
+        print(f"wrote {args.png}")
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    r = sub.add_parser("run", help="train and evaluate the variants that are not done yet")
+    r.add_argument("--out", required=True)
+    r.add_argument("--robot", default="intball2")
+    r.add_argument("--iterations", type=int, default=100)
+    r.add_argument("--num-envs", type=int, default=2048)
+    r.add_argument("--seed", type=int, default=0)
+    r.add_argument("--variants", nargs="*", choices=list(VARIANTS))
+    p = sub.add_parser("report", help="markdown table and curves from finished variants")
+    p.add_argument("--out", required=True)
+    p.add_argument("--png")
+    args = ap.parse_args(argv)
+    run(args) if args.cmd == "run" else report(args)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
