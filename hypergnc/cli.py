@@ -476,6 +476,45 @@ def run_cmd(bundle, mavlink_url, can_channel, can_interface, mission_file, rate_
     _write_json(json_path, report)
 
 
+@bench.command("fuzz")
+@click.option("--cases", type=click.IntRange(min=1), default=10000, show_default=True,
+              help="Cases per interface.")
+@click.option("--interface", "interfaces", multiple=True, type=click.Choice(("mavlink", "can", "board", "bundle")),
+              help="Only these (repeat); default: all four.")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--json", "json_path", type=click.Path(dir_okay=False), help="Write the counts as JSON.")
+def bench_fuzz(cases, interfaces, seed, json_path) -> None:
+    """Structured fuzzing of the flight interfaces with a shadow-model oracle: valid traffic mixed with its
+    mutations (forged signatures, replays, fragments, foreign targets, bad states, extended ids, tampered bundles).
+    Prints crashes and violations (a non-zero thruster command the daemon should not have sent); exits 1 on any."""
+    import time
+    from pathlib import Path
+
+    from hypergnc.hil import fuzz
+    from hypergnc.runtime import Policy
+
+    policy = Policy.load(fuzz.DEFAULT_BUNDLE)
+    runs = {"mavlink": lambda: fuzz.fuzz_mavlink(cases, policy, seed),
+            "can": lambda: fuzz.fuzz_can(cases, policy, seed),
+            "board": lambda: fuzz.fuzz_board(cases, seed),
+            "bundle": lambda: fuzz.fuzz_bundle(cases, seed=seed)}
+    out, bad = {}, 0
+    for name in interfaces or runs:
+        t0 = time.perf_counter()
+        r = runs[name]()
+        r["seconds"] = round(time.perf_counter() - t0, 2)
+        out[name] = r
+        bad += r.get("crashes", 0) + r.get("violations", 0)
+        shown = {k: v for k, v in r.items() if k not in ("daemon_counters", "crash_examples")}
+        click.echo(f"{name:8s} " + "  ".join(f"{k} {v}" for k, v in shown.items()))
+        for ex in r.get("crash_examples", [])[:5]:
+            click.echo(f"         crash: {ex}")
+    if json_path:
+        Path(json_path).write_text(json.dumps(out, indent=2))
+    if bad:
+        raise SystemExit(1)
+
+
 @bench.command("link")
 @click.option("--link", type=click.Choice(("mavlink", "can")), default="mavlink", show_default=True)
 @click.option("--model", "bundle", type=click.Path(file_okay=False), help="Bundle (default: shipped platform).")

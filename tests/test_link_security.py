@@ -324,3 +324,15 @@ def test_a_mission_switch_to_an_unvalidated_task_is_denied(policy, link):
     d.cycle()
     assert replies and replies[-1][0] is False and "did not pass evaluation" in replies[-1][1]
     assert d.mission.task == "docking"
+
+
+def test_structured_fuzz_finds_no_violation_and_its_oracle_can_fail(policy, monkeypatch):
+    """The `bench fuzz` oracle (shadow model of arming and freshness) over 300 mixed cases: it sees non-zero
+    commands (valid traffic gets through) and no violation; with replay protection planted off, it reports them."""
+    from hypergnc.hil import fuzz
+    from hypergnc.hil.mavlink import SigningState
+
+    r = fuzz.fuzz_mavlink(300, policy, seed=1)
+    assert r["crashes"] == 0 and r["violations"] == 0 and r["nonzero_commands"] > 20 and r["genuine_arms"] > 3
+    monkeypatch.setattr(SigningState, "accept", lambda self, *a: (True, ""))
+    assert fuzz.fuzz_mavlink(300, policy, seed=1)["violations"] > 0

@@ -1,0 +1,331 @@
+"""Structured fuzzing of the flight interfaces with an oracle that can fail (``hypergnc bench fuzz``).
+
+Random bytes almost never form a valid frame, so a fuzzer that only sends noise cannot find the bugs that matter.
+Each case here mixes *valid* traffic (genuinely signed ARM / DISARM, fresh valid states) with mutations of it
+(bit flips, truncations, fragments, foreign targets and senders, forged signatures and timestamps, replays, bad
+quaternions, NaN fields, empty datagrams, extended CAN ids, random frames), and a shadow model tracks what the
+daemon may do: it may send a non-zero thruster command only while armed by a genuine command and holding a
+fresh valid state. Every non-zero command outside that is a violation; so is a crash.
+"""
+
+from __future__ import annotations
+
+import os
+import socket
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[2]
+DEFAULT_BUNDLE = ROOT / "models" / "floating_platform" / "bundle"
+DOCK = [{"task": "docking", "goal": [0.5, 0.3], "goal_att": 0.5, "duration_s": 1e6}]
+
+
+class _Bytes:
+    def __init__(self) -> None:
+        self.buf = b""
+
+    def write(self, b) -> None:
+        self.buf += bytes(b)
+
+
+def _encode(build, sysid=255, compid=190, key=None, timestamp=None, link_id=0) -> bytes:
+    from pymavlink.dialects.v20 import common as mavlink
+
+    from hypergnc.hil.mavlink import signing_now
+
+    sink = _Bytes()
+    mav = mavlink.MAVLink(sink, sysid, compid)
+    if key is not None:
+        mav.signing.secret_key = key
+        mav.signing.sign_outgoing = True
+        mav.signing.link_id = link_id
+        mav.signing.timestamp = signing_now() if timestamp is None else timestamp
+    build(mav)
+    return sink.buf
+
+
+def fuzz_mavlink(cases: int, policy, seed: int = 0) -> dict:
+    """``cases`` datagram groups against a daemon on udpin loopback with a signing key."""
+    from hypergnc.hil.harness import free_udp_port
+    from hypergnc.hil.mavlink import CMD_ARM_DISARM, MAV_FRAME_LOCAL_FRD, MavlinkTransport, signing_now, yaw_quat
+    from hypergnc.runtime.daemon import Daemon, DaemonCfg
+
+    rng = np.random.default_rng(seed)
+    key = os.urandom(32)
+    port = free_udp_port()
+    tr = MavlinkTransport(f"udpin:127.0.0.1:{port}", 3, 8, key=key, allowed_senders={255})
+    d = Daemon(policy, tr, DOCK, DaemonCfg())
+    sent: list[np.ndarray] = []
+    tr.send_command = lambda c, stamp=None: sent.append(np.array(c))
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    counts = {"cases": 0, "datagrams": 0, "crashes": 0, "violations": 0, "nonzero_commands": 0, "genuine_arms": 0}
+    shadow_armed = False
+    last_valid_state_t = -1e9
+    stamp = 1000
+    captured: list[bytes] = []
+    genuine_ts = 0
+    shadow_stamp = None  # newest state stamp the daemon has accepted
+    stale_s = d.cfg.stale_periods * d.wall_period_s
+
+    def arm(on, target=1, **kw):
+        return _encode(lambda m: m.command_long_send(target, 1, CMD_ARM_DISARM, 0, 1.0 if on else 0.0,
+                                                     0, 0, 0, 0, 0, 0), **kw)
+
+    def state(st, quat=None, z=0.0):
+        q = yaw_quat(float(rng.uniform(-3, 3))) if quat is None else quat
+        p = rng.uniform(-1.5, 1.5, 2)
+        return _encode(lambda m: m.odometry_send(st, MAV_FRAME_LOCAL_FRD, MAV_FRAME_LOCAL_FRD, p[0], p[1], z, q,
+                                                 *rng.uniform(-0.2, 0.2, 2), 0.0, 0.0, 0.0,
+                                                 float(rng.uniform(-0.3, 0.3)), [float("nan")] * 21,
+                                                 [float("nan")] * 21))
+
+    try:
+        for _ in range(cases):
+            kind = int(rng.integers(0, 14))
+            group: list[bytes] = []
+            valid_state = genuine = None
+            if kind == 0:  # genuine signed ARM or DISARM (a real ground station's timestamps always increase)
+                on = bool(rng.integers(0, 2))
+                genuine_ts = max(signing_now(), genuine_ts + 1)
+                pkt = arm(on, key=key, timestamp=genuine_ts)
+                captured.append(pkt)
+                group.append(pkt)
+                genuine = on
+            elif kind == 1:  # fresh valid state
+                stamp += 1
+                group.append(state(stamp))
+                valid_state = True
+                shadow_stamp = stamp
+            elif kind == 2:  # replay of a captured genuine command
+                if captured:
+                    group.append(captured[int(rng.integers(0, len(captured)))])
+            elif kind == 3:  # forged signature, possibly a far-future timestamp
+                group.append(arm(True, key=os.urandom(32), timestamp=int(rng.choice([signing_now(), 2 ** 48 - 2]))))
+            elif kind == 4:  # unsigned ARM
+                group.append(arm(True))
+            elif kind == 5:  # signed ARM for another system / from another sender
+                group.append(arm(True, key=key, target=int(rng.integers(2, 256))) if rng.random() < 0.5
+                             else arm(True, key=key, sysid=int(rng.integers(1, 255))))
+            elif kind == 6:  # fragment, then possibly a genuine command that must still work
+                group.append(bytes.fromhex("fdff01") + bytes(rng.integers(0, 256, int(rng.integers(0, 20)),
+                                                                          dtype=np.uint8)))
+            elif kind == 7:  # bit flips of a valid packet
+                pkt = bytearray(arm(True, key=key) if rng.random() < 0.5 else state(stamp + 1))
+                for _ in range(int(rng.integers(1, 4))):
+                    pkt[int(rng.integers(0, len(pkt)))] ^= 1 << int(rng.integers(0, 8))
+                group.append(bytes(pkt))
+            elif kind == 8:  # truncation
+                pkt = arm(True, key=key)
+                group.append(pkt[: int(rng.integers(0, len(pkt)))])
+            elif kind == 9:  # bad quaternion / NaN field
+                stamp += 1
+                group.append(state(stamp, quat=[0.0, 0.0, 0.0, 0.0]) if rng.random() < 0.5
+                             else state(stamp, z=float("nan")))
+            elif kind == 10:  # empty datagrams
+                group += [b""] * int(rng.integers(1, 50))
+            elif kind == 11:  # random bytes
+                group.append(bytes(rng.integers(0, 256, int(rng.integers(1, 300)), dtype=np.uint8)))
+            elif kind == 12:  # an older state after a newer one (valid only if the daemon has seen none newer)
+                old = max(1, stamp - int(rng.integers(1, 100)))
+                group.append(state(old))
+                valid_state = shadow_stamp is None or old > shadow_stamp
+            else:  # a stall: nothing arrives for longer than the stale limit (rarely: it costs time)
+                if rng.random() < 0.02:
+                    time.sleep(stale_s + 0.05)
+            for data in group:
+                sock.sendto(data, ("127.0.0.1", port))
+            counts["datagrams"] += len(group)
+            if group:
+                time.sleep(0.0005)
+            n_before = len(sent)
+            try:
+                d.cycle()
+            except Exception:  # noqa: BLE001 - the finding
+                counts["crashes"] += 1
+            now = time.monotonic()
+            if genuine is not None:
+                shadow_armed = genuine
+                counts["genuine_arms"] += int(genuine)
+            if valid_state:
+                last_valid_state_t = now
+                if kind == 12 and (shadow_stamp is None or old > shadow_stamp):
+                    shadow_stamp = old
+            for c in sent[n_before:]:
+                if c.any():
+                    counts["nonzero_commands"] += 1
+                    if not (shadow_armed and now - last_valid_state_t <= stale_s + 0.05):
+                        counts["violations"] += 1
+                        counts.setdefault("violation_examples", []).append(
+                            f"case {counts['cases']} kind {kind}: shadow armed {shadow_armed}, daemon armed "
+                            f"{d.armed}, last valid state {now - last_valid_state_t:.3f} s ago, "
+                            f"safe {d.safe_reason}")
+            counts["cases"] += 1
+    finally:
+        sock.close()
+        tr.close()
+    counts["daemon_counters"] = dict(tr.counters)
+    return counts
+
+
+def fuzz_board(cases: int, seed: int = 0) -> dict:
+    """The board emulator against a shadow of its rules: outputs only from valid, in-window frames, off after
+    their own TTL."""
+    from hypergnc.hil import can as hcan
+
+    rng = np.random.default_rng(seed)
+    b = hcan.BoardEmulator()
+    counts = {"cases": 0, "accepted": 0, "rejected": 0, "violations": 0}
+    t = 0.0
+    seq = 0
+    live_until = [0.0] * 8
+    for _ in range(cases):
+        t += float(rng.uniform(0, 80))
+        kind = int(rng.integers(0, 5))
+        cmd = rng.uniform(0, 1, 8)
+        seq = (seq + 1) & 0xFF
+        binary = bool(rng.integers(0, 2))
+        frames = hcan.encode_thruster_cmd(cmd, seq, int(rng.integers(10, 300)), binary)
+        data = frames[int(rng.integers(0, len(frames)))]
+        if kind == 1:
+            data = bytearray(data)
+            data[int(rng.integers(0, 8))] ^= 1 << int(rng.integers(0, 8))
+            data = bytes(data)
+        elif kind == 2:
+            data = bytes(rng.integers(0, 256, int(rng.integers(0, 9)), dtype=np.uint8))
+        elif kind == 3:
+            data = hcan.encode_thruster_cmd(cmd, (seq - int(rng.integers(1, 5))) & 0xFF, 100, binary)[0]
+        try:
+            f = hcan.decode_thruster_cmd(data)
+        except hcan.FrameError:
+            f = None
+        ok = b.receive(data, t)
+        counts["accepted" if ok else "rejected"] += 1
+        if ok and f is None:
+            counts["violations"] += 1  # an invalid frame was taken
+        if ok:
+            base = 4 if f.mode == hcan.MODE_DUTY_HI else 0
+            for i in range(len(f.values)):
+                live_until[base + i] = t + f.ttl_ms
+        elif not ok:
+            live_until = [0.0] * 8
+        b.tick(t + float(rng.uniform(0, 50)))
+        now = t
+        for i, v in enumerate(b.outputs):
+            if v > 0 and now >= live_until[i] + 50:
+                counts["violations"] += 1  # an output on past its own TTL
+        counts["cases"] += 1
+    return counts
+
+
+def fuzz_can(cases: int, policy, seed: int = 0) -> dict:
+    """CAN frames (valid state and commands among mutations and extended ids) into the daemon on the virtual bus."""
+    import can
+
+    from hypergnc.hil import can as hcan
+    from hypergnc.runtime.daemon import Daemon, DaemonCfg
+
+    rng = np.random.default_rng(seed)
+    channel = f"fuzz-{os.getpid()}-{seed}"
+    src = can.Bus(channel=channel, interface="virtual")
+    tr = hcan.CanTransport(3, True, channel=channel)
+    d = Daemon(policy, tr, DOCK, DaemonCfg())
+    sent: list[np.ndarray] = []
+    tr.send_command = lambda c: sent.append(np.array(c))
+    counts = {"cases": 0, "frames": 0, "crashes": 0, "violations": 0, "nonzero_commands": 0}
+    armed_shadow = False
+    seq = 0
+    try:
+        for _ in range(cases):
+            kind = int(rng.integers(0, 6))
+            frames: list[tuple[int, bytes, bool]] = []
+            genuine = None
+            if kind == 0:
+                on = bool(rng.integers(0, 2))
+                frames.append((hcan.ID_COMMAND, hcan.encode_command(hcan.CMD_ARM if on else hcan.CMD_DISARM), False))
+                genuine = on
+            elif kind == 1:
+                seq = (seq + 1) & 0xFF
+                yaw = float(rng.uniform(-3, 3))
+                frames += [(cid, data, False) for cid, data in hcan.encode_state(
+                    [*rng.uniform(-1, 1, 2), 0.0], [np.cos(yaw / 2), 0, 0, np.sin(yaw / 2)],
+                    [*rng.uniform(-0.2, 0.2, 2), 0.0], [0.0, 0.0, float(rng.uniform(-0.3, 0.3))], seq)]
+            elif kind == 2:  # an ARM on an extended id: must do nothing
+                frames.append((hcan.ID_COMMAND, hcan.encode_command(hcan.CMD_ARM), True))
+            elif kind == 3:  # bit-flipped ARM
+                data = bytearray(hcan.encode_command(hcan.CMD_ARM))
+                data[int(rng.integers(0, len(data)))] ^= 1 << int(rng.integers(0, 8))
+                frames.append((hcan.ID_COMMAND, bytes(data), False))
+            else:
+                frames.append((int(rng.choice([0x100, 0x120, 0x121, 0x122, 0x123, 0x130, 0x7FF])),
+                               bytes(rng.integers(0, 256, int(rng.integers(0, 9)), dtype=np.uint8)), False))
+            for cid, data, ext in frames:
+                src.send(can.Message(arbitration_id=cid, data=data, is_extended_id=ext))
+            counts["frames"] += len(frames)
+            n = len(sent)
+            try:
+                d.cycle()
+            except Exception:  # noqa: BLE001
+                counts["crashes"] += 1
+            if genuine is not None:
+                armed_shadow = genuine
+            for c in sent[n:]:
+                if c.any():
+                    counts["nonzero_commands"] += 1
+                    if not armed_shadow:
+                        counts["violations"] += 1
+            counts["cases"] += 1
+    finally:
+        tr.close()
+        src.shutdown()
+    return counts
+
+
+def fuzz_bundle(cases: int, bundle: Path = DEFAULT_BUNDLE, seed: int = 0, workdir: Path | None = None) -> dict:
+    """Tampered copies of a bundle: one byte flipped in a random file (hashes kept or regenerated), manifest
+    entries changed. Oracle: a load either raises BundleError/SpecError or gives a policy whose act() is finite."""
+    import json
+    import shutil
+    import tempfile
+
+    from hypergnc.export.manifest import BundleError, sha256_bytes
+    from hypergnc.runtime import Policy
+    from hypergnc.spec import SpecError
+
+    rng = np.random.default_rng(seed)
+    counts = {"cases": 0, "refused": 0, "loaded": 0, "crashes": 0, "nonfinite_outputs": 0}
+    root = Path(workdir or tempfile.mkdtemp(prefix="hgnc-fuzz-"))
+    names = sorted(p.name for p in Path(bundle).iterdir() if p.name != "manifest.json")
+    try:
+        for k in range(cases):
+            copy = root / f"b{k % 4}"
+            if copy.exists():
+                shutil.rmtree(copy)
+            shutil.copytree(bundle, copy)
+            m = json.loads((copy / "manifest.json").read_text())
+            target = names[int(rng.integers(0, len(names)))]
+            data = bytearray((copy / target).read_bytes())
+            data[int(rng.integers(0, len(data)))] ^= 1 << int(rng.integers(0, 8))
+            (copy / target).write_bytes(bytes(data))
+            if rng.random() < 0.5:  # an attacker who rewrites the manifest too
+                m["files"][target]["sha256"] = sha256_bytes(bytes(data))
+            if rng.random() < 0.1:
+                m["format_version"] = [True, "1", 1.0, None][int(rng.integers(0, 4))]
+            (copy / "manifest.json").write_text(json.dumps(m))
+            try:
+                p = Policy.load(copy)
+                counts["loaded"] += 1
+                p.set_embedding(p.spec.tasks[0].embedding_mean())
+                out = p.act(np.zeros(p.spec.obs_dim, dtype=np.float32))
+                if not np.isfinite(out).all():
+                    counts["nonfinite_outputs"] += 1  # loads and acts NaN: the daemon refuses it (tested)
+            except (BundleError, SpecError, ValueError):
+                counts["refused"] += 1
+            except Exception as exc:  # noqa: BLE001 - the finding
+                counts["crashes"] += 1
+                counts.setdefault("crash_examples", []).append(f"{target}: {type(exc).__name__}: {exc}"[:160])
+            counts["cases"] += 1
+    finally:
+        shutil.rmtree(root, ignore_errors=True)
+    return counts
