@@ -118,7 +118,9 @@ def _parse_embedding(text: str | None):
 @click.option("--eval", "eval_json", type=click.Path(exists=True, dir_okay=False),
               help="`hypergnc eval --json` result of this checkpoint: marks each task validated or not in spec.json "
                    "(criteria: hypergnc.spec.VALIDATION_CRITERIA); the flight side refuses unvalidated tasks.")
-def export_cmd(checkpoint, out_dir, embedding, force, eval_json) -> None:
+@click.option("--sign-key", type=click.Path(exists=True, dir_okay=False),
+              help="Sign the manifest with this key (HMAC-SHA256, manifest.sig); `run --bundle-key` then requires it.")
+def export_cmd(checkpoint, out_dir, embedding, force, eval_json, sign_key) -> None:
     """Bake a checkpoint into a verified bundle: spec.json, weights.npz, modulate.onnx, policy.onnx,
     [policy_fixed.onnx], policy.h, golden.npz and manifest.json (SHA-256 of every file)."""
     from hypergnc.export.bake import ExportError, export_bundle
@@ -143,6 +145,13 @@ def export_cmd(checkpoint, out_dir, embedding, force, eval_json) -> None:
         raise click.ClickException(str(exc)) from None
     size = sum(f["bytes"] for f in manifest["files"].values())
     click.echo(f"wrote {out_dir}: {len(manifest['files'])} files, {size / 1024:.0f} KiB")
+    if sign_key:
+        from hypergnc.export.manifest import BundleError, read_key_file, sign_manifest
+
+        try:
+            click.echo(f"signed: {sign_manifest(out_dir, read_key_file(sign_key))}")
+        except BundleError as exc:
+            raise click.ClickException(str(exc)) from None
     report = verify_bundle(out_dir)
     for engine, r in report["engines"].items():
         click.echo(f"  {engine:18s} max |delta| {r['max_abs_diff']:.2e}  {'ok' if r['ok'] else 'FAILED'}")
@@ -407,8 +416,12 @@ def hil_cmd(bundle, link, plant, mission_file, faults, time_scale, rate_hz, key_
               help="This daemon's MAVLink component id (commands target it or 0).")
 @click.option("--ground-system", "ground_systems", type=click.IntRange(1, 255), multiple=True,
               help="Accept MAVLink commands only from this system id (repeatable; default: any, with a warning).")
+@click.option("--sign-state", is_flag=True,
+              help="With --key: also drop unsigned or badly signed state messages (default: state may be unsigned).")
 @click.option("--signing-state", type=click.Path(dir_okay=False),
               help="Replay table of the signed link, kept across restarts (default: the key file + '.state').")
+@click.option("--bundle-key", type=click.Path(exists=True, dir_okay=False),
+              help="Refuse the bundle unless its manifest is signed with this key (export --sign-key).")
 @click.option("--arm", is_flag=True, help="Arm at start (default: wait for an arm command).")
 @click.option("--allow-unvalidated", is_flag=True,
               help="Fly tasks that the bundle marks as not validated (they failed `hypergnc eval`).")
@@ -416,7 +429,7 @@ def hil_cmd(bundle, link, plant, mission_file, faults, time_scale, rate_hz, key_
 @click.option("--log", "log_path", type=click.Path(dir_okay=False), help="CSV log, one line per cycle.")
 @click.option("--json", "json_path", type=click.Path(dir_okay=False), help="Write the final report as JSON.")
 def run_cmd(bundle, mavlink_url, can_channel, can_interface, mission_file, rate_hz, stale_periods, key_file,
-            system_id, component_id, ground_systems, signing_state, arm, allow_unvalidated,
+            system_id, component_id, ground_systems, sign_state, signing_state, bundle_key, arm, allow_unvalidated,
             duration, log_path, json_path) -> None:
     """The flight daemon: fixed-rate loop, state in, thruster commands out, mission switch by command, failsafes.
     Stops on SIGTERM/SIGINT with all thrusters off. Under systemd use Type=notify and WatchdogSec
@@ -432,14 +445,16 @@ def run_cmd(bundle, mavlink_url, can_channel, can_interface, mission_file, rate_
         raise click.UsageError("give exactly one of --mavlink URL or --can CHANNEL")
     phases = _mission_arg(mission_file)
     try:
-        policy = Policy.load(bundle)
+        from hypergnc.export.manifest import read_key_file
+
+        policy = Policy.load(bundle, key=read_key_file(bundle_key) if bundle_key else None)
         spec = policy.spec
         if mavlink_url:
             from hypergnc.hil.mavlink import MavlinkTransport, read_key
 
             key = read_key(key_file) if key_file else None
             transport = MavlinkTransport(
-                mavlink_url, spec.dof, spec.action.num_thrusters, key=key, system_id=system_id,
+                mavlink_url, spec.dof, spec.action.num_thrusters, key=key, sign_state=sign_state, system_id=system_id,
                 component_id=component_id, allowed_senders=ground_systems or None,
                 signing_state_path=(signing_state or f"{key_file}.state") if key_file else None)
             for warning in transport.warnings:

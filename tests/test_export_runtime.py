@@ -271,3 +271,27 @@ def test_spec_values_out_of_range_are_refused(bundle, field, value, message):
         data[field] = value
     with pytest.raises(SpecError, match=message):
         PolicySpec.from_dict(data)
+
+
+def test_signed_manifest_is_required_and_checked_with_a_key(bundle, tmp_path):
+    """The manifest is integrity; with a lab key it is also authenticity: a re-hashed tampering is refused."""
+    from hypergnc.export.manifest import sha256_bytes, sign_manifest
+
+    key, other = os.urandom(32), os.urandom(32)
+    copy = tmp_path / "b"
+    shutil.copytree(bundle["dir"], copy)
+    with pytest.raises(BundleError, match="manifest.sig: missing"):
+        Policy.load(copy, key=key)
+    sign_manifest(copy, key)
+    assert Policy.load(copy, key=key).spec.robot == bundle["robot"]
+    with pytest.raises(BundleError, match="does not match this key"):
+        Policy.load(copy, key=other)
+    # An attacker alters a file and regenerates its hash: integrity passes, the signature does not.
+    m = json.loads((copy / "manifest.json").read_text())
+    data = bytearray((copy / "weights.npz").read_bytes())
+    data[-10] ^= 1
+    (copy / "weights.npz").write_bytes(bytes(data))
+    m["files"]["weights.npz"]["sha256"] = sha256_bytes(bytes(data))
+    (copy / "manifest.json").write_text(json.dumps(m))
+    with pytest.raises(BundleError, match="does not match this key"):
+        Policy.load(copy, key=key)

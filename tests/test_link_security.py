@@ -336,3 +336,15 @@ def test_structured_fuzz_finds_no_violation_and_its_oracle_can_fail(policy, monk
     assert r["crashes"] == 0 and r["violations"] == 0 and r["nonzero_commands"] > 20 and r["genuine_arms"] > 3
     monkeypatch.setattr(SigningState, "accept", lambda self, *a: (True, ""))
     assert fuzz.fuzz_mavlink(300, policy, seed=1)["violations"] > 0
+
+
+def test_sign_state_drops_unsigned_states(policy, link):
+    key = os.urandom(32)
+    d, tr, sent, send = link(key=key, arm=True)
+    tr.sign_state = True
+    send(odometry_packet(1000))
+    d.cycle()
+    assert d.state is None and not _fires(sent)
+    send(odometry_packet(1001, key=key))
+    d.cycle()
+    assert d.state is not None and _fires(sent)

@@ -44,8 +44,37 @@ def write_manifest(bundle: Path, files: list[str], source_sha256: str | None, ex
     return manifest
 
 
-def read_verified(bundle: str | Path, required: tuple[str, ...] = ()) -> tuple[dict, dict[str, bytes]]:
-    """Check the manifest, then return (manifest, {file: bytes}) of every listed file.
+SIGNATURE = "manifest.sig"  # HMAC-SHA256 of manifest.json's bytes with a lab key, hex (optional)
+
+
+def read_key_file(path: str | Path) -> bytes:
+    """A bundle signing key: at least 32 bytes, raw or as hex text."""
+    data = Path(path).read_bytes()
+    try:
+        text = data.decode().strip()
+        key = bytes.fromhex(text) if len(text) >= 64 else b""
+    except (UnicodeDecodeError, ValueError):
+        key = b""
+    key = key or data
+    if len(key) < 32:
+        raise BundleError(f"{path}: a bundle key needs at least 32 bytes (raw or hex), got {len(key)}")
+    return key
+
+
+def sign_manifest(bundle: str | Path, key: bytes) -> Path:
+    """Write manifest.sig: the manifest's integrity (SHA-256 of every file) becomes authenticity for key holders."""
+    import hmac
+
+    bundle = Path(bundle)
+    tag = hmac.new(key, (bundle / MANIFEST).read_bytes(), "sha256").hexdigest()
+    (bundle / SIGNATURE).write_text(tag + "\n")
+    return bundle / SIGNATURE
+
+
+def read_verified(bundle: str | Path, required: tuple[str, ...] = (),
+                  key: bytes | None = None) -> tuple[dict, dict[str, bytes]]:
+    """Check the manifest (and with ``key`` its HMAC signature, manifest.sig), then return (manifest,
+    {file: bytes}) of every listed file.
 
     The bytes returned are the bytes that were hashed, so a file cannot change between the check and its use.
     """
@@ -55,8 +84,19 @@ def read_verified(bundle: str | Path, required: tuple[str, ...] = ()) -> tuple[d
     mpath = bundle / MANIFEST
     if not mpath.exists():
         raise BundleError(f"{mpath}: missing (not an exported bundle?)")
+    raw = mpath.read_bytes()
+    if key is not None:
+        import hmac
+
+        spath = bundle / SIGNATURE
+        if not spath.is_file():
+            raise BundleError(f"{spath}: missing (a key was given: the bundle must be signed, hypergnc export "
+                              "--sign-key)")
+        tag = spath.read_text(errors="replace").strip()
+        if not hmac.compare_digest(tag, hmac.new(key, raw, "sha256").hexdigest()):
+            raise BundleError(f"{spath}: the manifest's signature does not match this key (altered or re-signed)")
     try:
-        manifest = json.loads(mpath.read_text())
+        manifest = json.loads(raw.decode())
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise BundleError(f"{mpath}: not valid JSON ({exc})") from None
     if not isinstance(manifest, dict) or not isinstance(manifest.get("files"), dict):

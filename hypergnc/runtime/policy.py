@@ -70,9 +70,9 @@ class Policy:
 
     # ------------------------------------------------------------------ loading
     @classmethod
-    def load(cls, bundle_dir: str | Path, engine: str = "numpy") -> Policy:
+    def load(cls, bundle_dir: str | Path, engine: str = "numpy", key: bytes | None = None) -> Policy:
         bundle_dir = Path(bundle_dir)
-        manifest, files = read_verified(bundle_dir, required=("spec.json", "weights.npz", "policy.onnx"))
+        manifest, files = read_verified(bundle_dir, required=("spec.json", "weights.npz", "policy.onnx"), key=key)
         try:
             spec = PolicySpec.from_json(files["spec.json"].decode())
         except SpecError as exc:
