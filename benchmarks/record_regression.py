@@ -1,7 +1,7 @@
 """Record the shipped models' regression figures: each bundle through the NumPy runtime in the torch simulator
 (fixed seed), the metrics that tests/test_models.py holds them to.
 
-    python benchmarks/record_regression.py            # writes models/<robot>/regression.json
+    python benchmarks/record_regression.py [ROBOT ...]   # writes models/<robot>/regression.json
 """
 
 from __future__ import annotations
@@ -12,8 +12,8 @@ from pathlib import Path
 from hypergnc.twin.runner import run_task
 
 ROOT = Path(__file__).resolve().parent.parent
-CASES = {"floating_platform": ("docking", "navigation_obstacles", "track_velocities"),
-         "intball2": ("docking", "navigation_obstacles")}
+CASES = {"floating_platform": ("docking", "navigation_obstacles", "track_velocities", "inspection"),
+         "intball2": ("docking", "navigation_obstacles", "track_velocities", "inspection", "point_navigation")}
 EPISODES, SEED = 8, 123
 
 
@@ -28,7 +28,9 @@ def record(robot: str) -> dict:
 
 
 if __name__ == "__main__":
-    for robot in CASES:
+    import sys
+
+    for robot in sys.argv[1:] or CASES:
         path = ROOT / "models" / robot / "regression.json"
         path.write_text(json.dumps(record(robot), indent=2) + "\n")
         print(f"wrote {path}")
