@@ -247,21 +247,26 @@ def test_mission_switch_takes_effect_on_the_next_cycle(policy):
 
 def test_watchdog_forces_all_off_when_the_loop_stalls(policy):
     d, tr = _daemon(policy, arm_on_start=True, rate_hz=50, watchdog_periods=2)
-    import threading
-
-    stalled = threading.Event()
+    window: list[float] = []
     real_cycle = d.cycle
 
     def cycle(now=None):
-        if d.counters["cycles"] == 3:
-            stalled.set()
+        if d.counters["cycles"] == 3 and not window:
+            window.append(time.monotonic())
             time.sleep(0.3)  # the loop hangs for 15 periods
+            window.append(time.monotonic())
         return real_cycle(now)
 
     d.cycle = cycle
+    sends: list[tuple[float, np.ndarray]] = []
+    real_send = tr.send_command
+    tr.send_command = lambda c: (sends.append((time.monotonic(), np.array(c))), real_send(c))
     report = d.run(cycles=6)
     assert report["counters"]["watchdog_trips"] >= 1
     assert any("WATCHDOG" in e["event"] for e in report["events"])
+    # All-off frames went out *during* the stall, from the watchdog thread (the loop itself was asleep).
+    during = [c for t, c in sends if window[0] < t < window[1]]
+    assert len(during) >= 2 and not any(c.any() for c in during), (window, [t for t, _ in sends])
 
 
 # ---------------------------------------------------------------------------------------------- links
@@ -416,6 +421,9 @@ def test_run_command_flies_against_the_plant(tmp_path):
             proc.kill()
         plant.close()
     assert proc.returncode == 0, out
+    rows = [ln.split(",") for ln in log.read_text().splitlines()[1:]]
+    flown = [r for r in rows if r[4] == "1" and r[5] == "" and any(float(c) > 0 for c in r[7].split())]
+    assert len(flown) > 10, "the daemon must actually fly (not sit in safe mode): " + out[-500:]
     assert plant.commands_rx > 10 and plant.heartbeats >= 1
     assert plant.last_heartbeat.type == 45  # MAV_TYPE_SPACECRAFT_ORBITER
     assert not plant.outputs().any()  # the last command: all off
