@@ -234,10 +234,13 @@ def open_bus(channel: str = "hypergnc", interface: str = "virtual", **kwargs):
         raise RuntimeError(f"cannot open CAN bus {interface}:{channel} ({exc})") from None
 
 
+SEND_TIMEOUT_S = 0.005  # a full transmit queue must not block the loop (nor the watchdog behind the send lock)
+
+
 def _send(bus, can_id: int, data: bytes) -> None:
     import can
 
-    bus.send(can.Message(arbitration_id=can_id, data=data, is_extended_id=False))
+    bus.send(can.Message(arbitration_id=can_id, data=data, is_extended_id=False), timeout=SEND_TIMEOUT_S)
 
 
 class _StateAssembler:
