@@ -240,9 +240,13 @@ def test_mission_switch_takes_effect_on_the_next_cycle(policy):
     tr.push(MissionRequest(embedding=(2.0, 0, 0, 0, 0), token="bad"))
     d.cycle()
     assert tr.replies[-1][:2] == ("bad", False) and "outside" in tr.replies[-1][2]
-    tr.push(MissionRequest(task_index=1, token="t"))  # track_velocities: the mission has no targets for it
+    tr.push(MissionRequest(task_index=1, token="t"))  # track_velocities: failed the bundle's evaluation
     d.cycle()
-    assert tr.replies[-1][:2] == ("t", False) and "needs goals" in tr.replies[-1][2]
+    assert tr.replies[-1][:2] == ("t", False) and "did not pass evaluation" in tr.replies[-1][2]
+    d.cfg.allow_unvalidated = True
+    tr.push(MissionRequest(task_index=1, token="t2"))  # forced: but the mission has no targets for it
+    d.cycle()
+    assert tr.replies[-1][:2] == ("t2", False) and "needs goals" in tr.replies[-1][2]
 
 
 def test_watchdog_forces_all_off_when_the_loop_stalls(policy):

@@ -4,6 +4,7 @@ link checks (issue items in the docstrings) and asserts the failsafe holds over 
 
 from __future__ import annotations
 
+import math
 import os
 import socket
 import time
@@ -348,3 +349,43 @@ def test_sign_state_drops_unsigned_states(policy, link):
     send(odometry_packet(1001, key=key))
     d.cycle()
     assert d.state is not None and _fires(sent)
+
+
+@pytest.mark.parametrize("prefix", [b"\xfd", b"\xfe", bytes.fromhex("fdff01")])
+def test_a_fragment_in_front_of_a_command_in_the_same_datagram(link, prefix):
+    """Found by the black-box review: a stray magic byte or truncated frame at the start of a datagram made the
+    parser wait for a body that never came and swallow the genuine DISARM behind it."""
+    key = os.urandom(32)
+    d, tr, sent, send = link(key=key)
+    send(arm_packet(key=key))
+    d.cycle()
+    assert d.armed
+    send(prefix + arm_packet(arm=False, key=key))
+    d.cycle()
+    assert not d.armed
+
+
+def test_an_out_of_plane_state_is_not_flown_on_3dof(link):
+    """Found by the black-box review: z = 1e30, a 90° roll or vz = 1e6 were flown by the planar robot."""
+    d, tr, sent, send = link(arm=True)
+    roll = [math.cos(0.8), math.sin(0.8), 0.0, 0.0]
+    for k, pkt in enumerate([odometry_packet(1000, quat=roll), _packet(lambda m: m.odometry_send(
+            1001, MAV_FRAME_LOCAL_FRD, MAV_FRAME_LOCAL_FRD, 1.4, -0.6, 1e30, yaw_quat(2.0), 0, 0, 0, 0, 0, 0,
+            [float("nan")] * 21, [float("nan")] * 21))]):
+        send(pkt)
+        d.cycle()
+        assert d.state is None and not _fires(sent), k
+    assert "out of plane" in tr.last_error
+
+
+def test_a_forged_future_stamp_holds_the_real_states_out_for_one_second_at_most(link):
+    d, tr, sent, send = link(arm=True)
+    send(odometry_packet(10 ** 9 + 5_000_000))  # 5 s ahead of the real source's clock
+    d.cycle()
+    send(odometry_packet(10 ** 9))
+    d.cycle()
+    assert d.state.stamp == 10 ** 9 + 5_000_000  # a backwards stamp right after: dropped
+    time.sleep(1.1)
+    send(odometry_packet(10 ** 9 + 1))
+    d.cycle()
+    assert d.state.stamp == 10 ** 9 + 1  # no accepted state for a second: the real stream is taken again

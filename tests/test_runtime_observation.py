@@ -82,4 +82,4 @@ def test_unvalidated_tasks_are_refused_unless_forced():
     # flying it with a validated task's embedding (docking's range) is what was shown to work
     dock = spec.task("docking").embedding_mean()
     assert unvalidated_reason(spec, "point_navigation", dock) is None
-    assert unvalidated_reason(spec, "stabilization") is None  # not evaluated: null, not refused
+    assert "never evaluated" in unvalidated_reason(spec, "stabilization")  # null: refused as well

@@ -145,6 +145,8 @@ class _MocapDiff:
 
 MAX_DATAGRAMS_PER_POLL = 4096  # a flood cannot hold the loop: at most this many datagrams ...
 POLL_BUDGET_S = 0.005  # ... or this long per poll; the rest waits for the next cycle (their arrival time is kept)
+RESYNC_S = 1.0  # [s] after this long without an accepted state, a backwards time_usec is taken (source restart)
+PLANAR_LIMITS = {"z": 10.0, "vz": 5.0, "tilt": 0.2, "roll_pitch_rate": 5.0}  # [m, m/s, rad, rad/s] 3-DOF sanity
 MAX_COMMANDS_PER_POLL = 8  # COMMAND_LONGs acted on per poll; more are dropped and counted
 SIGNING_WINDOW = 6000 * 1000  # [10 µs] a new signing stream may be at most 1 minute behind our clock
 _SIGNING_EPOCH = 1420070400.0  # MAVLink 2 signing timestamps: 10 µs units since 2015-01-01 00:00 UTC
@@ -370,6 +372,7 @@ class MavlinkTransport(Transport):
         self._last_heartbeat = 0.0
         self._stamp = 0
         self._last_state_stamp: int | None = None
+        self._last_state_rx = -1e9
         self.heartbeat_period_s = 1.0
         self._commands_this_poll = 0
 
@@ -398,14 +401,7 @@ class MavlinkTransport(Transport):
             if not data:
                 self.count("empty_datagrams")
                 continue
-            parser = self._new_parser() if self.datagrams else self._stream_parser
-            try:
-                msgs = parser.parse_buffer(data) or []
-            except Exception as exc:  # noqa: BLE001 - pymavlink raises many kinds on garbage
-                self.count("frames_rejected", f"undecodable datagram: {exc}")
-                continue
-            if self.datagrams and (parser.buf_len() if hasattr(parser, "buf_len") else 0):
-                self.count("frames_rejected", "datagram ends inside a message")
+            msgs = self._parse_datagram(data) if self.datagrams else self._parse_stream(data)
             for msg in msgs:
                 ev, accepted = self._checked_event(msg, t_rx)
                 if accepted:
@@ -413,6 +409,37 @@ class MavlinkTransport(Transport):
                 if ev is not None:
                     events.append(ev)
         return events
+
+    def _parse_stream(self, data: bytes) -> list:
+        try:
+            return self._stream_parser.parse_buffer(data) or []
+        except Exception as exc:  # noqa: BLE001 - pymavlink raises many kinds on garbage
+            self.count("frames_rejected", f"undecodable bytes: {exc}")
+            return []
+
+    def _parse_datagram(self, data: bytes) -> list:
+        """Every message of one datagram, parsed on its own. A stray magic byte or a truncated frame in front of a
+        real one makes the parser wait for a body that never comes (the datagram ends first) and swallow the real
+        frame: then parse again from the next magic byte after the stuck one (at most 16 times a datagram)."""
+        out: list = []
+        start = 0
+        for _ in range(16):
+            parser = self._new_parser()
+            try:
+                out += parser.parse_buffer(data[start:]) or []
+            except Exception as exc:  # noqa: BLE001 - pymavlink raises many kinds on garbage
+                self.count("frames_rejected", f"undecodable datagram: {exc}")
+                return out
+            left = parser.buf_len()
+            if not left:
+                return out
+            self.count("frames_rejected", "datagram ends inside a message")
+            stuck = len(data) - left  # where the unfinished frame began
+            nxt = [i for i in (data.find(b"\xfd", stuck + 1), data.find(b"\xfe", stuck + 1)) if i >= 0]
+            if not nxt:
+                return out
+            start = min(nxt)
+        return out
 
     def _checked_event(self, msg, t_rx: float):
         """(event or None, accepted) after the link checks; counts every rejection."""
@@ -455,14 +482,17 @@ class MavlinkTransport(Transport):
             self.count("frames_rejected", f"{kind}: {exc}")
             return None, False
 
-    def _fresh_stamp(self, stamp: int) -> bool:
-        """States whose time_usec goes backwards are old: dropped (a jump back of more than 10 s is a restarted
-        source and starts over)."""
+    def _fresh_stamp(self, stamp: int, t_rx: float) -> bool:
+        """States whose time_usec goes backwards are old: dropped. A jump back of more than 10 s (a restarted
+        source), or any stamp once no state has been accepted for RESYNC_S (a forged future stamp must not hold
+        the real stream out for long), starts over."""
         last = self._last_state_stamp
-        if last is not None and stamp <= last and last - stamp < 10_000_000:
+        if (last is not None and stamp <= last and last - stamp < 10_000_000
+                and t_rx - self._last_state_rx < RESYNC_S):
             self.count("old_states_dropped", f"time_usec {stamp} after {last}")
             return False
         self._last_state_stamp = stamp
+        self._last_state_rx = t_rx
         return True
 
     def _quat(self, q) -> np.ndarray:
@@ -483,9 +513,17 @@ class MavlinkTransport(Transport):
                 raise ValueError("non-finite ODOMETRY field")
             q = self._quat(msg.q)
             pos, vel, rate = fields[:3], fields[3:6], fields[6:]
+            if self.dof == 3:
+                # The planar robot ignores z, vz, roll and pitch: a source that reports them wildly is broken.
+                lim = PLANAR_LIMITS
+                tilt = 2.0 * math.asin(min(1.0, math.hypot(q[1], q[2]) / float(np.linalg.norm(q))))
+                if abs(pos[2]) > lim["z"] or abs(vel[2]) > lim["vz"] or tilt > lim["tilt"] \
+                        or max(abs(rate[0]), abs(rate[1])) > lim["roll_pitch_rate"]:
+                    raise ValueError(f"3-DOF state out of plane (z {pos[2]:.3g} m, vz {vel[2]:.3g} m/s, tilt "
+                                     f"{tilt:.3g} rad, roll/pitch rate {max(abs(rate[0]), abs(rate[1])):.3g} rad/s)")
             if msg.child_frame_id == MAV_FRAME_BODY_FRD:
                 vel = _rotate(q, vel)
-            if not self._fresh_stamp(int(msg.time_usec)):
+            if not self._fresh_stamp(int(msg.time_usec), t_rx):
                 return None
             return self._sample(pos, q, vel, rate, msg.time_usec, t_rx)
         if kind == "ATT_POS_MOCAP":
@@ -493,7 +531,7 @@ class MavlinkTransport(Transport):
             if not np.isfinite(pos).all():
                 raise ValueError("non-finite ATT_POS_MOCAP position")
             q = self._quat(msg.q)
-            if not self._fresh_stamp(int(msg.time_usec)):
+            if not self._fresh_stamp(int(msg.time_usec), t_rx):
                 return None
             # Velocities by differences over the samples' *arrival* times: the sender's stamps are not trusted.
             vel, rate = self._mocap.update(t_rx, pos, q)

@@ -105,19 +105,20 @@ def _att(value, spec: PolicySpec, where: str):
 
 
 def unvalidated_reason(spec: PolicySpec, task: str, embedding=None) -> str | None:
-    """Why flying ``task`` (with ``embedding``, or the task's own) is refused, or None. A task the bundle marks
-    ``validated: false`` is refused, unless the phase flies an embedding inside the range of a validated task (the
-    embedding is what the policy was shown to fly). Bundles exported without evaluation (null) are not refused."""
+    """Why flying ``task`` (with ``embedding``, or the task's own) is refused, or None. Only a task the bundle marks
+    ``validated: true`` (it passed `hypergnc eval`, see ``hypergnc.spec.VALIDATION_CRITERIA``) flies, or a phase
+    whose embedding lies inside the range of such a task (that embedding is what was shown to fly)."""
     ts = spec.task(task)
-    if ts.validated is not False:
+    if ts.validated:
         return None
     if embedding is not None:
         for other in spec.tasks:
             if other.validated and all(lo - 1e-9 <= e <= hi + 1e-9 for e, lo, hi in
                                        zip(embedding, other.embedding_low, other.embedding_high)):
                 return None
-    return (f"task {task!r} did not pass evaluation in this bundle (spec.json validated: false); "
-            "fly it only with --allow-unvalidated")
+    why = ("did not pass evaluation in this bundle (spec.json validated: false)" if ts.validated is False else
+           "was never evaluated for this bundle (export it with --eval)")
+    return f"task {task!r} {why}; fly it only with --allow-unvalidated"
 
 
 def parse_phases(raw: list[dict], spec: PolicySpec, allow_unvalidated: bool = False) -> list[Phase]:
