@@ -297,15 +297,14 @@ def fuzz_bundle(cases: int, bundle: Path = DEFAULT_BUNDLE, seed: int = 0, workdi
     counts = {"cases": 0, "refused": 0, "loaded": 0, "crashes": 0, "nonfinite_outputs": 0}
     root = Path(workdir or tempfile.mkdtemp(prefix="hgnc-fuzz-"))
     names = sorted(p.name for p in Path(bundle).iterdir() if p.name != "manifest.json")
+    copy = root / "b"
+    shutil.copytree(bundle, copy)
+    original = {n: (copy / n).read_bytes() for n in [*names, "manifest.json"]}
     try:
-        for k in range(cases):
-            copy = root / f"b{k % 4}"
-            if copy.exists():
-                shutil.rmtree(copy)
-            shutil.copytree(bundle, copy)
-            m = json.loads((copy / "manifest.json").read_text())
+        for _ in range(cases):
+            m = json.loads(original["manifest.json"])
             target = names[int(rng.integers(0, len(names)))]
-            data = bytearray((copy / target).read_bytes())
+            data = bytearray(original[target])
             data[int(rng.integers(0, len(data)))] ^= 1 << int(rng.integers(0, 8))
             (copy / target).write_bytes(bytes(data))
             if rng.random() < 0.5:  # an attacker who rewrites the manifest too
@@ -325,6 +324,7 @@ def fuzz_bundle(cases: int, bundle: Path = DEFAULT_BUNDLE, seed: int = 0, workdi
             except Exception as exc:  # noqa: BLE001 - the finding
                 counts["crashes"] += 1
                 counts.setdefault("crash_examples", []).append(f"{target}: {type(exc).__name__}: {exc}"[:160])
+            (copy / target).write_bytes(original[target])
             counts["cases"] += 1
     finally:
         shutil.rmtree(root, ignore_errors=True)
