@@ -520,10 +520,10 @@ def bench_fuzz(cases, interfaces, seed, json_path) -> None:
         r["seconds"] = round(time.perf_counter() - t0, 2)
         out[name] = r
         bad += r.get("crashes", 0) + r.get("violations", 0)
-        shown = {k: v for k, v in r.items() if k not in ("daemon_counters", "crash_examples")}
+        shown = {k: v for k, v in r.items() if k not in ("daemon_counters", "crash_examples", "violation_examples")}
         click.echo(f"{name:8s} " + "  ".join(f"{k} {v}" for k, v in shown.items()))
-        for ex in r.get("crash_examples", [])[:5]:
-            click.echo(f"         crash: {ex}")
+        for ex in r.get("crash_examples", [])[:5] + r.get("violation_examples", [])[:5]:
+            click.echo(f"         {ex}")
     if json_path:
         Path(json_path).write_text(json.dumps(out, indent=2))
     if bad:

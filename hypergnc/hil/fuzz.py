@@ -49,7 +49,14 @@ def _encode(build, sysid=255, compid=190, key=None, timestamp=None, link_id=0) -
 def fuzz_mavlink(cases: int, policy, seed: int = 0) -> dict:
     """``cases`` datagram groups against a daemon on udpin loopback with a signing key."""
     from hypergnc.hil.harness import free_udp_port
-    from hypergnc.hil.mavlink import CMD_ARM_DISARM, MAV_FRAME_LOCAL_FRD, MavlinkTransport, signing_now, yaw_quat
+    from hypergnc.hil.mavlink import (
+        CMD_ARM_DISARM,
+        MAV_FRAME_LOCAL_FRD,
+        RESYNC_S,
+        MavlinkTransport,
+        signing_now,
+        yaw_quat,
+    )
     from hypergnc.runtime.daemon import Daemon, DaemonCfg
 
     rng = np.random.default_rng(seed)
@@ -127,10 +134,12 @@ def fuzz_mavlink(cases: int, policy, seed: int = 0) -> dict:
                 group += [b""] * int(rng.integers(1, 50))
             elif kind == 11:  # random bytes
                 group.append(bytes(rng.integers(0, 256, int(rng.integers(1, 300)), dtype=np.uint8)))
-            elif kind == 12:  # an older state after a newer one (valid only if the daemon has seen none newer)
+            elif kind == 12:  # an older state after a newer one: valid only if the daemon has seen none newer, or
+                # none at all for RESYNC_S (then any stamp resyncs, see MavlinkTransport._fresh_stamp)
                 old = max(1, stamp - int(rng.integers(1, 100)))
                 group.append(state(old))
-                valid_state = shadow_stamp is None or old > shadow_stamp
+                valid_state = (shadow_stamp is None or old > shadow_stamp
+                               or time.monotonic() - last_valid_state_t > RESYNC_S - 0.05)
             else:  # a stall: nothing arrives for longer than the stale limit (rarely: it costs time)
                 if rng.random() < 0.02:
                     time.sleep(stale_s + 0.05)
@@ -150,17 +159,18 @@ def fuzz_mavlink(cases: int, policy, seed: int = 0) -> dict:
                 counts["genuine_arms"] += int(genuine)
             if valid_state:
                 last_valid_state_t = now
-                if kind == 12 and (shadow_stamp is None or old > shadow_stamp):
+                if kind == 12:
                     shadow_stamp = old
             for c in sent[n_before:]:
                 if c.any():
                     counts["nonzero_commands"] += 1
                     if not (shadow_armed and now - last_valid_state_t <= stale_s + 0.05):
                         counts["violations"] += 1
-                        counts.setdefault("violation_examples", []).append(
-                            f"case {counts['cases']} kind {kind}: shadow armed {shadow_armed}, daemon armed "
-                            f"{d.armed}, last valid state {now - last_valid_state_t:.3f} s ago, "
-                            f"safe {d.safe_reason}")
+                        if len(counts.setdefault("violation_examples", [])) < 10:
+                            counts["violation_examples"].append(
+                                f"case {counts['cases']} kind {kind}: shadow armed {shadow_armed}, daemon armed "
+                                f"{d.armed}, last valid state {now - last_valid_state_t:.3f} s ago, "
+                                f"safe {d.safe_reason}")
             counts["cases"] += 1
     finally:
         sock.close()
