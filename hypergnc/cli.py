@@ -302,7 +302,9 @@ def bench_runtime_cmd(bundle, calls, no_torch, json_path) -> None:
               help="Fly the nominal robot (default: randomized as the policy was trained, from bundle/config.yaml).")
 @click.option("--json", "json_path", type=click.Path(dir_okay=False), help="Write the phase results as JSON.")
 @click.option("--scripted", is_flag=True, help="Instead: the scripted PD controller docks both robots.")
-def demo(bundle, mission_file, seed, nominal, json_path, scripted) -> None:
+@click.option("--allow-unvalidated", is_flag=True,
+              help="Fly tasks that the bundle does not mark as validated (never evaluated, or failed evaluation).")
+def demo(bundle, mission_file, seed, nominal, json_path, scripted, allow_unvalidated) -> None:
     """Fly a shipped policy through a mission with the NumPy runtime in the simulator, switching the mission
     embedding between phases; print each phase's final errors."""
     from hypergnc.demo import fly_mission, run_demo, shipped_bundle
@@ -321,7 +323,8 @@ def demo(bundle, mission_file, seed, nominal, json_path, scripted) -> None:
         return
     try:
         phases = load_mission_file(mission_file) if mission_file else None
-        result = fly_mission(bundle, phases, seed, echo=click.echo, randomize=not nominal)
+        result = fly_mission(bundle, phases, seed, echo=click.echo, randomize=not nominal,
+                             allow_unvalidated=allow_unvalidated)
     except (BundleError, MissionError, ValueError) as exc:
         raise click.ClickException(str(exc)) from None
     _write_json(json_path, result)

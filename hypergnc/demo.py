@@ -19,7 +19,7 @@ def shipped_bundle(robot: str) -> Path | None:
 
 
 def fly_mission(bundle: str | Path, phases_raw: list[dict] | None = None, seed: int = 0, echo=print,
-                randomize: bool = True) -> dict:
+                randomize: bool = True, allow_unvalidated: bool = False) -> dict:
     """Fly a mission with the runtime Policy on a torch-simulated robot; per-phase final errors."""
     import torch
 
@@ -31,7 +31,7 @@ def fly_mission(bundle: str | Path, phases_raw: list[dict] | None = None, seed: 
 
     policy = Policy.load(bundle)
     spec = policy.spec
-    phases = parse_phases(phases_raw or default_mission(spec), spec)
+    phases = parse_phases(phases_raw or default_mission(spec), spec, allow_unvalidated=allow_unvalidated)
     robot = load_robot(spec.robot)
     from hypergnc.hil.plant import bundle_randomization
 

@@ -196,8 +196,11 @@ def test_demo_flies_a_mission_file(bundle, tmp_path):
     path = tmp_path / "mission.json"
     path.write_text(json.dumps(mission))
     out = tmp_path / "result.json"
+    # This bundle was exported without an evaluation: its tasks are not validated and the flight side refuses them.
+    result = CliRunner().invoke(main, ["demo", "--model", str(bundle["dir"]), "--mission", str(path)])
+    assert result.exit_code != 0 and "never evaluated" in result.output
     result = CliRunner().invoke(main, ["demo", "--model", str(bundle["dir"]), "--mission", str(path),
-                                       "--json", str(out)])
+                                       "--json", str(out), "--allow-unvalidated"])
     assert result.exit_code == 0, result.output
     phases = json.loads(out.read_text())["phases"]
     assert [p["task"] for p in phases] == ["docking", "stabilization"]

@@ -1,10 +1,10 @@
 method: hypergnc
 robot: intball2
 num_steps_per_env: 16
-iterations: 1500
+iterations: 4000
 save_interval: 25
 seed: 0
-curriculum_iterations: 0
+curriculum_iterations: 700
 random_episode_start: true
 compile_models: true
 env:
@@ -14,14 +14,15 @@ env:
   - track_velocities
   - inspection
   - navigation_obstacles
-  envs_per_task: 512
+  envs_per_task: 1024
   episode_length_s: 60.0
   embedding_sampling: step
+  embedding_noise: 0.0
   embedding_override: null
   num_next_goals: 2
   num_obstacles_observed: 4
   obstacle_range: 3.0
-  curriculum_steps: 24000
+  curriculum_steps: 11200
   seed: 0
   sim:
     control_dt: 0.2
@@ -49,6 +50,7 @@ ppo:
   use_clipped_value_loss: true
   entropy_coef: 0.005
   max_grad_norm: 1.0
+  advantage_normalization: task
 model:
   actor_hidden:
   - 32
@@ -63,5 +65,6 @@ model:
   - 64
   generator_activation: elu
   head_scaling: none
+  modulation_penalty: 0.0
   obs_normalization: true
   gaussian_init_std: 0.5
