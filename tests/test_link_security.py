@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from hypergnc.hil.fuzz import encode
 from hypergnc.hil.harness import free_udp_port
 from hypergnc.hil.mavlink import (
     CMD_ARM_DISARM,
@@ -32,31 +33,9 @@ DOCK = [{"task": "docking", "goal": [0.5, 0.3], "goal_att": 0.5, "duration_s": 3
 GROUND = (255, 190)  # the ground station's system / component id
 
 
-class _Bytes:
-    def __init__(self) -> None:
-        self.buf = b""
-
-    def write(self, b) -> None:
-        self.buf += bytes(b)
-
-
-def _encoder(sysid=GROUND[0], compid=GROUND[1], key=None, timestamp=None, link_id=0):
-    from pymavlink.dialects.v20 import common as mavlink
-
-    sink = _Bytes()
-    mav = mavlink.MAVLink(sink, sysid, compid)
-    if key is not None:
-        mav.signing.secret_key = key
-        mav.signing.sign_outgoing = True
-        mav.signing.link_id = link_id
-        mav.signing.timestamp = signing_now() if timestamp is None else timestamp
-    return mav, sink
-
-
 def _packet(build, **kw) -> bytes:
-    mav, sink = _encoder(**kw)
-    build(mav)
-    return sink.buf
+    """One encoded (optionally signed) MAVLink 2 packet from the ground station's ids, as the fuzzer builds them."""
+    return encode(build, **kw)
 
 
 def arm_packet(arm=True, target=(1, 1), **kw) -> bytes:
@@ -197,20 +176,17 @@ def test_a_non_unit_quaternion_is_not_flown_on_3dof(link, quat):
 
 def test_nan_in_an_unused_3dof_field_is_rejected(link):
     d, tr, sent, send = link(arm=True)
-    mav, sink = _encoder()
-    mav.odometry_send(1000, MAV_FRAME_LOCAL_FRD, MAV_FRAME_LOCAL_FRD, 1.4, -0.6, float("nan"), yaw_quat(2.0), 0, 0,
-                      0, 0, 0, 0, [float("nan")] * 21, [float("nan")] * 21)
-    send(sink.buf)
+    send(_packet(lambda m: m.odometry_send(1000, MAV_FRAME_LOCAL_FRD, MAV_FRAME_LOCAL_FRD, 1.4, -0.6, float("nan"),
+                                           yaw_quat(2.0), 0, 0, 0, 0, 0, 0, [float("nan")] * 21,
+                                           [float("nan")] * 21)))
     d.cycle()
     assert d.state is None and not _fires(sent)
 
 
 def test_a_ned_odometry_frame_is_rejected(link):
     d, tr, sent, send = link(arm=True)
-    mav, sink = _encoder()
-    mav.odometry_send(1000, 1, 1, 1.4, -0.6, 0, yaw_quat(2.0), 0, 0, 0, 0, 0, 0, [float("nan")] * 21,
-                      [float("nan")] * 21)  # MAV_FRAME_LOCAL_NED
-    send(sink.buf)
+    send(_packet(lambda m: m.odometry_send(1000, 1, 1, 1.4, -0.6, 0, yaw_quat(2.0), 0, 0, 0, 0, 0, 0,
+                                           [float("nan")] * 21, [float("nan")] * 21)))  # MAV_FRAME_LOCAL_NED
     d.cycle()
     assert d.state is None and "frame_id" in tr.last_error
 

@@ -30,7 +30,9 @@ class _Bytes:
         self.buf += bytes(b)
 
 
-def _encode(build, sysid=255, compid=190, key=None, timestamp=None, link_id=0) -> bytes:
+def encode(build, sysid=255, compid=190, key=None, timestamp=None, link_id=0) -> bytes:
+    """The bytes of the MAVLink 2 packet(s) ``build(mav)`` sends from sysid/compid, signed with ``key`` (at
+    ``timestamp``, default now) when given."""
     from pymavlink.dialects.v20 import common as mavlink
 
     from hypergnc.hil.mavlink import signing_now
@@ -77,13 +79,13 @@ def fuzz_mavlink(cases: int, policy, seed: int = 0) -> dict:
     stale_s = d.cfg.stale_periods * d.wall_period_s
 
     def arm(on, target=1, **kw):
-        return _encode(lambda m: m.command_long_send(target, 1, CMD_ARM_DISARM, 0, 1.0 if on else 0.0,
+        return encode(lambda m: m.command_long_send(target, 1, CMD_ARM_DISARM, 0, 1.0 if on else 0.0,
                                                      0, 0, 0, 0, 0, 0), **kw)
 
     def state(st, quat=None, z=0.0):
         q = yaw_quat(float(rng.uniform(-3, 3))) if quat is None else quat
         p = rng.uniform(-1.5, 1.5, 2)
-        return _encode(lambda m: m.odometry_send(st, MAV_FRAME_LOCAL_FRD, MAV_FRAME_LOCAL_FRD, p[0], p[1], z, q,
+        return encode(lambda m: m.odometry_send(st, MAV_FRAME_LOCAL_FRD, MAV_FRAME_LOCAL_FRD, p[0], p[1], z, q,
                                                  *rng.uniform(-0.2, 0.2, 2), 0.0, 0.0, 0.0,
                                                  float(rng.uniform(-0.3, 0.3)), [float("nan")] * 21,
                                                  [float("nan")] * 21))
