@@ -521,3 +521,14 @@ def test_disarm_repeats_all_off_for_a_lost_datagram(policy):
         d.cycle()
     after = [c for _, c in tr.sent[n0:]]
     assert not d.armed and len(after) == 1 + DISARM_ALL_OFF_CYCLES and not any(c.any() for c in after)
+
+
+def test_a_missing_socketcan_interface_says_what_to_do():
+    pytest.importorskip("can")
+    try:
+        bus = hcan.open_bus("hgnc-no-such-if0", "socketcan")
+    except RuntimeError as exc:
+        assert "cannot open CAN bus socketcan:hgnc-no-such-if0" in str(exc)
+        assert "--can-interface virtual" in str(exc)
+    else:  # pragma: no cover - a kernel that has an interface of that name
+        bus.shutdown()

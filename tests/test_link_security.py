@@ -365,3 +365,133 @@ def test_a_forged_future_stamp_holds_the_real_states_out_for_one_second_at_most(
     send(odometry_packet(10 ** 9 + 1))
     d.cycle()
     assert d.state.stamp == 10 ** 9 + 1  # no accepted state for a second: the real stream is taken again
+
+
+# ---------------------------------------------------------------------------------------------- CAN ground commands
+class _CanLink:
+    """A keyed daemon on a virtual CAN channel and an attacker/ground node on the same bus."""
+
+    def __init__(self, policy, tmp_path, key=b"k" * 32, name="auth"):
+        import can
+
+        from hypergnc.hil import can as hcan
+
+        self.hcan = hcan
+        self.channel = f"{name}-{os.getpid()}-{id(self)}"
+        self.key = key
+        self.counter_path = tmp_path / "daemon.can-counter"
+        self.src = can.Bus(channel=self.channel, interface="virtual")
+        self.ground = hcan.CommandCounter(tmp_path / "ground.counter")
+        self.start(policy)
+
+    def start(self, policy):
+        self.tr = self.hcan.CanTransport(3, True, channel=self.channel, key=self.key, counter_path=self.counter_path)
+        self.daemon = Daemon(policy, self.tr, DOCK, DaemonCfg())
+
+    def restart(self, policy):
+        self.tr.close()
+        self.start(policy)
+
+    def send(self, frames, gap=0.0):
+        import can
+
+        for can_id, data in frames:
+            self.src.send(can.Message(arbitration_id=can_id, data=data, is_extended_id=False))
+            if gap:
+                time.sleep(gap)
+        time.sleep(0.01)
+        self.daemon.cycle()
+
+    def signed(self, command, embedding=(0, 0, 0, 0, 0), task=255):
+        return self.hcan.authenticated_command(self.key, self.ground, command, embedding, task)
+
+    def close(self):
+        self.tr.close()
+        self.src.shutdown()
+
+
+@pytest.fixture
+def can_link(policy, tmp_path):
+    pytest.importorskip("can")
+    link = _CanLink(policy, tmp_path)
+    yield link
+    link.close()
+
+
+def test_can_keyed_daemon_ignores_unauthenticated_and_forged_commands(can_link):
+    """The CAN ground command (0x130) had no authentication: any node on the bus could arm."""
+    h = can_link.hcan
+    can_link.send([(h.ID_COMMAND, h.encode_command(h.CMD_ARM))])
+    assert not can_link.daemon.armed
+    frame = h.encode_command(h.CMD_ARM)
+    for counter in (1, 2, 500):  # authenticators with guessed MACs
+        forged = h.seal(h.ID_COMMAND_AUTH, counter.to_bytes(3, "little") + os.urandom(4))
+        can_link.send([(h.ID_COMMAND, frame), (h.ID_COMMAND_AUTH, forged)])
+    assert not can_link.daemon.armed
+    wrong_key = h.encode_command_auth(b"x" * 32, frame, 7)
+    can_link.send([(h.ID_COMMAND, frame), (h.ID_COMMAND_AUTH, wrong_key)])
+    assert not can_link.daemon.armed
+    assert can_link.tr.counters["commands_rejected"] >= 5
+    can_link.send(can_link.signed(h.CMD_ARM))
+    assert can_link.daemon.armed, "the operator's signed arm must work"
+
+
+def test_can_altered_interleaved_or_late_commands_do_not_act(can_link):
+    h = can_link.hcan
+    arm = can_link.signed(h.CMD_ARM)
+    # the authenticator of an ARM under a SET_MISSION frame (CRC recomputed by the attacker)
+    altered = h.encode_command(h.CMD_SET_MISSION, (1, 1, 0, 1, 0), 0)
+    can_link.send([(h.ID_COMMAND, altered), arm[1]])
+    assert not can_link.daemon.armed
+    # an attacker's command slipped between the operator's command and its authenticator
+    arm = can_link.signed(h.CMD_ARM)
+    can_link.send([arm[0], (h.ID_COMMAND, h.encode_command(h.CMD_DISARM)), arm[1]])
+    assert not can_link.daemon.armed
+    # the authenticator long after its command
+    arm = can_link.signed(h.CMD_ARM)
+    can_link.send(arm, gap=h.AUTH_WINDOW_S + 0.05)
+    assert not can_link.daemon.armed
+    can_link.send(can_link.signed(h.CMD_ARM))
+    assert can_link.daemon.armed
+
+
+def test_can_captured_commands_do_not_replay_even_after_a_restart(can_link, policy):
+    h = can_link.hcan
+    arm = can_link.signed(h.CMD_ARM)
+    can_link.send(arm)
+    assert can_link.daemon.armed
+    can_link.send(can_link.signed(h.CMD_DISARM))
+    assert not can_link.daemon.armed
+    can_link.send(arm)  # replay of the captured ARM
+    assert not can_link.daemon.armed
+    assert "replayed" in can_link.tr.last_error
+    can_link.restart(policy)  # the daemon restarts: the counter floor comes back from its file
+    can_link.send(arm)
+    assert not can_link.daemon.armed
+    can_link.send(can_link.signed(h.CMD_ARM))
+    assert can_link.daemon.armed
+
+
+def test_can_authenticator_flood_is_bounded_and_never_arms(can_link):
+    h = can_link.hcan
+    frame = h.encode_command(h.CMD_ARM)
+    frames = []
+    for counter in range(1, 41):
+        frames += [(h.ID_COMMAND, frame),
+                   (h.ID_COMMAND_AUTH, h.seal(h.ID_COMMAND_AUTH, counter.to_bytes(3, "little") + os.urandom(4)))]
+    can_link.send(frames)
+    assert not can_link.daemon.armed
+    assert can_link.tr.counters["commands_rejected"] == 40  # 20 verified and failed, 20 dropped unverified
+
+
+def test_can_without_a_key_warns_and_a_short_key_is_refused(policy):
+    pytest.importorskip("can")
+    from hypergnc.hil import can as hcan
+
+    tr = hcan.CanTransport(3, True, channel=f"nokey-{os.getpid()}")
+    try:
+        assert any("not authenticated" in w for w in tr.warnings)
+    finally:
+        tr.close()
+    with pytest.raises(ValueError, match="too short"):
+        hcan.CanTransport(3, True, channel=f"short-{os.getpid()}", key=b"abc")

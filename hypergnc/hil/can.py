@@ -7,6 +7,10 @@ Frames (classic CAN, 8 bytes, little-endian; the DBC is the reference, ``cantool
 - ``HGNC_BOARD_STATUS`` 0x101 (board → loop): outputs on, last accepted seq, state, rejected/expired counters.
 - ``HGNC_STATE_POS/ATT/VEL/RATE`` 0x120-0x123 (state source → loop): one state = four frames with the same ``seq``.
 - ``HGNC_COMMAND`` 0x130 (ground → loop): arm, disarm, set mission (5-number embedding in steps of 0.004, task).
+- ``HGNC_COMMAND_AUTH`` 0x131 (ground → loop, right after its 0x130): a 24-bit counter and a 32-bit truncated
+  HMAC-SHA256 of that command (the AUTOSAR SecOC pattern: freshness value + truncated MAC). With a key the loop acts
+  on a command only when its authenticator verifies and the counter is newer than every counter accepted before
+  (kept in a state file across restarts), so a forged, altered or replayed command moves nothing.
 
 Every frame ends in CRC-8/SAE-J1850 (poly 0x1D, init 0xFF, xorout 0xFF) over the 11-bit id as two little-endian
 bytes followed by bytes 0-6, so a frame cannot be taken for another id. ``CanTransport`` is the control loop's end
@@ -33,6 +37,9 @@ ID_THRUSTER_CMD = 0x100
 ID_BOARD_STATUS = 0x101
 ID_STATE_POS, ID_STATE_ATT, ID_STATE_VEL, ID_STATE_RATE = 0x120, 0x121, 0x122, 0x123
 ID_COMMAND = 0x130
+ID_COMMAND_AUTH = 0x131
+AUTH_WINDOW_S = 0.1  # the authenticator must follow its command within this time
+AUTH_MAX_PER_S = 20  # verifications per second beyond which authenticators are dropped unverified
 STATE_IDS = (ID_STATE_POS, ID_STATE_ATT, ID_STATE_VEL, ID_STATE_RATE)
 MODE_VALVES, MODE_DUTY_LO, MODE_DUTY_HI = 0, 1, 2
 BOARD_SAFE, BOARD_ACTIVE, BOARD_EXPIRED, BOARD_REJECTED = 0, 1, 2, 3
@@ -212,6 +219,65 @@ def decode_command(data: bytes) -> tuple[int, tuple[float, ...], int]:
     return p[0], emb, p[6]
 
 
+def command_mac(key: bytes, command_frame: bytes, counter: int) -> bytes:
+    """The 32-bit authenticator of a ground command frame (its 7 payload bytes) at ``counter``."""
+    import hashlib
+    import hmac
+
+    msg = b"HGNC-CMD" + bytes(command_frame[:7]) + (counter & 0xFFFFFF).to_bytes(3, "little")
+    return hmac.new(key, msg, hashlib.sha256).digest()[:4]
+
+
+def encode_command_auth(key: bytes, command_frame: bytes, counter: int) -> bytes:
+    if not 0 < counter <= 0xFFFFFF:
+        raise ValueError(f"command counter {counter} outside 1..{0xFFFFFF} (rekey when it runs out)")
+    return seal(ID_COMMAND_AUTH, counter.to_bytes(3, "little") + command_mac(key, command_frame, counter))
+
+
+def decode_command_auth(data: bytes) -> tuple[int, bytes]:
+    p = check(ID_COMMAND_AUTH, data)
+    return int.from_bytes(p[:3], "little"), bytes(p[3:7])
+
+
+class CommandCounter:
+    """The newest ground-command counter, in a JSON file written atomically (fsync, rename) before the command it
+    belongs to is acted on or sent: the receiver's replay floor, or the sender's next counter."""
+
+    def __init__(self, path: str | Path | None) -> None:
+        import json
+
+        self.path = Path(path) if path else None
+        self.value = 0
+        if self.path is not None and self.path.exists():
+            try:
+                self.value = int(json.loads(self.path.read_text())["counter"])
+            except (ValueError, KeyError, TypeError) as exc:
+                raise ValueError(f"command counter file {self.path} is unreadable ({exc}); remove it only if no "
+                                 "captured command can be replayed") from None
+
+    def set(self, value: int) -> None:
+        import json
+        import os
+
+        self.value = value
+        if self.path is None:
+            return
+        tmp = self.path.with_name(self.path.name + ".tmp")
+        with open(tmp, "w") as f:
+            f.write(json.dumps({"counter": value}))
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, self.path)
+
+
+def authenticated_command(key: bytes, counter: CommandCounter, command: int, embedding=(0, 0, 0, 0, 0),
+                          task: int = 255) -> list[tuple[int, bytes]]:
+    """The two frames (id, data) a ground station sends for one command; advances and saves ``counter`` first."""
+    frame = encode_command(command, embedding, task)
+    counter.set(counter.value + 1)
+    return [(ID_COMMAND, frame), (ID_COMMAND_AUTH, encode_command_auth(key, frame, counter.value))]
+
+
 # ---------------------------------------------------------------------------------------------- DBC (cantools)
 def load_dbc():
     import cantools
@@ -231,7 +297,12 @@ def open_bus(channel: str = "hypergnc", interface: str = "virtual", **kwargs):
             return can.Bus(channel=channel, interface="virtual", receive_own_messages=False, **kwargs)
         return can.Bus(channel=channel, interface=interface, **kwargs)
     except Exception as exc:  # noqa: BLE001 - python-can raises many kinds
-        raise RuntimeError(f"cannot open CAN bus {interface}:{channel} ({exc})") from None
+        hint = ""
+        if interface == "socketcan" and ("Address family not supported" in str(exc) or "No such device" in str(exc)):
+            hint = ("; this kernel has no SocketCAN or no such interface: bring it up first (ip link set can0 up "
+                    "type can bitrate 1000000, or for a test bus: modprobe vcan; ip link add dev vcan0 type vcan; "
+                    "ip link set vcan0 up), or use --can-interface virtual for the in-process bus")
+        raise RuntimeError(f"cannot open CAN bus {interface}:{channel} ({exc}){hint}") from None
 
 
 SEND_TIMEOUT_S = 0.005  # a full transmit queue must not block the loop (nor the watchdog behind the send lock)
@@ -266,11 +337,24 @@ class CanTransport(Transport):
     name = "can"
 
     def __init__(self, dof: int, binary: bool, channel: str = "hypergnc", interface: str = "virtual",
-                 bus=None, ttl_ms: int = 500) -> None:
+                 bus=None, ttl_ms: int = 500, key: bytes | None = None,
+                 counter_path: str | Path | None = None) -> None:
         super().__init__()
         self.dof = dof
         self.binary = binary
         self.ttl_ms = ttl_ms
+        if key is not None and len(key) < 16:
+            raise ValueError(f"CAN command key: {len(key)} bytes is too short (use 32)")
+        self.key = key
+        self.counter = CommandCounter(counter_path) if key is not None else None
+        self.warnings: list[str] = []
+        if key is None:
+            self.warnings.append("no --key: ground commands (arm, mission) on CAN are not authenticated; anyone on "
+                                 "the bus can arm")
+        elif counter_path is None:
+            self.warnings.append("no command counter file: a command captured before a restart could be replayed")
+        self._pending: tuple[bytes, float] | None = None
+        self._verifications: list[float] = []
         self.bus = bus if bus is not None else open_bus(channel, interface)
         self._asm = _StateAssembler()
         self._seq = 0
@@ -298,7 +382,7 @@ class CanTransport(Transport):
                                               f"0x{msg.arbitration_id:x} ignored")
                 continue
             try:
-                ev = self._decode(msg.arbitration_id, bytes(msg.data))
+                ev = self._decode(msg.arbitration_id, bytes(msg.data), msg.timestamp)
             except (FrameError, ValueError) as exc:
                 self.count("frames_rejected", str(exc))
                 continue
@@ -306,7 +390,9 @@ class CanTransport(Transport):
                 events.append(ev)
         return events
 
-    def _decode(self, can_id: int, data: bytes):
+    def _decode(self, can_id: int, data: bytes, t_bus: float | None = None):
+        """One frame; ``t_bus`` is its bus timestamp (kernel receive time on SocketCAN), used to pair a ground
+        command with its authenticator by when they were on the bus, not when this loop read them."""
         if can_id in STATE_IDS:
             seq, vec = decode_state_frame(can_id, data)
             parts = self._asm.add(can_id, seq, vec)
@@ -323,10 +409,15 @@ class CanTransport(Transport):
                 return StateSample(pos[:2], yaw, vel[:2], rate[2:3], stamp=seq, t_rx=time.monotonic())
             return StateSample(pos, quat, vel, rate, stamp=seq, t_rx=time.monotonic())
         if can_id == ID_COMMAND:
-            cmd, emb, task = decode_command(data)
-            if cmd in (CMD_ARM, CMD_DISARM):
-                return ArmRequest(cmd == CMD_ARM)
-            return MissionRequest(embedding=emb, task_index=None if task == 255 else task)
+            decode_command(data)  # a malformed command is rejected here, authenticated or not
+            if self.key is None:
+                return self._command_event(data)
+            if self._pending is not None:
+                self.count("commands_rejected", "ground command without its authenticator (replaced by a newer one)")
+            self._pending = (data, t_bus if t_bus else time.time())
+            return None
+        if can_id == ID_COMMAND_AUTH:
+            return self._authenticate(data, t_bus if t_bus else time.time())
         if can_id == ID_BOARD_STATUS:
             self.board_status = decode_status(data)
             return None
@@ -334,6 +425,42 @@ class CanTransport(Transport):
             return None  # our own commands seen on a shared bus
         self.count("frames_ignored")
         return None
+
+    def _command_event(self, data: bytes):
+        cmd, emb, task = decode_command(data)
+        if cmd in (CMD_ARM, CMD_DISARM):
+            return ArmRequest(cmd == CMD_ARM)
+        return MissionRequest(embedding=emb, task_index=None if task == 255 else task)
+
+    def _authenticate(self, data: bytes, t_bus: float):
+        import hmac
+
+        if self.key is None:
+            self.count("frames_ignored", "command authenticator without --key")
+            return None
+        counter, mac = decode_command_auth(data)
+        pending, self._pending = self._pending, None
+        now = time.monotonic()
+        if pending is None:
+            self.count("commands_rejected", "command authenticator without a command")
+            return None
+        frame, t_cmd = pending
+        if not 0.0 <= t_bus - t_cmd <= AUTH_WINDOW_S:
+            self.count("commands_rejected", "command authenticator too late for its command")
+            return None
+        self._verifications = [t for t in self._verifications if now - t < 1.0]
+        if len(self._verifications) >= AUTH_MAX_PER_S:
+            self.count("commands_rejected", "command authenticator flood: dropped unverified")
+            return None
+        self._verifications.append(now)
+        if not hmac.compare_digest(mac, command_mac(self.key, frame, counter)):
+            self.count("commands_rejected", "ground command with a bad authenticator")
+            return None
+        if counter <= self.counter.value:
+            self.count("commands_rejected", f"replayed ground command (counter {counter} <= {self.counter.value})")
+            return None
+        self.counter.set(counter)  # saved before the command can act
+        return self._command_event(frame)
 
     def send_command(self, command: np.ndarray) -> None:
         with self._lock:
@@ -431,8 +558,17 @@ class CanPlantLink:
                 data = bytes((data[0] ^ 0x5A,)) + data[1:]
             _send(self.bus, can_id, data)
 
-    def send_ground(self, data: bytes) -> None:
-        _send(self.bus, ID_COMMAND, data)
+    def send_ground(self, data: bytes, can_id: int = ID_COMMAND) -> None:
+        _send(self.bus, can_id, data)
+
+    def send_ground_command(self, command: int, embedding=(0, 0, 0, 0, 0), task: int = 255,
+                            key: bytes | None = None, counter: CommandCounter | None = None) -> None:
+        """A ground command, followed by its authenticator when a key is given."""
+        if key is None:
+            self.send_ground(encode_command(command, embedding, task))
+            return
+        for can_id, data in authenticated_command(key, counter or CommandCounter(None), command, embedding, task):
+            self.send_ground(data, can_id)
 
     def poll(self, now_ms: float) -> None:
         while True:
