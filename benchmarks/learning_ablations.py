@@ -2,6 +2,7 @@
 
     python benchmarks/learning_ablations.py run --out runs/ablations --iterations 100 --num-envs 2048
     python benchmarks/learning_ablations.py report --out runs/ablations --png docs/learning_curves.png
+    python benchmarks/learning_ablations.py run --out runs/parity --iterations 200 --variants P0_fp32 P1_bf16 P2_fp32_s1
 
 ``run`` trains every variant that has no finished checkpoint yet (resumable: a stopped variant continues) and
 evaluates it (``hypergnc eval``, 1 seed x 32 episodes, all seven tasks); ``report`` prints the markdown table of
@@ -22,6 +23,10 @@ VARIANTS = {
     "A1_task": ("per-task advantage normalization", []),
     "A2_noise": ("A1 + embedding noise U(0, 0.2) on inactive dims", ["-o", "env.embedding_noise=0.2"]),
     "A3_pen": ("A1 + modulation penalty 1e-4", ["-o", "model.modulation_penalty=1e-4"]),
+    # precision parity (the training-speed work): the same run in fp32 and bf16, and a second fp32 seed for the noise
+    "P0_fp32": ("fp32, seed 0", ["-o", "precision=fp32"]),
+    "P1_bf16": ("bf16, seed 0", ["-o", "precision=bf16"]),
+    "P2_fp32_s1": ("fp32, seed 1 (seed noise)", ["-o", "precision=fp32", "--seed", "1"]),
 }
 METRICS = [("docking", "e_p"), ("docking", "e_o"), ("track_velocities", "e_v"), ("track_velocities", "e_w"),
            ("inspection", "sr"), ("navigation_obstacles", "e_p"), ("navigation_obstacles", "collided"),

@@ -93,7 +93,8 @@ def bench_env(robot: str, envs_per_task: int, steps: int = 100, device: str = "c
 
 
 def bench_train(robot: str, methods: tuple[str, ...], num_envs: int = 4096, iterations: int = 5,
-                compile: bool = True, embedding_sampling: str = "step", device: str = "cpu") -> list[dict]:
+                compile: bool = True, embedding_sampling: str = "step", device: str = "cpu",
+                precision: str = "auto") -> list[dict]:
     """Whole PPO iterations (rollout + update) per method with the same sizes; the first iteration (warm-up and
     compilation) is not counted."""
     from hypergnc.train.config import preset
@@ -106,6 +107,7 @@ def bench_train(robot: str, methods: tuple[str, ...], num_envs: int = 4096, iter
         cfg.env.sim.compile = compile
         cfg.env.embedding_sampling = embedding_sampling
         cfg.compile_models = compile
+        cfg.precision = precision
         runner = Runner(cfg, device=device)
         history = runner.learn(iterations + 1)[1:]
         rollout = sum(h["rollout_s"] for h in history) / len(history)
@@ -114,8 +116,199 @@ def bench_train(robot: str, methods: tuple[str, ...], num_envs: int = 4096, iter
         out.append({"robot": robot, "method": method, "num_envs": runner.env.num_envs, "iterations": iterations,
                     "env_steps_per_s": steps / (rollout + update), "rollout_s": rollout, "update_s": update,
                     "parameters": runner.parameter_counts()["total"], "compiled": compile,
+                    "precision": runner.precision,
                     "embedding_sampling": embedding_sampling, "device": str(runner.device)})
     return out
+
+
+def bench_bare_ppo(robot: str, num_envs: int = 4096, iterations: int = 5, compile: bool = True,
+                   device: str = "cpu") -> dict:
+    """The reference a PPO implementation is measured against: a bare fp32 PPO written directly in torch on the same
+    env — plain MLP actor [32, 32] tanh with a Gaussian head and MLP critic [256, 256] ELU (the paper's sizes),
+    16 steps per env, GAE, 5 epochs × 4 minibatches of Adam on the clipped surrogate + value loss; no normalizers,
+    no schedule, no logging, eager models (the simulator compiled as in training)."""
+    import torch
+    from torch import nn
+
+    from hypergnc.envs import EnvCfg, MultiTaskEnv
+    from hypergnc.sim import SimCfg
+
+    env = MultiTaskEnv(EnvCfg(robot=robot, envs_per_task=max(1, num_envs // 4), sim=SimCfg(compile=compile)),
+                       device=device)
+    n, obs_dim, act_dim = env.num_envs, env.obs_buf.shape[-1], env.robot.num_thrusters
+    actor = nn.Sequential(nn.Linear(obs_dim, 32), nn.Tanh(), nn.Linear(32, 32), nn.Tanh(), nn.Linear(32, act_dim))
+    critic = nn.Sequential(nn.Linear(obs_dim, 256), nn.ELU(), nn.Linear(256, 256), nn.ELU(), nn.Linear(256, 1))
+    log_std = nn.Parameter(torch.zeros(act_dim))
+    params = [*actor.parameters(), *critic.parameters(), log_std]
+    opt = torch.optim.Adam(params, lr=1e-3)
+    steps = 16
+    times = []
+    for it in range(iterations + 1):
+        t0 = time.perf_counter()
+        obs_l, act_l, logp_l, val_l, rew_l, done_l = [], [], [], [], [], []
+        obs = env.get_observations()["policy"]
+        with torch.inference_mode():
+            for _ in range(steps):
+                dist = torch.distributions.Normal(actor(obs), log_std.exp())
+                a = dist.sample()
+                obs_l.append(obs)
+                act_l.append(a)
+                logp_l.append(dist.log_prob(a).sum(-1))
+                val_l.append(critic(obs).squeeze(-1))
+                obs, rew, done, _ = env.step(a.clamp(0.0, 1.0))
+                obs = obs["policy"]
+                rew_l.append(rew)
+                done_l.append(done.float())
+            last = critic(obs).squeeze(-1)
+            adv = torch.zeros(steps, n)
+            gae = torch.zeros(n)
+            for t in reversed(range(steps)):
+                nxt = last if t == steps - 1 else val_l[t + 1]
+                delta = rew_l[t] + 0.99 * (1 - done_l[t]) * nxt - val_l[t]
+                gae = delta + 0.99 * 0.95 * (1 - done_l[t]) * gae
+                adv[t] = gae
+            values = torch.stack(val_l)
+            ret = (adv + values).reshape(-1)
+            adv = ((adv - adv.mean()) / (adv.std() + 1e-8)).reshape(-1)
+            b_obs, b_act = torch.cat(obs_l), torch.cat(act_l)
+            b_logp = torch.cat(logp_l)
+        t1 = time.perf_counter()
+        b_obs, b_act, b_logp, adv, ret = (x.clone() for x in (b_obs, b_act, b_logp, adv, ret))
+        mb = b_obs.shape[0] // 4
+        for _ in range(5):
+            perm = torch.randperm(b_obs.shape[0])
+            for k in range(4):
+                idx = perm[k * mb:(k + 1) * mb]
+                dist = torch.distributions.Normal(actor(b_obs[idx]), log_std.exp())
+                ratio = torch.exp(dist.log_prob(b_act[idx]).sum(-1) - b_logp[idx])
+                surr = torch.max(-adv[idx] * ratio, -adv[idx] * ratio.clamp(0.8, 1.2)).mean()
+                vloss = (critic(b_obs[idx]).squeeze(-1) - ret[idx]).pow(2).mean()
+                loss = surr + vloss - 0.005 * dist.entropy().sum(-1).mean()
+                opt.zero_grad()
+                loss.backward()
+                nn.utils.clip_grad_norm_(params, 1.0)
+                opt.step()
+        t2 = time.perf_counter()
+        if it:
+            times.append((t1 - t0, t2 - t1))
+    rollout = sum(t[0] for t in times) / len(times)
+    update = sum(t[1] for t in times) / len(times)
+    return {"robot": robot, "method": "bare_ppo_fp32", "num_envs": n, "iterations": iterations,
+            "env_steps_per_s": n * steps / (rollout + update), "rollout_s": rollout, "update_s": update,
+            "parameters": sum(p.numel() for p in params), "compiled": False, "precision": "fp32",
+            "device": device}
+
+
+def profile_train(robot: str, method: str = "hypergnc", num_envs: int = 4096, compile: bool = True,
+                  precision: str = "auto", device: str = "cpu", repeats: int = 5) -> dict:
+    """Where one PPO iteration's time goes. The rollout is split by timing the simulator, the env step and the
+    models' calls inside a real iteration; the update by timing, on a real minibatch from that iteration, each
+    piece as the update runs it (same precision, same compiled networks): actor network (with its generators),
+    the generators' share (actor network minus the same layers without modulation), distribution (log-prob and
+    entropy with their backward), critic, optimizer (gradient clipping and Adam), minibatch gather. "other" is the
+    measured update minus those pieces times the number of minibatches (losses, KL schedule, normalizer update)."""
+    import torch
+
+    from hypergnc.train.config import preset
+    from hypergnc.train.runner import Runner
+
+    cfg = preset(method, robot)
+    cfg.env.envs_per_task = max(1, num_envs // len(cfg.env.tasks))
+    cfg.env.sim.compile = compile
+    cfg.compile_models = compile
+    cfg.precision = precision
+    runner = Runner(cfg, device=device, quiet=True)
+    runner.learn(2)  # compile and warm up
+    env, alg = runner.env, runner.alg
+    acc = {"sim": 0.0, "env": 0.0, "actor": 0.0, "critic": 0.0}
+
+    def timed(name, fn):
+        def wrapper(*a, **k):
+            t = time.perf_counter()
+            out = fn(*a, **k)
+            acc[name] += time.perf_counter() - t
+            return out
+        return wrapper
+
+    originals = (env.sim.step, env.step, alg.actor.forward, alg.critic.forward)
+    env.sim.step, env.step = timed("sim", env.sim.step), timed("env", env.step)
+    alg.actor.forward, alg.critic.forward = timed("actor", alg.actor.forward), timed("critic", alg.critic.forward)
+    record = runner.learn(3)[-1]
+    env.sim.step, env.step, alg.actor.forward, alg.critic.forward = originals
+    del alg.actor.forward, alg.critic.forward  # back to the class methods
+    rollout = {"sim": acc["sim"], "env (rewards, resets, observations)": acc["env"] - acc["sim"],
+               "actor (act)": acc["actor"], "critic (values)": acc["critic"]}
+    rollout["storage and bookkeeping"] = record["rollout_s"] - sum(rollout.values())
+
+    storage = alg.storage
+    batch = next(storage.mini_batch_generator(alg.num_mini_batches, 1))
+    obs = batch.observations
+    actor, critic = alg.actor, alg.critic
+    net = actor.mlp
+
+    def clock(fn) -> float:
+        fn()
+        fn()
+        best = float("inf")
+        for _ in range(repeats):
+            t = time.perf_counter()
+            fn()
+            best = min(best, time.perf_counter() - t)
+        alg.optimizer.zero_grad()
+        return best
+
+    def actor_full():
+        actor(obs, stochastic_output=True)
+        (actor.get_output_log_prob(batch.actions).mean() - actor.output_entropy.mean()).backward()
+
+    def actor_net():
+        latent = actor.get_latent(obs)
+        out = net(latent, obs["embedding"]) if hasattr(net, "layers") else net(latent)
+        out.float().sum().backward()
+
+    def critic_fb():
+        critic(obs, masks=batch.masks).sum().backward()
+
+    def optimizer():
+        torch.nn.utils.clip_grad_norm_(actor.parameters(), alg.max_grad_norm)
+        torch.nn.utils.clip_grad_norm_(critic.parameters(), alg.max_grad_norm)
+        alg.optimizer.step()
+
+    def gather():
+        next(storage.mini_batch_generator(alg.num_mini_batches, 1))
+
+    params_before = [p.detach().clone() for p in alg.optimizer.param_groups[0]["params"]]
+    per = {"actor network": clock(actor_net)}
+    if hasattr(net, "layers"):
+        from hypergnc.train.precision import autocast
+
+        bf16 = runner.precision == "bf16"
+
+        def base_fb():
+            latent = actor.get_latent(obs)
+            with autocast(torch.device(device).type, bf16):
+                x = latent
+                for layer in net.layers[:-1]:
+                    x = net.act(x @ layer.weight.T + layer.bias)
+            (x.float() @ net.layers[-1].weight.T).sum().backward()
+
+        base = clock(base_fb)
+        per["  of which generators and modulation"] = max(per["actor network"] - base, 0.0)
+    per["distribution (log-prob, entropy)"] = max(clock(actor_full) - per["actor network"], 0.0)
+    per["critic"] = clock(critic_fb)
+    per["optimizer (clip + Adam)"] = clock(optimizer)
+    per["minibatch gather"] = clock(gather)
+    with torch.no_grad():  # the optimizer steps above must not change the run's models
+        for p, p0 in zip(alg.optimizer.param_groups[0]["params"], params_before):
+            p.copy_(p0)
+    minibatches = alg.num_mini_batches * alg.num_learning_epochs
+    top = [v for k, v in per.items() if not k.startswith("  ")]
+    update = {k: v * minibatches for k, v in per.items()}
+    update["other (losses, KL schedule, normalizers)"] = record["update_s"] - sum(top) * minibatches
+    return {"robot": robot, "method": method, "num_envs": env.num_envs, "precision": runner.precision,
+            "compiled": compile, "iteration_s": record["rollout_s"] + record["update_s"],
+            "rollout_s": record["rollout_s"], "update_s": record["update_s"], "rollout": rollout,
+            "update": update, "minibatches": minibatches}
 
 
 def _percentiles(samples) -> tuple[float, float, float]:

@@ -250,25 +250,60 @@ def bench_env_cmd(robot: str, num_envs: int, steps: int, device: str, eager: boo
 @click.option("--num-envs", type=click.IntRange(min=4), default=4096, show_default=True)
 @click.option("--iterations", type=click.IntRange(min=1), default=5, show_default=True,
               help="Timed iterations (one more runs first as warm-up).")
+@click.option("--precision", "precisions", multiple=True, type=click.Choice(["fp32", "bf16", "auto"]),
+              help="Training precision(s) to time (repeatable; default: auto, i.e. bf16 where the hardware has "
+                   "native bf16 matrix units).")
+@click.option("--reference/--no-reference", default=True, show_default=True,
+              help="Also time the bare fp32 PPO reference (plain MLPs written directly in torch, same env and "
+                   "sizes) and report each method against it.")
+@click.option("--profile", is_flag=True,
+              help="Instead of timing methods, break one iteration of the first method down: simulator, env, "
+                   "actor, critic, generators, distribution, optimizer.")
 @click.option("--embedding-sampling", type=click.Choice(["step", "episode"]), default="step", show_default=True)
 @click.option("--no-compile", is_flag=True, help="Eager simulator and models.")
 @click.option("--device", default="cpu", show_default=True)
 @click.option("--json", "json_path", type=click.Path(dir_okay=False), help="Write the figures as JSON.")
-def bench_train_cmd(robot, methods, num_envs, iterations, embedding_sampling, no_compile, device, json_path):
+def bench_train_cmd(robot, methods, num_envs, iterations, precisions, reference, profile, embedding_sampling,
+                    no_compile, device, json_path):
     """Env steps/s of whole PPO iterations (rollout + update), split into rollout and update seconds."""
-    from hypergnc.bench import bench_train
+    from hypergnc.bench import bench_bare_ppo, bench_train, profile_train
 
     methods = methods or ("hypergnc", "mtrl")
-    results = bench_train(robot, methods, num_envs, iterations, not no_compile, embedding_sampling, device)
+    precisions = precisions or ("auto",)
+    if profile:
+        payload = []
+        for precision in precisions:
+            p = profile_train(robot, methods[0], num_envs, not no_compile, precision, device)
+            click.echo(f"{p['method']} on {robot}, {p['num_envs']} envs, {p['precision']}, "
+                       f"{'compiled' if p['compiled'] else 'eager'}: iteration {p['iteration_s']:.2f} s")
+            for part, key in (("rollout", "rollout_s"), ("update", "update_s")):
+                click.echo(f"  {part:40s} {p[key]:6.2f} s  ({100 * p[key] / p['iteration_s']:4.1f} %)")
+                for name, sec in p[part].items():
+                    click.echo(f"    {name:38s} {sec:6.2f} s  ({100 * sec / p['iteration_s']:4.1f} %)")
+            payload.append(p)
+        _write_json(json_path, payload[0] if len(payload) == 1 else payload)
+        return
+    results = []
+    for precision in precisions:
+        results += bench_train(robot, methods, num_envs, iterations, not no_compile, embedding_sampling, device,
+                               precision)
+    if reference:
+        results.append(bench_bare_ppo(robot, num_envs, iterations, not no_compile, device))
+    ref = results[-1] if reference else None
     for r in results:
-        click.echo(f"{r['method']:22s} {r['env_steps_per_s']:>9,.0f} env steps/s  rollout {r['rollout_s']:.2f} s  "
-                   f"update {r['update_s']:.2f} s  ({r['parameters']:,} parameters, {r['num_envs']} envs)")
-    by = {r["method"]: r for r in results}
-    if "hypergnc" in by and "mtrl" in by:
-        ratio = by["mtrl"]["env_steps_per_s"] / by["hypergnc"]["env_steps_per_s"]
-        click.echo(f"hypergnc costs {ratio:.2f}x the plain MLP (paper: 423/291 min = 1.45x)")
-        for r in results:
-            r["cost_vs_mtrl"] = by["mtrl"]["env_steps_per_s"] / r["env_steps_per_s"]
+        if ref is not None:
+            r["vs_reference"] = r["env_steps_per_s"] / ref["env_steps_per_s"]
+        against = f"  {r['vs_reference']:.2f}x the bare reference" if ref is not None and r is not ref else ""
+        click.echo(f"{r['method']:14s} {r['precision']:5s} {r['env_steps_per_s']:>9,.0f} env steps/s  "
+                   f"rollout {r['rollout_s']:.2f} s  update {r['update_s']:.2f} s  ({r['parameters']:,} parameters, "
+                   f"{r['num_envs']} envs){against}")
+    for precision in {r["precision"] for r in results if r["method"] == "hypergnc"}:
+        by = {r["method"]: r for r in results if r["precision"] == precision}
+        if "hypergnc" in by and "mtrl" in by:
+            ratio = by["mtrl"]["env_steps_per_s"] / by["hypergnc"]["env_steps_per_s"]
+            click.echo(f"{precision}: hypergnc costs {ratio:.2f}x mtrl (paper: 423/291 min = 1.45x)")
+            for r in by.values():
+                r["cost_vs_mtrl"] = by["mtrl"]["env_steps_per_s"] / r["env_steps_per_s"]
     _write_json(json_path, results[0] if len(results) == 1 else results)
 
 
@@ -412,7 +447,8 @@ def hil_cmd(bundle, link, plant, mission_file, faults, time_scale, rate_hz, key_
 @click.option("--stale-periods", type=click.FloatRange(min=1), default=3.0, show_default=True,
               help="All thrusters off after this many periods without fresh state.")
 @click.option("--key", "key_file", type=click.Path(dir_okay=False),
-              help="MAVLink signing key (32 bytes raw or 64 hex): sign out, drop unsigned commands.")
+              help="Link key (32 bytes raw or 64 hex). MAVLink: sign out, drop unsigned commands. CAN: act only on "
+                   "ground commands with a valid HGNC_COMMAND_AUTH (counter + HMAC).")
 @click.option("--system-id", type=click.IntRange(1, 255), default=1, show_default=True,
               help="This daemon's MAVLink system id: COMMAND_LONG must target it.")
 @click.option("--component-id", type=click.IntRange(1, 255), default=1, show_default=True,
@@ -422,7 +458,8 @@ def hil_cmd(bundle, link, plant, mission_file, faults, time_scale, rate_hz, key_
 @click.option("--sign-state", is_flag=True,
               help="With --key: also drop unsigned or badly signed state messages (default: state may be unsigned).")
 @click.option("--signing-state", type=click.Path(dir_okay=False),
-              help="Replay table of the signed link, kept across restarts (default: the key file + '.state').")
+              help="Replay state of the keyed link, kept across restarts (default: the key file + '.state' for "
+                   "MAVLink, + '.can-counter' for CAN).")
 @click.option("--bundle-key", type=click.Path(exists=True, dir_okay=False),
               help="Refuse the bundle unless its manifest is signed with this key (export --sign-key).")
 @click.option("--arm", is_flag=True, help="Arm at start (default: wait for an arm command).")
@@ -460,13 +497,15 @@ def run_cmd(bundle, mavlink_url, can_channel, can_interface, mission_file, rate_
                 mavlink_url, spec.dof, spec.action.num_thrusters, key=key, sign_state=sign_state, system_id=system_id,
                 component_id=component_id, allowed_senders=ground_systems or None,
                 signing_state_path=(signing_state or f"{key_file}.state") if key_file else None)
-            for warning in transport.warnings:
-                click.echo(f"warning: {warning}", err=True)
         else:
             from hypergnc.hil.can import CanTransport
+            from hypergnc.hil.mavlink import read_key
 
             transport = CanTransport(spec.dof, spec.action.kind == "binary", channel=can_channel,
-                                     interface=can_interface)
+                                     interface=can_interface, key=read_key(key_file) if key_file else None,
+                                     counter_path=(signing_state or f"{key_file}.can-counter") if key_file else None)
+        for warning in getattr(transport, "warnings", []):
+            click.echo(f"warning: {warning}", err=True)
         daemon = Daemon(policy, transport, phases, DaemonCfg(rate_hz=rate_hz, stale_periods=stale_periods,
                                                              arm_on_start=arm, log_path=log_path,
                                                              allow_unvalidated=allow_unvalidated),

@@ -152,10 +152,41 @@ def test_config_overrides_are_type_checked():
     assert again == cfg
 
 
-def test_multi_gpu_on_cpu_is_a_clear_error(monkeypatch):
+def test_distributed_cuda_without_gpu_is_a_clear_error(monkeypatch):
+    if torch.cuda.is_available():
+        pytest.skip("a CUDA device is present")
     monkeypatch.setenv("WORLD_SIZE", "2")
     with pytest.raises(TrainError, match="no CUDA device"):
-        Runner(tiny())
+        Runner(tiny(), device="cuda")
+
+
+def test_two_cpu_ranks_stay_in_lockstep(tmp_path):
+    """torchrun with 2 gloo ranks: different rollouts (seed + rank), identical models after every update, and only
+    rank 0 writes checkpoints and logs."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    worker = Path(__file__).with_name("_dist_worker.py")
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    proc = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--nproc_per_node=2",
+                           "--master_port=29517", str(worker), str(tmp_path)],
+                          capture_output=True, text=True, timeout=300, env=env)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    r0, r1 = (torch.load(tmp_path / f"rank{r}.pt") for r in (0, 1))
+    assert (r0["rank"], r1["rank"]) == (0, 1)
+    assert not torch.equal(r0["obs0"], r1["obs0"]), "ranks should roll out different envs"
+    assert r0["lr"] == r1["lr"]
+    assert r0["state"].keys() == r1["state"].keys()
+    for k in r0["state"]:
+        assert torch.equal(r0["state"][k], r1["state"][k]), f"{k} differs between ranks"
+    fresh = Runner(tiny(envs_per_task=4))
+    moved = [k for k, v in fresh.alg.actor.state_dict().items() if not torch.equal(v, r0["state"][k])]
+    assert moved, "the update changed nothing"
+    ckpts = sorted(p.name for p in (tmp_path / "run" / "checkpoints").glob("*.pt"))
+    assert ckpts == ["model_000001.pt", "model_000002.pt"]
+    assert len(list((tmp_path / "run" / "tensorboard").glob("events.*"))) == 1
 
 
 @pytest.mark.gpu
@@ -293,3 +324,42 @@ def test_modulation_penalty_adds_its_gradient():
     expected = (sq[0] * sq[1] + sq[2] * sq[3] + sq[4] * sq[5] + sq[6] * sq[7]).mean()
     torch.testing.assert_close(mlp.layers[0].energy, expected)
     mlp.set_track_energy(False)
+
+
+def test_pcgrad_with_one_task_is_plain_ppo():
+    """With one task there is nothing to project: PCGrad's update must be PPO's, parameter for parameter."""
+    runs, init = [], None
+    for m in ("pcgrad", "mtrl_taskid"):  # one after the other: each run seeds and then draws from torch's RNG
+        r = Runner(tiny(m, tasks=["docking"], precision="fp32"))
+        init = init or {k: v.clone() for k, v in r.alg.actor.state_dict().items()}
+        r.learn(1)
+        runs.append(r)
+    a, b = (r.alg.actor.state_dict() for r in runs)
+    assert any(not torch.equal(a[k], init[k]) for k in a), "the update changed nothing"
+    for k in a:
+        torch.testing.assert_close(a[k], b[k], rtol=1e-4, atol=1e-6)
+    ca, cb = (r.alg.critic.state_dict() for r in runs)
+    for k in ca:
+        torch.testing.assert_close(ca[k], cb[k], rtol=1e-4, atol=1e-6)
+
+
+def test_multicritic_takes_each_sample_from_its_own_tasks_head():
+    from tensordict import TensorDict
+
+    from hypergnc.train.models import MultiCriticModel
+
+    obs = TensorDict({"policy": torch.randn(6, 5), "task_id": torch.eye(3)[torch.tensor([0, 1, 2, 2, 1, 0])]},
+                     batch_size=[6])
+    model = MultiCriticModel(obs, {"critic": ["policy"]}, "critic", 1, hidden_dims=(8,), obs_normalization=False)
+    with torch.no_grad():
+        for t, critic in enumerate(model.critics):
+            last = critic[-1]
+            last.weight.zero_()
+            last.bias.fill_(10.0 * (t + 1))
+    values = model(obs).squeeze(-1)
+    torch.testing.assert_close(values, torch.tensor([10.0, 20.0, 30.0, 30.0, 20.0, 10.0]))
+    # gradients reach only the head of the samples' task
+    obs0 = obs[:1]  # task 0
+    model(obs0).sum().backward()
+    assert model.critics[0][-1].bias.grad.abs().sum() > 0
+    assert all(c[-1].bias.grad is None or c[-1].bias.grad.abs().sum() == 0 for c in model.critics[1:])

@@ -45,7 +45,8 @@ class Progress:
             if not math.isnan(v):
                 self.last_returns[k] = v
         rets = " ".join(f"{k[:12]} {v:8.2f}" for k, v in self.last_returns.items())
-        line = (f"it {it:5d}/{total}  {record['env_steps_per_s']:8,.0f} steps/s  "
+        mode = f"{getattr(runner, 'precision', 'fp32')}{'' if runner.cfg.compile_models else ' eager'}"
+        line = (f"it {it:5d}/{total}  {record['env_steps_per_s']:8,.0f} steps/s ({mode})  "
                 f"lr {record['learning_rate']:.1e}  return: {rets or '(no episode finished yet)'}  "
                 f"ETA {_fmt_eta(eta)}")
         if self.live is not None:
@@ -100,16 +101,23 @@ def run_train(robot: str, method: str, task: str | None, num_envs: int | None, i
             click.echo(f"resumed {ckpt} at iteration {runner.iteration}")
     except (ConfigError, TrainError, ValueError) as exc:
         raise click.ClickException(str(exc)) from None
-    click.echo(runner.describe())
-    click.echo(f"run dir {run_path}  (TensorBoard: tensorboard --logdir {run_path / 'tensorboard'})")
-    progress = Progress(cfg.iterations, runner.iteration)
+    lead = runner.rank == 0  # under torchrun, rank 0 alone reports (and writes logs and checkpoints)
+    if lead:
+        click.echo(runner.describe())
+        if runner.multi_gpu:
+            click.echo(f"distributed: {runner.multi_gpu['world_size']} ranks on {runner.device}")
+        click.echo(f"run dir {run_path}  (TensorBoard: tensorboard --logdir {run_path / 'tensorboard'})")
+    progress = Progress(cfg.iterations, runner.iteration) if lead else None
     t0 = time.perf_counter()
     try:
         runner.learn(cfg.iterations, progress=progress)
     except KeyboardInterrupt:
-        progress.close()
-        click.echo(f"stopped at iteration {runner.iteration}; continue with --resume --run-dir {run_path}")
+        if progress is not None:
+            progress.close()
+            click.echo(f"stopped at iteration {runner.iteration}; continue with --resume --run-dir {run_path}")
         sys.exit(130)
+    if progress is None:
+        return
     progress.close()
     steps = runner.iteration * runner.env.num_envs * cfg.num_steps_per_env
     click.echo(f"done: {runner.iteration} iterations, {steps:,} env steps, {time.perf_counter() - t0:.0f} s; "

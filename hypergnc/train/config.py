@@ -77,7 +77,10 @@ class TrainCfg:
     """Start training with random episode lengths (as rsl_rl's init_at_random_ep_len) so that the envs' episodes do
     not all end on the same step."""
     compile_models: bool = False
-    """torch.compile the actor and critic (~1.3x faster iterations on the CPU after ~30 s of compiling)."""
+    """torch.compile the actor's and critic's networks (see hypergnc/train/precision.py; ~30 s of compiling)."""
+    precision: str = "auto"
+    """'fp32', 'bf16' (hidden layers and generators under bf16 autocast; output layers, distributions, losses,
+    normalizers and optimizer in fp32) or 'auto' (bf16 where the CPU/GPU has native bf16 matrix units)."""
     env: EnvCfg = field(default_factory=EnvCfg)
     ppo: PPOCfg = field(default_factory=PPOCfg)
     model: ModelCfg = field(default_factory=ModelCfg)

@@ -135,6 +135,21 @@ class HyperMLP(nn.Module):
                 x = self.act(x)
         return x.reshape(*x.shape[:-1], *self.out_shape)
 
+    def set_precision(self, device_type: str, bf16: bool) -> None:
+        """Where ``mixed_forward`` runs the hidden layers: under bf16 autocast or not (see train/precision.py)."""
+        self._device_type, self._bf16 = device_type, bf16
+
+    def mixed_forward(self, x: torch.Tensor, e: torch.Tensor, index: torch.Tensor | None = None) -> torch.Tensor:
+        """``forward`` with the hidden layers and their generators under bf16 autocast (when set) and the output
+        layer, with its generator, in fp32."""
+        from hypergnc.train.precision import autocast
+
+        with autocast(getattr(self, "_device_type", "cpu"), getattr(self, "_bf16", False)):
+            for layer in self.layers[:-1]:
+                x = self.act(layer(x, e, index))
+        x = self.layers[-1](x.float(), e, index)
+        return x.reshape(*x.shape[:-1], *self.out_shape)
+
     def set_track_energy(self, on: bool) -> None:
         for layer in self.layers:
             layer.track_energy = on

@@ -35,7 +35,7 @@ def rsl_rl_cfg(cfg: TrainCfg, continuous: bool, multi_gpu: dict | None = None) -
     """The rsl_rl train config dict of a hypergnc TrainCfg."""
     m, mc = METHODS[cfg.method], cfg.model
     if continuous:
-        dist = {"class_name": "rsl_rl.modules.distribution:BetaDistribution", "action_range": (0.0, 1.0)}
+        dist = {"class_name": "hypergnc.train.models:ClosedFormBeta", "action_range": (0.0, 1.0)}
     else:
         dist = {"class_name": "rsl_rl.modules.distribution:GaussianDistribution", "init_std": mc.gaussian_init_std}
     hyper_kw = dict(generator_hidden=list(mc.generator_hidden), generator_activation=mc.generator_activation,
@@ -72,21 +72,29 @@ def rsl_rl_cfg(cfg: TrainCfg, continuous: bool, multi_gpu: dict | None = None) -
 
 
 def distributed_setup(device: str) -> tuple[dict | None, str]:
-    """rsl_rl's torch.distributed path under torchrun (WORLD_SIZE > 1); a clear error where it cannot run."""
+    """rsl_rl's torch.distributed path under torchrun (WORLD_SIZE > 1): NCCL, one GPU per rank, on CUDA; gloo on the
+    CPU (one process per rank; torchrun sets OMP_NUM_THREADS=1). Gradients, the KL schedule and the observation
+    normalizers are reduced across ranks by rsl_rl; rank 0 alone writes logs and checkpoints."""
     world = int(os.environ.get("WORLD_SIZE", "1"))
     if world <= 1:
         return None, device
-    if not torch.cuda.is_available():
-        raise TrainError(f"multi-GPU training was requested (WORLD_SIZE={world}) but no CUDA device is available; "
-                         "run without torchrun to train on the CPU")
     local = int(os.environ.get("LOCAL_RANK", "0"))
     rank = int(os.environ.get("RANK", str(local)))
-    if local >= torch.cuda.device_count():
-        raise TrainError(f"LOCAL_RANK={local} but only {torch.cuda.device_count()} CUDA devices are visible")
-    torch.cuda.set_device(local)
+    if device.startswith("cuda"):
+        if not torch.cuda.is_available():
+            raise TrainError(f"--device {device} under torchrun (WORLD_SIZE={world}) but no CUDA device is "
+                             "available; pass --device cpu to train the ranks on the CPU (gloo)")
+        if local >= torch.cuda.device_count():
+            raise TrainError(f"LOCAL_RANK={local} but only {torch.cuda.device_count()} CUDA devices are visible")
+        torch.cuda.set_device(local)
+        backend, device = "nccl", f"cuda:{local}"
+    elif device == "cpu":
+        backend = "gloo"
+    else:
+        raise TrainError(f"--device {device}: distributed training runs on 'cpu' (gloo) or 'cuda' (nccl)")
     if not torch.distributed.is_initialized():
-        torch.distributed.init_process_group(backend="nccl", rank=rank, world_size=world)
-    return {"global_rank": rank, "local_rank": local, "world_size": world}, f"cuda:{local}"
+        torch.distributed.init_process_group(backend=backend, rank=rank, world_size=world)
+    return {"global_rank": rank, "local_rank": local, "world_size": world}, device
 
 
 def _atomic_save(obj, path: Path) -> None:
@@ -136,10 +144,17 @@ class Runner:
             self.alg.pcgrad_generator.manual_seed(seed)
         self.alg.task_blocks = list(self.env.blocks)
         self.alg.task_names = list(self.env.task_names)
-        # PCGrad takes one backward per task through the same graph (retain_graph=True), which torch.compile's
-        # compiled backward refuses ("non-empty donated buffers"): its models run eager; the simulator stays compiled.
-        if cfg.compile_models and not hasattr(self.alg, "pcgrad_generator"):
-            self.alg.compile("default")
+        from hypergnc.train.precision import configure, resolve_precision
+
+        self.precision = resolve_precision(cfg.precision, device)
+        if cfg.compile_models:
+            # PCGrad takes one backward per task through the same graph (retain_graph=True); compiled backwards
+            # donate (free) saved buffers unless told not to.
+            import torch._functorch.config as functorch_config
+
+            functorch_config.donated_buffer = False
+        for model in (self.alg.actor, self.alg.critic):
+            configure(model, self.precision, device, cfg.compile_models)
         self.iteration = 0
         self.writer = None
         self.history: list[dict] = []
@@ -154,8 +169,9 @@ class Runner:
         counts = self.parameter_counts()
         paper = PAPER_PARAMETERS.get(self.cfg.method)
         ref = f" (paper: {paper:,})" if paper else ""
+        compiled = "compiled" if self.cfg.compile_models else "not compiled (eager models)"
         return (f"{self.cfg.method} on {self.cfg.robot}: {self.env.num_envs} envs "
-                f"({', '.join(self.env.task_names)}), parameters actor {counts['actor']:,} + critic "
+                f"({', '.join(self.env.task_names)}), {self.precision}, {compiled}, parameters actor {counts['actor']:,} + critic "
                 f"{counts['critic']:,} = {counts['total']:,}{ref}")
 
     # ------------------------------------------------------------------ checkpoints
