@@ -120,14 +120,28 @@ def test_torque_free_asymmetric_spin_conserves_momentum_and_energy():
     assert abs(torch.linalg.vector_norm(sim.quat_w[0]).item() - 1.0) < 1e-12
 
 
-def test_quaternion_stays_unit_float32():
+def test_quaternion_stays_unit_and_follows_the_exact_spin_float32():
+    """Renormalization keeps |q| = 1 whatever the update does, so the norm alone proves nothing: a torque-free
+    spin of the spherical Int-Ball2 keeps ω constant, and q(t) = q0 ⊗ exp(ω t / 2) exactly."""
+    from hypergnc.sim.math import quat_mul
+
     sim = make("intball2", n=64, dtype=torch.float32)
     gen = torch.Generator().manual_seed(1)
-    sim.set_state(sim.all_envs, ang_vel_b=torch.randn(64, 3, generator=gen) * 3)
-    for _ in range(300):
-        sim.step(torch.rand(64, 8, generator=gen))
+    w = torch.randn(64, 3, generator=gen) * 3
+    sim.set_state(sim.all_envs, ang_vel_b=w)
+    q0 = sim.quat_w.clone()
+    steps = 300
+    for _ in range(steps):
+        sim.step(torch.zeros(64, 8))
     norms = torch.linalg.vector_norm(sim.quat_w, dim=-1)
     assert (norms - 1).abs().max() < 1e-6
+    t = steps * sim.cfg.control_dt
+    angle = torch.linalg.vector_norm(w, dim=-1, keepdim=True) * t
+    axis = w / torch.linalg.vector_norm(w, dim=-1, keepdim=True)
+    dq = torch.cat([torch.cos(angle.double() / 2), torch.sin(angle.double() / 2) * axis.double()], -1)
+    expected = quat_mul(q0.double(), dq)
+    err = torch.minimum((sim.quat_w.double() - expected).abs().amax(-1), (sim.quat_w.double() + expected).abs().amax(-1))
+    assert err.max() < 2e-4, err.max()  # float32, 300 steps at up to ~10 rad/s: measured 3.9e-5
 
 
 @pytest.mark.parametrize("name", ["intball2", "floating_platform"])
@@ -177,10 +191,13 @@ def test_randomization_stays_in_range():
         sim.randomize(sim.all_envs)
         dm = (sim.mass - sim.robot.mass).abs()
         assert dm.max() <= 0.15 + 1e-12 and dm.max() > 0.1 and (sim.mass < sim.robot.mass).any()
-        assert torch.linalg.vector_norm(sim.com_offset_b, dim=-1).max() <= 0.15 + 1e-12
-        assert torch.linalg.vector_norm(sim.ext_force_w, dim=-1).max() <= 0.2 + 1e-12
-        assert torch.linalg.vector_norm(sim.ext_torque_b, dim=-1).max() <= 0.2 + 1e-12
-        assert (sim.thrust_scale - 1).abs().max() <= 0.1 + 1e-12
+        # bounded above, and filling the range (a randomizer that returns zeros or constants must fail)
+        for value, bound in ((sim.com_offset_b, 0.15), (sim.ext_force_w, 0.2), (sim.ext_torque_b, 0.2)):
+            norm = torch.linalg.vector_norm(value, dim=-1)
+            assert norm.max() <= bound + 1e-12 and norm.max() > 0.7 * bound and norm.std() > 0.1 * bound
+            assert (value > 0).any() and (value < 0).any()
+        scale = sim.thrust_scale - 1
+        assert scale.abs().max() <= 0.1 + 1e-12 and scale.max() > 0.07 and scale.min() < -0.07
         torch.testing.assert_close(sim.inertia / sim.mass, sim.inertia[:1] / sim.mass[:1] + 0 * sim.inertia)
 
 

@@ -156,6 +156,25 @@ def test_inspection_reach_bonus_and_goal_advance():
     assert (obs[:, s.offset : s.offset + s.size] == 0).all()
 
 
+def test_inspection_reach_needs_the_heading_too():
+    """At the goal position with the attitude 0.3 rad off (tolerance π/20 = 0.157 rad): not reached; 0.1 rad: reached."""
+    import math
+
+    from hypergnc.sim.math import quat_mul
+
+    for off, reached in ((0.3, False), (0.1, True)):
+        env = make_env("intball2", "inspection", n=1)
+        task = env.tasks[0]
+        goal0 = task.goals_pos_w[0, 0].clone()
+        turn = torch.tensor([[math.cos(off / 2), 0.0, 0.0, math.sin(off / 2)]], dtype=task.goals_att.dtype)
+        _set_pose(task, goal0.unsqueeze(0), quat_mul(task.goals_att[:, 0], turn), torch.zeros(1, 3),
+                  torch.zeros(1, 3))
+        task.prev_dist[:] = 0.0
+        _, _, terms = task.step()
+        assert (terms["goal_reached"].item() == 10.0) is reached, off
+        assert task.goal_index.item() == (1 if reached else 0)
+
+
 def test_navigation_collision_penalty_and_nearest_first():
     env = make_env("intball2", "navigation_obstacles", n=1)
     task = env.tasks[0]
