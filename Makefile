@@ -14,7 +14,7 @@ $(BIN)/hypergnc: pyproject.toml constraints.txt
 setup: $(BIN)/hypergnc
 
 test: setup
-	$(BIN)/python -m pytest -q
+	HYPERGNC_REQUIRE_ALL=1 $(BIN)/python -m pytest -q
 
 demo: setup
 	$(BIN)/hypergnc hil

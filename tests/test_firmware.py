@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import STRICT
 
 from hypergnc.hil import can as hcan
 from hypergnc.runtime import Policy
@@ -18,8 +19,10 @@ ROOT = Path(__file__).resolve().parent.parent
 FW = ROOT / "firmware_ref"
 BUNDLES = {"floating_platform": ROOT / "models/floating_platform/bundle", "intball2": ROOT / "models/intball2/bundle"}
 
-pytestmark = pytest.mark.skipif(shutil.which("cc") is None or shutil.which("make") is None,
-                                reason="needs a C compiler and make")
+HAVE_CC = shutil.which("cc") is not None and shutil.which("make") is not None
+if STRICT and not HAVE_CC:
+    raise RuntimeError("make test needs a C compiler (cc) and make for the C policy and board tests")
+pytestmark = pytest.mark.skipif(not HAVE_CC, reason="needs a C compiler and make")
 
 
 def _build(tmp: Path, bundle: Path, sanitize: bool = False) -> Path:

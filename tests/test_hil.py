@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import require
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -524,7 +525,7 @@ def test_disarm_repeats_all_off_for_a_lost_datagram(policy):
 
 
 def test_a_missing_socketcan_interface_says_what_to_do():
-    pytest.importorskip("can")
+    require("can")
     try:
         bus = hcan.open_bus("hgnc-no-such-if0", "socketcan")
     except RuntimeError as exc:

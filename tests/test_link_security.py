@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import require
 
 from hypergnc.hil.fuzz import encode
 from hypergnc.hil.harness import free_udp_port
@@ -412,7 +413,7 @@ class _CanLink:
 
 @pytest.fixture
 def can_link(policy, tmp_path):
-    pytest.importorskip("can")
+    require("can")
     link = _CanLink(policy, tmp_path)
     yield link
     link.close()
@@ -485,7 +486,7 @@ def test_can_authenticator_flood_is_bounded_and_never_arms(can_link):
 
 
 def test_can_without_a_key_warns_and_a_short_key_is_refused(policy):
-    pytest.importorskip("can")
+    require("can")
     from hypergnc.hil import can as hcan
 
     tr = hcan.CanTransport(3, True, channel=f"nokey-{os.getpid()}")

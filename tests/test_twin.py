@@ -7,8 +7,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import require
 
-mujoco = pytest.importorskip("mujoco")
+mujoco = require("mujoco")
 
 from hypergnc.robots import load_robot  # noqa: E402
 from hypergnc.twin.compare import closed_loop, open_loop  # noqa: E402
@@ -144,7 +145,7 @@ def test_twin_plant_in_the_hil_harness():
 
 @pytest.mark.parametrize("name", ROBOTS)
 def test_gymnasium_env_passes_check_env(name):
-    pytest.importorskip("gymnasium")
+    require("gymnasium")
     from gymnasium.utils.env_checker import check_env
 
     from hypergnc.twin.gym_env import TwinEnv
