@@ -92,11 +92,14 @@ def bench_env(robot: str, envs_per_task: int, steps: int = 100, device: str = "c
     }
 
 
+WARMUP_ITERATIONS = 3
+
+
 def bench_train(robot: str, methods: tuple[str, ...], num_envs: int = 4096, iterations: int = 5,
                 compile: bool = True, embedding_sampling: str = "step", device: str = "cpu",
                 precision: str = "auto") -> list[dict]:
-    """Whole PPO iterations (rollout + update) per method with the same sizes; the first iteration (warm-up and
-    compilation) is not counted."""
+    """Whole PPO iterations (rollout + update) per method with the same sizes; the first WARMUP_ITERATIONS
+    (compilation, allocator warm-up) are not counted."""
     from hypergnc.train.config import preset
     from hypergnc.train.runner import Runner
 
@@ -109,7 +112,8 @@ def bench_train(robot: str, methods: tuple[str, ...], num_envs: int = 4096, iter
         cfg.compile_models = compile
         cfg.precision = precision
         runner = Runner(cfg, device=device)
-        history = runner.learn(iterations + 1)[1:]
+        # warm-up: the first iterations compile the networks for each batch shape and autograd mode
+        history = runner.learn(iterations + WARMUP_ITERATIONS)[WARMUP_ITERATIONS:]
         rollout = sum(h["rollout_s"] for h in history) / len(history)
         update = sum(h["update_s"] for h in history) / len(history)
         steps = runner.env.num_envs * cfg.num_steps_per_env
@@ -143,7 +147,7 @@ def bench_bare_ppo(robot: str, num_envs: int = 4096, iterations: int = 5, compil
     opt = torch.optim.Adam(params, lr=1e-3)
     steps = 16
     times = []
-    for it in range(iterations + 1):
+    for it in range(iterations + WARMUP_ITERATIONS):
         t0 = time.perf_counter()
         obs_l, act_l, logp_l, val_l, rew_l, done_l = [], [], [], [], [], []
         obs = env.get_observations()["policy"]
@@ -189,7 +193,7 @@ def bench_bare_ppo(robot: str, num_envs: int = 4096, iterations: int = 5, compil
                 nn.utils.clip_grad_norm_(params, 1.0)
                 opt.step()
         t2 = time.perf_counter()
-        if it:
+        if it >= WARMUP_ITERATIONS:
             times.append((t1 - t0, t2 - t1))
     rollout = sum(t[0] for t in times) / len(times)
     update = sum(t[1] for t in times) / len(times)
@@ -218,7 +222,7 @@ def profile_train(robot: str, method: str = "hypergnc", num_envs: int = 4096, co
     cfg.compile_models = compile
     cfg.precision = precision
     runner = Runner(cfg, device=device, quiet=True)
-    runner.learn(2)  # compile and warm up
+    runner.learn(WARMUP_ITERATIONS)  # compile and warm up
     env, alg = runner.env, runner.alg
     acc = {"sim": 0.0, "env": 0.0, "actor": 0.0, "critic": 0.0}
 
@@ -233,7 +237,7 @@ def profile_train(robot: str, method: str = "hypergnc", num_envs: int = 4096, co
     originals = (env.sim.step, env.step, alg.actor.forward, alg.critic.forward)
     env.sim.step, env.step = timed("sim", env.sim.step), timed("env", env.step)
     alg.actor.forward, alg.critic.forward = timed("actor", alg.actor.forward), timed("critic", alg.critic.forward)
-    record = runner.learn(3)[-1]
+    record = runner.learn(WARMUP_ITERATIONS + 1)[-1]
     env.sim.step, env.step, alg.actor.forward, alg.critic.forward = originals
     del alg.actor.forward, alg.critic.forward  # back to the class methods
     rollout = {"sim": acc["sim"], "env (rewards, resets, observations)": acc["env"] - acc["sim"],

@@ -249,7 +249,7 @@ def bench_env_cmd(robot: str, num_envs: int, steps: int, device: str, eager: boo
               help="Methods to time in one run (default: hypergnc and mtrl, and their ratio).")
 @click.option("--num-envs", type=click.IntRange(min=4), default=4096, show_default=True)
 @click.option("--iterations", type=click.IntRange(min=1), default=5, show_default=True,
-              help="Timed iterations (one more runs first as warm-up).")
+              help="Timed iterations (three more run first as warm-up: compilation).")
 @click.option("--precision", "precisions", multiple=True, type=click.Choice(["fp32", "bf16", "auto"]),
               help="Training precision(s) to time (repeatable; default: auto, i.e. bf16 where the hardware has "
                    "native bf16 matrix units).")

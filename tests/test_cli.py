@@ -49,3 +49,30 @@ def test_scripted_demo_runs():
     result = CliRunner().invoke(main, ["demo", "--scripted"])
     assert result.exit_code == 0, result.output
     assert result.output.count("final: e_p") == 2
+
+
+def test_bench_train_times_methods_against_the_bare_reference_and_profiles(tmp_path):
+    import json
+    import math
+
+    out = tmp_path / "train.json"
+    args = ["bench", "train", "--robot", "floating_platform", "--num-envs", "16", "--iterations", "1", "--no-compile",
+            "--precision", "fp32"]
+    result = CliRunner().invoke(main, [*args, "--json", str(out)])
+    assert result.exit_code == 0, result.output
+    rows = json.loads(out.read_text())
+    assert [r["method"] for r in rows] == ["hypergnc", "mtrl", "bare_ppo_fp32"]
+    assert all(r["precision"] == "fp32" and r["env_steps_per_s"] > 0 for r in rows)
+    assert rows[0]["vs_reference"] == rows[0]["env_steps_per_s"] / rows[2]["env_steps_per_s"]
+    assert "the bare reference" in result.output and "hypergnc costs" in result.output
+    prof = tmp_path / "profile.json"
+    result = CliRunner().invoke(main, [*args, "--profile", "--json", str(prof)])
+    assert result.exit_code == 0, result.output
+    p = json.loads(prof.read_text())
+    assert {"sim", "actor (act)", "critic (values)"} <= set(p["rollout"])
+    assert {"actor network", "  of which generators and modulation", "critic", "optimizer (clip + Adam)"} <= set(
+        p["update"])
+    assert math.isclose(sum(p["rollout"].values()), p["rollout_s"], rel_tol=1e-9)
+    top = sum(v for k, v in p["update"].items() if not k.startswith("  "))
+    assert math.isclose(top, p["update_s"], rel_tol=1e-9)
+    assert p["rollout"]["sim"] > 0 and p["update"]["critic"] > 0

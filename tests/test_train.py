@@ -219,7 +219,8 @@ def test_short_run_raises_docking_return(method):
     before = _docking_return(runner)
     runner.learn(60)
     after = _docking_return(runner)
-    assert after > before + 10.0, (before, after)
+    # measured (seed 0, bf16): -2.4 -> 66.3 (hypergnc), -1.9 -> 72.2 (mtrl); a no-op or much weaker update gains < 35
+    assert after > before + 35.0, (before, after)
 
 
 def test_eval_protocol_on_a_tiny_checkpoint(tmp_path):
