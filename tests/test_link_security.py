@@ -496,3 +496,146 @@ def test_can_without_a_key_warns_and_a_short_key_is_refused(policy):
         tr.close()
     with pytest.raises(ValueError, match="too short"):
         hcan.CanTransport(3, True, channel=f"short-{os.getpid()}", key=b"abc")
+
+
+# ---------------------------------------------------------------------------------------------- remaining items
+def heartbeat_packet(**kw) -> bytes:
+    return _packet(lambda m: m.heartbeat_send(6, 8, 0, 0, 0), **kw)
+
+
+def test_a_heartbeat_flood_ahead_of_a_state_does_not_make_it_fresh(link):
+    """Item 1, the heartbeat variant: valid traffic queued ahead of a state delays its read, not its age."""
+    d, tr, sent, send = link(arm=True)
+    stale_s = d.cfg.stale_periods * d.wall_period_s
+    send(*[heartbeat_packet() for _ in range(150)], odometry_packet(1000))
+    time.sleep(stale_s + 0.2)
+    d.cycle()
+    assert d.state is not None and not _fires(sent) and d.safe_reason == "no fresh state"
+
+
+def test_a_poll_is_bounded_in_datagrams_and_in_time(link, monkeypatch):
+    """Item 1: a poll drains at most MAX_DATAGRAMS_PER_POLL datagrams or POLL_BUDGET_S; the rest waits for the next
+    cycle with its arrival time kept."""
+    import hypergnc.hil.mavlink as hm
+
+    d, tr, sent, send = link(arm=True)
+    monkeypatch.setattr(hm, "MAX_DATAGRAMS_PER_POLL", 10)
+    send(*[b""] * 30)
+    tr.poll()
+    assert tr.counters["empty_datagrams"] == 10
+    monkeypatch.setattr(hm, "POLL_BUDGET_S", -1.0)  # the budget is spent at once: one datagram per poll
+    tr.poll()
+    assert tr.counters["empty_datagrams"] == 11 and tr.counters["poll_budget_exhausted"] == 1
+
+
+def test_own_system_and_component_ids_are_configurable(policy):
+    """Item 4: the daemon's ids were fixed at 1/1; with --system-id 7 an ARM for system 1 is foreign."""
+    port = free_udp_port()
+    tr = MavlinkTransport(f"udpin:127.0.0.1:{port}", 3, 8, system_id=7, component_id=3)
+    d = Daemon(policy, tr, DOCK, DaemonCfg())
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        for target, armed in (((1, 1), False), ((7, 1), False), ((7, 3), True)):
+            sock.sendto(arm_packet(target=target), ("127.0.0.1", port))
+            time.sleep(0.02)
+            d.cycle()
+            assert d.armed is armed, target
+        assert tr.counters["foreign_target"] == 2
+    finally:
+        tr.close()
+        sock.close()
+
+
+def test_a_bundle_with_an_inf_weight_never_commands_thrust(policy, link, tmp_path):
+    """Item 11: one inf weight with the hashes regenerated loaded and sent NaN controls."""
+    import shutil
+
+    import json
+
+    from hypergnc.export.manifest import sha256_file
+
+    bad = tmp_path / "bundle"
+    shutil.copytree(FP, bad)
+    weights = dict(np.load(bad / "weights.npz"))
+    last = max(int(k[1:].split(".")[0]) for k in weights if k.startswith("l") and k.endswith(".bias"))
+    name = f"l{last}.bias"  # +inf on one output: thresholded, it would read "valve open"
+    weights[name] = weights[name].copy()
+    weights[name][0] = np.inf
+    np.savez(bad / "weights.npz", **weights)
+    manifest = json.loads((bad / "manifest.json").read_text())  # an attacker who regenerates the hashes
+    manifest["files"]["weights.npz"] = {"sha256": sha256_file(bad / "weights.npz"),
+                                        "bytes": (bad / "weights.npz").stat().st_size}
+    (bad / "manifest.json").write_text(json.dumps(manifest))
+    from hypergnc.export.manifest import BundleError
+
+    with pytest.raises(BundleError, match="non-finite"):
+        Policy.load(bad)
+    # and were it loaded anyway (a network built in memory), the daemon still sends all-off only
+    from hypergnc.runtime.network import Network
+
+    good = Policy.load(FP)
+    bad_policy = Policy(good.spec, Network(weights, good.spec.extra["network"]), good.manifest, {})
+    d, tr, sent, send = link(arm=True)
+    d.policy = bad_policy
+    for k in range(3):
+        send(odometry_packet(1000 + k))
+        d.cycle()
+    assert sent and not _fires(sent) and all(np.isfinite(c).all() for c in sent)
+
+
+def test_udpin_replies_go_to_one_peer_only(link):
+    """Extra: udpin kept every sender as a client for ever (one byte from anywhere made it a thruster-command
+    receiver). Replies go to the last peer that sent a message that passed the checks, and to nobody else."""
+    d, tr, sent, send = link(arm=True)
+    stranger = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    stranger.bind(("127.0.0.1", 0))
+    stranger.setblocking(False)
+    try:
+        stranger.sendto(b"\x01", ("127.0.0.1", tr.endpoint.sock.getsockname()[1]))
+        send(odometry_packet(1000))
+        d.cycle()
+        assert _fires(sent)
+        time.sleep(0.02)
+        with pytest.raises(BlockingIOError):
+            stranger.recv(4096)
+        assert tr.endpoint.peer != stranger.getsockname()
+    finally:
+        stranger.close()
+
+
+def test_a_blocking_can_send_gives_up_and_is_counted(policy):
+    """Extra: a send that blocks (full transmit queue) blocked the loop and the watchdog behind the send lock."""
+    pytest.importorskip("can")
+    import can
+
+    from hypergnc.hil import can as hcan
+
+    class StuckBus:
+        def send(self, msg, timeout=None):
+            time.sleep(timeout or 0.0)
+            raise can.CanOperationError("transmit buffer full")
+
+        def recv(self, timeout=None):
+            return None
+
+        def shutdown(self):
+            pass
+
+    tr = hcan.CanTransport(3, True, bus=StuckBus())
+    t0 = time.monotonic()
+    tr.send_command(np.ones(8))
+    assert time.monotonic() - t0 < 0.1  # one frame, 5 ms timeout (measured ~5 ms)
+    assert tr.counters["link_errors"] == 1
+
+
+def test_a_systemd_watchdog_shorter_than_two_periods_warns(policy, monkeypatch):
+    """Extra: the watchdog interval ignored WATCHDOG_USEC; a WatchdogSec under two loop periods now warns."""
+    monkeypatch.setenv("WATCHDOG_USEC", "300000")  # 0.3 s against a 5 Hz loop (0.2 s period)
+    tr = MavlinkTransport(f"udpin:127.0.0.1:{free_udp_port()}", 3, 8)
+    try:
+        d = Daemon(policy, tr, DOCK, DaemonCfg())
+        assert any("WatchdogSec" in w for w in d.warnings)
+        monkeypatch.setenv("WATCHDOG_USEC", "5000000")
+        assert not any("WatchdogSec" in w for w in Daemon(policy, tr, DOCK, DaemonCfg()).warnings)
+    finally:
+        tr.close()

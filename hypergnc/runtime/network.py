@@ -111,6 +111,10 @@ class Network:
                 arrays = {k: npz[k] for k in npz.files}
         except Exception as exc:  # noqa: BLE001 - any malformed archive
             raise BundleFormatError(f"weights.npz: cannot read ({exc})") from None
+        for name, a in arrays.items():
+            if a.dtype.kind in "fc" and not np.isfinite(a).all():
+                raise BundleFormatError(f"weights.npz: {name} holds {int((~np.isfinite(a)).sum())} non-finite "
+                                        "value(s); a policy with them would command NaN")
         return cls(arrays, info)
 
     def head_vectors(self, layer: Layer, e: np.ndarray) -> list[np.ndarray]:

@@ -177,6 +177,8 @@ class Policy:
             bad = [s.name for s in self.spec.obs_slots if not np.isfinite(obs[s.offset : s.offset + s.size]).all()]
             raise ValueError(f"observation is not finite (slots: {', '.join(bad) or 'values beyond 1e154'})")
         raw = self._out
+        if not math.isfinite(np.dot(raw, raw)):  # inf/NaN weights (or |out| > 1e154): never thresholded into a fire
+            raise ValueError("policy output is not finite (non-finite or exploding weights); command refused")
         cmd = self._cmd
         if self.network.output == "beta":
             n = self.num_actions
@@ -256,6 +258,8 @@ class Policy:
             raise ValueError(f"observation is not finite (slots: {', '.join(bad)})")
         self._ort_obs[0] = obs
         self._ort.run_with_iobinding(self._ort_binding)
+        if not np.isfinite(self._ort_raw).all():
+            raise ValueError("policy output is not finite (non-finite or exploding weights); command refused")
         out = self._ort_actions if self.binary else self._ort_raw
         return out[0].astype(np.float64)
 
