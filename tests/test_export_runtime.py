@@ -238,7 +238,8 @@ def test_export_refuses_actors_that_read_task_ids(tmp_path):
     assert result.exit_code != 0 and "mtrl_taskid" in result.output and "policy observation only" in result.output
 
 
-@pytest.mark.parametrize("tamper", ["version_true", "empty_name", "entry_not_object", "fifo", "directory"])
+@pytest.mark.parametrize("tamper", ["version_true", "empty_name", "entry_not_object", "fifo", "directory",
+                                    "sha_not_string", "path_like_name"])
 def test_tampered_manifests_are_refused_not_crashed(bundle, tmp_path, tamper):
     """Each of these crashed (IsADirectoryError, AttributeError) or blocked (a FIFO) Policy.load, or passed."""
     copy = tmp_path / "b"
@@ -256,6 +257,11 @@ def test_tampered_manifests_are_refused_not_crashed(bundle, tmp_path, tamper):
     elif tamper == "directory":
         (copy / "sub").mkdir()
         m["files"]["sub"] = {"sha256": "0" * 64}
+    elif tamper == "sha_not_string":
+        m["files"]["spec.json"] = {"sha256": 12345}
+    elif tamper == "path_like_name":  # a name that walks out of the bundle to a file whose hash the attacker knows
+        m["files"]["../outside.txt"] = {"sha256": "0" * 64}
+        (tmp_path / "outside.txt").write_text("x")
     (copy / "manifest.json").write_text(json.dumps(m))
     with pytest.raises(BundleError):
         Policy.load(copy)

@@ -244,11 +244,22 @@ def test_unknown_commands_are_answered_unsupported(link):
     from pymavlink.dialects.v20 import common as mavlink
 
     d, tr, sent, send = link()
-    replies = []
-    tr.reply = lambda token, accepted, reason="": replies.append(accepted)
-    send(_packet(lambda m: m.command_long_send(1, 1, 511, 0, 0, 0, 0, 0, 0, 0, 0)))
-    d.cycle()
-    assert replies == [None] and mavlink.MAV_RESULT_UNSUPPORTED == 3
+    ground = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    ground.bind(("127.0.0.1", 0))
+    ground.settimeout(1.0)
+    try:
+        ground.sendto(_packet(lambda m: m.command_long_send(1, 1, 511, 0, 0, 0, 0, 0, 0, 0, 0)),
+                      ("127.0.0.1", tr.endpoint.sock.getsockname()[1]))
+        time.sleep(0.02)
+        d.cycle()
+        parser = mavlink.MAVLink(None)
+        acks = []
+        while not acks:  # the ACK on the wire (heartbeats may come first)
+            msgs = parser.parse_buffer(ground.recv(4096)) or []
+            acks = [m for m in msgs if m.get_type() == "COMMAND_ACK"]
+    finally:
+        ground.close()
+    assert acks[0].command == 511 and acks[0].result == mavlink.MAV_RESULT_UNSUPPORTED
 
 
 def test_a_command_flood_is_throttled(link):

@@ -403,9 +403,7 @@ class MavlinkTransport(Transport):
                 continue
             msgs = self._parse_datagram(data) if self.datagrams else self._parse_stream(data)
             for msg in msgs:
-                ev, accepted = self._checked_event(msg, t_rx)
-                if accepted:
-                    self.endpoint.accept_peer(addr)
+                ev, _ = self._checked_event(msg, t_rx, addr)
                 if ev is not None:
                     events.append(ev)
         return events
@@ -441,7 +439,7 @@ class MavlinkTransport(Transport):
             start = min(nxt)
         return out
 
-    def _checked_event(self, msg, t_rx: float):
+    def _checked_event(self, msg, t_rx: float, addr=None):
         """(event or None, accepted) after the link checks; counts every rejection."""
         kind = msg.get_type()
         if kind == "BAD_DATA":
@@ -475,9 +473,16 @@ class MavlinkTransport(Transport):
                 self.count("commands_throttled")
                 return None, False
         if not (is_command or is_state):
+            if kind == "HEARTBEAT" and addr is not None:
+                self.endpoint.accept_peer(addr)
             return None, kind == "HEARTBEAT"
+        if is_command and addr is not None:  # passed every check: its ACK (even UNSUPPORTED) must reach the sender
+            self.endpoint.accept_peer(addr)
         try:
-            return self._event(kind, msg, t_rx), True
+            ev = self._event(kind, msg, t_rx)
+            if is_state and addr is not None:  # a state only once its content passed too
+                self.endpoint.accept_peer(addr)
+            return ev, True
         except (ValueError, TypeError, IndexError) as exc:
             self.count("frames_rejected", f"{kind}: {exc}")
             return None, False
