@@ -201,28 +201,44 @@ def test_navigation_collision_penalty_and_nearest_first():
 
 
 def test_metrics_on_a_crafted_trajectory():
-    # Zero thrust and no spin: the body-frame velocity never changes, so the track-velocities error is constant over
-    # the episode and its mean equals the first error; docking robots start at rest, so final e_p equals the
-    # initial distance.
+    """Thrust on, so the velocity error changes every step: the trajectory mean (velocity tracking) and the final
+    value (docking) differ, and the expected numbers come from the states themselves, recorded inside each step
+    (before the episode-end reset), not from the metric code."""
     env = MultiTaskEnv(EnvCfg(robot="intball2", tasks=("track_velocities", "docking"), envs_per_task=4,
                               episode_length_s=2.0))
     tv, dock = env.tasks
-    tv.ang_vel_b.zero_()  # no spin: the body frame, hence the body-frame error, stays put
-    env._compute_observations()
-    lin_err, ang_err = tv.errors()
-    e_v0 = lin_err.abs().mean(-1)  # the authors' metric: mean |error| per axis
-    e_v0_norm = torch.linalg.vector_norm(lin_err, dim=-1)
-    d0 = dock.distance().clone()
-    for _ in range(10):
-        env.step(torch.zeros(8, 8))
-    assert (env.episodes_completed == 1).all() and env.extras["time_outs"].all()
-    torch.testing.assert_close(env.first_episode_metrics["track_velocities"]["e_v"], e_v0, rtol=1e-5, atol=1e-6)
-    torch.testing.assert_close(env.first_episode_metrics["track_velocities"]["e_v_norm"], e_v0_norm, rtol=1e-5,
+    seen = {"e_v": [], "e_v_norm": [], "e_p": []}
+    real_tv_step, real_dock_step = tv.step, dock.step
+
+    def tv_step():
+        err = tv.target_lin_b - tv.lin_vel_b
+        seen["e_v"].append(err.abs().mean(-1).clone())
+        seen["e_v_norm"].append(torch.linalg.vector_norm(err, dim=-1).clone())
+        return real_tv_step()
+
+    def dock_step():
+        seen["e_p"].append(torch.linalg.vector_norm(dock.goal_pos_w - dock.pos_w, dim=-1).clone())
+        return real_dock_step()
+
+    tv.step, dock.step = tv_step, dock_step
+    thrust = torch.zeros(8, 8)
+    thrust[:, :2] = 1.0  # two propellers: the robot accelerates (and turns), so the error moves each step
+    steps = 0
+    while not (env.episodes_completed == 1).all():
+        env.step(thrust)
+        steps += 1
+    assert steps == env.max_episode_length and env.extras["time_outs"].all()
+    e_v = torch.stack(seen["e_v"]).mean(0)
+    assert ((torch.stack(seen["e_v"])[-1] - e_v).abs() > 0.01).all(), "the trajectory should not be constant"
+    m = env.first_episode_metrics
+    torch.testing.assert_close(m["track_velocities"]["e_v"], e_v, rtol=1e-5, atol=1e-6)
+    torch.testing.assert_close(m["track_velocities"]["e_v_norm"], torch.stack(seen["e_v_norm"]).mean(0), rtol=1e-5,
                                atol=1e-6)
-    assert (e_v0_norm > e_v0 * 1.05).all()  # the two differ on these random commands
-    torch.testing.assert_close(env.first_episode_metrics["docking"]["e_p"], d0, rtol=1e-5, atol=1e-6)
+    final = seen["e_p"][-1]
+    assert ((torch.stack(seen["e_p"]).mean(0) - final).abs() > 0.01).all()
+    torch.testing.assert_close(m["docking"]["e_p"], final, rtol=1e-5, atol=1e-6)
     # The same finished-episode values reach extras["log"] for the logger.
-    torch.testing.assert_close(env.extras["log"]["episode/docking/e_p"], d0, rtol=1e-5, atol=1e-6)
+    torch.testing.assert_close(env.extras["log"]["episode/docking/e_p"], final, rtol=1e-5, atol=1e-6)
     assert env.extras["log"]["episode/docking/return"].shape == (4,)
 
 

@@ -364,3 +364,23 @@ def test_multicritic_takes_each_sample_from_its_own_tasks_head():
     model(obs0).sum().backward()
     assert model.critics[0][-1].bias.grad.abs().sum() > 0
     assert all(c[-1].bias.grad is None or c[-1].bias.grad.abs().sum() == 0 for c in model.critics[1:])
+
+
+@pytest.mark.parametrize("mode", ["task", "batch"])
+def test_advantages_are_normalized_within_each_task(mode):
+    """ppo.advantage_normalization: 'task' gives every task's block mean 0 / std 1 (the balance fix); 'batch'
+    normalizes the whole batch only (rsl_rl's), so the blocks keep their different scales."""
+    cfg = tiny(precision="fp32")
+    cfg.ppo.advantage_normalization = mode
+    runner = Runner(cfg)
+    runner.learn(1)
+    adv = runner.alg.storage.advantages
+    means = torch.stack([adv[:, b].mean() for b in runner.env.blocks])
+    stds = torch.stack([adv[:, b].std() for b in runner.env.blocks])
+    if mode == "task":
+        assert means.abs().max() < 1e-5 and (stds - 1).abs().max() < 1e-4
+    else:
+        assert abs(adv.mean().item()) < 1e-5 and abs(adv.std().item() - 1) < 1e-4
+        assert (stds - 1).abs().max() > 0.05, "the tasks' scales should differ under batch normalization"
+    stats = runner.alg.task_stats
+    assert all(stats[f"{t}/advantage_std"] > 0 for t in runner.env.task_names)

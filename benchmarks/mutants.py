@@ -1,0 +1,176 @@
+"""Mutation check: plant realistic regressions, one at a time, and show the test suite catches each.
+
+    python benchmarks/mutants.py [--only NAME ...] [--json FILE]
+
+Each mutant is a one-line change to the source (a failsafe loosened, a condition dropped, a sign or index wrong)
+applied in a scratch copy of the repository (``git worktree`` of HEAD plus the working tree's changes, so the real
+checkout and any training that imports it are never touched); the tests named for it run there. A mutant is
+*killed* when those tests fail. Exit status 1 if any mutant survives. Figures: name, tests, killed, seconds.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+# name: (file, old text, new text, pytest selection, what the regression is)
+MUTANTS = {
+    "stale_limit_doubled": (
+        "hypergnc/runtime/daemon.py",
+        "stale_s = self.cfg.stale_periods * self.wall_period_s + 1e-6",
+        "stale_s = 2 * self.cfg.stale_periods * self.wall_period_s + 1e-6",
+        ["tests/test_link_security.py::test_a_backlog_of_states_is_not_fresh"],
+        "the daemon flies states twice as old as its stale limit"),
+    "watchdog_silent": (
+        "hypergnc/runtime/daemon.py",
+        "                if self.armed:\n                    self._send(self.zero)\n            else:\n"
+        "                self._watchdog_tripped = False",
+        "                pass\n            else:\n                self._watchdog_tripped = False",
+        ["tests/test_hil.py::test_watchdog_forces_all_off_when_the_loop_stalls"],
+        "the watchdog notes a stall but sends no all-off"),
+    "signature_unchecked": (
+        "hypergnc/hil/mavlink.py",
+        "            ok, link_id, ts = verify_signature(self.key, buf)\n            if not ok:",
+        "            ok, link_id, ts = verify_signature(self.key, buf)\n            if False:",
+        ["tests/test_link_security.py"],
+        "MAVLink signatures are computed but not enforced"),
+    "can_replay_accepted": (
+        "hypergnc/hil/can.py",
+        "        if counter <= self.counter.value:",
+        "        if counter < 0:",
+        ["tests/test_link_security.py"],
+        "CAN ground commands: the counter no longer stops replays"),
+    "board_ttl_all_outputs": (
+        "hypergnc/hil/can.py",
+        "            self.expiry_ms[base + i] = now_ms + f.ttl_ms",
+        "            self.expiry_ms = [now_ms + f.ttl_ms] * 8",
+        ["tests/test_hil.py::test_board_one_duty_half_does_not_keep_the_other_half_alive"],
+        "one duty half renews the time-to-live of all eight outputs"),
+    "nonfinite_output_flown": (
+        "hypergnc/runtime/policy.py",
+        "        if not math.isfinite(np.dot(raw, raw)):",
+        "        if False:",
+        ["tests/test_link_security.py::test_a_bundle_with_an_inf_weight_never_commands_thrust"],
+        "a +inf network output is thresholded into an open valve"),
+    "beta_mean_swapped": (
+        "hypergnc/runtime/policy.py",
+        "            np.divide(sp[:n], self._den, out=cmd)",
+        "            np.divide(sp[n:], self._den, out=cmd)",
+        ["tests/test_export_runtime.py"],
+        "the runtime's Beta mean uses β instead of α"),
+    "inspection_heading_dropped": (
+        "hypergnc/tasks/inspection.py",
+        "        reached = (d_p < cfg.reach_distance) & (d_h < cfg.reach_angle)",
+        "        reached = d_p < cfg.reach_distance",
+        ["tests/test_tasks.py"],
+        "an inspection goal counts as reached at any attitude"),
+    "spin_angle_off": (
+        "hypergnc/sim/rigid_body.py",
+        "        half_angle = 0.5 * theta2 * inv_theta",
+        "        half_angle = 0.495 * theta2 * inv_theta",
+        ["tests/test_sim.py"],
+        "the attitude integrator turns 1 % too little per step"),
+    "no_force_randomization": (
+        "hypergnc/sim/rigid_body.py",
+        "        self.ext_force_w[ids] = self._random_vectors(k, d, dr.force)",
+        "        self.ext_force_w[ids] = 0.0 * self._random_vectors(k, d, dr.force)",
+        ["tests/test_sim.py::test_randomization_stays_in_range"],
+        "domain randomization of the external force returns zeros"),
+    "per_task_advantages_unnormalized": (
+        "hypergnc/train/balance.py",
+        "                    st.advantages[:, block] = (a - a.mean()) / (a.std() + 1e-8)",
+        "                    st.advantages[:, block] = a",
+        ["tests/test_train.py::test_advantages_are_normalized_within_each_task"],
+        "per-task advantage normalization silently off"),
+    "pcgrad_drops_entropy": (
+        "hypergnc/train/pcgrad.py",
+        "            per_sample = surrogate + self.value_loss_coef * value_loss - self.entropy_coef * entropy",
+        "            per_sample = surrogate + self.value_loss_coef * value_loss",
+        ["tests/test_train.py::test_pcgrad_with_one_task_is_plain_ppo"],
+        "PCGrad's loss loses the entropy bonus"),
+    "multicritic_first_head": (
+        "hypergnc/train/models.py",
+        "        return (values * obs[self.task_group]).sum(-1, keepdim=True)",
+        "        return values[:, :1]",
+        ["tests/test_train.py::test_multicritic_takes_each_sample_from_its_own_tasks_head"],
+        "the multi-critic answers every task with task 0's head"),
+    "mean_metric_as_final": (
+        "hypergnc/envs/multitask.py",
+        "                running[m].copy_(running[m] + value if kind == MEAN else value)",
+        "                running[m].copy_(value)",
+        ["tests/test_tasks.py::test_metrics_on_a_crafted_trajectory"],
+        "trajectory-mean metrics (velocity tracking) report the last step only"),
+}
+
+
+def scratch_copy() -> Path:
+    """A worktree of HEAD with the working tree's tracked changes applied (untracked files copied)."""
+    tmp = Path(tempfile.mkdtemp(prefix="hgnc-mutants-"))
+    subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", "-f", str(tmp / "repo"), "HEAD"],
+                   check=True, capture_output=True)
+    repo = tmp / "repo"
+    diff = subprocess.run(["git", "-C", str(ROOT), "diff", "HEAD"], check=True, capture_output=True).stdout
+    if diff:
+        subprocess.run(["git", "-C", str(repo), "apply", "--whitespace=nowarn"], input=diff, check=True)
+    untracked = subprocess.run(["git", "-C", str(ROOT), "ls-files", "--others", "--exclude-standard"],
+                               check=True, capture_output=True, text=True).stdout.split()
+    for name in untracked:
+        (repo / name).parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy2(ROOT / name, repo / name)
+    return repo
+
+
+def run(names: list[str]) -> list[dict]:
+    repo = scratch_copy()
+    env = dict(os.environ, PYTHONPATH=str(repo), HYPERGNC_REQUIRE_ALL="1")
+    results = []
+    try:
+        for name in names:
+            path, old, new, tests, what = MUTANTS[name]
+            src = repo / path
+            original = src.read_text()
+            if original.count(old) != 1:
+                raise SystemExit(f"mutant {name}: the text to change is not found exactly once in {path}")
+            src.write_text(original.replace(old, new))
+            t0 = time.perf_counter()
+            proc = subprocess.run([sys.executable, "-m", "pytest", "-q", "-x", "-p", "no:cacheprovider", *tests],
+                                  cwd=repo, env=env, capture_output=True, text=True)
+            src.write_text(original)
+            failed = [ln.split(" ")[1] for ln in proc.stdout.splitlines() if ln.startswith("FAILED ")]
+            r = {"mutant": name, "what": what, "file": path, "tests": tests, "killed": proc.returncode == 1,
+                 "killed_by": failed[:3], "seconds": round(time.perf_counter() - t0, 1)}
+            if proc.returncode not in (0, 1):
+                r["error"] = (proc.stdout + proc.stderr)[-1500:]
+            results.append(r)
+            status = "killed" if r["killed"] else ("ERROR" if "error" in r else "SURVIVED")
+            print(f"{name:34s} {status:8s} {r['seconds']:6.1f} s  {', '.join(r['killed_by']) or '-'}", flush=True)
+    finally:
+        subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(repo)], capture_output=True)
+        shutil.rmtree(repo.parent, ignore_errors=True)
+    return results
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--only", nargs="*", choices=list(MUTANTS), help="run only these mutants")
+    ap.add_argument("--json", help="write the results as JSON")
+    args = ap.parse_args(argv)
+    results = run(args.only or list(MUTANTS))
+    killed = sum(r["killed"] for r in results)
+    print(f"{killed}/{len(results)} mutants killed")
+    if args.json:
+        Path(args.json).write_text(json.dumps(results, indent=2) + "\n")
+    return 0 if killed == len(results) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
