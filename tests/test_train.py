@@ -85,9 +85,22 @@ def test_every_method_trains_one_iteration(method, robot):
     assert counts["total"] == counts["actor"] + counts["critic"] > 0
 
 
-def test_parameter_counts_near_the_paper():
-    counts = Runner(tiny("hypergnc")).parameter_counts()
-    assert abs(counts["total"] - 128_737) / 128_737 < 0.15  # paper: 128,737 (their observation is smaller)
+def _mlp(dims):
+    return sum(a * b + b for a, b in zip(dims[:-1], dims[1:]))
+
+
+def test_parameter_counts_by_hand():
+    """Exact counts from the architecture (paper: Hyper-GNC 128,737 and MTRL 79,473 with a smaller observation)."""
+    runner = Runner(tiny("hypergnc"))
+    obs, emb, out = runner.env.obs_dim, 5, 2 * 8  # Beta: alpha and beta per thruster
+    dims = [obs, 32, 32, out]
+    actor = 0
+    for a, b in zip(dims[:-1], dims[1:]):  # base layer + its (64, 64) generator + the eight rank-1 heads
+        actor += a * b + b + _mlp([emb, 64, 64]) + _mlp([64, 4 * b + 2 * a + 2])
+    critic = _mlp([obs + emb, 256, 256, 1])
+    assert runner.parameter_counts() == {"actor": actor, "critic": critic, "total": actor + critic}
+    plain = Runner(tiny("mtrl")).parameter_counts()
+    assert plain["actor"] == _mlp([obs, 32, 32, out]) and plain["critic"] == _mlp([obs, 256, 256, 1])
 
 
 def test_resume_gives_identical_parameters(tmp_path):
