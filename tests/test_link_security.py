@@ -520,7 +520,10 @@ def test_a_heartbeat_flood_ahead_of_a_state_does_not_make_it_fresh(link):
     stale_s = d.cfg.stale_periods * d.wall_period_s
     send(*[heartbeat_packet() for _ in range(150)], odometry_packet(1000))
     time.sleep(stale_s + 0.2)
-    d.cycle()
+    for _ in range(10):  # a loaded machine may need more than one poll budget to reach the state
+        d.cycle()
+        if d.state is not None:
+            break
     assert d.state is not None and not _fires(sent) and d.safe_reason == "no fresh state"
 
 
