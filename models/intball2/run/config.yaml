@@ -1,12 +1,13 @@
 method: hypergnc
 robot: intball2
 num_steps_per_env: 16
-iterations: 4000
+iterations: 1526
 save_interval: 25
 seed: 0
 curriculum_iterations: 700
 random_episode_start: true
 compile_models: true
+precision: auto
 env:
   robot: intball2
   tasks:
