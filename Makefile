@@ -17,7 +17,7 @@ test: setup
 	HYPERGNC_REQUIRE_ALL=1 $(BIN)/python -m pytest -q
 
 demo: setup
-	$(BIN)/hypergnc hil
+	$(BIN)/hypergnc hil --allow-unvalidated
 
 bench: setup
 	$(BIN)/hypergnc bench sim --robot intball2 --num-envs 4096

@@ -406,8 +406,10 @@ def _default_bundle(bundle):
               help="Nominal robot (default: randomized as the policy was trained, from bundle/config.yaml).")
 @click.option("--json", "json_path", type=click.Path(dir_okay=False), help="Write the report as JSON.")
 @click.option("--log/--no-log", "show_log", default=True, show_default=True, help="Print the daemon's event log.")
+@click.option("--allow-unvalidated", is_flag=True,
+              help="Fly mission phases whose task the bundle does not mark as validated (the report says which).")
 def hil_cmd(bundle, link, plant, mission_file, faults, time_scale, rate_hz, key_file, seed, nominal, json_path,
-            show_log) -> None:
+            show_log, allow_unvalidated) -> None:
     """Hardware-in-the-loop: the flight daemon flies a bundle over a real link (MAVLink UDP loopback or a CAN
     virtual bus) against a simulated robot and thruster board, with optional faults; prints the report (task
     metrics, latency, loop timing, each fault's time to all-off and recovery, frames rejected)."""
@@ -425,6 +427,7 @@ def hil_cmd(bundle, link, plant, mission_file, faults, time_scale, rate_hz, key_
             key = read_key(key_file)
         parsed = [parse_fault(f) for f in faults]
         result = run_hil(bundle, link, plant, phases, parsed, seed, time_scale, key, randomize=not nominal,
+                         allow_unvalidated=allow_unvalidated,
                          rate_hz=rate_hz, echo=click.echo)
     except (BundleError, MissionError, HilError, ValueError, RuntimeError) as exc:
         raise click.ClickException(str(exc)) from None

@@ -186,7 +186,8 @@ class _Link:
 
 def run_hil(bundle: str | Path, link: str = "mavlink", plant: str = "sim", phases_raw: list[dict] | None = None,
             faults: list[Fault] | None = None, seed: int = 0, time_scale: float = 1.0, key: bytes | None = None,
-            randomize: bool = True, rate_hz: float | None = None, echo=print) -> dict:
+            randomize: bool = True, rate_hz: float | None = None, echo=print,
+            allow_unvalidated: bool = False) -> dict:
     from hypergnc.hil.plant import PLANT_DT, bundle_randomization, make_plant
     from hypergnc.runtime import Policy
     from hypergnc.runtime.daemon import Daemon, DaemonCfg, _percentiles
@@ -200,7 +201,8 @@ def run_hil(bundle: str | Path, link: str = "mavlink", plant: str = "sim", phase
     dr = bundle_randomization(bundle) if randomize else False
     robot_plant = make_plant(plant, spec.robot, seed, dr, plant_dt)
     lk = _Link(link, spec, key, clock_synced=True)
-    daemon = Daemon(policy, lk.transport, phases_raw, DaemonCfg(time_scale=time_scale, rate_hz=rate_hz))
+    daemon = Daemon(policy, lk.transport, phases_raw, DaemonCfg(time_scale=time_scale, rate_hz=rate_hz,
+                                                                allow_unvalidated=allow_unvalidated))
     total_s = sum(p.duration_s for p in daemon.phases)
     echo(f"hil: {policy.describe()}")
     echo(f"hil: link {link}, plant {plant}, mission {' -> '.join(p.mission.task for p in daemon.phases)} "
@@ -293,6 +295,7 @@ def run_hil(bundle: str | Path, link: str = "mavlink", plant: str = "sim", phase
         "bundle": str(bundle),
         "time_scale": time_scale,
         "metrics": {"phases": phase_results},
+        "unvalidated_tasks": sorted(t.name for t in policy.spec.tasks if t.validated is not True),
         "latency_us": report["latency_us"],
         "link_roundtrip_us": _percentiles(roundtrip) if roundtrip else None,
         "loop_lateness_us": report["lateness_us"],
@@ -338,7 +341,9 @@ def format_report(r: dict) -> str:
         vals = ", ".join(f"{k} {p[k]:.3f}" for k in ("e_p", "e_o", "e_v", "e_w") if k in p)
         if "goals" in p:
             vals = f"goals {p['goals_reached']}/{p['goals']}, " + vals
-        lines.append(f"  phase {p['phase']} {p['task']:20s} {vals}  {'ok' if p['ok'] else 'NOT MET'}")
+        flag = "  (not validated in this bundle: flown with --allow-unvalidated)" \
+            if p["task"] in r.get("unvalidated_tasks", ()) else ""
+        lines.append(f"  phase {p['phase']} {p['task']:20s} {vals}  {'ok' if p['ok'] else 'NOT MET'}{flag}")
 
     def pct(d):
         return "n/a" if not d or d.get("p50") is None else f"p50 {d['p50']:.0f}  p99 {d['p99']:.0f}  max {d['max']:.0f}"

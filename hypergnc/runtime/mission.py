@@ -47,9 +47,7 @@ def default_mission(spec: PolicySpec) -> list[dict]:
             {"task": "inspection", "goals": [{"goal": [0.5, -1.0], "goal_att": 0.0},
                                              {"goal": [-1.0, -0.5], "goal_att": 3.14},
                                              {"goal": [-0.5, 1.0], "goal_att": -1.57}], "duration_s": 40},
-            # pos + att + brake holds the binary platform best (e_p 0.008-0.037 m over 3 seeds in the simulator,
-            # against 0.11-0.72 m for the stabilization range's middle [0.9, 0, 0.9, 0.9, 0]).
-            {"task": "stabilization", "embedding": [0.9, 0.9, 0.0, 0.9, 0.0], "duration_s": 15},
+            {"task": "stabilization", "duration_s": 15},
         ]
     return [
         {"task": "docking", "goal": [1.0, 0.5, -0.5], "goal_att": [1, 0, 0, 0], "duration_s": 30},

@@ -1,11 +1,13 @@
 method: hypergnc
 robot: floating_platform
 num_steps_per_env: 16
-iterations: 1200
+iterations: 450
 save_interval: 25
 seed: 0
 curriculum_iterations: 0
+random_episode_start: true
 compile_models: true
+precision: auto
 env:
   robot: floating_platform
   tasks:
@@ -13,14 +15,15 @@ env:
   - track_velocities
   - inspection
   - navigation_obstacles
-  envs_per_task: 512
+  envs_per_task: 1024
   episode_length_s: 60.0
   embedding_sampling: step
+  embedding_noise: 0.0
   embedding_override: null
   num_next_goals: 2
   num_obstacles_observed: 4
   obstacle_range: 3.0
-  curriculum_steps: 19200
+  curriculum_steps: 7200
   seed: 0
   sim:
     control_dt: 0.2
@@ -34,6 +37,7 @@ env:
     thrust_scale: 0.0
     action_noise: 0.0
   robot_reward: null
+  task_id_tasks: null
 ppo:
   learning_rate: 0.002
   schedule: adaptive
@@ -47,6 +51,7 @@ ppo:
   use_clipped_value_loss: true
   entropy_coef: 0.005
   max_grad_norm: 1.0
+  advantage_normalization: task
 model:
   actor_hidden:
   - 32
@@ -61,5 +66,6 @@ model:
   - 64
   generator_activation: elu
   head_scaling: none
+  modulation_penalty: 0.0
   obs_normalization: true
   gaussian_init_std: 0.5
