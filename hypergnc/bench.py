@@ -225,21 +225,33 @@ def profile_train(robot: str, method: str = "hypergnc", num_envs: int = 4096, co
     runner.learn(WARMUP_ITERATIONS)  # compile and warm up
     env, alg = runner.env, runner.alg
     acc = {"sim": 0.0, "env": 0.0, "actor": 0.0, "critic": 0.0}
+    phase = {"rollout": True}
 
     def timed(name, fn):
         def wrapper(*a, **k):
             t = time.perf_counter()
             out = fn(*a, **k)
-            acc[name] += time.perf_counter() - t
+            if phase["rollout"]:  # the update's forwards are timed below, piece by piece
+                acc[name] += time.perf_counter() - t
             return out
         return wrapper
 
-    originals = (env.sim.step, env.step, alg.actor.forward, alg.critic.forward)
+    def update_marked(fn):
+        def wrapper(*a, **k):
+            phase["rollout"] = False
+            try:
+                return fn(*a, **k)
+            finally:
+                phase["rollout"] = True
+        return wrapper
+
+    originals = (env.sim.step, env.step, alg.actor.forward, alg.critic.forward, alg.update)
     env.sim.step, env.step = timed("sim", env.sim.step), timed("env", env.step)
     alg.actor.forward, alg.critic.forward = timed("actor", alg.actor.forward), timed("critic", alg.critic.forward)
+    alg.update = update_marked(alg.update)
     record = runner.learn(WARMUP_ITERATIONS + 1)[-1]
-    env.sim.step, env.step, alg.actor.forward, alg.critic.forward = originals
-    del alg.actor.forward, alg.critic.forward  # back to the class methods
+    env.sim.step, env.step, alg.actor.forward, alg.critic.forward, alg.update = originals
+    del alg.actor.forward, alg.critic.forward, alg.update  # back to the class methods
     rollout = {"sim": acc["sim"], "env (rewards, resets, observations)": acc["env"] - acc["sim"],
                "actor (act)": acc["actor"], "critic (values)": acc["critic"]}
     rollout["storage and bookkeeping"] = record["rollout_s"] - sum(rollout.values())
@@ -300,6 +312,8 @@ def profile_train(robot: str, method: str = "hypergnc", num_envs: int = 4096, co
         per["  of which generators and modulation"] = max(per["actor network"] - base, 0.0)
     per["distribution (log-prob, entropy)"] = max(clock(actor_full) - per["actor network"], 0.0)
     per["critic"] = clock(critic_fb)
+    actor_full()  # gradients for the optimizer to step on (kept until clock() clears them)
+    critic_fb()
     per["optimizer (clip + Adam)"] = clock(optimizer)
     per["minibatch gather"] = clock(gather)
     with torch.no_grad():  # the optimizer steps above must not change the run's models
