@@ -11,8 +11,8 @@ AMX-BF16 or AVX512-BF16, a CUDA device with bf16) and fp32 elsewhere, where emul
 
 Compilation compiles each model's *network* (the MLP or the stack of adaptive layers) rather than the whole rsl_rl
 model: the rsl_rl ``MLPModel.forward`` branches on Python arguments (``stochastic_output``, masks) and hit dynamo's
-recompile limit, after which it ran eagerly with guard overhead (slower than not compiling). The network's forward is
-a pure tensor function; it compiles once per batch shape (rollout and minibatch). The method is replaced on the
+recompile limit (a warning at every run; past it those frames run eagerly). The network's forward is a pure tensor
+function; it compiles once per batch shape and autograd mode (rollout and minibatch). The method is replaced on the
 instance, so parameter names and checkpoints are unchanged.
 """
 
