@@ -241,11 +241,12 @@ def test_mission_switch_takes_effect_on_the_next_cycle(policy):
     tr.push(MissionRequest(embedding=(2.0, 0, 0, 0, 0), token="bad"))
     d.cycle()
     assert tr.replies[-1][:2] == ("bad", False) and "outside" in tr.replies[-1][2]
-    tr.push(MissionRequest(task_index=1, token="t"))  # track_velocities: failed the bundle's evaluation
+    failed = next(i for i, t in enumerate(policy.spec.tasks) if t.validated is False)  # a zero-shot task
+    tr.push(MissionRequest(task_index=failed, token="t"))
     d.cycle()
     assert tr.replies[-1][:2] == ("t", False) and "did not pass evaluation" in tr.replies[-1][2]
     d.cfg.allow_unvalidated = True
-    tr.push(MissionRequest(task_index=1, token="t2"))  # forced: but the mission has no targets for it
+    tr.push(MissionRequest(task_index=1, token="t2"))  # track_velocities: the mission has no targets for it
     d.cycle()
     assert tr.replies[-1][:2] == ("t2", False) and "needs goals" in tr.replies[-1][2]
 
