@@ -63,6 +63,10 @@ def test_bf16_runs_hidden_layers_in_bf16_and_outputs_in_fp32(method):
     seen = []
     hooks = [m.register_forward_hook(lambda m, i, o: seen.append(o.dtype))
              for m in bf16.alg.critic.modules() if isinstance(m, torch.nn.Linear)]
+    actor_linears = [m for m in bf16.alg.actor.modules() if isinstance(m, torch.nn.Linear)]
+    actor_seen = []
+    if method != "hypergnc":  # a plain MLP actor whose Beta head ends in an Unflatten after its output layer
+        hooks.append(actor_linears[-1].register_forward_hook(lambda m, i, o: actor_seen.append(o.dtype)))
     with torch.no_grad():
         v32, v16 = fp32.alg.critic(obs), bf16.alg.critic(obs)
         a32, a16 = fp32.alg.actor(obs), bf16.alg.actor(obs)
@@ -70,6 +74,7 @@ def test_bf16_runs_hidden_layers_in_bf16_and_outputs_in_fp32(method):
         h.remove()
     assert torch.bfloat16 in seen, "the critic's hidden layers should run in bf16"
     assert seen[-1] == torch.float32, "the value head must run in fp32"
+    assert all(d == torch.float32 for d in actor_seen), "the actor's output layer must run in fp32"
     assert v16.dtype == torch.float32 and a16.dtype == torch.float32
     assert not torch.equal(v16, v32), "bf16 made no difference: autocast is not on"
     scale = v32.abs().max() + 1e-3

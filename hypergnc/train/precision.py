@@ -55,13 +55,18 @@ def autocast(device_type: str, enabled: bool):
 
 def _sequential_forward(seq: nn.Sequential, device_type: str, bf16: bool):
     mods = list(seq)
-    hidden, last = mods[:-1], mods[-1]
+    # everything from the output layer on (the last Linear and e.g. the Beta head's Unflatten) runs in fp32
+    out = max(i for i, m in enumerate(mods) if isinstance(m, nn.Linear))
+    hidden, tail = mods[:out], mods[out:]
 
     def forward(x: torch.Tensor) -> torch.Tensor:
         with autocast(device_type, bf16):
             for m in hidden:
                 x = m(x)
-        return last(x.float())
+        x = x.float()
+        for m in tail:
+            x = m(x)
+        return x
 
     return forward
 
