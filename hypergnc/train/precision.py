@@ -84,6 +84,14 @@ def configure(model: nn.Module, precision: str, device: str | torch.device, comp
 
     device_type = torch.device(device).type
     bf16 = precision == "bf16"
+    if compile:
+        # one compiled closure per network shares its code object with the others (4 critics of the multi-critic,
+        # actor and critic MLPs), each compiled per batch shape and autograd mode: room for all of them
+        import torch._dynamo.config as dynamo_config
+
+        for name in ("recompile_limit", "cache_size_limit"):
+            if hasattr(dynamo_config, name):
+                setattr(dynamo_config, name, max(getattr(dynamo_config, name), 64))
     for net in networks(model):
         if isinstance(net, HyperMLP):
             net.set_precision(device_type, bf16)
