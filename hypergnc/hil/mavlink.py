@@ -403,7 +403,7 @@ class MavlinkTransport(Transport):
                 continue
             msgs = self._parse_datagram(data) if self.datagrams else self._parse_stream(data)
             for msg in msgs:
-                ev, _ = self._checked_event(msg, t_rx, addr)
+                ev = self._checked_event(msg, t_rx, addr)
                 if ev is not None:
                     events.append(ev)
         return events
@@ -440,11 +440,12 @@ class MavlinkTransport(Transport):
         return out
 
     def _checked_event(self, msg, t_rx: float, addr=None):
-        """(event or None, accepted) after the link checks; counts every rejection."""
+        """The event (or None) after the link checks; counts every rejection. A sender whose message passes them
+        becomes the peer replies go to (``addr``)."""
         kind = msg.get_type()
         if kind == "BAD_DATA":
             self.count("frames_rejected", getattr(msg, "reason", "bad data"))
-            return None, False
+            return None
         is_command = kind == "COMMAND_LONG"
         is_state = kind in ("ODOMETRY", "ATT_POS_MOCAP")
         if self.key is not None and (is_command or (is_state and self.sign_state)):
@@ -453,39 +454,39 @@ class MavlinkTransport(Transport):
             if not ok:
                 self.count("unsigned_rejected", f"{kind}: unsigned or bad signature")
                 self.count("frames_rejected", f"{kind}: unsigned or bad signature")
-                return None, False
+                return None
             fresh, why = self.signing.accept(link_id, msg.get_srcSystem(), msg.get_srcComponent(), ts)
             if not fresh:
                 self.count("replays_rejected", f"{kind}: {why}")
                 self.count("frames_rejected", f"{kind}: {why}")
-                return None, False
+                return None
             if is_command:
                 self.signing.save()
         if is_command:
             if msg.target_system != self.system_id or msg.target_component not in (self.component_id, 0):
                 self.count("foreign_target", f"COMMAND_LONG for {msg.target_system}/{msg.target_component}")
-                return None, False
+                return None
             if self.allowed_senders is not None and msg.get_srcSystem() not in self.allowed_senders:
                 self.count("foreign_sender", f"COMMAND_LONG from system {msg.get_srcSystem()}")
-                return None, False
+                return None
             self._commands_this_poll += 1
             if self._commands_this_poll > MAX_COMMANDS_PER_POLL:
                 self.count("commands_throttled")
-                return None, False
+                return None
         if not (is_command or is_state):
             if kind == "HEARTBEAT" and addr is not None:
                 self.endpoint.accept_peer(addr)
-            return None, kind == "HEARTBEAT"
+            return None
         if is_command and addr is not None:  # passed every check: its ACK (even UNSUPPORTED) must reach the sender
             self.endpoint.accept_peer(addr)
         try:
             ev = self._event(kind, msg, t_rx)
             if is_state and addr is not None:  # a state only once its content passed too
                 self.endpoint.accept_peer(addr)
-            return ev, True
+            return ev
         except (ValueError, TypeError, IndexError) as exc:
             self.count("frames_rejected", f"{kind}: {exc}")
-            return None, False
+            return None
 
     def _fresh_stamp(self, stamp: int, t_rx: float) -> bool:
         """States whose time_usec goes backwards are old: dropped. A jump back of more than 10 s (a restarted
