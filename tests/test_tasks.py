@@ -310,3 +310,70 @@ def test_robot_level_reward_terms_by_hand():
     assert log["reward/robot/net_reaction_torque"].item() == pytest.approx(-0.05 * tau, rel=1e-5)
     env2 = make_env("floating_platform", "track_velocities", n=1)
     assert not any(k.startswith("reward/robot/") for k in env2.step(cmd)[3]["log"])
+
+
+def test_priority_rewards_weight_each_term_by_its_dimension():
+    env = make_env("intball2", "docking", n=2, priority_rewards=True)
+    task = env.tasks[0]
+    task.goal_pos_w[:] = torch.tensor([1.0, 2.0, 3.0])
+    task.goal_att[:] = torch.tensor([1.0, 0.0, 0.0, 0.0])
+    att = quat_from_euler_zyx(torch.tensor([0.5]), torch.tensor([0.0]), torch.tensor([0.0]))
+    _set_pose(task, torch.tensor([[3.0, 2.0, 3.0]]), att, torch.tensor([[0.0, 1.0, 0.0]]),
+              torch.tensor([[0.0, 0.0, 0.7]]))
+    task.prev_dist[:] = 2.1
+    # Docking's table mean is 0.9 on pos, att and brake: pos 0.45 -> 0.5, att 0.3 -> 1/3, brake 1.8 -> 2; env 1
+    # sits at the mean (the unweighted reward). vel and safe are not docking's: they weight nothing.
+    env.embedding[:] = torch.tensor([[0.45, 0.3, 0.7, 1.8, 0.6], [0.9, 0.9, 0.0, 0.9, 0.0]])
+    env._refresh_priority()
+    _, _, terms = task.step()
+    expected = [
+        {"pose": 2.0 * math.exp(-2.0) * math.exp(-0.5 / 3.0), "lin_vel": -0.08 * 0.5 * 2.0,
+         "ang_vel": -0.08 * 0.2 * 2.0, "boundary": -10.0 * math.exp(-8.0), "progress": 1.5 * 0.1 * 8.0 * 0.5},
+        {"pose": 2.0 * math.exp(-2.0) * math.exp(-0.5), "lin_vel": -0.08 * 0.5, "ang_vel": -0.08 * 0.2,
+         "boundary": -10.0 * math.exp(-8.0), "progress": 1.5 * 0.1 * 8.0},
+    ]
+    for i, exp in enumerate(expected):
+        for k, v in exp.items():
+            assert terms[k][i].item() == pytest.approx(v, rel=1e-5, abs=1e-7), (i, k)
+
+    nav = make_env("floating_platform", "navigation_obstacles", n=1, priority_rewards=True)
+    t = nav.tasks[0]
+    f = t.field
+    f.active[:] = False
+    f.active[0, 0] = True
+    f.radius[0, 0] = 0.15
+    f.pos_w[0, 0] = t.pos_w[0]  # a collision
+    nav.embedding[:] = torch.tensor([[0.9, 0.0, 0.0, 0.9, 0.45]])  # safe at half its mean
+    nav._refresh_priority()
+    assert t.step()[2]["collision"].item() == pytest.approx(-25.0)
+
+    tv = make_env("floating_platform", "track_velocities", n=1, priority_rewards=True)
+    t = tv.tasks[0]
+    t.target_lin_b[:] = 0.0
+    t.target_ang_b[:] = 0.0
+    _set_pose(t, torch.zeros(1, 2), torch.tensor([0.0]), torch.zeros(1, 2), torch.zeros(1, 1))
+    tv.embedding[:] = torch.tensor([[0.0, 0.0, 0.6, 0.0, 0.0]])  # vel 0.6 / 0.9
+    tv._refresh_priority()
+    assert t.step()[0].item() == pytest.approx(3 * 0.2 * 0.6 / 0.9, rel=1e-5)
+
+
+def test_priority_rewards_use_the_embedding_the_action_saw():
+    env = make_env("floating_platform", "docking", n=64, priority_rewards=True)
+    before = env.embedding.clone()
+    env.step(torch.zeros(64, env.num_actions))
+    assert not torch.equal(env.embedding, before), "embeddings are resampled every step"
+    ref = env.priority_ref
+    torch.testing.assert_close(env.priority, torch.where(ref > 0, before / ref, torch.ones_like(ref)))
+    off = make_env("floating_platform", "docking", n=4)
+    assert off.tasks[0].priority is None and off.tasks[0].w("att") == 1.0
+
+
+def test_embedding_active_low_widens_training_draws_only():
+    env = make_env("floating_platform", "docking", n=4096, embedding_active_low=0.3)
+    e = env.embedding
+    for d in (0, 1, 3):  # pos, att, brake
+        assert e[:, d].min() < 0.35 and e[:, d].min() >= 0.3 and e[:, d].max() <= 1.0
+    assert (e[:, 2] == 0).all() and (e[:, 4] == 0).all(), "inactive dimensions stay 0"
+    assert env.spec.task("docking").embedding_low == (0.8, 0.8, 0.0, 0.8, 0.0), "the spec keeps the paper's table"
+    with pytest.raises(ValueError, match="embedding_active_low"):
+        make_env("floating_platform", "docking", n=4, embedding_active_low=1.5)

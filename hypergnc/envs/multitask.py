@@ -65,6 +65,16 @@ class EnvCfg:
     of 0, so the generators see a neighbourhood of each task's embedding, not four isolated points."""
     embedding_override: tuple[float, ...] | None = None
     """Use this embedding for every env instead of sampling (zero-shot evaluation)."""
+    priority_rewards: bool = False
+    """Make the embedding's values mean something inside each task: every reward term tied to a dimension the task
+    uses is weighted by that dimension's value over the task's table mean (``Task.w``): pos scales the position and
+    progress terms, att the attitude error inside the pose term, vel the velocity-tracking reward, brake the
+    velocity penalties, safe the collision penalty. At the table mean the reward is unchanged; the generators get a
+    per-dimension signal instead of four isolated clusters."""
+    embedding_active_low: float | None = None
+    """Training only: draw each dimension a task uses from U(this, the table's high) instead of the table's range
+    (e.g. 0.3 instead of 0.8), so that with ``priority_rewards`` the generators see each priority over a wide span.
+    The spec keeps the paper's ranges; the embedding a task flies by default stays the table mean."""
     num_next_goals: int = 2
     """Subsequent inspection goals in the observation."""
     num_obstacles_observed: int = 4
@@ -163,10 +173,22 @@ class MultiTaskEnv(VecEnv):
             emb_high[start:stop] = torch.tensor(ts.embedding_high, **kw)
         if not 0.0 <= cfg.embedding_noise <= 1.0:
             raise ValueError(f"env.embedding_noise must be in [0, 1], got {cfg.embedding_noise}")
+        # Priority references: the table mean of each dimension a task uses, 0 where it does not.
+        self.priority_ref = torch.where(emb_high > 0.0, 0.5 * (emb_low + emb_high), torch.zeros_like(emb_low))
+        if cfg.embedding_active_low is not None:
+            if not 0.0 <= cfg.embedding_active_low <= 1.0:
+                raise ValueError(f"env.embedding_active_low must be in [0, 1], got {cfg.embedding_active_low}")
+            active = emb_high > 0.0
+            emb_low = torch.where(active, torch.minimum(emb_low, torch.full_like(emb_low, cfg.embedding_active_low)),
+                                  emb_low)
         if cfg.embedding_noise > 0.0:
             inactive = emb_high == 0.0
             emb_high = torch.where(inactive, torch.full_like(emb_high, cfg.embedding_noise), emb_high)
         self.emb_low, self.emb_high = emb_low, emb_high
+        self.priority = torch.ones(n, len(EMBEDDING_DIMS), **kw)
+        if cfg.priority_rewards:
+            for task, block in zip(self.tasks, self.blocks):
+                task.priority = self.priority[block]  # a view: refreshed in place before every task.step()
         # Buffers.
         self.obs_buf = torch.zeros(n, self.obs_dim, **kw)
         self.reward_buf = torch.zeros(n, **kw)
@@ -219,6 +241,8 @@ class MultiTaskEnv(VecEnv):
         commands = torch.where(finite, actions, torch.zeros_like(actions)).clamp(0.0, 1.0)
         self.sim.step(torch.where(finite, commands, actions))  # the sim counts and zeroes non-finite rows
         log: dict[str, torch.Tensor] = {}
+        if self.cfg.priority_rewards:
+            self._refresh_priority()  # the embedding the action was computed with (resampled after the rewards)
         for task, block in zip(self.tasks, self.blocks):
             reward, terminated, terms = task.step()
             self.reward_buf[block] = reward
@@ -306,6 +330,10 @@ class MultiTaskEnv(VecEnv):
         self.episode_length_buf[ids] = 0
         self.episode_return[ids] = 0.0
         self.prev_actions[ids] = 0.0
+
+    def _refresh_priority(self) -> None:
+        ref = self.priority_ref
+        self.priority.copy_(torch.where(ref > 0.0, self.embedding / ref.clamp_min(1e-6), torch.ones_like(ref)))
 
     def _sample_embedding(self, reset_mask: torch.Tensor) -> None:
         if self.cfg.embedding_override is not None:

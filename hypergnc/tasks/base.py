@@ -14,7 +14,7 @@ from typing import ClassVar
 import torch
 
 from hypergnc.sim import RigidBodySim
-from hypergnc.spec import ObsSlot
+from hypergnc.spec import EMBEDDING_DIMS, ObsSlot
 from hypergnc.tasks.geometry import Geometry
 
 FINAL = "final"  # value at the last step of the episode
@@ -45,19 +45,21 @@ def velocity_penalty(speed: torch.Tensor, low: float, high: float) -> torch.Tens
 
 
 def pose_terms(cfg, d_p: torch.Tensor, d_h: torch.Tensor, prev_dist: torch.Tensor, lin_vel_w: torch.Tensor,
-               ang_vel_b: torch.Tensor) -> dict[str, torch.Tensor]:
+               ang_vel_b: torch.Tensor, w_pos=1.0, w_att=1.0, w_brake=1.0) -> dict[str, torch.Tensor]:
     """The terms docking and inspection share [paper reward tables (a), (c)]: pose, velocity penalties, boundary
     and progress, with the weights and scales of ``cfg`` (same field names in both configs). The progress term is
     α·Δd·(d_max − d) where ``cfg.progress_distance_factor`` (the paper's tables; docking) and α·Δd otherwise (the
-    authors' inspection code)."""
+    authors' inspection code). ``w_*`` are the priority weights (``Task.w``; 1 unless ``env.priority_rewards``):
+    the attitude error counts ``w_att`` times inside the pose term, progress is scaled by ``w_pos`` and the velocity
+    penalties by ``w_brake``."""
     v = torch.linalg.vector_norm(lin_vel_w, dim=-1)
     w = torch.linalg.vector_norm(ang_vel_b, dim=-1)
     return {
-        "pose": cfg.pose_weight * torch.exp(-d_p / cfg.pos_scale) * torch.exp(-d_h / cfg.att_scale),
-        "lin_vel": cfg.lin_vel_weight * velocity_penalty(v, *cfg.lin_vel_range),
-        "ang_vel": cfg.ang_vel_weight * velocity_penalty(w, *cfg.ang_vel_range),
+        "pose": cfg.pose_weight * torch.exp(-d_p / cfg.pos_scale) * torch.exp(-w_att * d_h / cfg.att_scale),
+        "lin_vel": w_brake * cfg.lin_vel_weight * velocity_penalty(v, *cfg.lin_vel_range),
+        "ang_vel": w_brake * cfg.ang_vel_weight * velocity_penalty(w, *cfg.ang_vel_range),
         "boundary": cfg.boundary_weight * torch.exp(-(cfg.max_distance - d_p) / cfg.boundary_scale),
-        "progress": cfg.progress_weight * (prev_dist - d_p) * (
+        "progress": w_pos * cfg.progress_weight * (prev_dist - d_p) * (
             (cfg.max_distance - d_p) if cfg.progress_distance_factor else 1.0),
     }
 
@@ -83,6 +85,17 @@ class Task:
         self.lin_vel_w = sim.lin_vel_w[sl]
         self.ang_vel_b = sim.ang_vel_b[sl]
         self.att = sim.quat_w[sl] if sim.dof == 6 else sim.yaw[sl]
+        # Priority weights (n, 5), one per embedding dimension: set by the multitask env when
+        # ``env.priority_rewards`` is on, None (every weight 1) otherwise.
+        self.priority: torch.Tensor | None = None
+
+    def w(self, dim: str):
+        """The priority weight of embedding dimension ``dim`` for each env (n,), or 1.0 when priorities are off:
+        the env's embedding value over the task's table mean where the task uses the dimension, 1 where it does
+        not. At the table mean every weight is 1, i.e. the reward is the task's unweighted reward."""
+        if self.priority is None:
+            return 1.0
+        return self.priority[:, EMBEDDING_DIMS.index(dim)]
 
     # ----------------------------------------------------------- state helpers
     @property

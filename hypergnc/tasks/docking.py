@@ -74,7 +74,8 @@ class Docking(Task):
     def step(self):
         cfg = self.cfg
         d_p = self.distance()
-        terms = pose_terms(cfg, d_p, self.heading_error(), self.prev_dist, self.lin_vel_w, self.ang_vel_b)
+        terms = pose_terms(cfg, d_p, self.heading_error(), self.prev_dist, self.lin_vel_w, self.ang_vel_b,
+                           w_pos=self.w("pos"), w_att=self.w("att"), w_brake=self.w("brake"))
         self.prev_dist.copy_(d_p)
         reward = sum(terms.values())
         return reward, d_p > cfg.max_distance, terms

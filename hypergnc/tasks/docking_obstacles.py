@@ -45,7 +45,7 @@ class DockingObstacles(Docking):
         reward, terminated, terms = super().step()
         hit = self.field.update(self.pos_w)
         self.collided |= hit
-        terms["collision"] = self.cfg.collision_weight * hit.to(reward.dtype)
+        terms["collision"] = self.w("safe") * self.cfg.collision_weight * hit.to(reward.dtype)
         return reward + terms["collision"], terminated, terms
 
     def observe(self, obs: torch.Tensor) -> None:

@@ -107,7 +107,8 @@ class Inspection(Task):
         d_p = self.distance()
         d_h = self.heading_error()
         reached = (d_p < cfg.reach_distance) & (d_h < cfg.reach_angle)
-        terms = pose_terms(cfg, d_p, d_h, self.prev_dist, self.lin_vel_w, self.ang_vel_b)
+        terms = pose_terms(cfg, d_p, d_h, self.prev_dist, self.lin_vel_w, self.ang_vel_b,
+                           w_pos=self.w("pos"), w_att=self.w("att"), w_brake=self.w("brake"))
         terms["goal_reached"] = cfg.goal_bonus * reached.to(d_p.dtype)
         self.goal_index.add_(reached.long())
         self.goals_reached.add_(reached.long())

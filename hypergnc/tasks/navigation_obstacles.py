@@ -76,11 +76,11 @@ class NavigationObstacles(Task):
         hit = self.field.update(self.pos_w)
         self.collided |= hit
         terms = {
-            "position": cfg.position_weight * torch.exp(-d_p / cfg.pos_scale),
-            "lin_vel": cfg.lin_vel_weight * velocity_penalty(v, *cfg.lin_vel_range),
-            "ang_vel": cfg.ang_vel_weight * velocity_penalty(w, *cfg.ang_vel_range),
+            "position": self.w("pos") * cfg.position_weight * torch.exp(-d_p / cfg.pos_scale),
+            "lin_vel": self.w("brake") * cfg.lin_vel_weight * velocity_penalty(v, *cfg.lin_vel_range),
+            "ang_vel": self.w("brake") * cfg.ang_vel_weight * velocity_penalty(w, *cfg.ang_vel_range),
             "boundary": cfg.boundary_weight * torch.exp(-(cfg.max_distance - d_p) / cfg.boundary_scale),
-            "collision": cfg.collision_weight * hit.to(d_p.dtype),
+            "collision": self.w("safe") * cfg.collision_weight * hit.to(d_p.dtype),
         }
         self.prev_dist.copy_(d_p)
         return sum(terms.values()), d_p > cfg.max_distance, terms

@@ -55,6 +55,7 @@ class TrackVelocities(Task):
         lin_err, ang_err = self.errors()
         lin = (cfg.axis_weight * torch.exp(-lin_err.abs() / cfg.axis_scale)).sum(-1)
         ang = (cfg.axis_weight * torch.exp(-ang_err.abs() / cfg.axis_scale)).sum(-1)
+        lin, ang = self.w("vel") * lin, self.w("vel") * ang
         terms = {"lin": lin, "ang": ang}
         return lin + ang, torch.zeros_like(lin, dtype=torch.bool), terms
 
