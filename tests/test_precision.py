@@ -29,17 +29,51 @@ def test_closed_form_beta_matches_torch():
     for d, o in ((ref, out), (new, out), (ref2, other), (new2, other)):
         d.update(o)
     acts = ref.sample()
-    torch.testing.assert_close(new.log_prob(acts), ref.log_prob(acts), rtol=0, atol=1e-10)
-    torch.testing.assert_close(new.entropy, ref.entropy, rtol=0, atol=1e-10)
+    torch.testing.assert_close(new.log_prob(acts), ref.log_prob(acts), rtol=0, atol=1e-9)
+    torch.testing.assert_close(new.entropy, ref.entropy, rtol=0, atol=1e-9)
     torch.testing.assert_close(new.std, ref.std, rtol=0, atol=1e-12)
     torch.testing.assert_close(new.kl_divergence(new.params, new2.params), ref.kl_divergence(ref.params, ref2.params),
-                               rtol=0, atol=1e-10)
+                               rtol=0, atol=1e-9)
+    # the KL against the head's own current parameters (PPO's schedule) reuses the cached ln B
+    torch.testing.assert_close(new2.kl_divergence(new.params, tuple(p[:500] for p in new2.params)),
+                               ref.kl_divergence(ref.params, ref2.params), rtol=0, atol=1e-9)
     # samples: inside (0, 1) and with the distribution's mean (n = 20000 per component: 4 sigma ~ 0.01)
     big = ClosedFormBeta(8, (0.0, 1.0))
     big.update(out[:1].expand(20000, 2, 8))
     s = big.sample()
     assert 0.0 < s.min() and s.max() < 1.0
     assert (s.mean(0) - big.mean[0]).abs().max() < 0.012
+
+
+@pytest.mark.parametrize("compiled", [False, True])
+def test_closed_form_beta_gradients_match_torch(compiled):
+    """The analytic backward (digamma, trigamma series) against autograd through torch.distributions.Beta."""
+    torch.manual_seed(1)
+    out = (torch.randn(300, 2, 8, dtype=torch.float64) * 3).requires_grad_()
+    out_ref = out.detach().clone().requires_grad_()
+    new, ref = ClosedFormBeta(8, (0.0, 1.0)), BetaDistribution(8, (0.0, 1.0))
+    new.set_compile(compiled)
+    new.update(out)
+    ref.update(out_ref)
+    acts = ref.sample().detach()
+    w = torch.randn(300, dtype=torch.float64)
+    for loss_new, loss_ref in (((new.log_prob(acts) * w).sum(), (ref.log_prob(acts) * w).sum()),
+                               ((new.entropy * w).sum(), (ref.entropy * w).sum())):
+        (g_new,) = torch.autograd.grad(loss_new, out, retain_graph=True)
+        (g_ref,) = torch.autograd.grad(loss_ref, out_ref, retain_graph=True)
+        torch.testing.assert_close(g_new, g_ref, rtol=1e-8, atol=1e-9)
+
+
+def test_special_functions_match_torch_from_1_to_1e6():
+    from hypergnc.train.models import digamma_ge1, lgamma_ge1, trigamma_ge1
+
+    x = torch.cat([torch.linspace(1.0, 10.0, 4001, dtype=torch.float64),
+                   torch.logspace(1.0, 6.0, 2001, dtype=torch.float64)])
+    torch.testing.assert_close(lgamma_ge1(x), torch.lgamma(x), rtol=1e-12, atol=1e-11)
+    torch.testing.assert_close(digamma_ge1(x), torch.digamma(x), rtol=1e-12, atol=1e-11)
+    torch.testing.assert_close(trigamma_ge1(x), torch.polygamma(1, x), rtol=1e-9, atol=1e-11)
+    big = torch.tensor([3e7], dtype=torch.float32)  # no overflow in the shift's product for large arguments
+    assert torch.isfinite(lgamma_ge1(big)).all() and torch.isfinite(digamma_ge1(big)).all()
 
 
 def test_precision_names_and_auto(monkeypatch):

@@ -8,6 +8,8 @@ rsl_rl does) go through adaptive layers modulated by the raw ``embedding`` obser
 
 from __future__ import annotations
 
+import math
+
 import torch
 from rsl_rl.models import MLPModel
 from rsl_rl.modules import MLP, EmpiricalNormalization
@@ -145,22 +147,126 @@ class MultiCriticModel(MLPModel):
         return (values * obs[self.task_group]).sum(-1, keepdim=True)
 
 
-def _lbeta(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    return torch.lgamma(a) + torch.lgamma(b) - torch.lgamma(a + b)
+# Special functions for arguments x ≥ 1 (the Beta head's α, β = softplus + 1 ≥ 1): shift below 7 with the
+# recurrences, then the asymptotic (Stirling / Bernoulli) series, truncated where the next term is < 3e-11 at 7.
+# About 3x cheaper than torch's CPU kernels for lgamma and trigamma and 5x for digamma; these three ran on every
+# PPO minibatch (16k x 8 samples, with their backward) and were the largest part of the head's cost.
+_SHIFT = 7
+_HALF_LOG_2PI = 0.5 * math.log(2.0 * math.pi)
+
+
+def _shift(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, list[torch.Tensor]]:
+    small = x < _SHIFT
+    return small, torch.where(small, x + _SHIFT, x), [x + i for i in range(_SHIFT)]
+
+
+def lgamma_ge1(x: torch.Tensor) -> torch.Tensor:
+    """ln Γ(x) for x ≥ 1 (same values as torch.lgamma to ~1e-11 relative in float64)."""
+    small, y, terms = _shift(x)
+    r = 1.0 / y
+    r2 = r * r
+    s = (y - 0.5) * torch.log(y) - y + _HALF_LOG_2PI + r * (
+        1.0 / 12 + r2 * (-1.0 / 360 + r2 * (1.0 / 1260 + r2 * (-1.0 / 1680 + r2 / 1188))))
+    prod = terms[0]
+    for t in terms[1:]:
+        prod = prod * t  # below 14^7 where used: no overflow
+    return torch.where(small, s - torch.log(prod), s)
+
+
+def digamma_ge1(x: torch.Tensor) -> torch.Tensor:
+    """ψ(x) = d ln Γ(x)/dx for x ≥ 1."""
+    small, y, terms = _shift(x)
+    r = 1.0 / y
+    r2 = r * r
+    s = torch.log(y) - 0.5 * r - r2 * (1.0 / 12 - r2 * (1.0 / 120 - r2 * (1.0 / 252 - r2 * (1.0 / 240 - r2 / 132))))
+    inv = sum(1.0 / t for t in terms)
+    return torch.where(small, s - inv, s)
+
+
+def trigamma_ge1(x: torch.Tensor) -> torch.Tensor:
+    """ψ'(x) for x ≥ 1."""
+    small, y, terms = _shift(x)
+    r = 1.0 / y
+    r2 = r * r
+    s = r + 0.5 * r2 + r * r2 * (1.0 / 6 - r2 * (1.0 / 30 - r2 * (1.0 / 42 - r2 * (1.0 / 30 - r2 * 5.0 / 66))))
+    inv2 = sum(1.0 / (t * t) for t in terms)
+    return torch.where(small, s + inv2, s)
+
+
+def beta_special(a: torch.Tensor, b: torch.Tensor) -> tuple[torch.Tensor, ...]:
+    """(ln B(a, b), ψ(a), ψ(b), ψ(a + b)) for a, b ≥ 1."""
+    ab = a + b
+    return (lgamma_ge1(a) + lgamma_ge1(b) - lgamma_ge1(ab), digamma_ge1(a), digamma_ge1(b), digamma_ge1(ab))
+
+
+def beta_trigammas(a: torch.Tensor, b: torch.Tensor) -> tuple[torch.Tensor, ...]:
+    return trigamma_ge1(a), trigamma_ge1(b), trigamma_ge1(a + b)
+
+
+class _BetaSpecial(torch.autograd.Function):
+    """(a, b) → ``beta_special(a, b)`` with the analytic backward: d lnB/da = ψ(a) − ψ(a+b), dψ(a)/da = ψ'(a).
+    Trigammas are computed only when a ψ output gets a gradient (the entropy). ``fwd`` and ``tri`` are
+    ``beta_special`` and ``beta_trigammas`` or their compiled versions (one fused kernel each)."""
+
+    @staticmethod
+    def forward(ctx, a, b, fwd, tri):
+        lbeta, pa, pb, pab = fwd(a, b)
+        ctx.set_materialize_grads(False)
+        ctx.tri = tri
+        ctx.save_for_backward(a, b, pa, pb, pab)
+        return lbeta, pa, pb, pab
+
+    @staticmethod
+    def backward(ctx, g_lbeta, g_pa, g_pb, g_pab):
+        a, b, pa, pb, pab = ctx.saved_tensors
+        ga = torch.zeros_like(a)
+        gb = torch.zeros_like(b)
+        if g_lbeta is not None:
+            ga, gb = g_lbeta * (pa - pab), g_lbeta * (pb - pab)
+        if g_pa is not None or g_pb is not None or g_pab is not None:
+            ta, tb, tab = ctx.tri(a, b)
+            if g_pa is not None:
+                ga = ga + g_pa * ta
+            if g_pb is not None:
+                gb = gb + g_pb * tb
+            if g_pab is not None:
+                ga, gb = ga + g_pab * tab, gb + g_pab * tab
+        return ga, gb, None, None
+
+
+def _same_tensor(x: torch.Tensor, y: torch.Tensor) -> bool:
+    """x is y or a full view of it (rsl_rl slices the parameters before the KL)."""
+    return x.data_ptr() == y.data_ptr() and x.shape == y.shape and x.stride() == y.stride()
 
 
 class ClosedFormBeta(BetaDistribution):
     """rsl_rl's Beta head (α, β = softplus + 1, actions rescaled from [0, 1]) with log-probability, entropy and KL
     written in closed form instead of through ``torch.distributions.Beta`` (a two-component Dirichlet that stacks
-    and un-stacks its parameters on every call): the same values (tested to 1e-5), ~3× fewer special-function
-    calls. These run on every PPO minibatch (16k × 8 samples), where torch's Beta cost a third of the actor's time.
-    Sampling is the same Gamma-ratio construction torch uses."""
+    and un-stacks its parameters on every call): the same values (tested to 1e-9 in float64 and its gradients
+    against torch's special functions). ln B(α, β) and the digammas are computed once per ``update`` and shared by
+    the log-probability, the entropy and the KL, with the special functions of ``lgamma_ge1`` & co. These run on
+    every PPO minibatch (16k × 8 samples). Sampling is the same Gamma-ratio construction torch uses."""
+
+    _fwd = staticmethod(beta_special)
+    _tri = staticmethod(beta_trigammas)
+
+    def set_compile(self, on: bool) -> None:
+        """Run the special functions as compiled (fused) kernels: ~4x faster on the CPU than either torch's
+        kernels or the same series run op by op."""
+        self._fwd = torch.compile(beta_special, dynamic=False) if on else beta_special
+        self._tri = torch.compile(beta_trigammas, dynamic=False) if on else beta_trigammas
 
     def update(self, mlp_output: torch.Tensor) -> None:
         alpha_raw, beta_raw = torch.unbind(mlp_output, dim=-2)
         self._alpha = torch.nn.functional.softplus(alpha_raw) + 1.0
         self._beta = torch.nn.functional.softplus(beta_raw) + 1.0
         self._distribution = None
+        self._special = None
+
+    def _special_values(self) -> tuple[torch.Tensor, ...]:
+        if self._special is None:
+            self._special = _BetaSpecial.apply(self._alpha, self._beta, self._fwd, self._tri)
+        return self._special
 
     def sample(self) -> torch.Tensor:
         ga = torch._standard_gamma(self._alpha)
@@ -176,24 +282,26 @@ class ClosedFormBeta(BetaDistribution):
     @property
     def entropy(self) -> torch.Tensor:
         a, b = self._alpha, self._beta
-        ab = a + b
-        h = (_lbeta(a, b) - (a - 1.0) * torch.digamma(a) - (b - 1.0) * torch.digamma(b)
-             + (ab - 2.0) * torch.digamma(ab))
+        lbeta, pa, pb, pab = self._special_values()
+        h = lbeta - (a - 1.0) * pa - (b - 1.0) * pb + (a + b - 2.0) * pab
         return h.sum(dim=-1)
 
     def log_prob(self, outputs: torch.Tensor) -> torch.Tensor:
         x = ((outputs - self._range_offset) / self._range_scale).clamp(1e-6, 1.0 - 1e-6)
         a, b = self._alpha, self._beta
-        lp = (a - 1.0) * torch.log(x) + (b - 1.0) * torch.log1p(-x) - _lbeta(a, b)
+        lbeta = self._special_values()[0]
+        lp = (a - 1.0) * torch.log(x) + (b - 1.0) * torch.log1p(-x) - lbeta
         return (lp - self._log_range_scale).sum(dim=-1)
 
     def kl_divergence(self, old_params: tuple[torch.Tensor, ...], new_params: tuple[torch.Tensor, ...]) -> torch.Tensor:
         a1, b1 = old_params
         a2, b2 = new_params
-        ab1 = a1 + b1
-        dab = torch.digamma(ab1)
-        kl = (_lbeta(a2, b2) - _lbeta(a1, b1) + (a1 - a2) * (torch.digamma(a1) - dab)
-              + (b1 - b2) * (torch.digamma(b1) - dab))
+        if self._special is not None and _same_tensor(a2, self._alpha) and _same_tensor(b2, self._beta):
+            lbeta2 = self._special[0].detach()  # the update's own parameters (PPO's adaptive schedule)
+        else:
+            lbeta2 = self._fwd(a2, b2)[0]
+        lbeta1, pa1, pb1, pab1 = self._fwd(a1, b1)
+        kl = lbeta2 - lbeta1 + (a1 - a2) * (pa1 - pab1) + (b1 - b2) * (pb1 - pab1)
         return kl.sum(dim=-1)
 
 

@@ -104,3 +104,5 @@ def configure(model: nn.Module, precision: str, device: str | torch.device, comp
             forward = torch.compile(forward, dynamic=False)
         if bf16 or compile:
             net.forward = forward
+    if hasattr(getattr(model, "distribution", None), "set_compile"):
+        model.distribution.set_compile(compile)
