@@ -1,5 +1,5 @@
 """Record the shipped models' regression figures: each bundle through the NumPy runtime in the torch simulator
-(fixed seed), the metrics that tests/test_models.py holds them to.
+(fixed seed, 32 episodes per task), the metrics and their per-episode spread that tests/test_models.py holds them to.
 
     python benchmarks/record_regression.py [ROBOT ...]   # writes models/<robot>/regression.json
 """
@@ -12,9 +12,11 @@ from pathlib import Path
 from hypergnc.twin.runner import run_task
 
 ROOT = Path(__file__).resolve().parent.parent
-CASES = {"floating_platform": ("docking", "navigation_obstacles", "track_velocities", "inspection"),
-         "intball2": ("docking", "navigation_obstacles", "track_velocities", "inspection", "point_navigation")}
-EPISODES, SEED = 8, 123
+# Every task the policy knows, trained and zero-shot: a zero-shot task that fails today is still held to "no worse".
+TASKS = ("docking", "navigation_obstacles", "track_velocities", "inspection", "docking_obstacles", "stabilization",
+         "point_navigation")
+CASES = {"floating_platform": TASKS, "intball2": TASKS}
+EPISODES, SEED = 32, 123
 
 
 def record(robot: str) -> dict:
@@ -22,7 +24,7 @@ def record(robot: str) -> dict:
     out = {"episodes": EPISODES, "seed": SEED, "physics": "sim", "tasks": {}}
     for task in CASES[robot]:
         r = run_task(bundle, task, EPISODES, SEED, physics="sim")
-        out["tasks"][task] = {k: v for k, v in r["metrics"].items() if not k.endswith("_std")}
+        out["tasks"][task] = dict(r["metrics"])  # means and their per-episode spread (``<metric>_std``)
         print(robot, task, out["tasks"][task])
     return out
 

@@ -534,3 +534,84 @@ def test_a_missing_socketcan_interface_says_what_to_do():
         assert "--can-interface virtual" in str(exc)
     else:  # pragma: no cover - a kernel that has an interface of that name
         bus.shutdown()
+
+
+# ------------------------------------------------------------------- daemon: mission phases and state checks
+PHASES = [{"task": "docking", "goal": [0.5, 0.3], "goal_att": 0.5, "duration_s": 1.0},
+          {"task": "stabilization", "duration_s": 0.6},
+          {"task": "navigation_obstacles", "goal": [-1.0, 0.2], "duration_s": 0.4,
+           "embedding": [0.85, 0.0, 0.0, 0.95, 0.8]}]
+
+
+def _feed(d, tr, t, pos=(0.1, -0.2)):
+    s = StateSample(np.array(pos, dtype=float), 0.3, np.zeros(2), np.zeros(1), t_rx=t)
+    tr.push(s)
+    return d.cycle(t + 1e-3)
+
+
+def test_daemon_walks_the_phases_fills_the_hold_goal_and_jumps_on_request(policy):
+    tr = LoopbackTransport()
+    d = Daemon(policy, tr, PHASES, DaemonCfg(arm_on_start=True, allow_unvalidated=True))
+    T = d.wall_period_s  # 0.2 s: docking 5 cycles, stabilization 3, navigation 2
+    t = 100.0
+    seen = []
+    for k in range(12):
+        pos = (0.1 + 0.01 * k, -0.2)
+        _feed(d, tr, t + k * T, pos)
+        goal = d.mission.goal_pos_w
+        seen.append((d.phase_index, d.mission.task, None if goal is None else goal.copy()))
+    # (the phase in force after each cycle)
+    assert [p for p, _, _ in seen] == [0, 0, 0, 0, 1, 1, 1, 2, 2, 2, 2, 2]
+    # the stabilization phase holds where it began (its first state, cycle 6), not where the robot drifts to
+    assert seen[4][1] == "stabilization" and seen[4][2] is None
+    for p, task, goal in seen[5:7]:
+        assert task == "stabilization" and np.allclose(goal, [0.15, -0.2])
+    assert np.allclose(seen[7][2], [-1.0, 0.2])
+    np.testing.assert_allclose(d.embedding, [0.85, 0.0, 0.0, 0.95, 0.8])  # the phase's own embedding
+    assert d.mission_complete and any("mission complete" in e for _, e in d.events)
+    # go to a phase: back to docking with its goal and the table embedding, the mission no longer complete
+    tr.push(MissionRequest(phase_index=0, token="go"))
+    _feed(d, tr, t + 12 * T)
+    assert tr.replies[-1] == ("go", True, "phase 1")
+    assert d.phase_index == 0 and not d.mission_complete and np.allclose(d.mission.goal_pos_w, [0.5, 0.3])
+    np.testing.assert_allclose(d.embedding, policy.spec.task("docking").embedding_mean())
+    tr.push(MissionRequest(phase_index=3, token="bad"))
+    _feed(d, tr, t + 13 * T)
+    assert tr.replies[-1][0] == "bad" and not tr.replies[-1][1] and "does not exist" in tr.replies[-1][2]
+    assert d.counters["requests_rejected"] == 1 and d.phase_index == 0
+    # a second pass through stabilization takes a fresh hold point
+    tr.push(MissionRequest(phase_index=1, token="hold"))
+    _feed(d, tr, t + 14 * T, pos=(-0.4, 0.6))
+    assert d.mission.task == "stabilization" and np.allclose(d.mission.goal_pos_w, [-0.4, 0.6])
+    assert policy.spec.task("stabilization").embedding_mean() == tuple(d.embedding)
+
+
+def test_daemon_rejects_out_of_range_and_source_stale_states(policy):
+    d, tr = _daemon(policy, arm_on_start=True)
+    T = d.wall_period_s
+    t = 200.0
+    _feed(d, tr, t)
+    assert d.safe_reason is None
+    cases = [
+        (StateSample(np.array([25.0, 0.0]), 0.0, np.zeros(2), np.zeros(1)), "position"),  # |p| > 20 m
+        (StateSample(np.array([0.1, 0.0]), 0.0, np.array([2.5, 0.0]), np.zeros(1)), "speed"),  # > 2 m/s
+        (StateSample(np.array([0.1, 0.0]), 0.0, np.zeros(2), np.array([-6.5])), "rate"),  # > 6 rad/s
+    ]
+    for k, (s, word) in enumerate(cases, start=1):
+        s.t_rx = t + k * T
+        tr.push(s)
+        cmd = d.cycle(s.t_rx + 1e-3)
+        assert np.array_equal(cmd, np.zeros(8)) and np.array_equal(tr.sent[-1][1], np.zeros(8)), word
+        assert d.safe_reason.startswith("bad state") and word in d.safe_reason
+        assert d.counters["bad_states"] == k
+    # a state stamped by a synchronized source more than 3 periods ago is old even if it arrived just now
+    k = len(cases) + 1
+    now = t + k * T
+    s = StateSample(np.array([0.1, -0.2]), 0.3, np.zeros(2), np.zeros(1), t_rx=now, t_src=now - 3 * T - 0.01)
+    tr.push(s)
+    cmd = d.cycle(now + 1e-3)
+    assert np.array_equal(cmd, np.zeros(8)) and "old" in d.safe_reason and d.counters["old_state_cycles"] == 1
+    s = StateSample(np.array([0.1, -0.2]), 0.3, np.zeros(2), np.zeros(1), t_rx=now + T, t_src=now + T - 2 * T)
+    tr.push(s)
+    d.cycle(now + T + 1e-3)
+    assert d.safe_reason is None, "a state two periods old still flies"

@@ -10,9 +10,11 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 ROBOTS = ("floating_platform", "intball2")
-# Margin on the errors: 25 % of the recorded value + 2 mm (or 0.002 of the metric's unit). The run is seeded and
-# deterministic on one machine; the margin absorbs float differences across CPUs and library builds only.
-REL, ABS = 0.25, 0.002
+# The run is seeded and deterministic on one machine; the margins absorb float differences across CPUs and library
+# builds, which change individual episodes. So each metric may move by what its own per-episode spread makes
+# plausible over the recorded episodes (n >= 32): errors by max(5 %, 2σ/√n), success rates and collision fractions
+# by max(one episode, 2·sqrt(p(1-p)/n)). A model whose docking error grows by a third fails.
+REL = 0.05
 
 
 @pytest.mark.parametrize("robot", ROBOTS)
@@ -33,20 +35,44 @@ def test_shipped_model_folder_is_complete_and_verifies(robot):
     assert manifest["source_checkpoint_sha256"] == sha256_file(folder / "checkpoint.pt")
 
 
+def allowed(name: str, value: float, std: float | None, n: int) -> tuple[str, float]:
+    """("max" | "min", the bound) a re-run's mean of metric ``name`` must respect."""
+    if name == "sr":  # percent of episodes
+        p = value / 100.0
+        return "min", value - 100.0 * max(1.0 / n, 2.0 * (p * (1.0 - p) / n) ** 0.5) - 1e-6
+    if name == "collided":  # fraction of episodes
+        return "max", value + max(1.0 / n, 2.0 * (value * (1.0 - value) / n) ** 0.5) + 1e-6
+    spread = 2.0 * (std or 0.0) / n ** 0.5
+    return "max", value + max(REL * abs(value), spread) + 1e-6
+
+
+def test_margins_catch_a_worse_model():
+    n = 32
+    # platform docking as recorded: 5.5 mm ± 3.2 mm per episode
+    kind, bound = allowed("e_p", 0.0055, 0.0032, n)
+    assert kind == "max" and 0.0057 < bound < 0.0068, bound
+    assert allowed("sr", 100.0, None, n)[1] == pytest.approx(100.0 - 100.0 / n, abs=1e-5)  # one more failure
+    assert allowed("collided", 0.0, None, n)[1] == pytest.approx(1.0 / n, abs=1e-5)
+
+
 @pytest.mark.parametrize("robot", ROBOTS)
 def test_shipped_model_keeps_its_recorded_metrics(robot):
     from hypergnc.twin.runner import run_task
 
     rec = json.loads((ROOT / "models" / robot / "regression.json").read_text())
+    n = rec["episodes"]
+    assert n >= 32, "record with benchmarks/record_regression.py (32 episodes per task)"
+    from hypergnc.tasks import TASKS
+
+    assert set(rec["tasks"]) == set(TASKS), "every task, trained and zero-shot, has recorded figures"
+    failures = []
     for task, metrics in rec["tasks"].items():
-        r = run_task(ROOT / "models" / robot / "bundle", task, rec["episodes"], rec["seed"], physics="sim")
+        r = run_task(ROOT / "models" / robot / "bundle", task, n, rec["seed"], physics="sim")
         for name, value in metrics.items():
+            if name.endswith("_std"):
+                continue
+            kind, bound = allowed(name, value, metrics.get(f"{name}_std"), n)
             got = r["metrics"][name]
-            if name == "return":
-                assert got >= value - REL * abs(value), (task, name, got, value)
-            elif name == "sr":  # percent of episodes: at most one more of the 8 may fail
-                assert got >= value - 100.0 / rec["episodes"] - 1e-6, (task, name, got, value)
-            elif name == "collided":  # fraction of episodes: at most one more of the 8 may collide
-                assert got <= value + 1.0 / rec["episodes"] + 1e-6, (task, name, got, value)
-            else:
-                assert got <= value * (1 + REL) + ABS, (task, name, got, value)
+            if (kind == "max" and got > bound) or (kind == "min" and got < bound):
+                failures.append(f"{task}.{name}: {got:.5g}, recorded {value:.5g}, allowed {kind} {bound:.5g}")
+    assert not failures, "; ".join(failures)

@@ -83,3 +83,62 @@ def test_unvalidated_tasks_are_refused_unless_forced():
     dock = spec.task("docking").embedding_mean()
     assert unvalidated_reason(spec, "point_navigation", dock) is None
     assert "never evaluated" in unvalidated_reason(spec, "stabilization")  # null: refused as well
+
+
+def _axis_angle(axis, angle):
+    axis = np.asarray(axis, dtype=float) / np.linalg.norm(axis)
+    return np.concatenate(([np.cos(angle / 2)], np.sin(angle / 2) * axis))
+
+
+def test_heading_error_by_hand():
+    from hypergnc.runtime.observation import heading_error
+
+    # 3-DOF: the wrapped yaw difference, both ways round
+    assert heading_error(3, 3.0, -3.0) == pytest.approx(2 * np.pi - 6.0, abs=1e-12)
+    assert heading_error(3, -3.0, 3.0) == pytest.approx(2 * np.pi - 6.0, abs=1e-12)
+    assert heading_error(3, 0.25, -0.5) == pytest.approx(0.75, abs=1e-12)
+    # 6-DOF: the rotation angle between attitude and goal, the same for q and -q (one rotation, two quaternions)
+    ident = np.array([1.0, 0.0, 0.0, 0.0])
+    for angle in (0.0, 0.7, 3.0):
+        q = _axis_angle([0.3, -1.0, 0.5], angle)
+        assert heading_error(6, q, ident) == pytest.approx(angle, abs=1e-9)
+        assert heading_error(6, -q, ident) == pytest.approx(angle, abs=1e-9)
+        assert heading_error(6, ident, q) == pytest.approx(angle, abs=1e-9)
+    # relative: two attitudes about the same axis differ by the difference of their angles
+    a, b = _axis_angle([0, 0, 1], 0.4), _axis_angle([0, 0, 1], 1.5)
+    assert heading_error(6, a, b) == pytest.approx(1.1, abs=1e-9)
+    # against the torch tasks' geometry on random attitudes
+    from hypergnc.tasks.geometry import Geometry
+
+    rng = np.random.default_rng(0)
+    qs = rng.normal(size=(64, 2, 4))
+    qs /= np.linalg.norm(qs, axis=-1, keepdims=True)
+    geo = Geometry(6, torch.Generator(), torch.device("cpu"), torch.float64)
+    ref = geo.heading_error(torch.from_numpy(qs[:, 0]), torch.from_numpy(qs[:, 1])).numpy()
+    got = np.array([heading_error(6, q[0], q[1]) for q in qs])
+    np.testing.assert_allclose(got, ref, atol=1e-9)
+
+
+def test_advance_inspection_needs_position_and_heading():
+    from hypergnc.runtime.observation import INSPECTION_TOLERANCE_RAD, advance_inspection
+
+    goals = [(np.array([1.0, 0.0]), 0.5), (np.array([2.0, 1.0]), -1.0)]
+    m = Mission(task="inspection", goals=goals)
+    assert not advance_inspection(m, 3, np.array([1.11, 0.0]), 0.5), "11 cm from the goal is not reached"
+    assert not advance_inspection(m, 3, np.array([1.05, 0.0]), 0.5 + INSPECTION_TOLERANCE_RAD + 0.01), \
+        "at the position with the wrong heading is not reached"
+    assert m.goal_index == 0
+    assert advance_inspection(m, 3, np.array([1.05, 0.05]), 0.5 - 0.1)
+    assert m.goal_index == 1
+    assert not advance_inspection(m, 3, np.array([1.0, 0.0]), 0.5), "the reached goal no longer counts"
+    assert advance_inspection(m, 3, np.array([2.0, 1.0]), -1.0)
+    assert m.goal_index == 2
+    assert not advance_inspection(m, 3, np.array([2.0, 1.0]), -1.0), "past the last goal nothing advances"
+    assert m.goal_index == 2
+    # 6-DOF goals by quaternion; other tasks never advance
+    q = _axis_angle([1, 0, 0], 0.3)
+    m6 = Mission(task="inspection", goals=[(np.zeros(3), q)])
+    assert not advance_inspection(m6, 6, np.zeros(3), np.array([1.0, 0, 0, 0]))  # 0.3 rad > pi/20
+    assert advance_inspection(m6, 6, np.zeros(3), _axis_angle([1, 0, 0], 0.25))  # 0.05 rad off
+    dock = Mission(task="docking", goals=goals)
+    assert not advance_inspection(dock, 3, np.array([1.0, 0.0]), 0.5) and dock.goal_index == 0
