@@ -391,6 +391,23 @@ def test_harness_flies_and_every_fault_ends_safe(link):
     assert r["metrics"]["phases"][0]["e_p"] < 0.2
 
 
+def test_harness_delay_goes_safe_on_the_source_clock_and_a_stuck_valve_is_flown_against():
+    from hypergnc.hil.harness import parse_fault, run_hil
+
+    mission = [{"task": "docking", "goal": [0.6, 0.4], "goal_att": 0.8, "duration_s": 36}]
+    faults = [parse_fault("delay:6:3:1.0"), parse_fault("stuck_thruster:16:2:2")]
+    r = run_hil(FP, "mavlink", "sim", mission, faults, seed=0, time_scale=4.0, echo=lambda *_: None)
+    delay, stuck = r["faults"]
+    # states 1 s late carry their source stamps: the daemon sees them age past 3 periods and goes all-off
+    assert delay["ended_safe"] and delay["recovered"], delay
+    assert delay["time_to_safe_s"] <= DELAY_TO_SAFE_S, delay
+    assert r["daemon"]["counters"].get("old_state_cycles", 0) + r["daemon"]["counters"].get("stale_cycles", 0) > 0
+    # a valve stuck open cannot be switched off: the loop flies against it and docks again afterwards
+    assert stuck["ended_safe"] and stuck["max_speed_mps"] < 1.0, stuck
+    assert stuck["recovered"] and stuck["goal_error_after_m"] <= 0.15, stuck
+    assert r["daemon"]["mission_complete"]
+
+
 def test_parse_fault_errors():
     from hypergnc.hil.harness import HilError, parse_fault
 

@@ -76,3 +76,40 @@ def test_shipped_model_keeps_its_recorded_metrics(robot):
             if (kind == "max" and got > bound) or (kind == "min" and got < bound):
                 failures.append(f"{task}.{name}: {got:.5g}, recorded {value:.5g}, allowed {kind} {bound:.5g}")
     assert not failures, "; ".join(failures)
+
+
+@pytest.mark.parametrize("robot", ROBOTS)
+def test_shipped_slim_checkpoint_acts_as_its_bundle_and_resumes_for_fine_tuning(robot):
+    import warnings
+
+    import numpy as np
+    import torch
+
+    from hypergnc.runtime import Policy
+    from hypergnc.train.evaluate import LoadedPolicy
+    from hypergnc.train.runner import Runner, load_checkpoint
+
+    folder = ROOT / "models" / robot
+    lp = LoadedPolicy(folder / "checkpoint.pt")
+    env = lp.make_env("docking", 16, seed=5)
+    for _ in range(20):  # states off the reset distribution
+        env.step(torch.rand(16, env.num_actions))
+    obs = env.get_observations()
+    ref = lp.act(obs).clamp(0.0, 1.0).numpy()
+    pol = Policy.load(folder / "bundle")
+    for i in range(16):
+        pol.set_embedding(obs["embedding"][i].tolist())
+        np.testing.assert_allclose(pol.act_raw(obs["policy"][i].numpy()), ref[i], atol=2e-5, rtol=0)
+    # a slim checkpoint has no env state: it resumes (fine-tuning) with a warning, models and optimizer intact
+    ckpt = load_checkpoint(folder / "checkpoint.pt")
+    assert "state" not in ckpt
+    cfg = lp.cfg
+    cfg.env.envs_per_task = 4
+    runner = Runner(cfg, quiet=True)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        runner.load(folder / "checkpoint.pt")
+    assert any("no env state" in str(w.message) for w in caught)
+    assert runner.iteration == ckpt["iteration"] > 0
+    for name, value in ckpt["alg"]["actor_state_dict"].items():
+        torch.testing.assert_close(runner.alg.actor.state_dict()[name], value, rtol=0, atol=0)

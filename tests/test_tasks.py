@@ -377,3 +377,94 @@ def test_embedding_active_low_widens_training_draws_only():
     assert env.spec.task("docking").embedding_low == (0.8, 0.8, 0.0, 0.8, 0.0), "the spec keeps the paper's table"
     with pytest.raises(ValueError, match="embedding_active_low"):
         make_env("floating_platform", "docking", n=4, embedding_active_low=1.5)
+
+
+@pytest.mark.parametrize("robot", ROBOTS)
+@pytest.mark.parametrize("task_name", ["navigation_obstacles", "docking_obstacles"])
+def test_obstacles_never_cover_the_start_or_the_goal(robot, task_name):
+    env = make_env(robot, task_name, n=1024, seed=3)
+    task = env.tasks[0]
+    task.set_curriculum(1.0)  # all 8 obstacles
+    ids = torch.arange(task.n)
+    task.reset(ids)
+    f = task.field
+    assert int(f.active.sum(-1).min()) == 8
+    start = task.pos_w.clone()
+    _, gap_start = f.clearance(start)
+    _, gap_goal = f.clearance(task.goal_pos_w)
+    assert gap_start.min().item() > 0.0, "an obstacle overlaps the robot's start"
+    assert gap_goal.min().item() > 0.0, "an obstacle overlaps the goal"
+    assert not f.update(start).any(), "no collision at the start"
+
+
+def test_stabilization_reward_and_metrics_by_hand():
+    env = make_env("floating_platform", "stabilization", n=1)
+    task = env.tasks[0]
+    task.goal_pos_w[:] = torch.tensor([1.0, 1.0])
+    # body frame at yaw 90 deg: world velocity (0, 0.3) is body (0.3, 0)
+    _set_pose(task, torch.tensor([[1.0, 1.5]]), torch.tensor([math.pi / 2]), torch.tensor([[0.0, 0.3]]),
+              torch.tensor([[-0.4]]))
+    reward, terminated, terms = task.step()
+    assert terms["lin"].item() == pytest.approx(0.2 * math.exp(-0.3) + 0.2, rel=1e-5)
+    assert terms["ang"].item() == pytest.approx(0.2 * math.exp(-0.4), rel=1e-5)
+    assert terms["position"].item() == pytest.approx(math.exp(-0.5), rel=1e-5)
+    assert reward.item() == pytest.approx(sum(t.item() for t in terms.values()), rel=1e-6)
+    assert not terminated.any(), "stabilization never fails"
+    m = task.metric_values()
+    assert m["e_v"].item() == pytest.approx(0.3, rel=1e-5) and m["e_w"].item() == pytest.approx(0.4, rel=1e-5)
+    obs = torch.zeros(1, env.obs_dim)
+    task.observe(obs)
+    s = env.spec.slot("vel_error")
+    torch.testing.assert_close(obs[0, s.offset:s.offset + s.size], torch.tensor([-0.3, 0.0, 0.4]),
+                               rtol=1e-5, atol=1e-6)
+
+
+def test_point_navigation_reward_has_no_collision_term_and_fails_beyond_10_m():
+    env = make_env("intball2", "point_navigation", n=1)
+    task = env.tasks[0]
+    assert task.field.cfg.max_obstacles == 0 and not task.field.active.any()
+    task.goal_pos_w[:] = torch.tensor([0.0, 0.0, 0.0])
+    att = torch.tensor([[1.0, 0.0, 0.0, 0.0]])
+    _set_pose(task, torch.tensor([[2.0, 0.0, 0.0]]), att, torch.tensor([[0.0, 1.0, 0.0]]),
+              torch.tensor([[0.0, 0.0, 0.9]]))
+    reward, terminated, terms = task.step()
+    expected = {"position": math.exp(-2.0 / 0.8), "lin_vel": -0.05 * 0.5, "ang_vel": -0.05 * 0.4,
+                "boundary": -10.0 * math.exp(-8.0)}
+    assert set(terms) == set(expected), "no collision term"
+    for k, v in expected.items():
+        assert terms[k].item() == pytest.approx(v, rel=1e-5, abs=1e-7), k
+    assert reward.item() == pytest.approx(sum(expected.values()), rel=1e-5)
+    assert not terminated.any()
+    _set_pose(task, torch.tensor([[10.5, 0.0, 0.0]]), att, torch.zeros(1, 3), torch.zeros(1, 3))
+    assert task.step()[1].all()
+    assert task.metric_values()["e_p"].item() == pytest.approx(10.5, rel=1e-6)
+
+
+def test_docking_with_obstacles_is_docking_plus_the_collision_penalty():
+    env = make_env("intball2", "docking_obstacles", n=1)
+    task = env.tasks[0]
+    f = task.field
+    f.active[:] = False
+    task.goal_pos_w[:] = torch.tensor([1.0, 2.0, 3.0])
+    task.goal_att[:] = torch.tensor([1.0, 0.0, 0.0, 0.0])
+    att = quat_from_euler_zyx(torch.tensor([0.5]), torch.tensor([0.0]), torch.tensor([0.0]))
+    _set_pose(task, torch.tensor([[3.0, 2.0, 3.0]]), att, torch.tensor([[0.0, 1.0, 0.0]]),
+              torch.tensor([[0.0, 0.0, 0.7]]))
+    task.prev_dist[:] = 2.1
+    docking = {"pose": 2.0 * math.exp(-2.0) * math.exp(-0.5), "lin_vel": -0.08 * 0.5, "ang_vel": -0.08 * 0.2,
+               "boundary": -10.0 * math.exp(-8.0), "progress": 1.5 * 0.1 * 8.0}
+    reward, terminated, terms = task.step()
+    assert terms["collision"].item() == 0.0
+    for k, v in docking.items():
+        assert terms[k].item() == pytest.approx(v, rel=1e-5, abs=1e-7), k
+    assert reward.item() == pytest.approx(sum(docking.values()), rel=1e-5)
+    f.active[0, 0] = True
+    f.radius[0, 0] = 0.15
+    f.pos_w[0, 0] = task.pos_w[0] + torch.tensor([0.0, 0.2, 0.0])  # overlaps
+    task.prev_dist[:] = 2.0
+    reward, terminated, terms = task.step()
+    assert terms["collision"].item() == -50.0
+    assert reward.item() == pytest.approx(sum(docking.values()) - 1.5 * 0.1 * 8.0 - 50.0, rel=1e-5)
+    assert task.metric_values()["collided"].item() == 1.0 and not terminated.any(), "a collision does not end it"
+    _set_pose(task, torch.tensor([[12.0, 2.0, 3.0]]), att, torch.zeros(1, 3), torch.zeros(1, 3))
+    assert task.step()[1].all(), "beyond 10 m it fails"
