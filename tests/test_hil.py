@@ -375,6 +375,14 @@ def test_fuzzed_mavlink_datagrams_never_crash_the_daemon(policy, datagrams):
 
 
 # ---------------------------------------------------------------------------------------------- harness
+# Measured (6 runs per link, time scale 4): time to all-off 0.30-0.45 s for a link drop (the board's TTL), 0.60-0.85 s
+# for corrupted frames and 0.70-0.80 s for 1 s-late states (the daemon's 3-period stale limit, 0.6 s, plus up to one
+# cycle); docking e_p 0.009-0.056 m after the faults. A daemon whose stale limit doubled (1.2 s) fails these.
+TIME_TO_SAFE_S = 1.05
+DELAY_TO_SAFE_S = 1.05
+FAULTED_DOCKING_E_P = 0.10
+
+
 @pytest.mark.parametrize("link", ["mavlink", "can"])
 def test_harness_flies_and_every_fault_ends_safe(link):
     from hypergnc.hil.harness import parse_fault, run_hil
@@ -385,10 +393,27 @@ def test_harness_flies_and_every_fault_ends_safe(link):
     assert r["daemon"]["mission_complete"]
     for f in r["faults"]:
         assert f["ended_safe"] and f["recovered"], f
-        assert f["time_to_safe_s"] <= 3 * 0.2 + 0.5 + 0.25  # stale threshold (3 periods) or board TTL, + slack
+        assert f["time_to_safe_s"] <= TIME_TO_SAFE_S, f
     assert r["frames_rejected"] > 0  # the corrupted frames
     assert r["latency_us"]["p50"] is not None and r["metrics"]["phases"][0]["task"] == "docking"
-    assert r["metrics"]["phases"][0]["e_p"] < 0.2
+    assert r["metrics"]["phases"][0]["e_p"] < FAULTED_DOCKING_E_P
+
+
+@pytest.mark.parametrize("link", ["mavlink", "can"])
+def test_harness_flies_intball2_over_the_link(link):
+    """6-DOF over the real codecs: quaternion state in (MAVLink ODOMETRY / CAN state frames), 8 duties out.
+    Measured e_p 1.2-1.3 mm, e_o 0.8 mrad on both links."""
+    from hypergnc.hil.harness import run_hil
+
+    mission = [{"task": "docking", "goal": [0.6, 0.4, -0.3], "goal_att": [0.9553, 0.0, 0.2955, 0.0],
+                "duration_s": 30}]
+    r = run_hil(ROOT / "models" / "intball2" / "bundle", link, "sim", mission, [], seed=0, time_scale=4.0,
+                echo=lambda *_: None)
+    assert r["mission_ok"] and r["daemon"]["mission_complete"]
+    (phase,) = r["metrics"]["phases"]
+    assert phase["e_p"] < 0.005 and phase["e_o"] < 0.004, phase
+    c = r["daemon"]["counters"]
+    assert c.get("bad_states", 0) == 0 and c.get("safe_cycles", 0) == 0 and c["states"] >= 4 * c["cycles"] - 8
 
 
 def test_harness_delay_goes_safe_on_the_source_clock_and_a_stuck_valve_is_flown_against():

@@ -658,3 +658,42 @@ def test_a_systemd_watchdog_shorter_than_two_periods_warns(policy, monkeypatch):
         assert not any("WatchdogSec" in w for w in Daemon(policy, tr, DOCK, DaemonCfg()).warnings)
     finally:
         tr.close()
+
+
+def _qmul(a, b):
+    w1, v1, w2, v2 = a[0], np.asarray(a[1:]), b[0], np.asarray(b[1:])
+    return np.concatenate(([w1 * w2 - v1 @ v2], w1 * v2 + w2 * v1 + np.cross(v1, v2)))
+
+
+def test_6dof_mocap_over_the_link_gives_body_rates_and_world_velocities():
+    """ATT_POS_MOCAP on a 6-DOF link: the quaternion passes through, the linear velocity is the world-frame
+    difference and the angular velocity the *body*-frame rate (q0* ⊗ q), here about body z while the body is rolled
+    0.5 rad about world x (a world-frame rate would point elsewhere)."""
+    port = free_udp_port()
+    tr = MavlinkTransport(f"udpin:127.0.0.1:{port}", 6, 8)
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        q0 = np.array([math.cos(0.25), math.sin(0.25), 0.0, 0.0])  # roll 0.5 rad
+        dz = np.array([math.cos(0.01), 0.0, 0.0, math.sin(0.01)])  # 0.02 rad about body z
+        q1 = _qmul(q0, dz)
+
+        def mocap(q, pos, t_usec):
+            return _packet(lambda m: m.att_pos_mocap_send(t_usec, [float(x) for x in q], *pos))
+
+        sock.sendto(mocap(q0, (0.5, -0.2, 0.1), 1000), ("127.0.0.1", port))
+        time.sleep(0.02)
+        assert tr.poll() == []
+        time.sleep(0.08)
+        sock.sendto(mocap(q1, (0.51, -0.2, 0.08), 101000), ("127.0.0.1", port))
+        time.sleep(0.02)
+        (s,) = tr.poll()
+        np.testing.assert_allclose(s.att, q1, atol=1e-6)
+        np.testing.assert_allclose(s.pos_w, [0.51, -0.2, 0.08], atol=1e-6)
+        dt = 0.01 / s.lin_vel_w[0]  # the arrival interval the transport measured (~0.1 s)
+        assert 0.08 < dt < 0.3
+        np.testing.assert_allclose(s.lin_vel_w, np.array([0.01, 0.0, -0.02]) / dt, rtol=1e-4, atol=1e-6)
+        w = s.ang_vel_b
+        assert w[2] == pytest.approx(2 * math.sin(0.01) / dt, rel=1e-4) and abs(w[0]) < 1e-6 and abs(w[1]) < 1e-6
+    finally:
+        tr.close()
+        sock.close()
