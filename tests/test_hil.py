@@ -101,6 +101,35 @@ def test_fuzzed_frames_never_set_board_outputs_unless_valid(data):
         assert b.outputs == [0.0] * 8
 
 
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(cmd=st.lists(st.floats(0.0, 1.0), min_size=8, max_size=8), seq=st.integers(0, 255),
+       ttl=st.integers(1, 2550), binary=st.booleans(),
+       flip=st.none() | st.tuples(st.integers(0, 7), st.integers(1, 255)))
+def test_structured_board_fuzz_valid_frames_fly_and_any_byte_error_goes_all_off(cmd, seq, ttl, binary, flip):
+    """Valid frames with extreme fields (every seq, TTL 1 ms-2.55 s, duties 0-1 or valve masks), against an oracle
+    built from the command itself, not the board's decoder. One corrupted byte (any position, any value) is a burst
+    of at most 8 bits, which CRC-8 always detects: the board, live beforehand, must go all-off."""
+    b = hcan.BoardEmulator()
+    (warm,) = hcan.encode_thruster_cmd([1.0] * 8, (seq - 1) & 0xFF, 1000, True)
+    assert b.receive(warm, 0.0) and b.outputs == [1.0] * 8
+    frames = hcan.encode_thruster_cmd(cmd, seq, ttl, binary)
+    if flip is None:
+        assert all(b.receive(f, 1.0) for f in frames)
+        expected = [1.0 if v > 0.5 else 0.0 for v in cmd] if binary else cmd
+        assert np.allclose(b.outputs, expected, atol=0.5 / 255 + 1e-9), (b.outputs, expected)
+        ttl_ms = min(max(-(-ttl // hcan.TTL_UNIT_MS), 1), 255) * hcan.TTL_UNIT_MS  # rounded up to the unit
+        b.tick(1.0 + ttl_ms - 0.5)
+        assert np.allclose(b.outputs, expected, atol=0.5 / 255 + 1e-9), "alive until its TTL"
+        b.tick(1.0 + ttl_ms)
+        assert b.outputs == [0.0] * 8, "off at its TTL"
+    else:
+        k, x = flip
+        bad = bytearray(frames[0])
+        bad[k] ^= x
+        assert not b.receive(bytes(bad), 1.0)
+        assert b.outputs == [0.0] * 8 and b.rejected == 1
+
+
 def test_mavlink_odometry_round_trip():
     from hypergnc.hil.harness import free_udp_port
     from hypergnc.hil.mavlink import MavlinkPlantLink, MavlinkTransport, yaw_quat
