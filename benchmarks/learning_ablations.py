@@ -29,15 +29,19 @@ VARIANTS = {
     "P2_fp32_s1": ("fp32, seed 1 (seed noise)", ["-o", "precision=fp32", "--seed", "1"]),
     # zero-shot composition (priority rewards), two seeds each:
     #   python benchmarks/learning_ablations.py run --robot floating_platform --out runs/zeroshot --iterations 200 \
-    #       --variants Z0_base Z1_prio Z2_prio_wide Z0_base_s1 Z1_prio_s1 Z2_prio_wide_s1
+    #       --variants Z0_base Z1_prio Z2_prio_wide Z3_prio_mid Z0_base_s1 Z1_prio_s1 Z2_prio_wide_s1 Z3_prio_mid_s1
     "Z0_base": ("A1 (today's defaults), seed 0", []),
     "Z1_prio": ("A1 + priority rewards, seed 0", ["-o", "env.priority_rewards=true"]),
     "Z2_prio_wide": ("A1 + priority rewards + active dims U(0.3, high), seed 0",
                      ["-o", "env.priority_rewards=true", "-o", "env.embedding_active_low=0.3"]),
+    "Z3_prio_mid": ("A1 + priority rewards + active dims U(0.6, high), seed 0",
+                    ["-o", "env.priority_rewards=true", "-o", "env.embedding_active_low=0.6"]),
     "Z0_base_s1": ("A1 (today's defaults), seed 1", ["--seed", "1"]),
     "Z1_prio_s1": ("A1 + priority rewards, seed 1", ["-o", "env.priority_rewards=true", "--seed", "1"]),
     "Z2_prio_wide_s1": ("A1 + priority rewards + active dims U(0.3, high), seed 1",
                         ["-o", "env.priority_rewards=true", "-o", "env.embedding_active_low=0.3", "--seed", "1"]),
+    "Z3_prio_mid_s1": ("A1 + priority rewards + active dims U(0.6, high), seed 1",
+                       ["-o", "env.priority_rewards=true", "-o", "env.embedding_active_low=0.6", "--seed", "1"]),
 }
 METRICS = [("docking", "e_p"), ("docking", "e_o"), ("track_velocities", "e_v"), ("track_velocities", "e_w"),
            ("inspection", "sr"), ("navigation_obstacles", "e_p"), ("navigation_obstacles", "collided"),
