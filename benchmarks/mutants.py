@@ -109,6 +109,43 @@ MUTANTS = {
         "                running[m].copy_(value)",
         ["tests/test_tasks.py::test_metrics_on_a_crafted_trajectory"],
         "trajectory-mean metrics (velocity tracking) report the last step only"),
+    "runtime_inspection_heading_dropped": (
+        "hypergnc/runtime/observation.py",
+        "    if np.linalg.norm(np.asarray(gp) - pos) < tol_m and heading_error(dof, att, ga) < tol_rad:",
+        "    if np.linalg.norm(np.asarray(gp) - pos) < tol_m:",
+        ["tests/test_runtime_observation.py::test_advance_inspection_needs_position_and_heading"],
+        "the flight side counts an inspection goal reached at the position with any heading"),
+    "hold_goal_follows_the_robot": (
+        "hypergnc/runtime/daemon.py",
+        '        if m.task == "stabilization" and m.goal_pos_w is None:',
+        '        if m.task == "stabilization":',
+        ["tests/test_hil.py::test_daemon_walks_the_phases_fills_the_hold_goal_and_jumps_on_request"],
+        "stabilization's hold point drifts with the robot instead of staying where the phase began"),
+    "source_clock_ignored": (
+        "hypergnc/runtime/daemon.py",
+        "        elif self.state.t_src is not None and (now - self.state.t_src) > stale_s:",
+        "        elif False:",
+        ["tests/test_hil.py::test_daemon_rejects_out_of_range_and_source_stale_states"],
+        "states measured long ago fly as long as they arrived just now"),
+    "board_keeps_outputs_on_a_bad_frame": (
+        "hypergnc/hil/can.py",
+        "        except FrameError:\n            self.rejected += 1\n            self.state = BOARD_REJECTED\n"
+        "            self.all_off()",
+        "        except FrameError:\n            self.rejected += 1\n            self.state = BOARD_REJECTED",
+        ["tests/test_hil.py::test_structured_board_fuzz_valid_frames_fly_and_any_byte_error_goes_all_off"],
+        "the thruster board leaves its valves as they were when a corrupted frame arrives"),
+    "beta_entropy_gradient_wrong": (
+        "hypergnc/train/models.py",
+        "                ga, gb = ga + g_pab * tab, gb + g_pab * tab",
+        "                ga, gb = ga, gb + g_pab * tab",
+        ["tests/test_precision.py::test_closed_form_beta_gradients_match_torch"],
+        "the Beta entropy's analytic backward drops a trigamma term"),
+    "priority_weight_ignored": (
+        "hypergnc/tasks/docking.py",
+        '                           w_pos=self.w("pos"), w_att=self.w("att"), w_brake=self.w("brake"))',
+        '                           w_pos=self.w("pos"), w_att=1.0, w_brake=self.w("brake"))',
+        ["tests/test_tasks.py::test_priority_rewards_weight_each_term_by_its_dimension"],
+        "docking's attitude priority no longer weighs the attitude error"),
 }
 
 

@@ -404,9 +404,10 @@ def test_fuzzed_mavlink_datagrams_never_crash_the_daemon(policy, datagrams):
 
 
 # ---------------------------------------------------------------------------------------------- harness
-# Measured (6 runs per link, time scale 4): time to all-off 0.30-0.45 s for a link drop (the board's TTL), 0.60-0.85 s
-# for corrupted frames and 0.70-0.80 s for 1 s-late states (the daemon's 3-period stale limit, 0.6 s, plus up to one
-# cycle); docking e_p 0.009-0.056 m after the faults. A daemon whose stale limit doubled (1.2 s) fails these.
+# Measured (4 runs per link, time scale 4, shipped platform policy): time to all-off 0.30-0.35 s for a link drop (the
+# board's TTL), 0.60-0.80 s for corrupted frames and 0.60-0.75 s for 1 s-late states (the daemon's 3-period stale
+# limit, 0.6 s, plus up to one cycle); docking e_p 0.006-0.010 m after the faults (0.009-0.056 m with the previous
+# policy). A daemon whose stale limit doubled (1.2 s) fails these.
 TIME_TO_SAFE_S = 1.05
 DELAY_TO_SAFE_S = 1.05
 FAULTED_DOCKING_E_P = 0.10

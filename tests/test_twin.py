@@ -123,7 +123,7 @@ def test_bundle_flies_a_short_mission_on_the_twin():
                          {"task": "stabilization", "embedding": [0.9, 0.9, 0.0, 0.9, 0.0], "duration_s": 6}],
                     seed=0, echo=lambda *_: None)
     dock, hold = r["phases"]
-    assert dock["e_p"] < 0.04 and dock["e_o"] < 0.2  # measured (deterministic): 0.012 m, 0.057 rad
+    assert dock["e_p"] < 0.04 and dock["e_o"] < 0.2  # measured (deterministic): 0.006 m, 0.045 rad
     assert "e_v" in hold and np.isfinite(hold["e_p"])
 
 
@@ -132,7 +132,7 @@ def test_twin_run_task_gives_eval_metrics():
 
     r = run_task(FP, "docking", episodes=1, seed=0)
     assert set(r["metrics"]) >= {"e_p", "e_o"} and r["episodes"] == 1
-    assert r["metrics"]["e_p"] < 0.03 and r["metrics"]["e_o"] < 0.03  # measured: 0.0075 m, 0.0089 rad
+    assert r["metrics"]["e_p"] < 0.03 and r["metrics"]["e_o"] < 0.03  # measured: 0.0074 m, 0.012 rad
 
 
 def test_twin_plant_in_the_hil_harness():
@@ -140,7 +140,7 @@ def test_twin_plant_in_the_hil_harness():
 
     r = run_hil(FP, "mavlink", "twin", [{"task": "docking", "goal": [0.4, -0.3], "goal_att": 0.3,
                                          "duration_s": 20}], [], seed=1, time_scale=4.0, echo=lambda *_: None)
-    # measured over 3 runs (the loop runs in its own thread, so runs differ): 0.002-0.025 m
+    # measured over 3 runs (the loop runs in its own thread, so runs differ): 0.005-0.012 m
     assert r["daemon"]["mission_complete"] and r["metrics"]["phases"][0]["e_p"] < 0.08
 
 

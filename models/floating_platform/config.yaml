@@ -1,8 +1,8 @@
 method: hypergnc
 robot: floating_platform
 num_steps_per_env: 16
-iterations: 450
-save_interval: 25
+iterations: 750
+save_interval: 50
 seed: 0
 curriculum_iterations: 0
 random_episode_start: true
@@ -20,10 +20,12 @@ env:
   embedding_sampling: step
   embedding_noise: 0.0
   embedding_override: null
+  priority_rewards: true
+  embedding_active_low: 0.3
   num_next_goals: 2
   num_obstacles_observed: 4
   obstacle_range: 3.0
-  curriculum_steps: 7200
+  curriculum_steps: 12000
   seed: 0
   sim:
     control_dt: 0.2
