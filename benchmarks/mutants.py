@@ -146,6 +146,44 @@ MUTANTS = {
         '                           w_pos=self.w("pos"), w_att=1.0, w_brake=self.w("brake"))',
         ["tests/test_tasks.py::test_priority_rewards_weight_each_term_by_its_dimension"],
         "docking's attitude priority no longer weighs the attitude error"),
+    "obstacles_from_the_start": (
+        "hypergnc/tasks/obstacles.py",
+        "        along = g.uniform(k, m, 1, low=cfg.along_range[0], high=cfg.along_range[1])",
+        "        along = g.uniform(k, m, 1, low=0.0, high=cfg.along_range[1])",
+        ["tests/test_tasks.py::test_obstacles_never_cover_the_start_or_the_goal"],
+        "obstacles are placed anywhere on the path, on top of the robot's start included"),
+    "point_navigation_pays_collisions": (
+        "hypergnc/tasks/point_navigation.py",
+        '        reward = reward - terms.pop("collision")',
+        "        reward = reward",
+        ["tests/test_tasks.py::test_point_navigation_reward_has_no_collision_term_and_fails_beyond_10_m"],
+        "point navigation keeps navigation's collision term"),
+    "stabilization_forgets_its_hold_point": (
+        "hypergnc/tasks/stabilization.py",
+        '            "position": cfg.position_weight * torch.exp(-d_p / cfg.pos_scale),',
+        '            "position": cfg.position_weight * torch.exp(-d_p / cfg.pos_scale) * 0.0,',
+        ["tests/test_tasks.py::test_stabilization_reward_and_metrics_by_hand"],
+        "stabilization's reward no longer pays for holding the start position"),
+    "mocap_rate_in_the_world_frame": (
+        "hypergnc/hil/mavlink.py",
+        "*(q0[0] * q[1:] - q[0] * q0[1:] - np.cross(q0[1:], q[1:]))",
+        "*(q0[0] * q[1:] - q[0] * q0[1:] + np.cross(q0[1:], q[1:]))",
+        ["tests/test_link_security.py::test_6dof_mocap_over_the_link_gives_body_rates_and_world_velocities"],
+        "ATT_POS_MOCAP angular velocity from q ⊗ q0* (world frame) instead of q0* ⊗ q (body frame)"),
+    "stale_limit_doubled_in_the_harness": (
+        "hypergnc/runtime/daemon.py",
+        "stale_s = self.cfg.stale_periods * self.wall_period_s + 1e-6",
+        "stale_s = 2 * self.cfg.stale_periods * self.wall_period_s + 1e-6",
+        ["tests/test_hil.py::test_harness_flies_and_every_fault_ends_safe",
+         "tests/test_hil.py::test_harness_delay_goes_safe_on_the_source_clock_and_a_stuck_valve_is_flown_against"],
+        "the daemon's stale limit doubled, seen end to end through the HIL harness's time-to-safe"),
+    "can_quaternion_hemisphere_dropped": (
+        "hypergnc/hil/can.py",
+        "    q = q / np.linalg.norm(q)\n    if q[0] < 0:\n        q = -q\n",
+        "    q = q / np.linalg.norm(q)\n",
+        ["tests/test_hil.py::test_can_codec_round_trips_and_agrees_with_the_dbc",
+         "tests/test_hil.py::test_harness_flies_intball2_over_the_link"],
+        "CAN state frames send the vector part of a w < 0 quaternion, which the receiver rebuilds with w > 0"),
 }
 
 

@@ -1,7 +1,7 @@
 method: hypergnc
 robot: intball2
 num_steps_per_env: 16
-iterations: 1526
+iterations: 1726
 save_interval: 25
 seed: 0
 curriculum_iterations: 700
@@ -20,6 +20,8 @@ env:
   embedding_sampling: step
   embedding_noise: 0.0
   embedding_override: null
+  priority_rewards: true
+  embedding_active_low: 0.3
   num_next_goals: 2
   num_obstacles_observed: 4
   obstacle_range: 3.0
