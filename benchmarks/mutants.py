@@ -181,8 +181,7 @@ MUTANTS = {
         "hypergnc/hil/can.py",
         "    q = q / np.linalg.norm(q)\n    if q[0] < 0:\n        q = -q\n",
         "    q = q / np.linalg.norm(q)\n",
-        ["tests/test_hil.py::test_can_codec_round_trips_and_agrees_with_the_dbc",
-         "tests/test_hil.py::test_harness_flies_intball2_over_the_link"],
+        ["tests/test_hil.py::test_can_6dof_state_keeps_the_rotation_for_any_quaternion_sign"],
         "CAN state frames send the vector part of a w < 0 quaternion, which the receiver rebuilds with w > 0"),
 }
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import os
 import subprocess
 import sys
@@ -688,3 +689,21 @@ def test_daemon_rejects_out_of_range_and_source_stale_states(policy):
     tr.push(s)
     d.cycle(now + T + 1e-3)
     assert d.safe_reason is None, "a state two periods old still flies"
+
+
+def test_can_6dof_state_keeps_the_rotation_for_any_quaternion_sign():
+    """The state frames carry only the quaternion's vector part; the receiver rebuilds w ≥ 0. A w < 0 quaternion must
+    therefore be sent as -q (the same rotation), or the robot reads another attitude. Through the transport's own
+    decode, for both hemispheres and a rotation of nearly 2 pi."""
+    tr = hcan.CanTransport(6, binary=False, channel="hgnc-test-quat", interface="virtual")
+    try:
+        for k, q in enumerate(([0.6, 0.0, 0.8, 0.0], [-0.6, 0.0, 0.8, 0.0], [-0.9, 0.3, -0.1, 0.3],
+                               [math.cos(3.0), 0.0, 0.0, math.sin(3.0)])):
+            q = np.asarray(q) / np.linalg.norm(q)
+            ev = None
+            for can_id, data in hcan.encode_state([0.1, 0.2, 0.3], q, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0], k):
+                ev = tr._decode(can_id, data) or ev
+            assert ev is not None
+            assert abs(abs(float(np.dot(ev.att, q))) - 1.0) < 1e-4, (q, ev.att)  # ±q: the same rotation
+    finally:
+        tr.close()
