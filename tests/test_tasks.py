@@ -79,23 +79,34 @@ def _set_pose(task, pos, att, vel, ang):
                      lin_vel_w=vel.expand(task.n, -1), ang_vel_b=ang.expand(task.n, -1))
 
 
-def test_docking_reward_by_hand():
-    env = make_env("intball2", "docking", n=2)
-    task = env.tasks[0]
+# The hand-computed docking case (Int-Ball2): 2 m from the goal along x, yaw 0.5 rad off, 1 m/s, 0.7 rad/s, the
+# previous distance 2.1 m, and the unweighted terms it earns.
+DOCKING_CASE_TERMS = {
+    "pose": 2.0 * math.exp(-2.0) * math.exp(-0.5),
+    "lin_vel": -0.08 * 0.5,
+    "ang_vel": -0.08 * 0.2,
+    "boundary": -10.0 * math.exp(-8.0),
+    "progress": 1.5 * 0.1 * 8.0,
+}
+
+
+def _set_docking_case(task) -> torch.Tensor:
+    """Put every env of a docking-like task in the hand-computed case; returns its attitude."""
     task.goal_pos_w[:] = torch.tensor([1.0, 2.0, 3.0])
     task.goal_att[:] = torch.tensor([1.0, 0.0, 0.0, 0.0])
     att = quat_from_euler_zyx(torch.tensor([0.5]), torch.tensor([0.0]), torch.tensor([0.0]))
     _set_pose(task, torch.tensor([[3.0, 2.0, 3.0]]), att, torch.tensor([[0.0, 1.0, 0.0]]),
               torch.tensor([[0.0, 0.0, 0.7]]))
     task.prev_dist[:] = 2.1
+    return att
+
+
+def test_docking_reward_by_hand():
+    env = make_env("intball2", "docking", n=2)
+    task = env.tasks[0]
+    att = _set_docking_case(task)
     reward, terminated, terms = task.step()
-    expected = {
-        "pose": 2.0 * math.exp(-2.0) * math.exp(-0.5),
-        "lin_vel": -0.08 * 0.5,
-        "ang_vel": -0.08 * 0.2,
-        "boundary": -10.0 * math.exp(-8.0),
-        "progress": 1.5 * 0.1 * 8.0,
-    }
+    expected = DOCKING_CASE_TERMS
     for k, v in expected.items():
         assert terms[k][0].item() == pytest.approx(v, rel=1e-5, abs=1e-7), k
     assert reward[0].item() == pytest.approx(sum(expected.values()), rel=1e-5)
@@ -315,12 +326,7 @@ def test_robot_level_reward_terms_by_hand():
 def test_priority_rewards_weight_each_term_by_its_dimension():
     env = make_env("intball2", "docking", n=2, priority_rewards=True)
     task = env.tasks[0]
-    task.goal_pos_w[:] = torch.tensor([1.0, 2.0, 3.0])
-    task.goal_att[:] = torch.tensor([1.0, 0.0, 0.0, 0.0])
-    att = quat_from_euler_zyx(torch.tensor([0.5]), torch.tensor([0.0]), torch.tensor([0.0]))
-    _set_pose(task, torch.tensor([[3.0, 2.0, 3.0]]), att, torch.tensor([[0.0, 1.0, 0.0]]),
-              torch.tensor([[0.0, 0.0, 0.7]]))
-    task.prev_dist[:] = 2.1
+    _set_docking_case(task)
     # Docking's table mean is 0.9 on pos, att and brake: pos 0.45 -> 0.5, att 0.3 -> 1/3, brake 1.8 -> 2; env 1
     # sits at the mean (the unweighted reward). vel and safe are not docking's: they weight nothing.
     env.embedding[:] = torch.tensor([[0.45, 0.3, 0.7, 1.8, 0.6], [0.9, 0.9, 0.0, 0.9, 0.0]])
@@ -329,8 +335,7 @@ def test_priority_rewards_weight_each_term_by_its_dimension():
     expected = [
         {"pose": 2.0 * math.exp(-2.0) * math.exp(-0.5 / 3.0), "lin_vel": -0.08 * 0.5 * 2.0,
          "ang_vel": -0.08 * 0.2 * 2.0, "boundary": -10.0 * math.exp(-8.0), "progress": 1.5 * 0.1 * 8.0 * 0.5},
-        {"pose": 2.0 * math.exp(-2.0) * math.exp(-0.5), "lin_vel": -0.08 * 0.5, "ang_vel": -0.08 * 0.2,
-         "boundary": -10.0 * math.exp(-8.0), "progress": 1.5 * 0.1 * 8.0},
+        DOCKING_CASE_TERMS,
     ]
     for i, exp in enumerate(expected):
         for k, v in exp.items():
@@ -445,14 +450,8 @@ def test_docking_with_obstacles_is_docking_plus_the_collision_penalty():
     task = env.tasks[0]
     f = task.field
     f.active[:] = False
-    task.goal_pos_w[:] = torch.tensor([1.0, 2.0, 3.0])
-    task.goal_att[:] = torch.tensor([1.0, 0.0, 0.0, 0.0])
-    att = quat_from_euler_zyx(torch.tensor([0.5]), torch.tensor([0.0]), torch.tensor([0.0]))
-    _set_pose(task, torch.tensor([[3.0, 2.0, 3.0]]), att, torch.tensor([[0.0, 1.0, 0.0]]),
-              torch.tensor([[0.0, 0.0, 0.7]]))
-    task.prev_dist[:] = 2.1
-    docking = {"pose": 2.0 * math.exp(-2.0) * math.exp(-0.5), "lin_vel": -0.08 * 0.5, "ang_vel": -0.08 * 0.2,
-               "boundary": -10.0 * math.exp(-8.0), "progress": 1.5 * 0.1 * 8.0}
+    att = _set_docking_case(task)
+    docking = DOCKING_CASE_TERMS
     reward, terminated, terms = task.step()
     assert terms["collision"].item() == 0.0
     for k, v in docking.items():

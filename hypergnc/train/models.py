@@ -219,10 +219,10 @@ class _BetaSpecial(torch.autograd.Function):
     @staticmethod
     def backward(ctx, g_lbeta, g_pa, g_pb, g_pab):
         a, b, pa, pb, pab = ctx.saved_tensors
-        ga = torch.zeros_like(a)
-        gb = torch.zeros_like(b)
         if g_lbeta is not None:
             ga, gb = g_lbeta * (pa - pab), g_lbeta * (pb - pab)
+        else:
+            ga, gb = torch.zeros_like(a), torch.zeros_like(b)
         if g_pa is not None or g_pb is not None or g_pab is not None:
             ta, tb, tab = ctx.tri(a, b)
             if g_pa is not None:
