@@ -9,7 +9,8 @@ the command can be repeated until everything is done — and evaluates it with t
 seed 0, then seed 1, ...), so a cut-short session leaves whole seeds.
 
 ``report`` writes ``summary.json`` (mean over training seeds of each method's eval means, ``_std`` the std over
-training seeds), ``curves.png`` (per-task training return: mean and min-max band over seeds), and prints the markdown
+training seeds; ``train_loop_s`` the median iteration time x iterations, ``wall_s`` the whole process with
+compilation and checkpoints), ``curves.png`` (per-task training return: mean and min-max band over seeds), and prints the markdown
 tables of docs/results.md with the paper's rows beside ours.
 
 Every method gets the same environment, PPO settings, network sizes, budget and seeds. The one method-specific
@@ -164,7 +165,9 @@ def report(args) -> None:
             if w.exists():
                 walls.append(json.loads(w.read_text())["process_s"])
             sc = _scalars(rd, ("perf/rollout_s", "perf/update_s"))
-            train_s.append(sum(v for _, v in sc.get("perf/rollout_s", [])) + sum(v for _, v in sc.get("perf/update_s", [])))
+            per_it = [a + b for (_, a), (_, b) in zip(sc.get("perf/rollout_s", []), sc.get("perf/update_s", []))]
+            # median iteration time x iterations: robust to other work on the machine during a few iterations
+            train_s.append(statistics.median(per_it) * meta["iterations"] if per_it else float("nan"))
         row["wall_s"] = statistics.fmean(walls) if walls else None
         row["train_loop_s"] = statistics.fmean(train_s)
         ckpt = out / f"{name}_s{seeds[0]}" / "checkpoints" / f"model_{meta['iterations']:06d}.pt"

@@ -110,15 +110,15 @@ MUTANTS = {
         ["tests/test_tasks.py::test_metrics_on_a_crafted_trajectory"],
         "trajectory-mean metrics (velocity tracking) report the last step only"),
     "runtime_inspection_heading_dropped": (
-        "hypergnc/runtime/observation.py",
-        "    if np.linalg.norm(np.asarray(gp) - pos) < tol_m and heading_error(dof, att, ga) < tol_rad:",
-        "    if np.linalg.norm(np.asarray(gp) - pos) < tol_m:",
+        "hypergnc/tasks/info.py",
+        "        if np.linalg.norm(np.asarray(gp) - np.asarray(pos)) < tol_m and heading_error(dof, att, ga) < tol_rad:",
+        "        if np.linalg.norm(np.asarray(gp) - np.asarray(pos)) < tol_m:",
         ["tests/test_runtime_observation.py::test_advance_inspection_needs_position_and_heading"],
         "the flight side counts an inspection goal reached at the position with any heading"),
     "hold_goal_follows_the_robot": (
-        "hypergnc/runtime/daemon.py",
-        '        if m.task == "stabilization" and m.goal_pos_w is None:',
-        '        if m.task == "stabilization":',
+        "hypergnc/runtime/mission.py",
+        "        if self.info.hold_here and m.goal_pos_w is None:",
+        "        if self.info.hold_here:",
         ["tests/test_hil.py::test_daemon_walks_the_phases_fills_the_hold_goal_and_jumps_on_request"],
         "stabilization's hold point drifts with the robot instead of staying where the phase began"),
     "source_clock_ignored": (

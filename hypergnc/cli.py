@@ -7,6 +7,7 @@ import json
 import click
 
 from hypergnc import __version__
+from hypergnc.tasks import TASKS
 
 ROBOT_NAMES = ("intball2", "floating_platform")
 
@@ -30,8 +31,7 @@ def main() -> None:
 
 METHOD_NAMES = ("hypergnc", "mtrl", "mtrl_taskid", "mtrl_sememb", "pcgrad", "multicritic", "single", "hypergnc_mtcr",
                 "hypergnc_pcgrad", "hypergnc_mtcr_pcgrad")
-TASK_NAMES = ("docking", "track_velocities", "inspection", "navigation_obstacles", "docking_obstacles",
-              "stabilization", "point_navigation")
+TASK_NAMES = tuple(TASKS)  # the registry in hypergnc/tasks/ (torch-free)
 
 
 @main.command()
@@ -117,7 +117,7 @@ def _parse_embedding(text: str | None):
 @click.option("--force", is_flag=True, help="Replace a non-empty output directory.")
 @click.option("--eval", "eval_json", type=click.Path(exists=True, dir_okay=False),
               help="`hypergnc eval --json` result of this checkpoint: marks each task validated or not in spec.json "
-                   "(criteria: hypergnc.spec.VALIDATION_CRITERIA); the flight side refuses unvalidated tasks.")
+                   "(criteria: each task's TaskInfo.validation); the flight side refuses unvalidated tasks.")
 @click.option("--sign-key", type=click.Path(exists=True, dir_okay=False),
               help="Sign the manifest with this key (HMAC-SHA256, manifest.sig); `run --bundle-key` then requires it.")
 def export_cmd(checkpoint, out_dir, embedding, force, eval_json, sign_key) -> None:
@@ -131,7 +131,7 @@ def export_cmd(checkpoint, out_dir, embedding, force, eval_json, sign_key) -> No
     if eval_json:
         from pathlib import Path
 
-        from hypergnc.spec import validated_tasks
+        from hypergnc.tasks import validated_tasks
 
         try:
             validated = validated_tasks(json.loads(Path(eval_json).read_text()))

@@ -23,76 +23,58 @@ def fly_mission(bundle: str | Path, phases_raw: list[dict] | None = None, seed: 
     """Fly a mission with the runtime Policy on a torch-simulated robot; per-phase final errors."""
     import torch
 
+    from hypergnc.hil.plant import bundle_randomization
     from hypergnc.robots import load_robot
     from hypergnc.runtime import Policy
-    from hypergnc.runtime.mission import default_mission, parse_phases
-    from hypergnc.runtime.observation import ObservationBuilder, RobotState, advance_inspection
+    from hypergnc.runtime.mission import MissionRunner, default_mission, parse_phases
+    from hypergnc.runtime.observation import RobotState
     from hypergnc.sim import RandomizationCfg, RigidBodySim, SimCfg
 
     policy = Policy.load(bundle)
     spec = policy.spec
-    phases = parse_phases(phases_raw or default_mission(spec), spec, allow_unvalidated=allow_unvalidated)
+    runner = MissionRunner(spec, parse_phases(phases_raw or default_mission(spec), spec,
+                                              allow_unvalidated=allow_unvalidated))
     robot = load_robot(spec.robot)
-    from hypergnc.hil.plant import bundle_randomization
-
     dr = bundle_randomization(bundle) if randomize else RandomizationCfg()  # as the policy was trained
     sim = RigidBodySim(robot, 1, SimCfg(control_dt=spec.control_dt), dr, seed=seed, dtype=torch.float64)
     sim.randomize(sim.all_envs)
-    builder = ObservationBuilder(spec)
     prev = np.zeros(spec.action.num_thrusters)
     echo(policy.describe())
+
+    def state():
+        att = sim.quat_w[0].numpy() if spec.dof == 6 else float(sim.yaw[0])
+        return RobotState(sim.pos_w[0].numpy(), att, sim.lin_vel_w[0].numpy(), sim.ang_vel_b[0].numpy())
+
     results = []
-    for k, phase in enumerate(phases):
-        m = phase.mission
-        emb = phase.embedding or spec.task(m.task).embedding_mean()
+    for k, phase in enumerate(runner.phases):
+        emb = runner.start(k)
         policy.set_embedding(emb)
-        if phase.hold_here:
-            m.goal_pos_w = sim.pos_w[0].numpy().copy()
-        steps = round(phase.duration_s / spec.control_dt)
+        steps = runner.phase_steps()
         fired = 0.0
         for _ in range(steps):
-            att = sim.quat_w[0].numpy() if spec.dof == 6 else float(sim.yaw[0])
-            state = RobotState(sim.pos_w[0].numpy(), att, sim.lin_vel_w[0].numpy(), sim.ang_vel_b[0].numpy())
-            advance_inspection(m, spec.dof, state.pos_w, att)
-            obs = builder.build(state, m, prev)
+            obs, _ = runner.observe(state(), prev)
             cmd = policy.act(obs)
             fired += float(cmd.sum())
             sim.step(torch.as_tensor(cmd).unsqueeze(0))
             prev = cmd
-        r = _phase_result(spec, sim, m)
-        r.update(task=m.task, duration_s=phase.duration_s, embedding=list(emb),
-                 mean_active_thrusters=fired / steps)
+        st = state()
+        r = runner.result((st.pos_w, st.att, st.lin_vel_w, st.ang_vel_b))
+        r.pop("phase")
+        r.update(duration_s=phase.duration_s, embedding=list(emb), mean_active_thrusters=fired / steps)
         results.append(r)
         detail = ", ".join(f"{key} {value:.3f}" for key, value in r.items() if key in
                            ("e_p", "e_o", "e_v", "e_w") or key == "goals_reached")
-        echo(f"phase {k + 1} {m.task:18s} {phase.duration_s:5.0f} s  embedding {np.round(emb, 2).tolist()}  "
+        echo(f"phase {k + 1} {r['task']:18s} {phase.duration_s:5.0f} s  embedding {np.round(emb, 2).tolist()}  "
              f"-> {detail}")
     return {"phases": results, "bundle": str(bundle)}
-
-
-def _phase_result(spec, sim, m) -> dict:
-    pos = sim.pos_w[0].numpy()
-    att = sim.quat_w[0].numpy() if spec.dof == 6 else float(sim.yaw[0])
-    out = {"e_v": float(np.linalg.norm(sim.lin_vel_w[0].numpy())),
-           "e_w": float(np.linalg.norm(sim.ang_vel_b[0].numpy()))}
-    if m.task == "inspection":
-        out["goals_reached"] = m.goal_index
-        out["goals"] = len(m.goals)
-    elif m.goal_pos_w is not None:
-        out["e_p"] = float(np.linalg.norm(m.goal_pos_w - pos))
-        if m.goal_att is not None:
-            from hypergnc.runtime.observation import heading_error
-
-            out["e_o"] = heading_error(spec.dof, att, m.goal_att)
-    return out
 
 
 def run_demo(robot: str, episodes: int = 8, seed: int = 0, echo=print) -> dict:
     """The scripted PD controller docking ``episodes`` robots at once in the batched simulator."""
     from hypergnc.envs import EnvCfg, MultiTaskEnv
+    from hypergnc.tasks import POSE_TASK as dock
     from hypergnc.tasks.scripted import PoseController
-
-    env = MultiTaskEnv(EnvCfg(robot=robot, tasks=("docking",), envs_per_task=episodes, seed=seed))
+    env = MultiTaskEnv(EnvCfg(robot=robot, tasks=(dock,), envs_per_task=episodes, seed=seed))
     task = env.tasks[0]
     ctl = PoseController(env.robot, env.num_envs)
     echo(f"{robot}: scripted PD docking, {episodes} episodes of {env.max_episode_length} steps "
@@ -105,7 +87,7 @@ def run_demo(robot: str, episodes: int = 8, seed: int = 0, echo=print) -> dict:
             echo(f"{t:7.1f} {d.mean():13.4f} {d.max():12.4f} {math.degrees(h.mean()):15.2f}")
         actions = ctl(task.pos_w, task.att, task.lin_vel_w, task.ang_vel_b, task.goal_pos_w, task.goal_att)
         env.step(actions)
-    m = env.first_episode_metrics["docking"]
+    m = env.first_episode_metrics[dock]
     result = {"e_p": m["e_p"].mean().item(), "e_o": m["e_o"].mean().item(),
               "return": env.first_episode_return.mean().item()}
     echo(f"final: e_p {result['e_p']:.4f} m, e_o {math.degrees(result['e_o']):.2f} deg, "

@@ -42,7 +42,7 @@ class TaskSpec:
     embedding_high: tuple[float, ...]
     slots: tuple[str, ...]
     trained: bool = True  # False: a zero-shot composition task, never seen in training
-    validated: bool | None = None  # passed VALIDATION_CRITERIA in `hypergnc eval` (None: not evaluated at export)
+    validated: bool | None = None  # passed TaskInfo.validation in `hypergnc eval` (None: not evaluated at export)
 
     def embedding_mean(self) -> tuple[float, ...]:
         return tuple(0.5 * (lo + hi) for lo, hi in zip(self.embedding_low, self.embedding_high))
@@ -206,40 +206,6 @@ def _optional_bool(data: dict, key: str, where: str) -> bool | None:
     return value
 
 
-# What `hypergnc eval` must show for a task to be marked validated in a bundle (metric, "max" or "min", bound):
-# flight-worthy precision for these robots, not the paper's targets. The flight side refuses a mission phase
-# whose task is marked not validated unless forced.
-VALIDATION_CRITERIA: dict[str, tuple[tuple[str, str, float], ...]] = {
-    "docking": (("e_p", "max", 0.05), ("e_o", "max", 0.10)),
-    "track_velocities": (("e_v", "max", 0.15), ("e_w", "max", 0.20)),
-    "inspection": (("sr", "min", 80.0),),
-    "navigation_obstacles": (("e_p", "max", 0.10), ("collided", "max", 0.10)),
-    "docking_obstacles": (("e_p", "max", 0.20), ("collided", "max", 0.10)),
-    "stabilization": (("e_v", "max", 0.05), ("e_w", "max", 0.10)),
-    "point_navigation": (("e_p", "max", 0.10),),
-}
-
-
-def validated_tasks(eval_result: dict) -> dict[str, bool]:
-    """{task: passed} for every task of an `hypergnc eval --json` result that has criteria."""
-    out = {}
-    for task, rules in VALIDATION_CRITERIA.items():
-        metrics = eval_result.get(task)
-        if not isinstance(metrics, dict):
-            continue
-        ok = True
-        for metric, kind, bound in rules:
-            v = metrics.get(metric)
-            if not isinstance(v, (int, float)) or v != v:
-                ok = False
-            elif kind == "max":
-                ok &= v <= bound
-            else:
-                ok &= v >= bound
-        out[task] = bool(ok)
-    return out
-
-
 def _get(data: Any, key: str, kind, where: str):
     if not isinstance(data, dict):
         raise SpecError(f"{where}: expected an object")
@@ -300,26 +266,3 @@ def observation_slots(dof: int, num_thrusters: int = 8, num_next_goals: int = 2,
         slots.append(ObsSlot(name, offset, size, unit, frame, desc))
         offset += size
     return tuple(slots)
-
-
-def embedding_table() -> dict[str, tuple[tuple[float, ...], tuple[float, ...]]]:
-    """The paper's semantic embedding table: (low, high) per task over (pos, att, vel, brake, safe)."""
-    hi = (0.8, 1.0)
-
-    def ranges(**active):
-        lo, up = [], []
-        for d in EMBEDDING_DIMS:
-            a, b = active.get(d, (0.0, 0.0))
-            lo.append(a)
-            up.append(b)
-        return tuple(lo), tuple(up)
-
-    return {
-        "navigation_obstacles": ranges(pos=hi, brake=hi, safe=hi),
-        "docking": ranges(pos=hi, att=hi, brake=hi),
-        "inspection": ranges(pos=(0.7, 1.0), att=hi, vel=hi),
-        "track_velocities": ranges(vel=hi),
-        "docking_obstacles": ranges(pos=hi, att=hi, brake=hi, safe=hi),
-        "stabilization": ranges(pos=hi, brake=hi, vel=hi),
-        "point_navigation": ranges(pos=hi, brake=hi),
-    }

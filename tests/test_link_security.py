@@ -567,9 +567,8 @@ def test_own_system_and_component_ids_are_configurable(policy):
 
 def test_a_bundle_with_an_inf_weight_never_commands_thrust(policy, link, tmp_path):
     """Item 11: one inf weight with the hashes regenerated loaded and sent NaN controls."""
-    import shutil
-
     import json
+    import shutil
 
     from hypergnc.export.manifest import sha256_file
 

@@ -67,7 +67,7 @@ def test_unvalidated_tasks_are_refused_unless_forced():
 
     from hypergnc.runtime import Policy
     from hypergnc.runtime.mission import MissionError, parse_phases, unvalidated_reason
-    from hypergnc.spec import validated_tasks
+    from hypergnc.tasks import validated_tasks
 
     spec = Policy.load(Path(__file__).resolve().parent.parent / "models" / "floating_platform" / "bundle").spec
     flags = validated_tasks({"docking": {"e_p": 0.01, "e_o": 0.02}, "point_navigation": {"e_p": 0.5}})
@@ -91,7 +91,7 @@ def _axis_angle(axis, angle):
 
 
 def test_heading_error_by_hand():
-    from hypergnc.runtime.observation import heading_error
+    from hypergnc.rotation import heading_error
 
     # 3-DOF: the wrapped yaw difference, both ways round
     assert heading_error(3, 3.0, -3.0) == pytest.approx(2 * np.pi - 6.0, abs=1e-12)
@@ -120,7 +120,12 @@ def test_heading_error_by_hand():
 
 
 def test_advance_inspection_needs_position_and_heading():
-    from hypergnc.runtime.observation import INSPECTION_TOLERANCE_RAD, advance_inspection
+    from hypergnc.tasks import TASKS
+
+    INSPECTION_TOLERANCE_RAD = TASKS["inspection"].reach_rad
+
+    def advance_inspection(m, dof, pos, att):  # the flight side's rule: the mission task's TaskInfo.advance
+        return TASKS[m.task].advance(m, dof, pos, att)
 
     goals = [(np.array([1.0, 0.0]), 0.5), (np.array([2.0, 1.0]), -1.0)]
     m = Mission(task="inspection", goals=goals)

@@ -25,7 +25,7 @@ def test_every_task_steps(robot, task):
     obs = env.get_observations()
     assert obs["policy"].shape == (16, env.spec.obs_dim)
     assert obs["embedding"].shape == (16, 5) and obs["task_id"].shape == (16, 1)
-    used = set(TASKS[task][0].slots) | {"vel", "prev_actions"}
+    used = set(TASKS[task].slots) | {"vel", "prev_actions"}
     gen = torch.Generator().manual_seed(0)
     for _ in range(40):
         obs, reward, done, extras = env.step(torch.rand(16, 8, generator=gen))

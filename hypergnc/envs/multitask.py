@@ -22,8 +22,9 @@ from tensordict import TensorDict
 
 from hypergnc.robots import load_robot
 from hypergnc.sim import RandomizationCfg, RigidBodySim, SimCfg
-from hypergnc.spec import EMBEDDING_DIMS, ActionSpec, PolicySpec, TaskSpec, embedding_table, observation_slots
-from hypergnc.tasks import MEAN, SUCCESS, TASKS, TRAINING_TASKS, TaskContext
+from hypergnc.spec import EMBEDDING_DIMS, ActionSpec, PolicySpec, TaskSpec, observation_slots
+from hypergnc.tasks import MEAN, SUCCESS, TASKS, TRAINING_TASKS, embedding_table
+from hypergnc.tasks.base import TaskContext
 from hypergnc.tasks.geometry import Geometry
 
 
@@ -101,7 +102,7 @@ def build_spec(cfg: EnvCfg) -> PolicySpec:
     table = embedding_table()
     names = list(cfg.tasks) + [t for t in TASKS if t not in cfg.tasks]
     tasks = tuple(
-        TaskSpec(name=t, embedding_low=table[t][0], embedding_high=table[t][1], slots=TASKS[t][0].slots,
+        TaskSpec(name=t, embedding_low=table[t][0], embedding_high=table[t][1], slots=TASKS[t].slots,
                  trained=t in cfg.tasks)
         for t in names
     )
@@ -164,7 +165,7 @@ class MultiTaskEnv(VecEnv):
             start, stop = i * cfg.envs_per_task, (i + 1) * cfg.envs_per_task
             ctx = TaskContext(self.sim, start, stop, self.geo, slots, self.robot.radius, cfg.num_next_goals,
                               cfg.num_obstacles_observed, cfg.obstacle_range)
-            task_cls, cfg_cls, _ = TASKS[name]
+            task_cls, cfg_cls = TASKS[name].task_cls, TASKS[name].cfg_cls
             self.tasks.append(task_cls(cfg.task_cfgs.get(name) or cfg_cls(), ctx))
             self.blocks.append(slice(start, stop))
             self.task_index[start:stop] = i

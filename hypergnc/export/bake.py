@@ -105,7 +105,7 @@ def sample_observations(policy: LoadedPolicy, per_task: int = 8, steps: int = 20
 
 def export_bundle(checkpoint: str | Path, out_dir: str | Path, embedding: tuple[float, ...] | None = None,
                   overwrite: bool = False, validated: dict[str, bool] | None = None) -> dict:
-    """``validated``: {task: passed evaluation} (``spec.validated_tasks`` of an eval JSON), written per task into
+    """``validated``: {task: passed evaluation} (``tasks.validated_tasks`` of an eval JSON), written per task into
     spec.json; tasks not in it stay null (not evaluated)."""
     from hypergnc.export.c_header import header
     from hypergnc.export.onnx_writer import modulate_model, policy_model

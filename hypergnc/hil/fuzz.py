@@ -17,9 +17,11 @@ from pathlib import Path
 
 import numpy as np
 
+from hypergnc.tasks import hold_pose_phase
+
 ROOT = Path(__file__).resolve().parents[2]
 DEFAULT_BUNDLE = ROOT / "models" / "floating_platform" / "bundle"
-DOCK = [{"task": "docking", "goal": [0.5, 0.3], "goal_att": 0.5, "duration_s": 1e6}]
+DOCK = [hold_pose_phase(3, [0.5, 0.3], 1e6) | {"goal_att": 0.5}]  # the platform holding a pose
 
 
 class _Bytes:

@@ -25,16 +25,11 @@ from pathlib import Path
 
 import numpy as np
 
-from hypergnc.runtime.observation import heading_error
+from hypergnc.runtime.mission import phase_result
+from hypergnc.tasks import TASKS, hold_pose_phase
 
 FAULT_KINDS = ("link_drop", "corrupt", "delay", "stuck_thruster")
-PHASE_TOLERANCE = {  # mission_ok: what a phase's end state must meet
-    "docking": {"e_p": 0.10, "e_o": 0.15},
-    "navigation_obstacles": {"e_p": 0.15},
-    "point_navigation": {"e_p": 0.15},
-    "docking_obstacles": {"e_p": 0.15},
-    "stabilization": {"e_p": 0.15, "e_v": 0.15},  # holds its place: within 15 cm, under 15 cm/s at the end
-}
+# mission_ok: what a phase's end state must meet is each task's TaskInfo.phase_tolerance (hypergnc/tasks/)
 
 
 class HilError(ValueError):
@@ -89,31 +84,8 @@ def free_udp_port() -> int:
         return s.getsockname()[1]
 
 
-def phase_metrics(dof: int, mission, state) -> dict:
-    pos, att, vel, rate = state
-    out = {"task": mission.task, "e_v": float(np.linalg.norm(vel)), "e_w": float(np.linalg.norm(rate))}
-    if mission.task == "inspection":
-        out["goals_reached"] = mission.goal_index
-        out["goals"] = len(mission.goals)
-    elif mission.goal_pos_w is not None:
-        out["e_p"] = float(np.linalg.norm(mission.goal_pos_w - pos))
-        if mission.goal_att is not None and mission.task in ("docking", "docking_obstacles"):
-            out["e_o"] = heading_error(dof, att, mission.goal_att)
-    tol = PHASE_TOLERANCE.get(mission.task, {})
-    ok = all(out.get(k, 0.0) <= v for k, v in tol.items())
-    if mission.task == "inspection":
-        ok = mission.goal_index >= len(mission.goals)
-    out["ok"] = bool(ok)
-    return out
-
-
 def _goal_error(mission, pos) -> float | None:
-    if mission.task == "inspection" and mission.goals:
-        gp, _ = mission.goals[min(mission.goal_index, len(mission.goals) - 1)]
-        return float(np.linalg.norm(gp - pos))
-    if mission.goal_pos_w is not None:
-        return float(np.linalg.norm(mission.goal_pos_w - pos))
-    return None
+    return TASKS[mission.task].goal_error(mission, pos)
 
 
 class _Link:
@@ -260,7 +232,7 @@ def run_hil(bundle: str | Path, link: str = "mavlink", plant: str = "sim", phase
                     lk.send_state(state, quat, corrupt)
             # Phase bookkeeping (the daemon runs the mission; we read what it is doing).
             if daemon.phase_index != seen_phase:
-                phase_results.append(phase_metrics(spec.dof, seen_mission, state) | {"phase": seen_phase + 1})
+                phase_results.append(phase_result(spec.dof, seen_mission, state) | {"phase": seen_phase + 1})
                 seen_phase = daemon.phase_index
             seen_mission = daemon.mission
             plant_safe = lk.expired() or daemon.safe_reason is not None
@@ -281,7 +253,7 @@ def run_hil(bundle: str | Path, link: str = "mavlink", plant: str = "sim", phase
             roundtrip = [arr * 1e6 - stamp for arr, stamp in lk.plant.echo_stamps if stamp > 0]
         lk.close()
     if not phase_results or phase_results[-1]["phase"] != daemon.phase_index + 1:
-        phase_results.append(phase_metrics(spec.dof, daemon.mission, final_state) | {"phase": daemon.phase_index + 1})
+        phase_results.append(phase_result(spec.dof, daemon.mission, final_state) | {"phase": daemon.phase_index + 1})
 
     fault_reports = [_fault_report(f, trace) for f in faults]
     report = daemon.report()
@@ -381,8 +353,7 @@ def run_link_bench(bundle: str | Path, link: str = "mavlink", rate_hz: float = 5
     spec = policy.spec
     d = 3 if spec.dof == 6 else 2
     goal = [0.3] * d
-    phase = {"task": "docking", "goal": goal, "goal_att": 0.0 if d == 2 else [1, 0, 0, 0],
-             "duration_s": seconds + 10}
+    phase = hold_pose_phase(spec.dof, goal, seconds + 10)
     lk = _Link(link, spec, None, clock_synced=True)
     daemon = Daemon(policy, lk.transport, [phase], DaemonCfg(rate_hz=rate_hz, arm_on_start=True))
     thread = threading.Thread(target=daemon.run, kwargs={"duration_s": seconds}, name="hgnc-daemon", daemon=True)

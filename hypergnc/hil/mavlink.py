@@ -41,6 +41,8 @@ from pathlib import Path
 
 import numpy as np
 
+from hypergnc.rotation import quat_rotate as _rotate
+from hypergnc.rotation import quat_yaw, yaw_quat  # noqa: F401 - yaw_quat: part of this module's API
 from hypergnc.runtime.transport import ArmRequest, MissionRequest, StateSample, Transport
 
 os.environ.setdefault("MAVLINK20", "1")
@@ -92,22 +94,6 @@ def _setup_signing(conn, key: bytes | None, allow_unsigned) -> None:
     if key is None:
         return
     conn.setup_signing(key, sign_outgoing=True, allow_unsigned_callback=allow_unsigned)
-
-
-def yaw_quat(yaw: float) -> list[float]:
-    return [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
-
-
-def quat_yaw(q) -> float:
-    w, x, y, z = q
-    return math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-
-
-def _rotate(q, v) -> np.ndarray:
-    """Body → world."""
-    w, u = q[0], np.asarray(q[1:])
-    t = 2.0 * np.cross(u, v)
-    return v + w * t + np.cross(u, t)
 
 
 class _MocapDiff:

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from hypergnc.rotation import yaw_quat
+
 PLANT_DT = 0.05  # [s] state rate 20 Hz (3 physics steps of 1/60 s), 4x the 5 Hz control rate
 
 
@@ -55,7 +57,7 @@ class Plant:
     def quat(self) -> np.ndarray:
         _, att, _, _ = self.state()
         if self.dof == 3:
-            return np.array([np.cos(att / 2), 0.0, 0.0, np.sin(att / 2)])
+            return np.array(yaw_quat(float(att)))
         return np.asarray(att)
 
 

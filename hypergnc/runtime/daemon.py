@@ -28,15 +28,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hypergnc.runtime.mission import Phase, default_mission, parse_phases, unvalidated_reason
-from hypergnc.runtime.observation import (
-    INSPECTION_TOLERANCE_M,
-    INSPECTION_TOLERANCE_RAD,
-    Mission,
-    ObservationBuilder,
-    RobotState,
-    advance_inspection,
-)
+from hypergnc.runtime.mission import MissionRunner, Phase, default_mission, parse_phases, unvalidated_reason
+from hypergnc.runtime.observation import Mission, RobotState
 from hypergnc.runtime.policy import Policy, validate_embedding
 from hypergnc.runtime.transport import ArmRequest, MissionRequest, StateSample, Transport
 
@@ -51,8 +44,8 @@ class DaemonCfg:
     max_pos_m: float = 20.0  # |position| beyond this is an out-of-range state
     max_speed_mps: float = 2.0
     max_rate_rps: float = 6.0
-    goal_tolerance_m: float = INSPECTION_TOLERANCE_M  # inspection: a goal is reached within this distance ...
-    goal_tolerance_rad: float = INSPECTION_TOLERANCE_RAD  # ... and heading error
+    goal_tolerance_m: float | None = None  # goal sequences: a goal is reached within this distance ...
+    goal_tolerance_rad: float | None = None  # ... and heading error (None: the task's own rule, TaskInfo.reach_*)
     log_path: str | None = None  # CSV, one line per cycle, flushed every cycle
     allow_unvalidated: bool = False  # fly tasks the bundle marks as not validated (mission file and commands)
     history: int = 100_000  # cycles kept in memory for the report
@@ -97,9 +90,10 @@ class Daemon:
             raise ValueError("time_scale must be > 0")
         self.period_s = 1.0 / rate  # mission time per cycle
         self.wall_period_s = self.period_s / self.cfg.time_scale
-        self.phases: list[Phase] = parse_phases(phases_raw or default_mission(self.spec), self.spec,
-                                                allow_unvalidated=self.cfg.allow_unvalidated)
-        self.builder = ObservationBuilder(self.spec)
+        phases = parse_phases(phases_raw or default_mission(self.spec), self.spec,
+                              allow_unvalidated=self.cfg.allow_unvalidated)
+        self.runner = MissionRunner(self.spec, phases, self.period_s, self.cfg.goal_tolerance_m,
+                                    self.cfg.goal_tolerance_rad)
         self.echo = echo or (lambda *_: None)
         self.n = self.spec.action.num_thrusters
         self.zero = np.zeros(self.n)
@@ -114,11 +108,6 @@ class Daemon:
                                  "to act at that period")
         self.prev_action = np.zeros(self.n)
         self.armed = False
-        self.phase_index = 0
-        self.phase_cycles = 0
-        self.mission_cycles = 0
-        self.mission_complete = False
-        self.mission: Mission | None = None
         self.embedding: np.ndarray | None = None
         self.state: StateSample | None = None
         self.safe_reason = "disarmed"
@@ -142,26 +131,34 @@ class Daemon:
 
     # ------------------------------------------------------------------ mission
     @property
+    def phases(self) -> list[Phase]:
+        return self.runner.phases
+
+    @property
+    def phase_index(self) -> int:
+        return self.runner.phase_index
+
+    @property
+    def mission(self) -> Mission:
+        return self.runner.mission
+
+    @property
+    def mission_complete(self) -> bool:
+        return self.runner.complete
+
+    @property
     def mission_time_s(self) -> float:
-        return self.mission_cycles * self.period_s
+        return self.runner.time_s
 
     def _note(self, what: str) -> None:
         self.events.append((self.mission_time_s, what))
         self.echo(f"[{self.mission_time_s:7.1f} s] {what}")
 
     def _enter_phase(self, k: int, announce: bool = True) -> None:
-        phase = self.phases[k]
-        self.phase_index = k
-        self.phase_cycles = 0
-        m = phase.mission
-        self.mission = Mission(m.task, None if m.goal_pos_w is None else m.goal_pos_w.copy(), m.goal_att,
-                               list(m.goals), 0, m.target_lin_vel_b, m.target_ang_vel_b, list(m.obstacles))
-        if phase.hold_here:
-            self.mission.goal_pos_w = None  # filled from the first state of the phase
-        emb = phase.embedding or self.spec.task(m.task).embedding_mean()
+        emb = self.runner.start(k)
         self._set_embedding(emb)
         if announce:
-            self._note(f"phase {k + 1}/{len(self.phases)}: {m.task}, embedding {np.round(emb, 3).tolist()}")
+            self._note(f"phase {k + 1}/{len(self.phases)}: {self.mission.task}, embedding {np.round(emb, 3).tolist()}")
 
     def _set_embedding(self, emb) -> None:
         e = validate_embedding(emb)
@@ -169,25 +166,12 @@ class Daemon:
         self.embedding = e
 
     def _advance_mission(self) -> None:
-        self.phase_cycles += 1
-        self.mission_cycles += 1
-        phase = self.phases[self.phase_index]
-        if self.phase_cycles * self.period_s >= phase.duration_s - 1e-9:
-            if self.phase_index + 1 < len(self.phases):
-                self._enter_phase(self.phase_index + 1)
-            elif not self.mission_complete:
-                self.mission_complete = True
-                self._note("mission complete; holding the last phase")
-
-    def _fill_hold_goal(self, st: StateSample) -> None:
-        m = self.mission
-        if m.task == "stabilization" and m.goal_pos_w is None:
-            m.goal_pos_w = np.asarray(st.pos_w, dtype=np.float64).copy()
-            if m.goal_att is None:
-                m.goal_att = st.att if self.spec.dof == 3 else np.asarray(st.att, dtype=np.float64).copy()
-        if advance_inspection(m, self.spec.dof, st.pos_w, st.att, self.cfg.goal_tolerance_m,
-                              self.cfg.goal_tolerance_rad):
-            self._note(f"inspection goal {m.goal_index}/{len(m.goals)} reached")
+        index = self.runner.phase_index
+        event = self.runner.tick()
+        if self.runner.phase_index != index:
+            self._set_embedding(self.runner.embedding)
+        if event:
+            self._note(event)
 
     # ------------------------------------------------------------------ requests
     def _arm(self, arm: bool) -> None:
@@ -205,7 +189,7 @@ class Daemon:
             if not 0 <= req.phase_index < len(self.phases):
                 return False, f"phase {req.phase_index} does not exist (mission has {len(self.phases)})"
             self._enter_phase(req.phase_index)
-            self.mission_complete = False
+            self.runner.complete = False
             return True, f"phase {req.phase_index + 1}"
         emb = req.embedding
         if emb is not None:
@@ -221,10 +205,10 @@ class Daemon:
             if refused:
                 return False, refused
             if task != self.mission.task:
-                mission = self._mission_for(task)
+                mission = self.runner.mission_for(task)
                 if mission is None:
                     return False, f"task {task} needs goals: add a phase with it to the mission"
-                self.mission = mission
+                self.runner.mission = mission
         if emb is None:
             emb = self.spec.task(self.mission.task).embedding_mean()
         elif req.task_index is None and not self.cfg.allow_unvalidated:
@@ -234,16 +218,6 @@ class Daemon:
         self._set_embedding(emb)
         self._note(f"mission switch: {self.mission.task}, embedding {np.round(emb, 3).tolist()}")
         return True, self.mission.task
-
-    def _mission_for(self, task: str) -> Mission | None:
-        if task == "stabilization":
-            return Mission("stabilization")
-        for phase in self.phases:
-            if phase.mission.task == task:
-                m = phase.mission
-                return Mission(m.task, m.goal_pos_w, m.goal_att, list(m.goals), 0, m.target_lin_vel_b,
-                               m.target_ang_vel_b, list(m.obstacles))
-        return None
 
     def _state_problem(self, st: StateSample) -> str | None:
         try:
@@ -320,10 +294,11 @@ class Daemon:
             self.counters["old_state_cycles"] += 1
         if self.armed and reason is None:
             st = self.state
-            self._fill_hold_goal(st)
             try:
-                obs = self.builder.build(RobotState(st.pos_w, st.att, st.lin_vel_w, st.ang_vel_b), self.mission,
-                                         self.prev_action)
+                obs, events = self.runner.observe(RobotState(st.pos_w, st.att, st.lin_vel_w, st.ang_vel_b),
+                                                  self.prev_action)
+                for event in events:
+                    self._note(event)
                 cmd = np.asarray(self.policy.act(obs), dtype=np.float64)
                 if cmd.shape != self.zero.shape or not np.isfinite(cmd).all():
                     raise ValueError("policy output is not a finite command of the right size")

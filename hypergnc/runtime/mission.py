@@ -22,8 +22,10 @@ from pathlib import Path
 
 import numpy as np
 
-from hypergnc.runtime.observation import Mission
+from hypergnc.runtime.observation import Mission, ObservationBuilder, RobotState
 from hypergnc.spec import PolicySpec
+from hypergnc.tasks import TASKS
+from hypergnc.tasks import default_mission as tasks_default_mission
 
 
 class MissionError(ValueError):
@@ -40,22 +42,9 @@ class Phase:
 
 
 def default_mission(spec: PolicySpec) -> list[dict]:
-    """Docking → inspection → stabilization, the HIL issue's default, sized for the robot."""
-    if spec.dof == 3:
-        return [
-            {"task": "docking", "goal": [1.5, 0.5], "goal_att": 1.57, "duration_s": 30},
-            {"task": "inspection", "goals": [{"goal": [0.5, -1.0], "goal_att": 0.0},
-                                             {"goal": [-1.0, -0.5], "goal_att": 3.14},
-                                             {"goal": [-0.5, 1.0], "goal_att": -1.57}], "duration_s": 40},
-            {"task": "stabilization", "duration_s": 15},
-        ]
-    return [
-        {"task": "docking", "goal": [1.0, 0.5, -0.5], "goal_att": [1, 0, 0, 0], "duration_s": 30},
-        {"task": "inspection", "goals": [{"goal": [0.5, -1.0, 0.0], "goal_att": [0.7071, 0, 0, 0.7071]},
-                                         {"goal": [-1.0, -0.5, 0.5], "goal_att": [0, 0, 0, 1]},
-                                         {"goal": [-0.5, 1.0, 0.0], "goal_att": [1, 0, 0, 0]}], "duration_s": 40},
-        {"task": "stabilization", "duration_s": 15},
-    ]
+    """The default mission (``hypergnc.tasks.DEFAULT_MISSION``: a pose, a sequence of poses, then holding still),
+    each phase the task's own example, sized for the robot."""
+    return tasks_default_mission(spec.dof)
 
 
 def load_mission_file(path: str | Path) -> list[dict]:
@@ -104,7 +93,7 @@ def _att(value, spec: PolicySpec, where: str):
 
 def unvalidated_reason(spec: PolicySpec, task: str, embedding=None) -> str | None:
     """Why flying ``task`` (with ``embedding``, or the task's own) is refused, or None. Only a task the bundle marks
-    ``validated: true`` (it passed `hypergnc eval`, see ``hypergnc.spec.VALIDATION_CRITERIA``) flies, or a phase
+    ``validated: true`` (it passed `hypergnc eval`, see ``TaskInfo.validation``) flies, or a phase
     whose embedding lies inside the range of such a task (that embedding is what was shown to fly)."""
     ts = spec.task(task)
     if ts.validated:
@@ -120,10 +109,12 @@ def unvalidated_reason(spec: PolicySpec, task: str, embedding=None) -> str | Non
 
 
 def parse_phases(raw: list[dict], spec: PolicySpec, allow_unvalidated: bool = False) -> list[Phase]:
+    """Mission phases from their JSON/YAML form; each task takes the fields of its ``TaskInfo.mission_fields``."""
     from hypergnc.runtime.policy import validate_embedding
 
     dim = 3 if spec.dof == 6 else 2
     tasks = {t.name for t in spec.tasks}
+    identity = 0.0 if dim == 2 else [1, 0, 0, 0]
     phases = []
     for i, p in enumerate(raw):
         where = f"mission phase {i + 1}"
@@ -132,6 +123,10 @@ def parse_phases(raw: list[dict], spec: PolicySpec, allow_unvalidated: bool = Fa
         task = p.get("task")
         if task not in tasks:
             raise MissionError(f"{where}: task {task!r} is not one of this policy's tasks ({', '.join(sorted(tasks))})")
+        if task not in TASKS:
+            raise MissionError(f"{where}: task {task!r} is in the bundle but unknown to this hypergnc")
+        info = TASKS[task]
+        fields = info.mission_fields
         try:
             duration = float(p.get("duration_s", 0))
         except (TypeError, ValueError):
@@ -139,25 +134,29 @@ def parse_phases(raw: list[dict], spec: PolicySpec, allow_unvalidated: bool = Fa
         if not duration > 0:
             raise MissionError(f"{where}.duration_s: must be > 0")
         m = Mission(task=task)
-        slots = set(spec.task(task).slots)
-        hold = task == "stabilization"
-        if task == "inspection":
+        if "goals" in fields:
             goals = p.get("goals")
             if not isinstance(goals, list) or not goals:
-                raise MissionError(f"{where}.goals: inspection needs a list of goals")
+                raise MissionError(f"{where}.goals: {task} needs a list of goals")
+            for k, g in enumerate(goals):
+                if not isinstance(g, dict):
+                    raise MissionError(f"{where}.goals[{k}]: expected {{goal: [...], goal_att: ...}}, got {g!r}")
             m.goals = [(_vec(g.get("goal"), dim, f"{where}.goals[{k}].goal"),
-                        _att(g.get("goal_att", 0.0 if dim == 2 else [1, 0, 0, 0]), spec, f"{where}.goals[{k}]"))
+                        _att(g.get("goal_att", identity), spec, f"{where}.goals[{k}]"))
                        for k, g in enumerate(goals)]
-        elif "goal_pos" in slots and not hold:
+        if "goal" in fields:
             m.goal_pos_w = _vec(p.get("goal"), dim, f"{where}.goal")
-        if "goal_att" in slots and task != "inspection":
-            m.goal_att = _att(p.get("goal_att", 0.0 if dim == 2 else [1, 0, 0, 0]), spec, f"{where}.goal_att")
-        if task == "track_velocities":
+        if "goal_att" in fields:
+            m.goal_att = _att(p.get("goal_att", identity), spec, f"{where}.goal_att")
+        if "target_lin_vel_b" in fields:
             m.target_lin_vel_b = _vec(p.get("target_lin_vel_b"), dim, f"{where}.target_lin_vel_b")
             m.target_ang_vel_b = _vec(p.get("target_ang_vel_b"), 3 if dim == 3 else 1, f"{where}.target_ang_vel_b")
-        if "obstacles" in slots:
+        if "obstacles" in fields:
+            obstacles = p.get("obstacles", [])
+            if not isinstance(obstacles, list) or not all(isinstance(o, dict) for o in obstacles):
+                raise MissionError(f"{where}.obstacles: expected a list of {{pos: [...], radius: r}}")
             m.obstacles = [(_vec(o.get("pos"), dim, f"{where}.obstacles[{k}].pos"), float(o.get("radius", 0.15)))
-                           for k, o in enumerate(p.get("obstacles", []))]
+                           for k, o in enumerate(obstacles)]
         emb = p.get("embedding")
         if emb is not None:
             try:
@@ -167,5 +166,113 @@ def parse_phases(raw: list[dict], spec: PolicySpec, allow_unvalidated: bool = Fa
         refused = None if allow_unvalidated else unvalidated_reason(spec, task, emb)
         if refused:
             raise MissionError(f"{where}: {refused}")
-        phases.append(Phase(m, duration, emb, hold, p))
+        phases.append(Phase(m, duration, emb, info.hold_here, p))
     return phases
+
+
+def phase_result(dof: int, mission: Mission, state) -> dict:
+    """The end-of-phase errors of ``mission`` for ``state`` (pos, att, lin_vel_w, ang_vel_b) and whether the task's
+    ``phase_tolerance`` is met (``ok``)."""
+    return TASKS[mission.task].phase_result(dof, mission, state)
+
+
+def copy_mission(m: Mission) -> Mission:
+    return Mission(m.task, None if m.goal_pos_w is None else np.array(m.goal_pos_w, dtype=np.float64), m.goal_att,
+                   list(m.goals), 0, m.target_lin_vel_b, m.target_ang_vel_b, list(m.obstacles))
+
+
+class MissionRunner:
+    """A mission flown phase after phase, in NumPy: the daemon, ``hypergnc demo``, the twin and the HIL harness all
+    fly through it (the daemon adds timing and safety). Per cycle: ``observe`` (fills a hold goal from the first
+    state of the phase, advances a goal sequence, builds the observation), then ``tick`` (the phase clock; enters
+    the next phase when the current one's duration is flown). ``result`` gives the phase's end-of-phase errors."""
+
+    def __init__(self, spec: PolicySpec, phases: list[Phase], period_s: float | None = None,
+                 goal_tolerance_m: float | None = None, goal_tolerance_rad: float | None = None) -> None:
+        if not phases:
+            raise MissionError("a mission needs at least one phase")
+        self.spec = spec
+        self.phases = phases
+        self.period_s = period_s or spec.control_dt
+        self.goal_tolerance_m = goal_tolerance_m
+        self.goal_tolerance_rad = goal_tolerance_rad
+        self.builder = ObservationBuilder(spec)
+        self.phase_index = 0
+        self.phase_cycles = 0
+        self.cycles = 0
+        self.complete = False
+        self.mission: Mission = copy_mission(phases[0].mission)
+        self.embedding: tuple[float, ...] = ()
+        self.start(0)
+
+    @property
+    def info(self):
+        return TASKS[self.mission.task]
+
+    @property
+    def phase(self) -> Phase:
+        return self.phases[self.phase_index]
+
+    @property
+    def time_s(self) -> float:
+        return self.cycles * self.period_s
+
+    def phase_steps(self, k: int | None = None) -> int:
+        """Control periods in phase ``k`` (default: the current one)."""
+        phase = self.phases[self.phase_index if k is None else k]
+        return round(phase.duration_s / self.period_s)
+
+    def start(self, k: int) -> tuple[float, ...]:
+        """Enter phase ``k``; returns its embedding (the phase's, or the middle of its task's range)."""
+        phase = self.phases[k]
+        self.phase_index = k
+        self.phase_cycles = 0
+        self.mission = copy_mission(phase.mission)
+        if phase.hold_here:
+            self.mission.goal_pos_w = None  # filled from the first state of the phase
+        self.embedding = tuple(phase.embedding or self.spec.task(phase.mission.task).embedding_mean())
+        return self.embedding
+
+    def mission_for(self, task: str) -> Mission | None:
+        """A mission of ``task`` for a mission switch: a hold mission, or the first phase of that task (None: the
+        mission has no phase that gives the task its goals)."""
+        if TASKS[task].hold_here:
+            return Mission(task)
+        for phase in self.phases:
+            if phase.mission.task == task:
+                return copy_mission(phase.mission)
+        return None
+
+    def observe(self, state: RobotState, prev_action) -> tuple[np.ndarray, list[str]]:
+        """The observation for ``state``, and what happened (goals reached)."""
+        m = self.mission
+        events = []
+        if self.info.hold_here and m.goal_pos_w is None:
+            m.goal_pos_w = np.asarray(state.pos_w, dtype=np.float64).copy()
+            if m.goal_att is None:
+                m.goal_att = state.att if self.spec.dof == 3 else np.asarray(state.att, dtype=np.float64).copy()
+        if self.info.advance(m, self.spec.dof, state.pos_w, state.att, self.goal_tolerance_m,
+                             self.goal_tolerance_rad):
+            events.append(f"{m.task} goal {m.goal_index}/{len(m.goals)} reached")
+        return self.builder.build(state, m, prev_action), events
+
+    def tick(self) -> str | None:
+        """One control period flown; enters the next phase when this one is over. Returns what happened."""
+        self.phase_cycles += 1
+        self.cycles += 1
+        if self.phase_cycles * self.period_s >= self.phase.duration_s - 1e-9:
+            if self.phase_index + 1 < len(self.phases):
+                emb = self.start(self.phase_index + 1)
+                return (f"phase {self.phase_index + 1}/{len(self.phases)}: {self.mission.task}, embedding "
+                        f"{np.round(emb, 3).tolist()}")
+            if not self.complete:
+                self.complete = True
+                return "mission complete; holding the last phase"
+        return None
+
+    def result(self, state) -> dict:
+        """The current phase's end-of-phase errors for ``state`` (pos, att, lin_vel_w, ang_vel_b), with ``ok``."""
+        return self.info.phase_result(self.spec.dof, self.mission, state) | {"phase": self.phase_index + 1}
+
+    def goal_error(self, pos) -> float | None:
+        return self.info.goal_error(self.mission, pos)

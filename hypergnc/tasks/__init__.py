@@ -1,4 +1,9 @@
-"""Task registry. A new task is one file here plus one line in ``TASKS``.
+"""Task registry (torch-free). A new task is one file here plus its line in ``_MODULES``.
+
+Each task file holds the task's description (``INFO``, a ``TaskInfo``: embedding ranges, slots, metrics, criteria,
+mission fields, the NumPy observation writer) and the torch ``Task`` that trains on it. Importing this package does
+not import torch (the task files use torch lazily), so the spec, the CLI, the runtime, the twin and the HIL harness
+read the descriptions from here and nothing outside this package names a task.
 
 Training tasks (paper): docking, track_velocities, inspection, navigation_obstacles. Zero-shot composition tasks,
 evaluated with a new embedding and never trained: docking_obstacles, stabilization, point_navigation.
@@ -6,26 +11,60 @@ evaluated with a new embedding and never trained: docking_obstacles, stabilizati
 
 from __future__ import annotations
 
-from hypergnc.tasks.base import FINAL, MEAN, SUCCESS, Task, TaskContext
-from hypergnc.tasks.docking import Docking, DockingCfg
-from hypergnc.tasks.docking_obstacles import DockingObstacles, DockingObstaclesCfg
-from hypergnc.tasks.inspection import Inspection, InspectionCfg
-from hypergnc.tasks.navigation_obstacles import NavigationObstacles, NavigationObstaclesCfg
-from hypergnc.tasks.point_navigation import PointNavigation, PointNavigationCfg
-from hypergnc.tasks.stabilization import Stabilization, StabilizationCfg
-from hypergnc.tasks.track_velocities import TrackVelocities, TrackVelocitiesCfg
+from hypergnc.tasks import (
+    docking,
+    docking_obstacles,
+    inspection,
+    navigation_obstacles,
+    point_navigation,
+    stabilization,
+    track_velocities,
+)
+from hypergnc.tasks.info import FINAL, MEAN, SUCCESS, TaskInfo
 
-# name -> (task class, config class, trained in the paper's multitask run)
-TASKS: dict[str, tuple[type[Task], type, bool]] = {
-    "docking": (Docking, DockingCfg, True),
-    "track_velocities": (TrackVelocities, TrackVelocitiesCfg, True),
-    "inspection": (Inspection, InspectionCfg, True),
-    "navigation_obstacles": (NavigationObstacles, NavigationObstaclesCfg, True),
-    "docking_obstacles": (DockingObstacles, DockingObstaclesCfg, False),
-    "stabilization": (Stabilization, StabilizationCfg, False),
-    "point_navigation": (PointNavigation, PointNavigationCfg, False),
-}
-TRAINING_TASKS = tuple(name for name, (_, _, trained) in TASKS.items() if trained)
-ZERO_SHOT_TASKS = tuple(name for name, (_, _, trained) in TASKS.items() if not trained)
+_MODULES = (docking, track_velocities, inspection, navigation_obstacles, docking_obstacles, stabilization,
+            point_navigation)
+TASKS: dict[str, TaskInfo] = {m.INFO.name: m.INFO for m in _MODULES}
+"""name -> description, in the paper's order (training tasks, then zero-shot)."""
+TRAINING_TASKS = tuple(name for name, info in TASKS.items() if info.trained)
+ZERO_SHOT_TASKS = tuple(name for name, info in TASKS.items() if not info.trained)
+POSE_TASK = next(n for n in TRAINING_TASKS if {"goal", "goal_att"} <= set(TASKS[n].mission_fields)
+                 and "obstacles" not in TASKS[n].mission_fields)
+"""The training task that flies to one goal pose (docking): the default of single-task training, the scripted
+controller's task, and the phase the link and fuzz rigs hold."""
+DEFAULT_MISSION = ("docking", "inspection", "stabilization")
+"""The HIL and demo default mission: a pose, a sequence of poses, then holding still."""
 
-__all__ = ["FINAL", "MEAN", "SUCCESS", "TASKS", "TRAINING_TASKS", "ZERO_SHOT_TASKS", "Task", "TaskContext"]
+
+def task_info(name: str) -> TaskInfo:
+    """The description of a task, with the known names in the error."""
+    try:
+        return TASKS[name]
+    except (KeyError, TypeError):
+        raise KeyError(f"unknown task {name!r}; tasks: {', '.join(TASKS)}") from None
+
+
+def embedding_table() -> dict[str, tuple[tuple[float, ...], tuple[float, ...]]]:
+    """The paper's semantic embedding table: (low, high) per task over (pos, att, vel, brake, safe)."""
+    return {name: info.embedding_range() for name, info in TASKS.items()}
+
+
+def validated_tasks(eval_result: dict) -> dict[str, bool]:
+    """{task: passed its ``validation`` criteria} for every task of an ``hypergnc eval --json`` result."""
+    return {name: info.passes(eval_result[name]) for name, info in TASKS.items()
+            if info.validation and isinstance(eval_result.get(name), dict)}
+
+
+def default_mission(dof: int) -> list[dict]:
+    """``DEFAULT_MISSION`` as mission phases for a robot of ``dof`` 3 or 6."""
+    return [dict(TASKS[name].example_phase[dof]) for name in DEFAULT_MISSION]
+
+
+def hold_pose_phase(dof: int, goal, duration_s: float) -> dict:
+    """A ``POSE_TASK`` phase that holds the pose ``goal`` (identity attitude) for ``duration_s``."""
+    return {"task": POSE_TASK, "goal": list(goal), "goal_att": 0.0 if dof == 3 else [1, 0, 0, 0],
+            "duration_s": duration_s}
+
+
+__all__ = ["DEFAULT_MISSION", "FINAL", "MEAN", "POSE_TASK", "SUCCESS", "TASKS", "TRAINING_TASKS", "ZERO_SHOT_TASKS",
+           "TaskInfo", "default_mission", "embedding_table", "hold_pose_phase", "task_info", "validated_tasks"]

@@ -9,17 +9,17 @@ the finished envs (sampling only k rows is ~5x cheaper than a full-width masked 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import TYPE_CHECKING, ClassVar
 
-import torch
-
-from hypergnc.sim import RigidBodySim
+from hypergnc._lazy import torch
 from hypergnc.spec import EMBEDDING_DIMS, ObsSlot
-from hypergnc.tasks.geometry import Geometry
+from hypergnc.tasks.info import FINAL, MEAN, SUCCESS, TaskInfo
 
-FINAL = "final"  # value at the last step of the episode
-MEAN = "mean"  # mean over the steps of the episode
-SUCCESS = "success"  # 1 if the episode ended with the task done, in percent when reported
+if TYPE_CHECKING:
+    from hypergnc.sim import RigidBodySim
+    from hypergnc.tasks.geometry import Geometry
+
+__all__ = ["FINAL", "MEAN", "SUCCESS", "Task", "TaskContext", "pose_terms", "velocity_penalty"]
 
 
 @dataclass
@@ -65,8 +65,10 @@ def pose_terms(cfg, d_p: torch.Tensor, d_h: torch.Tensor, prev_dist: torch.Tenso
 
 
 class Task:
-    """Base class. Subclasses set ``name``, ``slots`` and ``metric_kinds`` and implement the hooks."""
+    """Base class. A subclass is bound to its description with ``@INFO.implemented_by(Cfg)`` (which sets ``info``,
+    ``name``, ``slots``, ``metric_kinds`` and ``uses_obstacles`` from it) and implements the hooks."""
 
+    info: ClassVar[TaskInfo]
     name: ClassVar[str] = ""
     slots: ClassVar[tuple[str, ...]] = ()
     metric_kinds: ClassVar[dict[str, str]] = {}

@@ -13,9 +13,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import torch
-
-from hypergnc.tasks.base import FINAL, Task, TaskContext, pose_terms
+from hypergnc._lazy import torch
+from hypergnc.tasks.base import Task, TaskContext, pose_terms
+from hypergnc.tasks.info import FINAL, HIGH, TaskInfo
 
 
 @dataclass
@@ -38,11 +38,24 @@ class DockingCfg:
     att_tolerance: float = math.radians(5.0)  # [rad]
 
 
-class Docking(Task):
-    name = "docking"
-    slots = ("vel", "goal_pos", "goal_att", "prev_actions")
-    metric_kinds = {"e_p": FINAL, "e_o": FINAL}
+INFO = TaskInfo(
+    name="docking",
+    summary="reach a goal position and attitude",
+    trained=True,
+    embedding={"pos": HIGH, "att": HIGH, "brake": HIGH},
+    slots=("vel", "goal_pos", "goal_att", "prev_actions"),
+    metrics={"e_p": FINAL, "e_o": FINAL},
+    table=("e_p", "e_o"),
+    paper={"e_p": 0.005, "e_o": 0.011},
+    validation=(("e_p", "max", 0.05), ("e_o", "max", 0.10)),
+    phase_tolerance={"e_p": 0.10, "e_o": 0.15},
+    example_phase={3: {"task": "docking", "goal": [1.5, 0.5], "goal_att": 1.57, "duration_s": 30},
+                   6: {"task": "docking", "goal": [1.0, 0.5, -0.5], "goal_att": [1, 0, 0, 0], "duration_s": 30}},
+)
 
+
+@INFO.implemented_by(DockingCfg)
+class Docking(Task):
     def __init__(self, cfg: DockingCfg, ctx: TaskContext) -> None:
         super().__init__(cfg, ctx)
         g = self.geo

@@ -7,10 +7,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-import torch
-
-from hypergnc.tasks.base import FINAL, TaskContext
+from hypergnc._lazy import torch
+from hypergnc.tasks.base import TaskContext
 from hypergnc.tasks.docking import Docking, DockingCfg
+from hypergnc.tasks.info import FINAL, HIGH, TaskInfo
 from hypergnc.tasks.obstacles import ObstacleCfg, ObstacleField
 
 
@@ -21,12 +21,26 @@ class DockingObstaclesCfg(DockingCfg):
     obstacles: ObstacleCfg = field(default_factory=ObstacleCfg)
 
 
-class DockingObstacles(Docking):
-    name = "docking_obstacles"
-    slots = ("vel", "goal_pos", "goal_att", "obstacles", "collision", "prev_actions")
-    metric_kinds = {"e_p": FINAL, "e_o": FINAL, "collided": FINAL}
-    uses_obstacles = True
+INFO = TaskInfo(
+    name="docking_obstacles",
+    summary="docking with obstacles in the way (zero-shot)",
+    trained=False,
+    embedding={"pos": HIGH, "att": HIGH, "brake": HIGH, "safe": HIGH},
+    slots=("vel", "goal_pos", "goal_att", "obstacles", "collision", "prev_actions"),
+    metrics={"e_p": FINAL, "e_o": FINAL, "collided": FINAL},
+    table=("e_p", "e_o"),
+    paper={"e_p": 0.076, "e_o": 0.182},
+    validation=(("e_p", "max", 0.20), ("collided", "max", 0.10)),
+    phase_tolerance={"e_p": 0.15},
+    example_phase={3: {"task": "docking_obstacles", "goal": [1.5, 0.0], "goal_att": 0.0, "duration_s": 30,
+                       "obstacles": [{"pos": [0.75, 0.1], "radius": 0.15}]},
+                   6: {"task": "docking_obstacles", "goal": [1.5, 0.0, 0.0], "goal_att": [1, 0, 0, 0],
+                       "duration_s": 30, "obstacles": [{"pos": [0.75, 0.1, 0.0], "radius": 0.15}]}},
+)
 
+
+@INFO.implemented_by(DockingObstaclesCfg)
+class DockingObstacles(Docking):
     def __init__(self, cfg: DockingObstaclesCfg, ctx: TaskContext) -> None:
         super().__init__(cfg, ctx)
         self.field = ObstacleField(cfg.obstacles, self.geo, self.n, ctx.robot_radius, ctx.num_obstacles_observed,

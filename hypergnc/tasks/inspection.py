@@ -19,9 +19,54 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import torch
+import numpy as np
 
-from hypergnc.tasks.base import MEAN, SUCCESS, Task, TaskContext, pose_terms
+from hypergnc._lazy import torch
+from hypergnc.tasks.base import Task, TaskContext, pose_terms
+from hypergnc.tasks.info import HIGH, MEAN, SUCCESS, TaskInfo
+
+
+def observe_goal_sequence(builder, obs: np.ndarray, frame, mission) -> None:
+    """NumPy writer: the current goal (goal_pos, goal_att) and the next ``num_next_goals`` (zero past the last)."""
+    if not mission.goals:
+        raise ValueError("inspection mission needs goals")
+    idx = min(mission.goal_index, len(mission.goals) - 1)
+    gp, ga = mission.goals[idx]
+    builder.put(obs, "goal_pos", builder.pos_obs(frame.att, frame.pos, gp))
+    builder.put(obs, "goal_att", builder.att_obs(frame.att, ga))
+    blocks = []
+    for j in range(1, builder.spec.num_next_goals + 1):
+        k = mission.goal_index + j
+        if k < len(mission.goals):
+            p, a = mission.goals[k]
+            blocks.append(np.concatenate((builder.pos_obs(frame.att, frame.pos, p), builder.att_obs(frame.att, a))))
+        else:
+            blocks.append(np.zeros(3 + (6 if builder.dof == 6 else 2)))
+    builder.put(obs, "next_goals", np.concatenate(blocks))
+
+
+INFO = TaskInfo(
+    name="inspection",
+    summary="visit a sequence of poses in order",
+    trained=True,
+    embedding={"pos": (0.7, 1.0), "att": HIGH, "vel": HIGH},
+    slots=("vel", "goal_pos", "goal_att", "next_goals", "prev_actions"),
+    metrics={"e_o": MEAN, "sr": SUCCESS},
+    table=("e_o", "sr"),
+    paper={"e_o": 0.597, "sr": 91.25},
+    validation=(("sr", "min", 80.0),),
+    goal_sequence=True,
+    reach_m=0.1,
+    reach_rad=math.pi / 20,
+    observe=observe_goal_sequence,
+    example_phase={3: {"task": "inspection", "goals": [{"goal": [0.5, -1.0], "goal_att": 0.0},
+                                                       {"goal": [-1.0, -0.5], "goal_att": 3.14},
+                                                       {"goal": [-0.5, 1.0], "goal_att": -1.57}], "duration_s": 40},
+                   6: {"task": "inspection", "goals": [{"goal": [0.5, -1.0, 0.0], "goal_att": [0.7071, 0, 0, 0.7071]},
+                                                       {"goal": [-1.0, -0.5, 0.5], "goal_att": [0, 0, 0, 1]},
+                                                       {"goal": [-0.5, 1.0, 0.0], "goal_att": [1, 0, 0, 0]}],
+                       "duration_s": 40}},
+)
 
 
 @dataclass
@@ -39,18 +84,15 @@ class InspectionCfg:
     boundary_scale: float = 1.0
     goal_bonus: float = 10.0  # γ_seq per goal reached
     max_distance: float = 30.0  # d_max [m]
-    reach_distance: float = 0.1  # [m]
-    reach_angle: float = math.pi / 20  # [rad]
+    reach_distance: float = INFO.reach_m  # [m] (the flight side's rule too: TaskInfo.advance)
+    reach_angle: float = INFO.reach_rad  # [rad]
     num_goals: tuple[int, int] = (6, 10)  # inclusive range
     goal_spacing: tuple[float, float] = (1.0, 5.0)  # [m] distance from one goal to the next
     start_distance: tuple[float, float] = (0.5, 5.0)  # [m] from the first goal
 
 
+@INFO.implemented_by(InspectionCfg)
 class Inspection(Task):
-    name = "inspection"
-    slots = ("vel", "goal_pos", "goal_att", "next_goals", "prev_actions")
-    metric_kinds = {"e_o": MEAN, "sr": SUCCESS}
-
     def __init__(self, cfg: InspectionCfg, ctx: TaskContext) -> None:
         super().__init__(cfg, ctx)
         g = self.geo

@@ -13,9 +13,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-import torch
-
-from hypergnc.tasks.base import FINAL, Task, TaskContext, velocity_penalty
+from hypergnc._lazy import torch
+from hypergnc.tasks.base import Task, TaskContext, velocity_penalty
+from hypergnc.tasks.info import FINAL, HIGH, TaskInfo
 from hypergnc.tasks.obstacles import ObstacleCfg, ObstacleField
 
 
@@ -36,12 +36,26 @@ class NavigationObstaclesCfg:
     obstacles: ObstacleCfg = field(default_factory=ObstacleCfg)
 
 
-class NavigationObstacles(Task):
-    name = "navigation_obstacles"
-    slots = ("vel", "goal_pos", "obstacles", "collision", "prev_actions")
-    metric_kinds = {"e_p": FINAL, "collided": FINAL}
-    uses_obstacles = True
+INFO = TaskInfo(
+    name="navigation_obstacles",
+    summary="reach a position, avoid obstacles",
+    trained=True,
+    embedding={"pos": HIGH, "brake": HIGH, "safe": HIGH},
+    slots=("vel", "goal_pos", "obstacles", "collision", "prev_actions"),
+    metrics={"e_p": FINAL, "collided": FINAL},
+    table=("e_p",),
+    paper={"e_p": 0.021},
+    validation=(("e_p", "max", 0.10), ("collided", "max", 0.10)),
+    phase_tolerance={"e_p": 0.15},
+    example_phase={3: {"task": "navigation_obstacles", "goal": [1.5, 0.0], "duration_s": 30,
+                       "obstacles": [{"pos": [0.75, 0.1], "radius": 0.15}]},
+                   6: {"task": "navigation_obstacles", "goal": [1.5, 0.0, 0.0], "duration_s": 30,
+                       "obstacles": [{"pos": [0.75, 0.1, 0.0], "radius": 0.15}]}},
+)
 
+
+@INFO.implemented_by(NavigationObstaclesCfg)
+class NavigationObstacles(Task):
     def __init__(self, cfg: NavigationObstaclesCfg, ctx: TaskContext) -> None:
         super().__init__(cfg, ctx)
         g = self.geo

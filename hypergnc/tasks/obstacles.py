@@ -10,10 +10,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
-import torch
+from hypergnc._lazy import torch
 
-from hypergnc.tasks.geometry import Geometry
+if TYPE_CHECKING:
+    from hypergnc.tasks.geometry import Geometry
 
 PARKED = 1.0e4  # [m] where inactive obstacles wait
 

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from hypergnc.tasks.base import FINAL
+from hypergnc.tasks.info import FINAL, HIGH, TaskInfo
 from hypergnc.tasks.navigation_obstacles import NavigationObstacles, NavigationObstaclesCfg
 from hypergnc.tasks.obstacles import ObstacleCfg
 
@@ -19,12 +19,24 @@ class PointNavigationCfg(NavigationObstaclesCfg):
                                                                        curriculum=False))
 
 
-class PointNavigation(NavigationObstacles):
-    name = "point_navigation"
-    slots = ("vel", "goal_pos", "prev_actions")
-    metric_kinds = {"e_p": FINAL}
-    uses_obstacles = False
+INFO = TaskInfo(
+    name="point_navigation",
+    summary="reach a position, no obstacles (zero-shot)",
+    trained=False,
+    embedding={"pos": HIGH, "brake": HIGH},
+    slots=("vel", "goal_pos", "prev_actions"),
+    metrics={"e_p": FINAL},
+    table=("e_p",),
+    paper={"e_p": 0.017},
+    validation=(("e_p", "max", 0.10),),
+    phase_tolerance={"e_p": 0.15},
+    example_phase={3: {"task": "point_navigation", "goal": [-1.0, -1.0], "duration_s": 25},
+                   6: {"task": "point_navigation", "goal": [-1.0, -1.0, 0.5], "duration_s": 25}},
+)
 
+
+@INFO.implemented_by(PointNavigationCfg)
+class PointNavigation(NavigationObstacles):
     def step(self):
         reward, terminated, terms = super().step()
         reward = reward - terms.pop("collision")

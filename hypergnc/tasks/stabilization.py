@@ -9,9 +9,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import torch
-
-from hypergnc.tasks.base import FINAL, Task, TaskContext
+from hypergnc._lazy import torch
+from hypergnc.tasks.base import Task, TaskContext
+from hypergnc.tasks.info import FINAL, HIGH, TaskInfo
 
 
 @dataclass
@@ -24,11 +24,24 @@ class StabilizationCfg:
     init_ang_vel: float = 1.0  # [rad/s]
 
 
-class Stabilization(Task):
-    name = "stabilization"
-    slots = ("vel", "goal_pos", "vel_error", "prev_actions")
-    metric_kinds = {"e_v": FINAL, "e_w": FINAL}
+INFO = TaskInfo(
+    name="stabilization",
+    summary="come to rest and hold the place where the phase starts (zero-shot)",
+    trained=False,
+    embedding={"pos": HIGH, "brake": HIGH, "vel": HIGH},
+    slots=("vel", "goal_pos", "vel_error", "prev_actions"),
+    metrics={"e_v": FINAL, "e_w": FINAL},
+    table=("e_v", "e_w"),
+    paper={"e_v": 0.001, "e_w": 0.017},
+    validation=(("e_v", "max", 0.05), ("e_w", "max", 0.10)),
+    phase_tolerance={"e_p": 0.15, "e_v": 0.15},  # holds its place: within 15 cm, under 15 cm/s at the end
+    hold_here=True,
+    example_phase={3: {"task": "stabilization", "duration_s": 15}, 6: {"task": "stabilization", "duration_s": 15}},
+)
 
+
+@INFO.implemented_by(StabilizationCfg)
+class Stabilization(Task):
     def __init__(self, cfg: StabilizationCfg, ctx: TaskContext) -> None:
         super().__init__(cfg, ctx)
         self.goal_pos_w = self.zeros(self.geo.dim)

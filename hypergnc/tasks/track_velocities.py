@@ -11,9 +11,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import torch
-
-from hypergnc.tasks.base import MEAN, Task, TaskContext
+from hypergnc._lazy import torch
+from hypergnc.tasks.base import Task, TaskContext
+from hypergnc.tasks.info import HIGH, MEAN, TaskInfo
 
 
 @dataclass
@@ -26,11 +26,25 @@ class TrackVelocitiesCfg:
     init_ang_vel: float = 1.5  # [rad/s] max |initial angular velocity|
 
 
-class TrackVelocities(Task):
-    name = "track_velocities"
-    slots = ("vel", "vel_error", "prev_actions")
-    metric_kinds = {"e_v": MEAN, "e_w": MEAN, "e_v_norm": MEAN, "e_w_norm": MEAN}
+INFO = TaskInfo(
+    name="track_velocities",
+    summary="follow a body-frame velocity command",
+    trained=True,
+    embedding={"vel": HIGH},
+    slots=("vel", "vel_error", "prev_actions"),
+    metrics={"e_v": MEAN, "e_w": MEAN, "e_v_norm": MEAN, "e_w_norm": MEAN},
+    table=("e_v", "e_w"),
+    paper={"e_v": 0.086, "e_w": 0.157},
+    validation=(("e_v", "max", 0.15), ("e_w", "max", 0.20)),
+    example_phase={3: {"task": "track_velocities", "target_lin_vel_b": [0.2, 0.0], "target_ang_vel_b": [0.0],
+                       "duration_s": 10},
+                   6: {"task": "track_velocities", "target_lin_vel_b": [0.1, 0.0, 0.0],
+                       "target_ang_vel_b": [0.0, 0.0, 0.0], "duration_s": 10}},
+)
 
+
+@INFO.implemented_by(TrackVelocitiesCfg)
+class TrackVelocities(Task):
     def __init__(self, cfg: TrackVelocitiesCfg, ctx: TaskContext) -> None:
         super().__init__(cfg, ctx)
         g = self.geo

@@ -11,7 +11,7 @@ import yaml
 
 from hypergnc.envs import EnvCfg
 from hypergnc.sim import RandomizationCfg, SimCfg
-from hypergnc.tasks import TRAINING_TASKS
+from hypergnc.tasks import POSE_TASK, TRAINING_TASKS
 
 
 @dataclass
@@ -104,14 +104,14 @@ PAPER_PARAMETERS = {"hypergnc": 128_737, "mtrl": 79_473, "multicritic": 309_876,
 
 
 def preset(method: str, robot: str = "intball2", task: str | None = None) -> TrainCfg:
-    """The configuration of a method on a robot (single: one task, docking by default)."""
+    """The configuration of a method on a robot (single: one task, ``POSE_TASK`` by default)."""
     if method not in METHODS:
         raise ValueError(f"unknown method {method!r}; choose from {', '.join(METHODS)}")
     if robot not in ("intball2", "floating_platform"):
         raise ValueError(f"unknown robot {robot!r}; choose intball2 or floating_platform")
     tasks = TRAINING_TASKS
     if method == "single" or task is not None:
-        tasks = (task or "docking",)
+        tasks = (task or POSE_TASK,)
     env = EnvCfg(robot=robot, tasks=tasks, envs_per_task=4096 // len(tasks) if len(tasks) <= 4 else 1024)
     if robot == "floating_platform":
         # The deployed platform policy's domain randomization [paper §Sim-to-real].

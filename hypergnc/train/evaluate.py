@@ -18,20 +18,14 @@ import torch
 
 from hypergnc.envs import EnvCfg, MultiTaskEnv
 from hypergnc.sim import SimCfg
-from hypergnc.tasks import TASKS, TRAINING_TASKS, ZERO_SHOT_TASKS
+from hypergnc.tasks import POSE_TASK, TASKS, TRAINING_TASKS, ZERO_SHOT_TASKS
 from hypergnc.train.config import load_yaml
 from hypergnc.train.runner import load_checkpoint, rsl_rl_cfg
 
-TABLE_TRAIN = (("docking", ("e_p", "e_o")), ("track_velocities", ("e_v", "e_w")), ("inspection", ("e_o", "sr")),
-               ("navigation_obstacles", ("e_p",)))
-TABLE_ZERO_SHOT = (("docking_obstacles", ("e_p", "e_o")), ("stabilization", ("e_v", "e_w")),
-                   ("point_navigation", ("e_p",)))
-PAPER_HYPERGNC = {  # paper, Int-Ball2, simulation, Hyper-GNC row (FACTS §7)
-    "docking": {"e_p": 0.005, "e_o": 0.011}, "track_velocities": {"e_v": 0.086, "e_w": 0.157},
-    "inspection": {"e_o": 0.597, "sr": 91.25}, "navigation_obstacles": {"e_p": 0.021},
-    "docking_obstacles": {"e_p": 0.076, "e_o": 0.182}, "stabilization": {"e_v": 0.001, "e_w": 0.017},
-    "point_navigation": {"e_p": 0.017},
-}
+# The paper's two tables: each task's own columns (TaskInfo.table) and the Hyper-GNC row (TaskInfo.paper, FACTS §7)
+TABLE_TRAIN = tuple((t, TASKS[t].table) for t in TRAINING_TASKS)
+TABLE_ZERO_SHOT = tuple((t, TASKS[t].table) for t in ZERO_SHOT_TASKS)
+PAPER_HYPERGNC = {t: dict(info.paper) for t, info in TASKS.items()}
 
 
 class LoadedPolicy:
@@ -44,7 +38,7 @@ class LoadedPolicy:
         self.ckpt = load_checkpoint(path, map_location=device)
         self.cfg = load_yaml(self.ckpt["config_yaml"])
         self.device = device
-        env = self.make_env("docking", 1, seed=0)
+        env = self.make_env(POSE_TASK, 1, seed=0)
         obs = env.get_observations()
         train_cfg = rsl_rl_cfg(self.cfg, env.robot.action_type == "continuous")
         actor_cls, actor_kw = resolve_class(train_cfg["actor"])
@@ -232,7 +226,7 @@ def write_plots(report: dict, out_dir: str | Path, checkpoint: str | Path) -> li
         written.append(out / "trajectories.png")
         fig.savefig(written[-1], dpi=110)
         plt.close(fig)
-        task = "navigation_obstacles" if "navigation_obstacles" in ex else next(iter(ex))
+        task = next((t for t in ex if TASKS[t].trained and "obstacles" in TASKS[t].slots), next(iter(ex)))
         acts = ex[task]["actions"][:, 0]  # (T, num_thrusters)
         fig, ax = plt.subplots(figsize=(8, 3))
         ax.imshow(acts.T, aspect="auto", interpolation="nearest", cmap="viridis", vmin=0, vmax=1,

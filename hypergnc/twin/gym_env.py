@@ -1,12 +1,13 @@
 """``TwinEnv``: a Gymnasium environment over the MuJoCo twin, for your own controllers or other RL libraries.
 
 Observation: the policy spec's observation vector for one task (the same layout the shipped policies read);
-action: one command per thruster in [0, 1]; reward: minus the goal distance (docking-like tasks) or minus the
-velocity error (stabilization); an episode lasts ``episode_length_s``. Reset draws a start and a goal.
+action: one command per thruster in [0, 1]; reward: minus the goal distance (tasks with a goal) or minus the
+velocity error (tasks that hold where they start); an episode lasts ``episode_length_s``. Reset draws a start and a
+goal. The tasks are those whose missions need at most a goal pose (``TASKS``; default the first).
 
     import gymnasium as gym
     from hypergnc.twin.gym_env import TwinEnv
-    env = TwinEnv("floating_platform", task="docking")
+    env = TwinEnv("floating_platform")
     obs, info = env.reset(seed=0)
     obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
 """
@@ -24,8 +25,9 @@ except ImportError as exc:  # pragma: no cover - optional
     raise ImportError("TwinEnv needs gymnasium (pip install hypergnc[twin])") from exc
 
 from hypergnc.runtime.observation import Mission, ObservationBuilder, RobotState
+from hypergnc.tasks import TASKS as _ALL_TASKS
 
-TASKS = ("docking", "point_navigation", "stabilization")
+TASKS = tuple(n for n, info in _ALL_TASKS.items() if set(info.mission_fields) <= {"goal", "goal_att"})
 
 
 def _spec_for(robot_name: str):
@@ -38,15 +40,17 @@ def _spec_for(robot_name: str):
 class TwinEnv(gym.Env):
     metadata = {"render_modes": ["rgb_array"], "render_fps": 5}
 
-    def __init__(self, robot: str = "floating_platform", task: str = "docking", episode_length_s: float = 60.0,
+    def __init__(self, robot: str = "floating_platform", task: str | None = None, episode_length_s: float = 60.0,
                  randomize: bool = False, render_mode: str | None = None) -> None:
         from hypergnc.robots import load_robot
 
+        task = TASKS[0] if task is None else task
         if task not in TASKS:
             raise ValueError(f"task must be one of {TASKS}, got {task!r}")
         self.robot = load_robot(robot)
         self.policy_spec = _spec_for(robot)
         self.task = task
+        self.info = _ALL_TASKS[task]
         self.randomize = randomize
         self.render_mode = render_mode
         self.dt = self.policy_spec.control_dt
@@ -79,10 +83,12 @@ class TwinEnv(gym.Env):
             att = float(rng.uniform(-math.pi, math.pi))
             goal_att = float(rng.uniform(-math.pi, math.pi))
         self.twin.set_state(start, att, np.zeros(d), np.zeros(3 if d == 3 else 1))
-        goal = start.copy() if self.task == "stabilization" else rng.uniform(-1.0, 1.0, d)
-        if self.task == "stabilization":
+        hold = self.info.hold_here
+        goal = start.copy() if hold else rng.uniform(-1.0, 1.0, d)
+        if hold:
             self.twin.set_state(start, att, rng.uniform(-0.1, 0.1, d), rng.uniform(-0.2, 0.2, 3 if d == 3 else 1))
-        self.mission = Mission(self.task, goal_pos_w=goal, goal_att=goal_att if self.task == "docking" else None)
+        self.mission = Mission(self.task, goal_pos_w=goal,
+                               goal_att=goal_att if "goal_att" in self.info.mission_fields else None)
         self.prev = np.zeros(self.robot.num_thrusters)
         self.steps = 0
         return self._obs(), {"goal": goal}
@@ -93,7 +99,7 @@ class TwinEnv(gym.Env):
         self.prev = self.twin.ctrl_from_command(a) if self.robot.action_type == "binary" else a
         self.steps += 1
         pos, att, vel, rate = self.twin.state()
-        if self.task == "stabilization":
+        if self.info.hold_here:
             err = float(np.linalg.norm(vel) + 0.1 * np.linalg.norm(rate))
         else:
             err = float(np.linalg.norm(self.mission.goal_pos_w - pos))

@@ -145,38 +145,33 @@ def run_task(bundle: str | Path, task: str, episodes: int = 4, seed: int = 0, re
 def run_mission(bundle: str | Path, phases_raw: list[dict] | None, seed: int = 0, randomize: bool = True,
                 record: bool = False, echo=print) -> dict:
     """A mission on one twin: per-phase final errors, as ``hypergnc demo`` reports them."""
-    from hypergnc.hil.harness import phase_metrics
+    from hypergnc.hil.plant import bundle_randomization
     from hypergnc.runtime import Policy
-    from hypergnc.runtime.mission import default_mission, parse_phases
-    from hypergnc.runtime.observation import ObservationBuilder, RobotState, advance_inspection
+    from hypergnc.runtime.mission import MissionRunner, default_mission, parse_phases
+    from hypergnc.runtime.observation import RobotState
     from hypergnc.twin.plant import TwinPlant
 
     policy = Policy.load(bundle)
     spec = policy.spec
-    phases = parse_phases(phases_raw or default_mission(spec), spec)
-    from hypergnc.hil.plant import bundle_randomization
-
+    runner = MissionRunner(spec, parse_phases(phases_raw or default_mission(spec), spec))
     plant = TwinPlant(spec.robot, seed, bundle_randomization(bundle) if randomize else False, dt=spec.control_dt)
-    builder = ObservationBuilder(spec)
     prev = np.zeros(spec.action.num_thrusters)
     results, pos_log, act_log, goals, states = [], [], [], [], []
-    for k, phase in enumerate(phases):
-        m = phase.mission
-        emb = phase.embedding or spec.task(m.task).embedding_mean()
-        policy.set_embedding(emb)
-        if phase.hold_here:
-            m.goal_pos_w = plant.state()[0].copy()
-        goals += [g for g, _ in m.goals] if m.goals else ([m.goal_pos_w] if m.goal_pos_w is not None else [])
-        for _ in range(round(phase.duration_s / spec.control_dt)):
+    for k, phase in enumerate(runner.phases):
+        policy.set_embedding(runner.start(k))
+        m = runner.mission
+        for step in range(runner.phase_steps()):
             pos, att, vel, rate = plant.state()
-            advance_inspection(m, spec.dof, pos, att)
-            cmd = policy.act(builder.build(RobotState(pos, att, vel, rate), m, prev))
+            obs, _ = runner.observe(RobotState(pos, att, vel, rate), prev)
+            if step == 0:  # the phase's goals, once a hold goal is set
+                goals += [g for g, _ in m.goals] if m.goals else ([m.goal_pos_w] if m.goal_pos_w is not None else [])
+            cmd = policy.act(obs)
             plant.step(cmd)
             prev = cmd
             pos_log.append(pos.copy())
             act_log.append(cmd.copy())
             states.append((pos, att, vel, rate))
-        r = phase_metrics(spec.dof, m, plant.state()) | {"phase": k + 1, "duration_s": phase.duration_s}
+        r = runner.result(plant.state()) | {"duration_s": phase.duration_s}
         results.append(r)
         echo(f"phase {k + 1} {m.task:18s} " + ", ".join(f"{key} {r[key]:.3f}" for key in ("e_p", "e_o", "e_v")
                                                          if key in r)
