@@ -38,19 +38,19 @@ MUTANTS = {
         ["tests/test_hil.py::test_watchdog_forces_all_off_when_the_loop_stalls"],
         "the watchdog notes a stall but sends no all-off"),
     "signature_unchecked": (
-        "hypergnc/hil/mavlink.py",
+        "hypergnc/links/mavlink.py",
         "            ok, link_id, ts = verify_signature(self.key, buf)\n            if not ok:",
         "            ok, link_id, ts = verify_signature(self.key, buf)\n            if False:",
         ["tests/test_link_security.py"],
         "MAVLink signatures are computed but not enforced"),
     "can_replay_accepted": (
-        "hypergnc/hil/can.py",
+        "hypergnc/links/can.py",
         "        if counter <= self.counter.value:",
         "        if counter < 0:",
         ["tests/test_link_security.py"],
         "CAN ground commands: the counter no longer stops replays"),
     "board_ttl_all_outputs": (
-        "hypergnc/hil/can.py",
+        "hypergnc/hil/can_board.py",
         "            self.expiry_ms[base + i] = now_ms + f.ttl_ms",
         "            self.expiry_ms = [now_ms + f.ttl_ms] * 8",
         ["tests/test_hil.py::test_board_one_duty_half_does_not_keep_the_other_half_alive"],
@@ -128,7 +128,7 @@ MUTANTS = {
         ["tests/test_hil.py::test_daemon_rejects_out_of_range_and_source_stale_states"],
         "states measured long ago fly as long as they arrived just now"),
     "board_keeps_outputs_on_a_bad_frame": (
-        "hypergnc/hil/can.py",
+        "hypergnc/hil/can_board.py",
         "        except FrameError:\n            self.rejected += 1\n            self.state = BOARD_REJECTED\n"
         "            self.all_off()",
         "        except FrameError:\n            self.rejected += 1\n            self.state = BOARD_REJECTED",
@@ -165,7 +165,7 @@ MUTANTS = {
         ["tests/test_tasks.py::test_stabilization_reward_and_metrics_by_hand"],
         "stabilization's reward no longer pays for holding the start position"),
     "mocap_rate_in_the_world_frame": (
-        "hypergnc/hil/mavlink.py",
+        "hypergnc/links/mavlink.py",
         "*(q0[0] * q[1:] - q[0] * q0[1:] - np.cross(q0[1:], q[1:]))",
         "*(q0[0] * q[1:] - q[0] * q0[1:] + np.cross(q0[1:], q[1:]))",
         ["tests/test_link_security.py::test_6dof_mocap_over_the_link_gives_body_rates_and_world_velocities"],
@@ -178,7 +178,7 @@ MUTANTS = {
          "tests/test_hil.py::test_harness_delay_goes_safe_on_the_source_clock_and_a_stuck_valve_is_flown_against"],
         "the daemon's stale limit doubled, seen end to end through the HIL harness's time-to-safe"),
     "can_quaternion_hemisphere_dropped": (
-        "hypergnc/hil/can.py",
+        "hypergnc/links/can.py",
         "    q = q / np.linalg.norm(q)\n    if q[0] < 0:\n        q = -q\n",
         "    q = q / np.linalg.norm(q)\n",
         ["tests/test_hil.py::test_can_6dof_state_keeps_the_rotation_for_any_quaternion_sign"],

@@ -1,8 +1,8 @@
-/* thruster_board: the board side of the hypergnc CAN protocol (hypergnc/hil/hypergnc.dbc), C99, no malloc.
+/* thruster_board: the board side of the hypergnc CAN protocol (hypergnc/links/hypergnc.dbc), C99, no malloc.
  *
  * HGNC_THRUSTER_CMD (0x100) sets the 8 outputs: mode 0 = valve mask (on/off), mode 1 = duty 0-3, mode 2 = duty
  * 4-7, each with a sequence number, a time-to-live (10 ms units) and a CRC-8/SAE-J1850 over the id (2 bytes,
- * little-endian) and bytes 0-6. Rules (the same as hypergnc.hil.can.BoardEmulator):
+ * little-endian) and bytes 0-6. Rules (the same as hypergnc.hil.can_board.BoardEmulator):
  *   - a valid frame whose seq is newer than the last one of its mode (1..127 ahead, mod 256) sets its outputs
  *     and renews the time-to-live of those outputs only (a duty-0-3 frame does not keep outputs 4-7 alive);
  *   - while no output is live (after init, an expiry or a rejection) any valid frame is taken and its seq becomes

@@ -7,6 +7,7 @@ import json
 import click
 
 from hypergnc import __version__
+from hypergnc.links import LINKS
 from hypergnc.tasks import TASKS
 
 ROBOT_NAMES = ("intball2", "floating_platform")
@@ -146,7 +147,7 @@ def export_cmd(checkpoint, out_dir, embedding, force, eval_json, sign_key) -> No
     size = sum(f["bytes"] for f in manifest["files"].values())
     click.echo(f"wrote {out_dir}: {len(manifest['files'])} files, {size / 1024:.0f} KiB")
     if sign_key:
-        from hypergnc.export.manifest import BundleError, read_key_file, sign_manifest
+        from hypergnc.bundle import BundleError, read_key_file, sign_manifest
 
         try:
             click.echo(f"signed: {sign_manifest(out_dir, read_key_file(sign_key))}")
@@ -164,7 +165,7 @@ def export_cmd(checkpoint, out_dir, embedding, force, eval_json, sign_key) -> No
 @click.option("--json", "json_path", type=click.Path(dir_okay=False), help="Write the report as JSON.")
 def verify_cmd(bundle, json_path) -> None:
     """Check a bundle's manifest and run its golden vectors through every available engine."""
-    from hypergnc.export.manifest import BundleError
+    from hypergnc.bundle import BundleError
     from hypergnc.export.verify import verify_bundle
 
     try:
@@ -342,8 +343,8 @@ def bench_runtime_cmd(bundle, calls, no_torch, json_path) -> None:
 def demo(bundle, mission_file, seed, nominal, json_path, scripted, allow_unvalidated) -> None:
     """Fly a shipped policy through a mission with the NumPy runtime in the simulator, switching the mission
     embedding between phases; print each phase's final errors."""
+    from hypergnc.bundle import BundleError
     from hypergnc.demo import fly_mission, run_demo, shipped_bundle
-    from hypergnc.export.manifest import BundleError
     from hypergnc.runtime.mission import MissionError, load_mission_file
 
     if scripted:
@@ -388,7 +389,7 @@ def _default_bundle(bundle):
 @main.command("hil")
 @click.option("--model", "bundle", type=click.Path(file_okay=False),
               help="Bundle to fly (default: the shipped Floating Platform policy).")
-@click.option("--link", type=click.Choice(("mavlink", "can")), default="mavlink", show_default=True,
+@click.option("--link", type=click.Choice(tuple(LINKS)), default="mavlink", show_default=True,
               help="MAVLink 2 over UDP loopback, or CAN on a python-can virtual bus.")
 @click.option("--plant", type=click.Choice(("twin", "sim")), default="twin", show_default=True,
               help="The robot on the far side: the MuJoCo twin or the torch simulator.")
@@ -413,7 +414,7 @@ def hil_cmd(bundle, link, plant, mission_file, faults, time_scale, rate_hz, key_
     """Hardware-in-the-loop: the flight daemon flies a bundle over a real link (MAVLink UDP loopback or a CAN
     virtual bus) against a simulated robot and thruster board, with optional faults; prints the report (task
     metrics, latency, loop timing, each fault's time to all-off and recovery, frames rejected)."""
-    from hypergnc.export.manifest import BundleError
+    from hypergnc.bundle import BundleError
     from hypergnc.hil.harness import HilError, format_report, parse_fault, run_hil
     from hypergnc.runtime.mission import MissionError
 
@@ -422,7 +423,7 @@ def hil_cmd(bundle, link, plant, mission_file, faults, time_scale, rate_hz, key_
     key = None
     try:
         if key_file:
-            from hypergnc.hil.mavlink import read_key
+            from hypergnc.links import read_key
 
             key = read_key(key_file)
         parsed = [parse_fault(f) for f in faults]
@@ -479,7 +480,7 @@ def run_cmd(bundle, mavlink_url, can_channel, can_interface, mission_file, rate_
     (docs/hypergnc.service is an example)."""
     import signal
 
-    from hypergnc.export.manifest import BundleError
+    from hypergnc.bundle import BundleError
     from hypergnc.runtime import Policy
     from hypergnc.runtime.daemon import Daemon, DaemonCfg
     from hypergnc.runtime.mission import MissionError
@@ -488,12 +489,13 @@ def run_cmd(bundle, mavlink_url, can_channel, can_interface, mission_file, rate_
         raise click.UsageError("give exactly one of --mavlink URL or --can CHANNEL")
     phases = _mission_arg(mission_file)
     try:
-        from hypergnc.export.manifest import read_key_file
+        from hypergnc.bundle import read_key_file
 
         policy = Policy.load(bundle, key=read_key_file(bundle_key) if bundle_key else None)
         spec = policy.spec
         if mavlink_url:
-            from hypergnc.hil.mavlink import MavlinkTransport, read_key
+            from hypergnc.links import read_key
+            from hypergnc.links.mavlink import MavlinkTransport
 
             key = read_key(key_file) if key_file else None
             transport = MavlinkTransport(
@@ -501,8 +503,8 @@ def run_cmd(bundle, mavlink_url, can_channel, can_interface, mission_file, rate_
                 component_id=component_id, allowed_senders=ground_systems or None,
                 signing_state_path=(signing_state or f"{key_file}.state") if key_file else None)
         else:
-            from hypergnc.hil.can import CanTransport
-            from hypergnc.hil.mavlink import read_key
+            from hypergnc.links import read_key
+            from hypergnc.links.can import CanTransport
 
             transport = CanTransport(spec.dof, spec.action.kind == "binary", channel=can_channel,
                                      interface=can_interface, key=read_key(key_file) if key_file else None,
@@ -576,7 +578,7 @@ def bench_fuzz(cases, interfaces, seed, json_path) -> None:
 
 
 @bench.command("link")
-@click.option("--link", type=click.Choice(("mavlink", "can")), default="mavlink", show_default=True)
+@click.option("--link", type=click.Choice(tuple(LINKS)), default="mavlink", show_default=True)
 @click.option("--model", "bundle", type=click.Path(file_okay=False), help="Bundle (default: shipped platform).")
 @click.option("--rate", "rate_hz", type=click.FloatRange(min=1, max=100), default=50.0, show_default=True)
 @click.option("--state-rate", "state_hz", type=click.FloatRange(min=1, max=1000), default=100.0, show_default=True)
@@ -636,7 +638,7 @@ def twin_run(bundle, task, mission_file, episodes, seed, json_path, plot_path, v
     """Fly a bundle through hypergnc.runtime.Policy on the MuJoCo twin; print the metric table."""
     from pathlib import Path
 
-    from hypergnc.export.manifest import BundleError
+    from hypergnc.bundle import BundleError
     from hypergnc.runtime.mission import MissionError
 
     if bool(task) == bool(mission_file):

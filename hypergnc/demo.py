@@ -23,7 +23,7 @@ def fly_mission(bundle: str | Path, phases_raw: list[dict] | None = None, seed: 
     """Fly a mission with the runtime Policy on a torch-simulated robot; per-phase final errors."""
     import torch
 
-    from hypergnc.hil.plant import bundle_randomization
+    from hypergnc.randomization import bundle_randomization
     from hypergnc.robots import load_robot
     from hypergnc.runtime import Policy
     from hypergnc.runtime.mission import MissionRunner, default_mission, parse_phases

@@ -133,7 +133,7 @@ def test_missing_file_and_unknown_version_are_refused(bundle, tmp_path):
 
 
 def test_verify_fails_on_wrong_golden(bundle, tmp_path):
-    from hypergnc.export.manifest import write_manifest
+    from hypergnc.bundle import write_manifest
 
     copy = tmp_path / "b"
     shutil.copytree(bundle["dir"], copy)
@@ -284,7 +284,7 @@ def test_spec_values_out_of_range_are_refused(bundle, field, value, message):
 
 def test_signed_manifest_is_required_and_checked_with_a_key(bundle, tmp_path):
     """The manifest is integrity; with a lab key it is also authenticity: a re-hashed tampering is refused."""
-    from hypergnc.export.manifest import sha256_bytes, sign_manifest
+    from hypergnc.bundle import sha256_bytes, sign_manifest
 
     key, other = os.urandom(32), os.urandom(32)
     copy = tmp_path / "b"

@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 from conftest import STRICT
 
-from hypergnc.hil import can as hcan
+from hypergnc.hil import can_board
+from hypergnc.links import can as hcan
 from hypergnc.runtime import Policy
 from hypergnc.runtime.policy import load_golden
 
@@ -111,7 +112,7 @@ def test_invalid_embedding_is_refused_and_keeps_the_weights(built):
     assert int(info[5]) <= 16 * 1024  # the context (dynamic weights) fits the 16 KB RAM budget
 
 
-def _board_emulator_outputs(b: hcan.BoardEmulator):
+def _board_emulator_outputs(b: can_board.BoardEmulator):
     return [float(x) for x in b.outputs]
 
 
@@ -131,7 +132,7 @@ def test_board_decodes_the_python_codec_frames_like_the_emulator(tmp_path):
     frames.append((t, hcan.ID_THRUSTER_CMD, frames[0][2]))  # an old frame replayed: rejected
     frames.append((t, hcan.ID_STATE_POS, bytes(8)))  # not a board frame: ignored
     script, py = [], []
-    emu = hcan.BoardEmulator()
+    emu = can_board.BoardEmulator()
     for now, can_id, data in frames:
         if can_id is None:
             script.append(f"T {now}")
@@ -179,7 +180,7 @@ def test_random_frames_never_set_outputs_unless_valid_and_sanitizers_run_clean(t
         except hcan.FrameError:
             valid.append(False)
     lines = _run(build / "board_test", "\n".join(script) + "\n")
-    emu = hcan.BoardEmulator()
+    emu = can_board.BoardEmulator()
     for k, line in enumerate(lines):
         parts = line.split()
         rc, outs = int(parts[1]), np.array(parts[3:], dtype=np.float64)
@@ -209,7 +210,7 @@ def test_c_board_per_output_ttl_restart_and_extended_ids(tmp_path):
                (2010, hcan.ID_THRUSTER_CMD, hcan.encode_thruster_cmd([1] * 8, 1, 100, True)[0]),  # restart: seq 1
                (2020, hcan.ID_THRUSTER_CMD | 0x80000000, hcan.encode_thruster_cmd([0] * 8, 2, 100, True)[0])]
     script, ref = [], []
-    emu = hcan.BoardEmulator()
+    emu = can_board.BoardEmulator()
     for now, can_id, data in events:
         if can_id is None:
             script.append(f"T {now}")

@@ -15,7 +15,8 @@ from conftest import require
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from hypergnc.hil import can as hcan
+from hypergnc.hil import can_board
+from hypergnc.links import can as hcan
 from hypergnc.runtime import Policy
 from hypergnc.runtime.daemon import Daemon, DaemonCfg
 from hypergnc.runtime.observation import Mission, ObservationBuilder, RobotState
@@ -75,7 +76,7 @@ def test_can_codec_round_trips_and_agrees_with_the_dbc():
 
 
 def test_board_emulator_ttl_sequence_and_bad_frames():
-    b = hcan.BoardEmulator()
+    b = can_board.BoardEmulator()
     (f1,) = hcan.encode_thruster_cmd([1] * 8, 1, 100, True)
     assert b.receive(f1, 0.0) and b.outputs == [1.0] * 8
     assert not b.receive(f1, 10.0) and b.outputs == [0.0] * 8  # replayed seq: rejected, all off
@@ -90,7 +91,7 @@ def test_board_emulator_ttl_sequence_and_bad_frames():
 @settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(st.binary(min_size=0, max_size=12))
 def test_fuzzed_frames_never_set_board_outputs_unless_valid(data):
-    b = hcan.BoardEmulator()
+    b = can_board.BoardEmulator()
     accepted = b.receive(data, 0.0)
     try:
         hcan.decode_thruster_cmd(data)
@@ -110,7 +111,7 @@ def test_structured_board_fuzz_valid_frames_fly_and_any_byte_error_goes_all_off(
     """Valid frames with extreme fields (every seq, TTL 1 ms-2.55 s, duties 0-1 or valve masks), against an oracle
     built from the command itself, not the board's decoder. One corrupted byte (any position, any value) is a burst
     of at most 8 bits, which CRC-8 always detects: the board, live beforehand, must go all-off."""
-    b = hcan.BoardEmulator()
+    b = can_board.BoardEmulator()
     (warm,) = hcan.encode_thruster_cmd([1.0] * 8, (seq - 1) & 0xFF, 1000, True)
     assert b.receive(warm, 0.0) and b.outputs == [1.0] * 8
     frames = hcan.encode_thruster_cmd(cmd, seq, ttl, binary)
@@ -132,8 +133,10 @@ def test_structured_board_fuzz_valid_frames_fly_and_any_byte_error_goes_all_off(
 
 
 def test_mavlink_odometry_round_trip():
-    from hypergnc.hil.harness import free_udp_port
-    from hypergnc.hil.mavlink import MavlinkPlantLink, MavlinkTransport, yaw_quat
+    from hypergnc.hil.mavlink_plant import MavlinkPlantLink
+    from hypergnc.hil.rig import free_udp_port
+    from hypergnc.links.mavlink import MavlinkTransport
+    from hypergnc.rotation import yaw_quat
 
     port = free_udp_port()
     plant = MavlinkPlantLink(f"udpin:127.0.0.1:{port}", 8)
@@ -307,8 +310,11 @@ def test_watchdog_forces_all_off_when_the_loop_stalls(policy):
 
 # ---------------------------------------------------------------------------------------------- links
 def test_daemon_over_mavlink_matches_the_policy_and_rejects_unsigned_commands(policy, tmp_path):
-    from hypergnc.hil.harness import free_udp_port
-    from hypergnc.hil.mavlink import CMD_ARM_DISARM, MavlinkPlantLink, MavlinkTransport, read_key, yaw_quat
+    from hypergnc.hil.mavlink_plant import MavlinkPlantLink
+    from hypergnc.hil.rig import free_udp_port
+    from hypergnc.links import read_key
+    from hypergnc.links.mavlink import CMD_ARM_DISARM, MavlinkTransport
+    from hypergnc.rotation import yaw_quat
 
     key_file = tmp_path / "k.key"
     key_file.write_text(os.urandom(32).hex())
@@ -385,8 +391,8 @@ def test_fuzzed_can_frames_never_crash_the_daemon_or_reach_the_thrusters(policy,
 def test_fuzzed_mavlink_datagrams_never_crash_the_daemon(policy, datagrams):
     import socket
 
-    from hypergnc.hil.harness import free_udp_port
-    from hypergnc.hil.mavlink import MavlinkTransport
+    from hypergnc.hil.rig import free_udp_port
+    from hypergnc.links.mavlink import MavlinkTransport
 
     port = free_udp_port()
     tr = MavlinkTransport(f"udpin:127.0.0.1:{port}", 3, 8)
@@ -476,8 +482,9 @@ def test_parse_fault_errors():
 
 
 def test_run_command_flies_against_the_plant(tmp_path):
-    from hypergnc.hil.harness import free_udp_port
-    from hypergnc.hil.mavlink import MavlinkPlantLink, yaw_quat
+    from hypergnc.hil.mavlink_plant import MavlinkPlantLink
+    from hypergnc.hil.rig import free_udp_port
+    from hypergnc.rotation import yaw_quat
 
     port = free_udp_port()
     plant = MavlinkPlantLink(f"udpin:127.0.0.1:{port}", 8)
@@ -520,7 +527,7 @@ def _mission_file(tmp_path):
 
 def test_board_one_duty_half_does_not_keep_the_other_half_alive():
     """Issue item 7: only the 0-3 half arriving kept 4-7 firing for as long as it arrived."""
-    b = hcan.BoardEmulator()
+    b = can_board.BoardEmulator()
     lo, hi = hcan.encode_thruster_cmd([1.0] * 8, 1, 100, binary=False)
     assert b.receive(lo, 0.0) and b.receive(hi, 0.0)
     for k in range(2, 10):  # only the low half keeps coming, every 50 ms
@@ -533,7 +540,7 @@ def test_board_one_duty_half_does_not_keep_the_other_half_alive():
 
 def test_board_obeys_a_restarted_loop_once_its_outputs_are_off():
     """Issue item 10: a restarted loop counting seq from 1 was refused for up to ~25 s (no control, though safe)."""
-    b = hcan.BoardEmulator()
+    b = can_board.BoardEmulator()
     for k in range(1, 101):
         b.receive(hcan.encode_thruster_cmd([1] * 8, k, 100, binary=True)[0], 10.0 * k)
     b.tick(2000.0)  # the loop dies: every output expires
@@ -567,7 +574,7 @@ def test_extended_ids_never_reach_the_daemon_or_the_board(policy):
     finally:
         tr.close()
         src.shutdown()
-    b = hcan.BoardEmulator()
+    b = can_board.BoardEmulator()
     assert b.receive(hcan.encode_thruster_cmd([1] * 8, 1, 100, binary=True)[0], 0.0, extended=True) is None
     assert b.outputs == [0.0] * 8
 

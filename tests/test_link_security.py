@@ -15,16 +15,16 @@ import pytest
 from conftest import require
 
 from hypergnc.hil.fuzz import encode
-from hypergnc.hil.harness import free_udp_port
-from hypergnc.hil.mavlink import (
+from hypergnc.hil.rig import free_udp_port
+from hypergnc.links.mavlink import (
     CMD_ARM_DISARM,
     MAV_FRAME_LOCAL_FRD,
     MavlinkTransport,
     SigningState,
     signing_now,
     verify_signature,
-    yaw_quat,
 )
+from hypergnc.rotation import yaw_quat
 from hypergnc.runtime import Policy
 from hypergnc.runtime.daemon import Daemon, DaemonCfg
 
@@ -299,7 +299,7 @@ def test_a_mission_switch_to_an_unvalidated_task_is_denied(policy, link):
     """The flight side refuses an embedding never shown to work: SET_MISSION to a task marked not validated."""
     import dataclasses
 
-    from hypergnc.hil.mavlink import CMD_SET_MISSION
+    from hypergnc.links.mavlink import CMD_SET_MISSION
 
     spec = dataclasses.replace(policy.spec, tasks=tuple(
         dataclasses.replace(t, validated=(t.name != "point_navigation")) for t in policy.spec.tasks))
@@ -319,7 +319,7 @@ def test_structured_fuzz_finds_no_violation_and_its_oracle_can_fail(policy, monk
     """The `bench fuzz` oracle (shadow model of arming and freshness) over 300 mixed cases: it sees non-zero
     commands (valid traffic gets through) and no violation; with replay protection planted off, it reports them."""
     from hypergnc.hil import fuzz
-    from hypergnc.hil.mavlink import SigningState
+    from hypergnc.links.mavlink import SigningState
 
     r = fuzz.fuzz_mavlink(300, policy, seed=1)
     assert r["crashes"] == 0 and r["violations"] == 0 and r["nonzero_commands"] > 20 and r["genuine_arms"] > 3
@@ -386,7 +386,7 @@ class _CanLink:
     def __init__(self, policy, tmp_path, key=b"k" * 32, name="auth"):
         import can
 
-        from hypergnc.hil import can as hcan
+        from hypergnc.links import can as hcan
 
         self.hcan = hcan
         self.channel = f"{name}-{os.getpid()}-{id(self)}"
@@ -498,7 +498,7 @@ def test_can_authenticator_flood_is_bounded_and_never_arms(can_link):
 
 def test_can_without_a_key_warns_and_a_short_key_is_refused(policy):
     require("can")
-    from hypergnc.hil import can as hcan
+    from hypergnc.links import can as hcan
 
     tr = hcan.CanTransport(3, True, channel=f"nokey-{os.getpid()}")
     try:
@@ -535,7 +535,7 @@ def test_a_heartbeat_flood_ahead_of_a_state_does_not_make_it_fresh(link):
 def test_a_poll_is_bounded_in_datagrams_and_in_time(link, monkeypatch):
     """Item 1: a poll drains at most MAX_DATAGRAMS_PER_POLL datagrams or POLL_BUDGET_S; the rest waits for the next
     cycle with its arrival time kept."""
-    import hypergnc.hil.mavlink as hm
+    import hypergnc.links.mavlink as hm
 
     d, tr, sent, send = link(arm=True)
     monkeypatch.setattr(hm, "MAX_DATAGRAMS_PER_POLL", 10)
@@ -570,7 +570,7 @@ def test_a_bundle_with_an_inf_weight_never_commands_thrust(policy, link, tmp_pat
     import json
     import shutil
 
-    from hypergnc.export.manifest import sha256_file
+    from hypergnc.bundle import sha256_file
 
     bad = tmp_path / "bundle"
     shutil.copytree(FP, bad)
@@ -584,7 +584,7 @@ def test_a_bundle_with_an_inf_weight_never_commands_thrust(policy, link, tmp_pat
     manifest["files"]["weights.npz"] = {"sha256": sha256_file(bad / "weights.npz"),
                                         "bytes": (bad / "weights.npz").stat().st_size}
     (bad / "manifest.json").write_text(json.dumps(manifest))
-    from hypergnc.export.manifest import BundleError
+    from hypergnc.bundle import BundleError
 
     with pytest.raises(BundleError, match="non-finite"):
         Policy.load(bad)
@@ -626,7 +626,7 @@ def test_a_blocking_can_send_gives_up_and_is_counted(policy):
     pytest.importorskip("can")
     import can
 
-    from hypergnc.hil import can as hcan
+    from hypergnc.links import can as hcan
 
     class StuckBus:
         def send(self, msg, timeout=None):

@@ -29,7 +29,7 @@ def test_shipped_model_folder_is_complete_and_verifies(robot):
     report = verify_bundle(folder / "bundle")
     assert report["ok"], report
     # The bundle is the export of the shipped checkpoint, not of some other one.
-    from hypergnc.export.manifest import sha256_file
+    from hypergnc.bundle import sha256_file
 
     manifest = json.loads((folder / "bundle" / "manifest.json").read_text())
     assert manifest["source_checkpoint_sha256"] == sha256_file(folder / "checkpoint.pt")

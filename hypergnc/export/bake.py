@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from hypergnc.export.manifest import BUNDLE_FORMAT_VERSION, sha256_bytes, sha256_file, write_manifest
+from hypergnc.bundle import BUNDLE_FORMAT_VERSION, sha256_bytes, sha256_file, write_manifest
 from hypergnc.runtime.network import Network
 from hypergnc.spec import PolicySpec
 from hypergnc.tasks import TASKS

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hypergnc.export.manifest import read_verified
+from hypergnc.bundle import read_verified
 
 TOLERANCE = 1e-5
 

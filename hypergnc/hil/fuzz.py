@@ -37,7 +37,7 @@ def encode(build, sysid=255, compid=190, key=None, timestamp=None, link_id=0) ->
     ``timestamp``, default now) when given."""
     from pymavlink.dialects.v20 import common as mavlink
 
-    from hypergnc.hil.mavlink import signing_now
+    from hypergnc.links.mavlink import signing_now
 
     sink = _Bytes()
     mav = mavlink.MAVLink(sink, sysid, compid)
@@ -52,15 +52,9 @@ def encode(build, sysid=255, compid=190, key=None, timestamp=None, link_id=0) ->
 
 def fuzz_mavlink(cases: int, policy, seed: int = 0) -> dict:
     """``cases`` datagram groups against a daemon on udpin loopback with a signing key."""
-    from hypergnc.hil.harness import free_udp_port
-    from hypergnc.hil.mavlink import (
-        CMD_ARM_DISARM,
-        MAV_FRAME_LOCAL_FRD,
-        RESYNC_S,
-        MavlinkTransport,
-        signing_now,
-        yaw_quat,
-    )
+    from hypergnc.hil.rig import free_udp_port
+    from hypergnc.links.mavlink import CMD_ARM_DISARM, MAV_FRAME_LOCAL_FRD, RESYNC_S, MavlinkTransport, signing_now
+    from hypergnc.rotation import yaw_quat
     from hypergnc.runtime.daemon import Daemon, DaemonCfg
 
     rng = np.random.default_rng(seed)
@@ -186,10 +180,11 @@ def fuzz_mavlink(cases: int, policy, seed: int = 0) -> dict:
 def fuzz_board(cases: int, seed: int = 0) -> dict:
     """The board emulator against a shadow of its rules: outputs only from valid, in-window frames, off after
     their own TTL."""
-    from hypergnc.hil import can as hcan
+    from hypergnc.hil import can_board
+    from hypergnc.links import can as hcan
 
     rng = np.random.default_rng(seed)
-    b = hcan.BoardEmulator()
+    b = can_board.BoardEmulator()
     counts = {"cases": 0, "accepted": 0, "rejected": 0, "violations": 0}
     t = 0.0
     seq = 0
@@ -237,7 +232,7 @@ def fuzz_can(cases: int, policy, seed: int = 0) -> dict:
     """CAN frames (valid state and commands among mutations and extended ids) into the daemon on the virtual bus."""
     import can
 
-    from hypergnc.hil import can as hcan
+    from hypergnc.links import can as hcan
     from hypergnc.runtime.daemon import Daemon, DaemonCfg
 
     rng = np.random.default_rng(seed)
@@ -303,7 +298,7 @@ def fuzz_bundle(cases: int, bundle: Path = DEFAULT_BUNDLE, seed: int = 0, workdi
     import shutil
     import tempfile
 
-    from hypergnc.export.manifest import BundleError, sha256_bytes
+    from hypergnc.bundle import BundleError, sha256_bytes
     from hypergnc.runtime import Policy
     from hypergnc.spec import SpecError
 

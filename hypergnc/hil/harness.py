@@ -16,10 +16,8 @@ from __future__ import annotations
 
 import collections
 import math
-import socket
 import threading
 import time
-import uuid
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -78,89 +76,24 @@ def parse_fault(text: str, num_thrusters: int | None = None) -> Fault:
     return Fault(kind, nums[0], nums[1], arg)
 
 
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+def _open(link: str, spec, key):
+    from hypergnc.hil.rig import RIG_LINKS, open_pair
+
+    if link not in RIG_LINKS:
+        raise HilError(f"link must be one of {', '.join(RIG_LINKS)}, got {link!r}")
+    return open_pair(link, spec, key, clock_synced=True)
 
 
 def _goal_error(mission, pos) -> float | None:
     return TASKS[mission.task].goal_error(mission, pos)
 
 
-class _Link:
-    """The plant's end of either link, with the same three calls."""
-
-    def __init__(self, kind: str, spec, key: bytes | None, clock_synced: bool):
-        self.kind = kind
-        self.n = spec.action.num_thrusters
-        self.dof = spec.dof
-        if kind == "mavlink":
-            from hypergnc.hil.mavlink import CMD_ARM_DISARM, MavlinkPlantLink, MavlinkTransport
-
-            port = free_udp_port()
-            self.plant = MavlinkPlantLink(f"udpin:127.0.0.1:{port}", self.n, key=key)
-            self.transport = MavlinkTransport(f"udpout:127.0.0.1:{port}", spec.dof, self.n, key=key,
-                                              clock_synced=clock_synced)
-            self._arm = lambda: self.plant.send_command_long(CMD_ARM_DISARM, 1.0)
-        elif kind == "can":
-            from hypergnc.hil.can import CMD_ARM, CanPlantLink, CanTransport, encode_command
-
-            channel = f"hgnc-{uuid.uuid4().hex[:8]}"
-            self.plant = CanPlantLink(channel)
-            self.transport = CanTransport(spec.dof, spec.action.kind == "binary", channel=channel)
-            self._arm = lambda: self.plant.send_ground(encode_command(CMD_ARM))
-        else:
-            raise HilError(f"link must be 'mavlink' or 'can', got {kind!r}")
-
-    def arm(self) -> None:
-        self._arm()
-
-    def send_state(self, state, quat, corrupt: bool) -> None:
-        pos, _, vel, rate = state
-        if self.kind == "mavlink":
-            self.plant.send_state(int(time.monotonic() * 1e6), pos, quat, vel, rate, corrupt=corrupt)
-        else:
-            pad = (lambda v: np.concatenate((v, [0.0]))) if self.dof == 3 else (lambda v: v)
-            r = np.array([0.0, 0.0, rate[0]]) if self.dof == 3 else rate
-            self.plant.send_state(pad(pos), quat, pad(vel), r, corrupt=corrupt)
-
-    def poll(self, now_s: float) -> None:
-        if self.kind == "mavlink":
-            self.plant.poll(now_s)
-        else:
-            self.plant.poll(now_s * 1e3)
-
-    def drain(self) -> None:
-        """Link down: whatever was in flight is lost."""
-        if self.kind == "mavlink":
-            while self.plant.conn.recv_msg() is not None:
-                pass
-        else:
-            while self.plant.bus.recv(timeout=0.0) is not None:
-                pass
-
-    def outputs(self) -> np.ndarray:
-        return self.plant.outputs()
-
-    def expired(self) -> bool:
-        """The board side has gone safe on its own (time-to-live passed, or a rejected frame)."""
-        if self.kind == "mavlink":
-            return self.plant.ttl_expired
-        from hypergnc.hil.can import BOARD_ACTIVE
-
-        return self.plant.board.state != BOARD_ACTIVE
-
-    def close(self) -> None:
-        self.transport.close()
-        self.plant.close()
-
-
 def run_hil(bundle: str | Path, link: str = "mavlink", plant: str = "sim", phases_raw: list[dict] | None = None,
             faults: list[Fault] | None = None, seed: int = 0, time_scale: float = 1.0, key: bytes | None = None,
             randomize: bool = True, rate_hz: float | None = None, echo=print,
             allow_unvalidated: bool = False) -> dict:
-    from hypergnc.hil.plant import PLANT_DT, bundle_randomization, make_plant
+    from hypergnc.hil.plant import PLANT_DT, make_plant
+    from hypergnc.randomization import bundle_randomization
     from hypergnc.runtime import Policy
     from hypergnc.runtime.daemon import Daemon, DaemonCfg, _percentiles
 
@@ -172,8 +105,8 @@ def run_hil(bundle: str | Path, link: str = "mavlink", plant: str = "sim", phase
     # The plant is randomized as the policy was trained (bundle/config.yaml); --nominal turns it off.
     dr = bundle_randomization(bundle) if randomize else False
     robot_plant = make_plant(plant, spec.robot, seed, dr, plant_dt)
-    lk = _Link(link, spec, key, clock_synced=True)
-    daemon = Daemon(policy, lk.transport, phases_raw, DaemonCfg(time_scale=time_scale, rate_hz=rate_hz,
+    transport, lk = _open(link, spec, key)
+    daemon = Daemon(policy, transport, phases_raw, DaemonCfg(time_scale=time_scale, rate_hz=rate_hz,
                                                                 allow_unvalidated=allow_unvalidated))
     total_s = sum(p.duration_s for p in daemon.phases)
     echo(f"hil: {policy.describe()}")
@@ -210,9 +143,7 @@ def run_hil(bundle: str | Path, link: str = "mavlink", plant: str = "sim", phase
             robot_plant.stuck = {int(f.arg or 0): 1.0 for f in active if f.kind == "stuck_thruster"}
             if down:
                 lk.drain()
-                lk.poll(t)  # only the board's own time-to-live runs
-            else:
-                lk.poll(t)
+            lk.advance(t)  # link down: only the board's own time-to-live runs
             if t_arm is None and not down and k >= 2 and (armed_at is None or t - armed_at >= 0.2):
                 lk.arm()  # repeated until the daemon has armed: a datagram sent before the link is up is lost
                 armed_at = t
@@ -227,15 +158,15 @@ def run_hil(bundle: str | Path, link: str = "mavlink", plant: str = "sim", phase
                     delayed.append((t + delay, state, quat, corrupt))
                     while delayed and delayed[0][0] <= t:
                         _, s_, q_, c_ = delayed.popleft()
-                        lk.send_state(s_, q_, c_)
+                        lk.send_plant_state(s_, q_, c_)
                 else:
-                    lk.send_state(state, quat, corrupt)
+                    lk.send_plant_state(state, quat, corrupt)
             # Phase bookkeeping (the daemon runs the mission; we read what it is doing).
             if daemon.phase_index != seen_phase:
                 phase_results.append(phase_result(spec.dof, seen_mission, state) | {"phase": seen_phase + 1})
                 seen_phase = daemon.phase_index
             seen_mission = daemon.mission
-            plant_safe = lk.expired() or daemon.safe_reason is not None
+            plant_safe = lk.gone_safe() or daemon.safe_reason is not None
             trace.append((mission_t, not out.any(), plant_safe, daemon.safe_reason, daemon.armed,
                           _goal_error(daemon.mission, state[0]), float(np.linalg.norm(state[2]))))
             k += 1
@@ -247,10 +178,9 @@ def run_hil(bundle: str | Path, link: str = "mavlink", plant: str = "sim", phase
         daemon.stop()
         thread.join(timeout=5.0)
         final_state = robot_plant.state()
-        lk_counters = dict(lk.transport.counters)
-        roundtrip = []
-        if link == "mavlink":
-            roundtrip = [arr * 1e6 - stamp for arr, stamp in lk.plant.echo_stamps if stamp > 0]
+        lk_counters = dict(transport.counters)
+        roundtrip = lk.roundtrip_us()
+        transport.close()
         lk.close()
     if not phase_results or phase_results[-1]["phase"] != daemon.phase_index + 1:
         phase_results.append(phase_result(spec.dof, daemon.mission, final_state) | {"phase": daemon.phase_index + 1})
@@ -354,8 +284,8 @@ def run_link_bench(bundle: str | Path, link: str = "mavlink", rate_hz: float = 5
     d = 3 if spec.dof == 6 else 2
     goal = [0.3] * d
     phase = hold_pose_phase(spec.dof, goal, seconds + 10)
-    lk = _Link(link, spec, None, clock_synced=True)
-    daemon = Daemon(policy, lk.transport, [phase], DaemonCfg(rate_hz=rate_hz, arm_on_start=True))
+    transport, lk = _open(link, spec, None)
+    daemon = Daemon(policy, transport, [phase], DaemonCfg(rate_hz=rate_hz, arm_on_start=True))
     thread = threading.Thread(target=daemon.run, kwargs={"duration_s": seconds}, name="hgnc-daemon", daemon=True)
     echo(f"bench link: {link}, loop {rate_hz:g} Hz, state {state_hz:g} Hz, {seconds:g} s, {policy.describe()}")
     rng = np.random.default_rng(0)
@@ -363,7 +293,7 @@ def run_link_bench(bundle: str | Path, link: str = "mavlink", rate_hz: float = 5
     thread.start()
     t0 = time.monotonic()
     k = 0
-    lk.transport.send_status({"armed": True, "command": np.zeros(spec.action.num_thrusters)})
+    transport.send_status({"armed": True, "command": np.zeros(spec.action.num_thrusters)})
     while thread.is_alive():
         deadline = t0 + k / state_hz
         now = time.monotonic()
@@ -371,14 +301,13 @@ def run_link_bench(bundle: str | Path, link: str = "mavlink", rate_hz: float = 5
             time.sleep(deadline - now)
         pos = np.zeros(d) + rng.normal(0, 0.01, d)
         state = (pos, 0.0, rng.normal(0, 0.005, d), rng.normal(0, 0.005, 3 if d == 3 else 1))
-        lk.send_state(state, quat, False)
-        lk.poll(time.monotonic())
+        lk.send_plant_state(state, quat, False)
+        lk.advance(time.monotonic())
         k += 1
     thread.join()
-    roundtrip = []
-    if link == "mavlink":
-        roundtrip = [arr * 1e6 - stamp for arr, stamp in lk.plant.echo_stamps if stamp > 0]
+    roundtrip = lk.roundtrip_us()
     report = daemon.report()
+    transport.close()
     lk.close()
     return {"link": link, "rate_hz": rate_hz, "state_hz": state_hz, "seconds": seconds,
             "latency_us": report["latency_us"], "link_roundtrip_us": _percentiles(roundtrip) if roundtrip else None,

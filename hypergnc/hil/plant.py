@@ -1,7 +1,7 @@
 """The harness's plant: a simulated robot that takes thruster outputs and gives state, in steps of ``dt``.
 
-``SimPlant`` is the torch simulator (the physics we train on), ``TwinPlant`` (``hypergnc.twin``) is MuJoCo. Both
-apply the paper's domain randomization by default, and can hold one thruster stuck open (a plant fault).
+``SimPlant`` is the torch simulator (the physics we train on), ``TwinPlant`` the MuJoCo twin (``hypergnc.twin.sim``).
+Both apply the paper's domain randomization by default, and can hold one thruster stuck open (a plant fault).
 """
 
 from __future__ import annotations
@@ -11,24 +11,6 @@ import numpy as np
 from hypergnc.rotation import yaw_quat
 
 PLANT_DT = 0.05  # [s] state rate 20 Hz (3 physics steps of 1/60 s), 4x the 5 Hz control rate
-
-
-def bundle_randomization(bundle_dir):
-    """The randomization the bundle's policy was trained with (bundle/config.yaml), as a RandomizationCfg; the
-    nominal robot when the bundle has no config. Flying a policy against perturbations it never saw (Int-Ball2 is
-    trained without any) says little about it."""
-    from pathlib import Path
-
-    from hypergnc.sim.randomization import RandomizationCfg
-
-    path = Path(bundle_dir) / "config.yaml"
-    if not path.exists():
-        return RandomizationCfg()
-    import yaml
-
-    data = (yaml.safe_load(path.read_text()) or {}).get("env", {}).get("randomization") or {}
-    fields = RandomizationCfg.__dataclass_fields__
-    return RandomizationCfg(**{k: float(v) for k, v in data.items() if k in fields})
 
 
 class Plant:
@@ -89,11 +71,42 @@ class SimPlant(Plant):
         return s.pos_w[0].numpy().copy(), att, s.lin_vel_w[0].numpy().copy(), s.ang_vel_b[0].numpy().copy()
 
 
+class TwinPlant(Plant):
+    def __init__(self, robot_name: str, seed: int = 0, randomize=True, dt: float = PLANT_DT) -> None:
+        """``randomize``: True (the paper's deployed setting), False (nominal) or a RandomizationCfg."""
+        super().__init__()
+        from hypergnc.randomization import RandomizationCfg
+        from hypergnc.robots import load_robot
+        from hypergnc.twin.sim import Twin
+
+        robot = load_robot(robot_name)
+        self.dof = robot.dof
+        self.num_thrusters = robot.num_thrusters
+        self.dt = dt
+        d = 3 if robot.dof == 6 else 2
+        rng = np.random.default_rng(seed)
+        dr = randomize if isinstance(randomize, RandomizationCfg) else (
+            RandomizationCfg.paper() if randomize else RandomizationCfg())
+
+        def vec(k, max_norm):  # uniform direction, uniform norm in [0, max_norm] (as the simulator draws them)
+            v = rng.normal(size=k)
+            return v / max(np.linalg.norm(v), 1e-12) * rng.uniform(0, max_norm)
+
+        self.params = {"mass": robot.mass + float(vec(1, dr.mass_offset)[0]), "com_b": vec(d, dr.com_offset),
+                       "ext_force_w": vec(d, dr.force), "ext_torque_b": vec(3 if d == 3 else 1, dr.torque),
+                       "thrust_scale": 1.0 + (2 * rng.random(robot.num_thrusters) - 1) * dr.thrust_scale}
+        self.twin = Twin(robot, **self.params)
+
+    def step(self, cmd: np.ndarray) -> None:
+        self.twin.step(self.apply_faults(np.asarray(cmd, dtype=np.float64)), self.dt)
+
+    def state(self):
+        return self.twin.state()
+
+
 def make_plant(kind: str, robot: str, seed: int = 0, randomize=True, dt: float = PLANT_DT) -> Plant:
     if kind == "sim":
         return SimPlant(robot, seed, randomize, dt)
     if kind == "twin":
-        from hypergnc.twin.plant import TwinPlant
-
         return TwinPlant(robot, seed, randomize, dt)
     raise ValueError(f"plant must be 'sim' or 'twin', got {kind!r}")

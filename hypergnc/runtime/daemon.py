@@ -30,8 +30,9 @@ import numpy as np
 
 from hypergnc.runtime.mission import MissionRunner, Phase, default_mission, parse_phases, unvalidated_reason
 from hypergnc.runtime.observation import Mission, RobotState
-from hypergnc.runtime.policy import Policy, validate_embedding
+from hypergnc.runtime.policy import Policy
 from hypergnc.runtime.transport import ArmRequest, MissionRequest, StateSample, Transport
+from hypergnc.spec import validate_embedding
 
 
 @dataclass

@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from hypergnc.runtime.observation import Mission, ObservationBuilder, RobotState
-from hypergnc.spec import PolicySpec
+from hypergnc.spec import PolicySpec, validate_embedding
 from hypergnc.tasks import TASKS
 from hypergnc.tasks import default_mission as tasks_default_mission
 
@@ -110,8 +110,6 @@ def unvalidated_reason(spec: PolicySpec, task: str, embedding=None) -> str | Non
 
 def parse_phases(raw: list[dict], spec: PolicySpec, allow_unvalidated: bool = False) -> list[Phase]:
     """Mission phases from their JSON/YAML form; each task takes the fields of its ``TaskInfo.mission_fields``."""
-    from hypergnc.runtime.policy import validate_embedding
-
     dim = 3 if spec.dof == 6 else 2
     tasks = {t.name for t in spec.tasks}
     identity = 0.0 if dim == 2 else [1, 0, 0, 0]

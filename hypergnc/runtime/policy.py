@@ -17,27 +17,11 @@ from pathlib import Path
 
 import numpy as np
 
-from hypergnc.export.manifest import BundleError, read_verified
+from hypergnc.bundle import BundleError, read_verified
 from hypergnc.runtime.network import ACTIVATIONS, BundleFormatError, Network
-from hypergnc.spec import EMBEDDING_DIMS, PolicySpec, SpecError
+from hypergnc.spec import EMBEDDING_DIMS, PolicySpec, SpecError, validate_embedding
 
 ENGINES = ("numpy", "onnxruntime")
-
-
-def validate_embedding(e) -> np.ndarray:
-    """5 finite values in [0, 1], else ValueError naming the bad entry."""
-    try:
-        arr = np.asarray(e, dtype=np.float64).reshape(-1)
-    except (TypeError, ValueError):
-        raise ValueError(f"embedding must be {len(EMBEDDING_DIMS)} numbers, got {e!r}") from None
-    if arr.shape != (len(EMBEDDING_DIMS),):
-        raise ValueError(f"embedding must have {len(EMBEDDING_DIMS)} values {list(EMBEDDING_DIMS)}, got {arr.size}")
-    for name, v in zip(EMBEDDING_DIMS, arr):
-        if not math.isfinite(v):
-            raise ValueError(f"embedding {name} is not finite ({v})")
-        if not 0.0 <= v <= 1.0:
-            raise ValueError(f"embedding {name} = {v} is outside [0, 1]")
-    return arr
 
 
 class Policy:

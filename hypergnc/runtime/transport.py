@@ -1,6 +1,6 @@
 """The daemon's one small transport interface: events in (state, arm, mission), thruster commands out (numpy only).
 
-A link (``hypergnc.hil.mavlink``, ``hypergnc.hil.can``, or ``LoopbackTransport`` in-process) implements ``poll``
+A link (``hypergnc.links.mavlink``, ``hypergnc.links.can``, or ``LoopbackTransport`` in-process) implements ``poll``
 (every event received since the last call, never blocking, never raising on a bad frame: it counts it) and
 ``send_command``; ``send_status`` and ``reply`` are optional.
 """

@@ -1,6 +1,6 @@
 """Batched torch simulator of thruster-driven rigid bodies (tier 1: needs torch)."""
 
-from hypergnc.sim.randomization import RandomizationCfg
+from hypergnc.randomization import RandomizationCfg
 from hypergnc.sim.rigid_body import RigidBodySim, SimCfg
 
 __all__ = ["RandomizationCfg", "RigidBodySim", "SimCfg"]

@@ -28,8 +28,8 @@ from dataclasses import dataclass
 
 import torch
 
+from hypergnc.randomization import RandomizationCfg
 from hypergnc.robots.base import RobotCfg
-from hypergnc.sim.randomization import RandomizationCfg
 
 
 @dataclass

@@ -1,4 +1,5 @@
-"""MAVLink 2 bridge (pymavlink, common dialect): the control loop's end and the plant's end of the link.
+"""MAVLink 2 link (pymavlink, common dialect): the control loop's end (``MavlinkTransport``; the harness's plant end
+is ``hypergnc.hil.mavlink_plant``).
 
 Control loop (``MavlinkTransport``):
 
@@ -42,7 +43,7 @@ from pathlib import Path
 import numpy as np
 
 from hypergnc.rotation import quat_rotate as _rotate
-from hypergnc.rotation import quat_yaw, yaw_quat  # noqa: F401 - yaw_quat: part of this module's API
+from hypergnc.rotation import quat_yaw
 from hypergnc.runtime.transport import ArmRequest, MissionRequest, StateSample, Transport
 
 os.environ.setdefault("MAVLINK20", "1")
@@ -61,24 +62,6 @@ def _mavutil():
         raise RuntimeError("the MAVLink link needs pymavlink (pip install hypergnc[hil])") from None
     mavutil.set_dialect("common")
     return mavutil
-
-
-def read_key(path: str | Path) -> bytes:
-    """A signing key file: 32 raw bytes, or 64 hex characters (whitespace ignored)."""
-    path = Path(path)
-    if not path.exists():
-        raise ValueError(f"signing key file {path} does not exist")
-    data = path.read_bytes()
-    if len(data) == 32:
-        return data
-    text = data.decode(errors="replace").strip()
-    try:
-        key = bytes.fromhex(text)
-    except ValueError:
-        key = b""
-    if len(key) != 32:
-        raise ValueError(f"{path}: a signing key is 32 bytes (raw) or 64 hex characters, got {len(data)} bytes")
-    return key
 
 
 def connect(url: str, source_system: int, source_component: int = 1):
@@ -629,87 +612,5 @@ class MavlinkTransport(Transport):
                 pass
         try:
             self.endpoint.close()
-        except Exception:  # noqa: BLE001
-            pass
-
-
-class MavlinkPlantLink:
-    """The robot's end in the harness: ODOMETRY out, SET_ACTUATOR_CONTROL_TARGET in. Like the CAN board, it turns
-    every output off when no command arrives for ``ttl_s``."""
-
-    def __init__(self, url: str, num_thrusters: int, key: bytes | None = None, ttl_s: float = 0.5,
-                 system_id: int = 2) -> None:
-        self.conn = connect(url, system_id, 1)
-        _setup_signing(self.conn, key, None)
-        self.mav = self.conn.mav
-        self.n = num_thrusters
-        self.ttl_s = ttl_s
-        self._outputs = np.zeros(num_thrusters)
-        self._last_cmd_t: float | None = None
-        self.ttl_expired = True  # no valid command within ttl_s: every output is off
-        self.expired = 0
-        self.commands_rx = 0
-        self.acks: list[tuple[int, int]] = []
-        self.texts: list[str] = []
-        self.heartbeats = 0
-        self.last_heartbeat = None
-        self.echo_stamps: list[tuple[float, int]] = []  # (arrival, time_usec echoed) for latency
-
-    def send_state(self, time_usec: int, pos, quat, lin_vel_w, ang_vel_b, corrupt: bool = False) -> None:
-        pos = list(pos) + [0.0] * (3 - len(pos))
-        vel = list(lin_vel_w) + [0.0] * (3 - len(lin_vel_w))
-        rate = [0.0, 0.0, 0.0] if len(ang_vel_b) == 1 else list(ang_vel_b)
-        if len(ang_vel_b) == 1:
-            rate[2] = float(ang_vel_b[0])
-        msg = self.mav.odometry_encode(int(time_usec), MAV_FRAME_LOCAL_FRD, MAV_FRAME_LOCAL_FRD, *pos,
-                                       [float(q) for q in quat], *vel, *rate, [float("nan")] * 21,
-                                       [float("nan")] * 21)
-        buf = bytearray(msg.pack(self.mav))
-        if corrupt:
-            buf[len(buf) // 2] ^= 0xA5
-        self.conn.write(bytes(buf))
-
-    def send_command_long(self, command: int, *params: float) -> None:
-        p = list(params) + [0.0] * (7 - len(params))
-        self.mav.command_long_send(1, 1, command, 0, *p)
-
-    def send_raw(self, data: bytes) -> None:
-        self.conn.write(data)
-
-    def poll(self, now: float) -> None:
-        for _ in range(1000):
-            try:
-                msg = self.conn.recv_msg()
-            except Exception:  # noqa: BLE001 - the plant keeps going too
-                break
-            if msg is None:
-                break
-            kind = msg.get_type()
-            if kind == "SET_ACTUATOR_CONTROL_TARGET":
-                c = np.asarray(msg.controls[: self.n], dtype=np.float64)
-                if np.isfinite(c).all():
-                    self._outputs = np.clip(c, 0.0, 1.0)
-                    self._last_cmd_t = now
-                    self.ttl_expired = False
-                    self.commands_rx += 1
-                    self.echo_stamps.append((time.monotonic(), int(msg.time_usec)))
-            elif kind == "COMMAND_ACK":
-                self.acks.append((msg.command, msg.result))
-            elif kind == "STATUSTEXT":
-                self.texts.append(msg.text)
-            elif kind == "HEARTBEAT":
-                self.heartbeats += 1
-                self.last_heartbeat = msg
-        if self._last_cmd_t is not None and now - self._last_cmd_t > self.ttl_s and not self.ttl_expired:
-            self.expired += 1
-            self.ttl_expired = True
-            self._outputs = np.zeros(self.n)
-
-    def outputs(self) -> np.ndarray:
-        return self._outputs.copy()
-
-    def close(self) -> None:
-        try:
-            self.conn.close()
         except Exception:  # noqa: BLE001
             pass

@@ -1,4 +1,6 @@
-"""Bundle manifests (numpy-free, tier 0): SHA-256 of every file, format version, refusal with the file named."""
+"""Bundles (tier 0, numpy-free): the manifest (SHA-256 of every file, format version), the verified read that
+refuses an altered or incomplete bundle naming the file, and HMAC signing. The bundle's contract is its
+``spec.json`` (``hypergnc.spec``); the embedding check is ``hypergnc.spec.validate_embedding``."""
 
 from __future__ import annotations
 

@@ -1,4 +1,7 @@
-"""Domain randomization, sampled per environment at reset [paper §Sim-to-Real, FACTS §3].
+"""Domain randomization, sampled per environment at reset [paper §Sim-to-Real, FACTS §3] (tier 0: no torch).
+
+The simulator (``hypergnc.sim``) samples it; the HIL plants, the twin and the demo fly a bundle against the
+randomization its policy was trained with (``bundle_randomization``: the spec's ``randomization``).
 
 The paper trains the deployed Floating Platform policy with U(0, 0.15) mass and CoM offsets and U(0, 0.2) external
 force and torque. It gives magnitudes only; we sample each perturbation as a magnitude U(0, max) along a uniformly
@@ -39,3 +42,23 @@ class RandomizationCfg:
     def paper(cls) -> RandomizationCfg:
         """The ranges the paper's deployed Floating Platform policy was trained with."""
         return cls(mass_offset=0.15, com_offset=0.15, force=0.2, torque=0.2)
+
+
+def bundle_randomization(bundle_dir) -> RandomizationCfg:
+    """The randomization the bundle's policy was trained with: its spec's ``randomization`` (bundles exported before
+    the spec carried it: the training config beside it), the nominal robot when neither says. Flying a policy
+    against perturbations it never saw (Int-Ball2 is trained without any) says little about it."""
+    import json
+    from pathlib import Path
+
+    bundle_dir = Path(bundle_dir)
+    spec_path = bundle_dir / "spec.json"
+    data = None
+    if spec_path.exists():
+        data = json.loads(spec_path.read_text()).get("randomization")
+    if data is None and (bundle_dir / "config.yaml").exists():
+        import yaml
+
+        data = (yaml.safe_load((bundle_dir / "config.yaml").read_text()) or {}).get("env", {}).get("randomization")
+    fields = RandomizationCfg.__dataclass_fields__
+    return RandomizationCfg(**{k: float(v) for k, v in (data or {}).items() if k in fields})

@@ -1,0 +1,54 @@
+"""Flight links (tier 0, no torch): the control loop's end of each transport, behind ``runtime.transport.Transport``.
+
+``LINKS`` names them; the CLI's link choices and the HIL harness's rig pairs (``hypergnc.hil.rig``) come from it. A
+new link is one module here (a ``Transport`` subclass) plus its line in ``LINKS`` and its rig pair.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+
+@dataclass(frozen=True)
+class LinkInfo:
+    name: str
+    module: str
+    transport: str
+    summary: str
+
+
+LINKS: dict[str, LinkInfo] = {
+    "mavlink": LinkInfo("mavlink", "hypergnc.links.mavlink", "MavlinkTransport",
+                        "MAVLink 2 (ODOMETRY / ATT_POS_MOCAP in, SET_ACTUATOR_CONTROL_TARGET out, signing)"),
+    "can": LinkInfo("can", "hypergnc.links.can", "CanTransport",
+                    "CAN (hypergnc DBC: state frames in, CRC-sealed thruster frames out, SecOC-style commands)"),
+}
+
+
+def transport_class(name: str):
+    """The ``Transport`` class of link ``name`` (imported on demand: each link has its own optional packages)."""
+    import importlib
+
+    if name not in LINKS:
+        raise ValueError(f"unknown link {name!r}; links: {', '.join(LINKS)}")
+    info = LINKS[name]
+    return getattr(importlib.import_module(info.module), info.transport)
+
+
+def read_key(path: str | Path) -> bytes:
+    """A signing key file: 32 raw bytes, or 64 hex characters (whitespace ignored)."""
+    path = Path(path)
+    if not path.exists():
+        raise ValueError(f"signing key file {path} does not exist")
+    data = path.read_bytes()
+    if len(data) == 32:
+        return data
+    text = data.decode(errors="replace").strip()
+    try:
+        key = bytes.fromhex(text)
+    except ValueError:
+        key = b""
+    if len(key) != 32:
+        raise ValueError(f"{path}: a signing key is 32 bytes (raw) or 64 hex characters, got {len(data)} bytes")
+    return key
