@@ -183,6 +183,24 @@ MUTANTS = {
         "    q = q / np.linalg.norm(q)\n",
         ["tests/test_hil.py::test_can_6dof_state_keeps_the_rotation_for_any_quaternion_sign"],
         "CAN state frames send the vector part of a w < 0 quaternion, which the receiver rebuilds with w > 0"),
+    "task_named_outside_tasks": (
+        "hypergnc/cli.py",
+        "TASK_NAMES = tuple(TASKS)",
+        'TASK_NAMES = tuple(TASKS) + ("docking",)',
+        ["tests/test_architecture.py::test_no_file_outside_tasks_names_a_task"],
+        "a command copies a task name instead of reading the registry"),
+    "flight_tier_imports_torch": (
+        "hypergnc/tasks/base.py",
+        "from hypergnc._lazy import torch",
+        "import torch",
+        ["tests/test_architecture.py::test_the_flight_tier_imports_with_torch_blocked"],
+        "the task descriptions (and with them the runtime) need torch on the flight computer"),
+    "upward_import": (
+        "hypergnc/runtime/mission.py",
+        "from hypergnc.spec import PolicySpec, validate_embedding",
+        "from hypergnc.spec import PolicySpec, validate_embedding\nfrom hypergnc.hil import plant  # noqa: F401",
+        ["tests/test_architecture.py::test_imports_point_down_the_layers"],
+        "the flight runtime imports the HIL rig"),
 }
 
 

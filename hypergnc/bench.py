@@ -54,14 +54,10 @@ def bench_mujoco_reference(robot: str, steps: int = 20000) -> float | None:
         import mujoco
     except ImportError:
         return None
-    if robot == "intball2":
-        body = '<freejoint/><geom type="sphere" size="0.1" mass="3.3"/>'
-    else:
-        body = ('<joint type="slide" axis="1 0 0"/><joint type="slide" axis="0 1 0"/>'
-                '<joint type="hinge" axis="0 0 1"/><geom type="cylinder" size="0.3 0.25" mass="5"/>')
-    xml = (f'<mujoco><option timestep="{1 / 60}" gravity="0 0 0"/><worldbody><body name="robot">{body}'
-           f'</body></worldbody></mujoco>')
-    model = mujoco.MjModel.from_xml_string(xml)
+    from hypergnc.robots import load_robot
+    from hypergnc.twin.mjcf import build_mjcf
+
+    model = mujoco.MjModel.from_xml_string(build_mjcf(load_robot(robot), walls=False))  # the twin's own model
     data = mujoco.MjData(model)
     data.qvel[:] = 0.1
     t0 = time.perf_counter()

@@ -8,9 +8,10 @@ import click
 
 from hypergnc import __version__
 from hypergnc.links import LINKS
+from hypergnc.robots import ROBOTS
 from hypergnc.tasks import TASKS
 
-ROBOT_NAMES = ("intball2", "floating_platform")
+ROBOT_NAMES = tuple(ROBOTS)
 
 
 def _write_json(path: str | None, payload) -> None:

@@ -3,7 +3,11 @@
 A ``PolicySpec`` says which robot a policy flies, at which control period, what each observation number means
 (named, aligned slots with units and frames), what each action number means and how it is scaled, the embedding's
 dimensions and each task's sampling ranges (paper Table "Semantic Embedding"), and the normalizer. It is written as
-``spec.json`` beside every checkpoint and inside every bundle. Nothing downstream re-derives these facts.
+``spec.json`` beside every checkpoint and inside every bundle. Nothing downstream re-derives these facts: export
+and eval read the checkpoint's spec (``hypergnc.train.evaluate.LoadedPolicy``), the runtime, the twin and the HIL
+rig read the bundle's. Version 2 adds typed fields for what version 1 kept in the untyped ``extra`` (the network,
+the method and iteration) and for what only ``config.yaml`` held (the domain randomization, each task's parameters);
+version 1 files still read (their ``extra`` is mapped onto the typed fields).
 """
 
 from __future__ import annotations
@@ -15,7 +19,12 @@ from typing import Any
 
 import numpy as np
 
-SPEC_VERSION = 1
+from hypergnc.randomization import RandomizationCfg
+
+SPEC_VERSION = 2
+READABLE_VERSIONS = (1, 2)
+NETWORK_KINDS = ("hyper", "mlp")
+ACTIVATION_NAMES = ("tanh", "elu", "relu", "identity")
 EMBEDDING_DIMS = ("pos", "att", "vel", "brake", "safe")
 
 
@@ -60,6 +69,8 @@ class TaskSpec:
     embedding_high: tuple[float, ...]
     slots: tuple[str, ...]
     trained: bool = True  # False: a zero-shot composition task, never seen in training
+    params: dict[str, Any] = field(default_factory=dict)
+    """The task's configuration the policy was trained / evaluated with (its ``Cfg`` in ``hypergnc/tasks/``)."""
     validated: bool | None = None  # passed TaskInfo.validation in `hypergnc eval` (None: not evaluated at export)
 
     def embedding_mean(self) -> tuple[float, ...]:
@@ -78,6 +89,18 @@ class ActionSpec:
 
 
 @dataclass(frozen=True)
+class NetworkSpec:
+    """How to read ``weights.npz`` (``hypergnc.runtime.network.Network``)."""
+
+    kind: str  # "hyper": rank-1 modulated layers with generators; "mlp": plain layers
+    num_layers: int
+    output: str  # "beta" (mean of the Beta head, in [0, 1]) or "gaussian" (mean, clipped to [0, 1])
+    activation: str  # hidden layers
+    generator_activation: str = "elu"
+    head_scale: float = 1.0  # the rank-1 heads' scale s
+
+
+@dataclass(frozen=True)
 class PolicySpec:
     robot: str
     dof: int
@@ -91,6 +114,11 @@ class PolicySpec:
     obstacle_range: float = 3.0  # [m] proximity encoding range, see tasks/obstacles.py
     robot_radius: float = 0.0  # [m] collision radius (obstacle clearance is measured from it)
     normalizer: dict[str, list[float]] | None = None  # {"mean": [...], "std": [...]} of the policy observation
+    normalizer_eps: float | None = None  # (x - mean) / (std + eps)
+    network: NetworkSpec | None = None  # exported bundles: the actor
+    method: str | None = None  # the training method (hypergnc, mtrl, ...)
+    iteration: int | None = None  # the checkpoint's PPO iteration
+    randomization: RandomizationCfg | None = None  # the domain randomization it was trained with
     version: int = SPEC_VERSION
     extra: dict[str, Any] = field(default_factory=dict)
 
@@ -130,8 +158,9 @@ class PolicySpec:
         if not isinstance(data, dict):
             raise SpecError("spec: expected a JSON object at the top level")
         version = _get(data, "version", int, "spec")
-        if version != SPEC_VERSION:
-            raise SpecError(f"spec.version: unknown format version {version} (this hypergnc reads {SPEC_VERSION})")
+        if version not in READABLE_VERSIONS:
+            raise SpecError(f"spec.version: unknown format version {version} (this hypergnc reads "
+                            f"{', '.join(map(str, READABLE_VERSIONS))})")
         slots = []
         offset = 0
         for i, s in enumerate(_get(data, "obs_slots", list, "spec")):
@@ -171,9 +200,12 @@ class PolicySpec:
             hi = tuple(float(x) for x in _get(t, "embedding_high", list, where))
             if len(lo) != len(dims) or len(hi) != len(dims):
                 raise SpecError(f"{where}.embedding_low/high: need {len(dims)} values")
+            params = t.get("params", {})
+            if not isinstance(params, dict):
+                raise SpecError(f"{where}.params: expected an object")
             tasks.append(TaskSpec(name=_get(t, "name", str, where), embedding_low=lo, embedding_high=hi,
                                   slots=tuple(_get(t, "slots", list, where)), trained=bool(t.get("trained", True)),
-                                  validated=_optional_bool(t, "validated", where)))
+                                  params=params, validated=_optional_bool(t, "validated", where)))
         control_dt = float(_get(data, "control_dt", (int, float), "spec"))
         if not (math.isfinite(control_dt) and 0.0 < control_dt <= 10.0):
             raise SpecError(f"spec.control_dt: must be a control period in (0, 10] s, got {control_dt}")
@@ -186,6 +218,14 @@ class PolicySpec:
                 values = _get(norm, key, list, "spec.normalizer")
                 if len(values) != offset:
                     raise SpecError(f"spec.normalizer.{key}: {len(values)} values for an observation of {offset}")
+        extra = data.get("extra", {}) or {}
+        if not isinstance(extra, dict):
+            raise SpecError("spec.extra: expected an object")
+        extra = dict(extra)
+        if version == 1:  # typed in version 2
+            for key in ("network", "method", "iteration", "normalizer_eps"):
+                if key in extra and key not in data:
+                    data = dict(data, **{key: extra.pop(key)})
         return cls(
             robot=_get(data, "robot", str, "spec"),
             dof=dof,
@@ -199,8 +239,13 @@ class PolicySpec:
             obstacle_range=float(_get(data, "obstacle_range", (int, float), "spec")),
             robot_radius=float(_get(data, "robot_radius", (int, float), "spec")),
             normalizer=norm,
-            version=version,
-            extra=data.get("extra", {}) or {},
+            normalizer_eps=_optional_number(data, "normalizer_eps", "spec"),
+            network=_network(data.get("network")),
+            method=_optional(data, "method", str, "spec"),
+            iteration=_optional(data, "iteration", int, "spec"),
+            randomization=_randomization(data.get("randomization")),
+            version=SPEC_VERSION,  # read into today's format (version 1's extra is mapped above)
+            extra=extra,
         )
 
     @classmethod
@@ -215,6 +260,59 @@ class PolicySpec:
     def load(cls, path) -> PolicySpec:
         with open(path) as fh:
             return cls.from_json(fh.read())
+
+
+def _optional(data: dict, key: str, kind, where: str):
+    return None if data.get(key) is None else _get(data, key, kind, where)
+
+
+def _optional_number(data: dict, key: str, where: str) -> float | None:
+    value = _optional(data, key, (int, float), where)
+    if value is not None and not math.isfinite(value):
+        raise SpecError(f"{where}.{key}: must be finite, got {value}")
+    return None if value is None else float(value)
+
+
+def _network(data) -> NetworkSpec | None:
+    if data is None:
+        return None
+    where = "spec.network"
+    kind = _get(data, "kind", str, where)
+    if kind not in NETWORK_KINDS:
+        raise SpecError(f"{where}.kind: must be one of {', '.join(NETWORK_KINDS)}, got {kind!r}")
+    output = _get(data, "output", str, where)
+    if output not in ("beta", "gaussian"):
+        raise SpecError(f"{where}.output: must be 'beta' or 'gaussian', got {output!r}")
+    acts = {}
+    for key in ("activation", "generator_activation"):
+        acts[key] = data.get(key, "elu") if key == "generator_activation" else _get(data, key, str, where)
+        if acts[key] not in ACTIVATION_NAMES:
+            raise SpecError(f"{where}.{key}: must be one of {', '.join(ACTIVATION_NAMES)}, got {acts[key]!r}")
+    num_layers = _get(data, "num_layers", int, where)
+    if num_layers < 1:
+        raise SpecError(f"{where}.num_layers: must be >= 1, got {num_layers}")
+    scale = _optional_number(data, "head_scale", where)
+    return NetworkSpec(kind, num_layers, output, acts["activation"], acts["generator_activation"],
+                       1.0 if scale is None else scale)
+
+
+def _randomization(data) -> RandomizationCfg | None:
+    if data is None:
+        return None
+    where = "spec.randomization"
+    if not isinstance(data, dict):
+        raise SpecError(f"{where}: expected an object")
+    fields = RandomizationCfg.__dataclass_fields__
+    unknown = sorted(set(data) - set(fields))
+    if unknown:
+        raise SpecError(f"{where}: unknown field(s) {', '.join(unknown)} (known: {', '.join(fields)})")
+    values = {k: _optional_number(data, k, where) for k in data}
+    cfg = RandomizationCfg(**{k: v for k, v in values.items() if v is not None})
+    try:
+        cfg.validate()
+    except ValueError as exc:
+        raise SpecError(f"spec.{exc}") from None
+    return cfg
 
 
 def _optional_bool(data: dict, key: str, where: str) -> bool | None:

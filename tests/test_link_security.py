@@ -4,6 +4,7 @@ link checks (issue items in the docstrings) and asserts the failsafe holds over 
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 import socket
@@ -592,7 +593,7 @@ def test_a_bundle_with_an_inf_weight_never_commands_thrust(policy, link, tmp_pat
     from hypergnc.runtime.network import Network
 
     good = Policy.load(FP)
-    bad_policy = Policy(good.spec, Network(weights, good.spec.extra["network"]), good.manifest, {})
+    bad_policy = Policy(good.spec, Network(weights, dataclasses.asdict(good.spec.network)), good.manifest, {})
     d, tr, sent, send = link(arm=True)
     d.policy = bad_policy
     for k in range(3):

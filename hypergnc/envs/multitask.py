@@ -13,6 +13,7 @@ Observation groups (TensorDict): ``policy`` and ``critic`` (the aligned observat
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -41,10 +42,8 @@ class RobotRewardCfg:
 
     @classmethod
     def for_robot(cls, robot: str) -> RobotRewardCfg:
-        if robot == "intball2":
-            return cls(action_rate=-0.015, thruster_torque=-0.25, net_reaction_torque=-0.05)
-        # The platform has no rotors; the paper gives no robot-level terms for it.
-        return cls()
+        """The robot file's defaults (``RobotCfg.training_reward``)."""
+        return cls(**load_robot(robot).training_reward)
 
 
 @dataclass
@@ -96,6 +95,19 @@ class EnvCfg:
     """Per-task config objects (task name → its Cfg dataclass) replacing the defaults."""
 
 
+def evaluation_cfg(train: EnvCfg, task: str, episodes: int, seed: int, **overrides) -> EnvCfg:
+    """The env a trained policy is evaluated in: its training env (robot, observation layout, randomization, task
+    configs, robot reward) with one task of ``episodes`` envs, embeddings drawn once per episode from the paper's
+    table, and every training-only option off (embedding noise, priority rewards, the widened active range, the
+    obstacle curriculum). The one-hot task id refers to the training tasks (a zero-shot task gets all zeros)."""
+    fields = dict(tasks=(task,), envs_per_task=episodes, seed=seed, embedding_sampling="episode",
+                  embedding_noise=0.0, embedding_override=None, priority_rewards=False, embedding_active_low=None,
+                  curriculum_steps=0, sim=SimCfg(control_dt=train.sim.control_dt, physics_dt=train.sim.physics_dt),
+                  task_id_tasks=tuple(train.tasks))
+    fields.update(overrides)
+    return dataclasses.replace(train, **fields)
+
+
 def build_spec(cfg: EnvCfg) -> PolicySpec:
     """The PolicySpec of policies trained on this env config (zero-shot tasks always listed)."""
     robot = load_robot(cfg.robot)
@@ -103,7 +115,8 @@ def build_spec(cfg: EnvCfg) -> PolicySpec:
     names = list(cfg.tasks) + [t for t in TASKS if t not in cfg.tasks]
     tasks = tuple(
         TaskSpec(name=t, embedding_low=table[t][0], embedding_high=table[t][1], slots=TASKS[t].slots,
-                 trained=t in cfg.tasks)
+                 trained=t in cfg.tasks,
+                 params=_jsonable(dataclasses.asdict(cfg.task_cfgs.get(t) or TASKS[t].cfg_cls())))
         for t in names
     )
     return PolicySpec(
@@ -118,7 +131,17 @@ def build_spec(cfg: EnvCfg) -> PolicySpec:
         num_obstacles_observed=cfg.num_obstacles_observed,
         obstacle_range=cfg.obstacle_range,
         robot_radius=robot.radius,
+        randomization=cfg.randomization,
     )
+
+
+def _jsonable(value):
+    """Task config values as JSON types (tuples as lists), so that a spec read back from JSON compares equal."""
+    if isinstance(value, dict):
+        return {k: _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    return value
 
 
 class MultiTaskEnv(VecEnv):

@@ -16,7 +16,7 @@ import torch
 
 from hypergnc.bundle import BUNDLE_FORMAT_VERSION, sha256_bytes, sha256_file, write_manifest
 from hypergnc.runtime.network import Network
-from hypergnc.spec import PolicySpec
+from hypergnc.spec import SPEC_VERSION, PolicySpec
 from hypergnc.tasks import TASKS
 from hypergnc.train.evaluate import LoadedPolicy
 from hypergnc.train.models import HyperModel
@@ -125,8 +125,8 @@ def export_bundle(checkpoint: str | Path, out_dir: str | Path, embedding: tuple[
     for t in spec_dict["tasks"]:
         t["validated"] = (validated or {}).get(t["name"])
     spec_dict["normalizer"] = {"mean": arrays["norm_mean"].tolist(), "std": arrays["norm_std"].tolist()}
-    spec_dict["extra"] = {"network": info, "method": policy.cfg.method, "iteration": policy.ckpt["iteration"],
-                          "normalizer_eps": float(arrays["norm_eps"])}
+    spec_dict.update(network=info, method=policy.cfg.method, iteration=policy.ckpt["iteration"],
+                     normalizer_eps=float(arrays["norm_eps"]), version=SPEC_VERSION)
     spec = PolicySpec.from_dict(json.loads(json.dumps(spec_dict)))
     out.mkdir(parents=True, exist_ok=True)
     spec_text = spec.to_json()

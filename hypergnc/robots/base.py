@@ -42,6 +42,10 @@ class RobotCfg:
     reaction_polarity: tuple[float, ...] = ()  # ±1 per thruster (empty: no reaction torque)
     shared_supply: bool = False  # binary thrusters split one supply: thrust_i = a_i · max_thrust / Σ a_j
     sources: dict[str, str] = field(default_factory=dict, compare=False, hash=False)
+    training_reward: dict[str, float] = field(default_factory=dict, compare=False, hash=False)
+    """Robot-level reward terms training adds to every task (``envs.RobotRewardCfg`` fields; empty: none)."""
+    training_randomization: dict[str, float] = field(default_factory=dict, compare=False, hash=False)
+    """Domain randomization training uses by default (``randomization.RandomizationCfg`` fields; empty: nominal)."""
 
     def __post_init__(self) -> None:
         if self.dof not in (3, 6):

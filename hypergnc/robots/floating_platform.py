@@ -27,6 +27,10 @@ def make(shared_supply: bool = False) -> RobotCfg:
             dirs.append((math.cos(phi + sign * math.pi / 2), math.sin(phi + sign * math.pi / 2)))
     return RobotCfg(
         name="floating_platform",
+        # The platform has no rotors; the paper gives no robot-level reward terms for it.
+        training_reward={},
+        # The ranges the paper's deployed platform policy was trained with [paper §Sim-to-real].
+        training_randomization={"mass_offset": 0.15, "com_offset": 0.15, "force": 0.2, "torque": 0.2},
         dof=3,
         mass=MASS,
         inertia=(INERTIA_Z,),

@@ -53,6 +53,10 @@ def make() -> RobotCfg:
         action_type="continuous",
         reaction_coef=0.078,  # [N·m/N] rotor reaction torque [ref]
         reaction_polarity=(1.0, -1.0, 1.0, -1.0, 1.0, -1.0, 1.0, -1.0),  # [ref]
+        # action-rate, per-thruster lever-arm + drag torque and net rotor reaction torque penalties [ref]
+        training_reward={"action_rate": -0.015, "thruster_torque": -0.25, "net_reaction_torque": -0.05},
+        # trained without randomization (the paper randomizes only the deployed platform policy)
+        training_randomization={},
         sources={
             "mass": "ref: Hyper-GNC Int-Ball2 asset, 3.3 kg",
             "inertia": "inferred: solid sphere 2/5 m r^2, r = 0.1 m",

@@ -2,7 +2,7 @@
 
 ``weights.npz`` holds, per layer i, the base ``l{i}.weight`` (out, in) and ``l{i}.bias``, and for a hypernet its
 generator ``l{i}.gen{j}.weight/bias`` and rank-1 heads ``l{i}.heads.weight/bias``; plus the observation normalizer
-``norm_mean``, ``norm_std``, ``norm_eps`` (rsl_rl: (x − mean) / (std + eps)). ``spec.extra["network"]`` says how to
+``norm_mean``, ``norm_std``, ``norm_eps`` (rsl_rl: (x − mean) / (std + eps)). ``spec.network`` says how to
 read them. The formulas are those of ``hypergnc.train.hypernet`` (W_dyn = W ∘ (1 + s q kᵀ) + s q' k'ᵀ, ...).
 """
 
@@ -53,11 +53,11 @@ class Network:
             self.output = info["output"]
             num_layers = int(info["num_layers"])
         except KeyError as exc:
-            raise BundleFormatError(f"spec.json: extra.network.{exc.args[0]} missing") from None
+            raise BundleFormatError(f"spec.json: network.{exc.args[0]} missing") from None
         if self.kind not in ("hyper", "mlp"):
-            raise BundleFormatError(f"spec.json: extra.network.kind must be 'hyper' or 'mlp', got {self.kind!r}")
+            raise BundleFormatError(f"spec.json: network.kind must be 'hyper' or 'mlp', got {self.kind!r}")
         if self.output not in ("beta", "gaussian"):
-            raise BundleFormatError("spec.json: extra.network.output must be 'beta' or 'gaussian'")
+            raise BundleFormatError("spec.json: network.output must be 'beta' or 'gaussian'")
         for name in (self.activation, self.generator_activation):
             if name not in ACTIVATIONS:
                 raise BundleFormatError(f"spec.json: unknown activation {name!r}")

@@ -71,7 +71,7 @@ class ObservationBuilder:
 
     def obstacle_obs(self, att, pos_w, obstacles) -> tuple[np.ndarray, bool]:
         k = self.spec.num_obstacles_observed
-        width = 4 if self.dof == 6 else 3
+        width = self.slots["obstacles"].size // max(k, 1)  # the spec's encoding: proximity + bearing
         out = np.zeros(k * width)
         if not obstacles:
             return out, False

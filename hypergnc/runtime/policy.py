@@ -12,6 +12,7 @@ failsafe.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 
@@ -61,9 +62,9 @@ class Policy:
             spec = PolicySpec.from_json(files["spec.json"].decode())
         except SpecError as exc:
             raise BundleError(f"{bundle_dir / 'spec.json'}: {exc}") from None
-        info = spec.extra.get("network")
-        if not isinstance(info, dict):
-            raise BundleError(f"{bundle_dir / 'spec.json'}: extra.network missing (not an exported bundle)")
+        if spec.network is None:
+            raise BundleError(f"{bundle_dir / 'spec.json'}: network missing (not an exported bundle)")
+        info = dataclasses.asdict(spec.network)
         try:
             network = Network.from_npz_bytes(files["weights.npz"], info)
         except BundleFormatError as exc:
@@ -250,7 +251,7 @@ class Policy:
     # ------------------------------------------------------------------ info
     def describe(self) -> str:
         s = self.spec
-        return (f"{s.robot} policy ({s.extra.get('method', '?')}, iteration {s.extra.get('iteration', '?')}), "
+        return (f"{s.robot} policy ({s.method or '?'}, iteration {'?' if s.iteration is None else s.iteration}), "
                 f"{s.obs_dim} observations -> {s.action.num_thrusters} {s.action.kind} thrusters at "
                 f"{1 / s.control_dt:.0f} Hz, engine {self.engine}")
 

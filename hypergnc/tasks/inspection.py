@@ -41,7 +41,7 @@ def observe_goal_sequence(builder, obs: np.ndarray, frame, mission) -> None:
             p, a = mission.goals[k]
             blocks.append(np.concatenate((builder.pos_obs(frame.att, frame.pos, p), builder.att_obs(frame.att, a))))
         else:
-            blocks.append(np.zeros(3 + (6 if builder.dof == 6 else 2)))
+            blocks.append(np.zeros(builder.slots["next_goals"].size // builder.spec.num_next_goals))
     builder.put(obs, "next_goals", np.concatenate(blocks))
 
 

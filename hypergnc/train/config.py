@@ -10,6 +10,7 @@ from dataclasses import dataclass, field
 import yaml
 
 from hypergnc.envs import EnvCfg
+from hypergnc.robots import ROBOTS
 from hypergnc.sim import RandomizationCfg, SimCfg
 from hypergnc.tasks import POSE_TASK, TRAINING_TASKS
 
@@ -107,15 +108,14 @@ def preset(method: str, robot: str = "intball2", task: str | None = None) -> Tra
     """The configuration of a method on a robot (single: one task, ``POSE_TASK`` by default)."""
     if method not in METHODS:
         raise ValueError(f"unknown method {method!r}; choose from {', '.join(METHODS)}")
-    if robot not in ("intball2", "floating_platform"):
-        raise ValueError(f"unknown robot {robot!r}; choose intball2 or floating_platform")
+    if robot not in ROBOTS:
+        raise ValueError(f"unknown robot {robot!r}; choose {' or '.join(ROBOTS)}")
     tasks = TRAINING_TASKS
     if method == "single" or task is not None:
         tasks = (task or POSE_TASK,)
     env = EnvCfg(robot=robot, tasks=tasks, envs_per_task=4096 // len(tasks) if len(tasks) <= 4 else 1024)
-    if robot == "floating_platform":
-        # The deployed platform policy's domain randomization [paper §Sim-to-real].
-        env.randomization = RandomizationCfg.paper()
+    # The robot file's default randomization (the platform: the paper's deployed policy's).
+    env.randomization = RandomizationCfg(**ROBOTS[robot]().training_randomization)
     return TrainCfg(method=method, robot=robot, env=env)
 
 

@@ -10,22 +10,54 @@ velocities and inspection's attitude error, success rate in percent. Reported: m
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import io
 import math
 from pathlib import Path
 
 import torch
 
-from hypergnc.envs import EnvCfg, MultiTaskEnv
-from hypergnc.sim import SimCfg
+from hypergnc.envs import MultiTaskEnv
+from hypergnc.envs.multitask import evaluation_cfg
+from hypergnc.spec import PolicySpec
 from hypergnc.tasks import POSE_TASK, TASKS, TRAINING_TASKS, ZERO_SHOT_TASKS
 from hypergnc.train.config import load_yaml
-from hypergnc.train.runner import load_checkpoint, rsl_rl_cfg
+from hypergnc.train.runner import TrainError, load_checkpoint, rsl_rl_cfg
 
 # The paper's two tables: each task's own columns (TaskInfo.table) and the Hyper-GNC row (TaskInfo.paper, FACTS §7)
 TABLE_TRAIN = tuple((t, TASKS[t].table) for t in TRAINING_TASKS)
 TABLE_ZERO_SHOT = tuple((t, TASKS[t].table) for t in ZERO_SHOT_TASKS)
 PAPER_HYPERGNC = {t: dict(info.paper) for t, info in TASKS.items()}
+
+
+CONTRACT_FIELDS = ("robot", "dof", "control_dt", "obs_slots", "action", "embedding_dims", "num_next_goals",
+                   "num_obstacles_observed", "obstacle_range", "robot_radius")
+
+
+def checkpoint_spec(ckpt: dict, built: PolicySpec, path) -> PolicySpec:
+    """The checkpoint's own spec (``spec_json``, written when it was trained): the contract export and eval work
+    to. Fields a spec of an older format lacks (randomization, task parameters) are taken from ``built`` (what this
+    hypergnc builds for the checkpoint's config); where both say something they must agree, else the checkpoint is
+    refused (today's code would feed its policy a different observation or action)."""
+    text = ckpt.get("spec_json")
+    if not text:
+        return built
+    stored = PolicySpec.from_json(text)
+    problems = [f for f in CONTRACT_FIELDS if getattr(stored, f) != getattr(built, f)]
+    ours = {t.name: t for t in built.tasks}
+    for t in stored.tasks:
+        b = ours.get(t.name)
+        if b is None:
+            problems.append(f"tasks.{t.name} (unknown to this hypergnc)")
+        elif (t.embedding_low, t.embedding_high, t.slots) != (b.embedding_low, b.embedding_high, b.slots):
+            problems.append(f"tasks.{t.name} (embedding range or slots)")
+    if problems:
+        raise TrainError(f"{path}: its spec differs from what this hypergnc builds for its config in "
+                         f"{', '.join(problems)}; evaluate or export it with the hypergnc version that trained it")
+    tasks = tuple(dataclasses.replace(t, params=t.params or ours[t.name].params) for t in stored.tasks)
+    extra_tasks = tuple(b for name, b in ours.items() if name not in {t.name for t in stored.tasks})
+    return dataclasses.replace(stored, tasks=tasks + extra_tasks,
+                               randomization=stored.randomization or built.randomization)
 
 
 class LoadedPolicy:
@@ -48,19 +80,12 @@ class LoadedPolicy:
         self.actor.load_state_dict(self.ckpt["alg"]["actor_state_dict"])
         self.actor.eval()
         self.obs_groups = groups
-        self.spec = env.spec
+        self.spec = checkpoint_spec(self.ckpt, env.spec, self.path)
 
     def make_env(self, task: str, episodes: int, seed: int, randomization=None, **kw) -> MultiTaskEnv:
-        cfg = EnvCfg(
-            robot=self.cfg.robot, tasks=(task,), envs_per_task=episodes, seed=seed,
-            episode_length_s=self.cfg.env.episode_length_s, embedding_sampling="episode",
-            num_next_goals=self.cfg.env.num_next_goals, num_obstacles_observed=self.cfg.env.num_obstacles_observed,
-            obstacle_range=self.cfg.env.obstacle_range, curriculum_steps=0,
-            sim=SimCfg(control_dt=self.cfg.env.sim.control_dt, physics_dt=self.cfg.env.sim.physics_dt),
-            randomization=randomization if randomization is not None else self.cfg.env.randomization,
-            robot_reward=self.cfg.env.robot_reward, task_id_tasks=tuple(self.cfg.env.tasks), **kw,
-        )
-        return MultiTaskEnv(cfg, device=self.device)
+        if randomization is not None:
+            kw["randomization"] = randomization
+        return MultiTaskEnv(evaluation_cfg(self.cfg.env, task, episodes, seed, **kw), device=self.device)
 
     @torch.inference_mode()
     def act(self, obs) -> torch.Tensor:

@@ -132,7 +132,9 @@ class Runner:
         seed = cfg.seed + self.rank
         torch.manual_seed(seed)
         cfg.env.seed = seed
-        cfg.env.robot = cfg.robot
+        if cfg.env.robot != cfg.robot:  # both say which robot: they must agree (no silent override)
+            raise TrainError(f"env.robot is {cfg.env.robot!r} but robot is {cfg.robot!r}: set the robot with --robot "
+                             "(it sets both)")
         cfg.env.curriculum_steps = cfg.num_steps_per_env * (cfg.curriculum_iterations or cfg.iterations)
         self.env = MultiTaskEnv(cfg.env, device=device)
         continuous = self.env.robot.action_type == "continuous"

@@ -15,19 +15,17 @@ import numpy as np
 
 
 def _env_for_bundle(bundle: Path, task: str, episodes: int, seed: int):
-    from hypergnc.envs import EnvCfg, MultiTaskEnv
-    from hypergnc.sim import SimCfg
+    """``hypergnc eval``'s env for one task of the bundle's policy (the training config beside the bundle, with the
+    evaluation settings of ``hypergnc.envs.multitask.evaluation_cfg``), uncompiled: the twin replaces its physics."""
+    import dataclasses
+
+    from hypergnc.envs import MultiTaskEnv
+    from hypergnc.envs.multitask import evaluation_cfg
     from hypergnc.train.config import load_yaml
 
     cfg = load_yaml((bundle / "config.yaml").read_text())
-    env_cfg = EnvCfg(robot=cfg.robot, tasks=(task,), envs_per_task=episodes, seed=seed,
-                     episode_length_s=cfg.env.episode_length_s, embedding_sampling="episode",
-                     num_next_goals=cfg.env.num_next_goals, num_obstacles_observed=cfg.env.num_obstacles_observed,
-                     obstacle_range=cfg.env.obstacle_range, curriculum_steps=0,
-                     sim=SimCfg(control_dt=cfg.env.sim.control_dt, physics_dt=cfg.env.sim.physics_dt, compile=False),
-                     randomization=cfg.env.randomization, robot_reward=cfg.env.robot_reward,
-                     task_id_tasks=tuple(cfg.env.tasks))
-    return MultiTaskEnv(env_cfg)
+    env_cfg = evaluation_cfg(cfg.env, task, episodes, seed)
+    return MultiTaskEnv(dataclasses.replace(env_cfg, sim=dataclasses.replace(env_cfg.sim, compile=False)))
 
 
 class _TwinBackedSim:
