@@ -111,7 +111,8 @@ MUTANTS = {
         "trajectory-mean metrics (velocity tracking) report the last step only"),
     "runtime_inspection_heading_dropped": (
         "hypergnc/tasks/info.py",
-        "        if np.linalg.norm(np.asarray(gp) - np.asarray(pos)) < tol_m and heading_error(dof, att, ga) < tol_rad:",
+        "        if np.linalg.norm(np.asarray(gp) - np.asarray(pos)) < tol_m and heading_error(dof, att, ga) < tol_rad"
+        ":",
         "        if np.linalg.norm(np.asarray(gp) - np.asarray(pos)) < tol_m:",
         ["tests/test_runtime_observation.py::test_advance_inspection_needs_position_and_heading"],
         "the flight side counts an inspection goal reached at the position with any heading"),

@@ -281,12 +281,17 @@ class _BadPolicy:
     def act(self, obs):
         if self.mode == "nan":
             return np.full(8, np.nan)
+        if self.mode == "half_open":  # a binary-valve command that is neither 0 nor 1
+            return np.full(8, 0.7)
+        if self.mode == "short":
+            return np.ones(7)
         raise RuntimeError("engine failure")
 
 
-@pytest.mark.parametrize("mode", ["nan", "raise"])
+@pytest.mark.parametrize("mode", ["nan", "raise", "half_open", "short"])
 def test_a_failing_policy_goes_safe_and_the_loop_lives(policy, link, mode):
-    """Item 11: a NaN command (one inf weight) reached the link, and a non-ValueError from act() ended the loop."""
+    """Item 11: a NaN command (one inf weight) reached the link, and a non-ValueError from act() ended the loop; a
+    binary robot's command that is not 0/1, or of the wrong size, is malformed: never thresholded into open valves."""
     d, tr, sent, send = link(arm=True)
     d.policy = _BadPolicy(policy, mode)
     for k in range(3):

@@ -25,7 +25,7 @@ from hypergnc.robots import load_robot
 from hypergnc.sim import RandomizationCfg, RigidBodySim, SimCfg
 from hypergnc.spec import EMBEDDING_DIMS, ActionSpec, PolicySpec, TaskSpec, observation_slots
 from hypergnc.tasks import MEAN, SUCCESS, TASKS, TRAINING_TASKS, embedding_table
-from hypergnc.tasks.base import TaskContext
+from hypergnc.tasks.base import TaskContext, load_tensor_state, tensor_state
 from hypergnc.tasks.geometry import Geometry
 
 
@@ -142,6 +142,9 @@ def _jsonable(value):
     if isinstance(value, (list, tuple)):
         return [_jsonable(v) for v in value]
     return value
+
+
+ENV_COUNTERS = ("common_step_counter", "_next_embedding_id")  # plain ints the exact resume keeps
 
 
 class MultiTaskEnv(VecEnv):
@@ -428,51 +431,35 @@ class MultiTaskEnv(VecEnv):
         return self.get_observations()
 
     # ------------------------------------------------------------------ checkpointing
-    def _stateful_objects(self) -> dict[str, object]:
-        objs: dict[str, object] = {"env": self, "sim": self.sim}
-        for task in self.tasks:
-            objs[f"task.{task.name}"] = task
-            if hasattr(task, "field"):
-                objs[f"field.{task.name}"] = task.field
-        return objs
-
     def state_dict(self) -> dict[str, Any]:
         """Every tensor, generator state and counter of the env, sim and tasks (resume gives identical runs)."""
-        out: dict[str, Any] = {}
-        for prefix, obj in self._stateful_objects().items():
-            for key, value in vars(obj).items():
-                name = f"{prefix}.{key}"
-                if isinstance(value, torch.Tensor):
-                    out[name] = value.detach().clone()
-                elif isinstance(value, torch.Generator):
-                    out[name] = value.get_state()
-                elif isinstance(value, dict) and value and all(
-                        isinstance(v, dict) for v in value.values()):
-                    out[name] = {k: {m: t.clone() for m, t in d.items()} for k, d in value.items()}
-                elif key in ("common_step_counter", "num_active", "_next_embedding_id"):
-                    out[name] = value
+        out = {f"env.{k}": v for k, v in tensor_state(self, ENV_COUNTERS).items()}
+        out.update({f"sim.{k}": v for k, v in tensor_state(self.sim).items()})
+        for task in self.tasks:
+            for k, v in task.state_dict().items():  # "field.x": the task's obstacle field
+                out[f"field.{task.name}.{k[6:]}" if k.startswith("field.") else f"task.{task.name}.{k}"] = v
         return out
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        objs = self._stateful_objects()
+        groups: dict[str, dict[str, Any]] = {}
         for name, value in state.items():
             prefix, key = name.rsplit(".", 1)
-            if prefix not in objs or not hasattr(objs[prefix], key):
-                raise ValueError(f"env state: {name!r} does not belong to this env (different tasks or robot?)")
-            current = getattr(objs[prefix], key)
-            if isinstance(current, torch.Tensor):
-                if current.shape != value.shape:
-                    raise ValueError(f"env state: {name} has shape {tuple(value.shape)}, "
-                                     f"env has {tuple(current.shape)}")
-                current.copy_(value)
-            elif isinstance(current, torch.Generator):
-                current.set_state(value)
-            elif isinstance(current, dict):
-                for k, d in value.items():
-                    for m, t in d.items():
-                        current[k][m].copy_(t)
+            groups.setdefault(prefix, {})[key] = value
+        tasks = {t.name: t for t in self.tasks}
+        per_task: dict[str, dict[str, Any]] = {}
+        for prefix, values in groups.items():
+            kind, _, task = prefix.partition(".")
+            if prefix == "env":
+                load_tensor_state(self, values, "env", ENV_COUNTERS)
+            elif prefix == "sim":
+                load_tensor_state(self.sim, values, "sim")
+            elif kind in ("task", "field") and task in tasks:
+                per_task.setdefault(task, {}).update(
+                    {(f"field.{k}" if kind == "field" else k): v for k, v in values.items()})
             else:
-                setattr(objs[prefix], key, value)
+                raise ValueError(f"env state: {prefix!r} does not belong to this env (different tasks or robot?)")
+        for task, values in per_task.items():
+            tasks[task].load_state_dict(values)
 
     def pop_episode_stats(self) -> dict[str, float]:
         """Mean return of the episodes finished per task since the last call (host sync; call at log time)."""

@@ -19,7 +19,7 @@ from hypergnc.runtime.network import Network
 from hypergnc.spec import SPEC_VERSION, PolicySpec
 from hypergnc.tasks import TASKS
 from hypergnc.train.evaluate import LoadedPolicy
-from hypergnc.train.models import HyperModel
+from hypergnc.train.models import to_network
 
 
 class ExportError(ValueError):
@@ -32,41 +32,9 @@ def extract(policy: LoadedPolicy) -> tuple[dict[str, np.ndarray], dict]:
     if list(policy.obs_groups["actor"]) != ["policy"]:
         raise ExportError(f"method {policy.cfg.method!r}: its actor reads {policy.obs_groups['actor']}; export "
                           "supports actors that read the policy observation only (hypergnc*, mtrl, single)")
-    arrays: dict[str, np.ndarray] = {}
-
-    def put(key, t):
-        arrays[key] = t.detach().cpu().float().numpy()  # float32, exactly the trained parameters
-
     continuous = policy.spec.action.kind == "continuous"
-    info = {"output": "beta" if continuous else "gaussian", "activation": policy.cfg.model.actor_activation,
-            "generator_activation": policy.cfg.model.generator_activation}
-    if isinstance(actor, HyperModel):
-        layers = actor.mlp.layers
-        info.update(kind="hyper", num_layers=len(layers), head_scale=float(layers[0].scale))
-        for i, layer in enumerate(layers):
-            put(f"l{i}.weight", layer.weight)
-            put(f"l{i}.bias", layer.bias)
-            linears = [m for m in layer.generator.net if isinstance(m, torch.nn.Linear)]
-            for j, lin in enumerate(linears):
-                put(f"l{i}.gen{j}.weight", lin.weight)
-                put(f"l{i}.gen{j}.bias", lin.bias)
-            put(f"l{i}.heads.weight", layer.heads.weight)
-            put(f"l{i}.heads.bias", layer.heads.bias)
-    else:
-        linears = [m for m in actor.mlp if isinstance(m, torch.nn.Linear)]
-        info.update(kind="mlp", num_layers=len(linears))
-        for i, lin in enumerate(linears):
-            put(f"l{i}.weight", lin.weight)
-            put(f"l{i}.bias", lin.bias)
-    norm = actor.obs_normalizer
-    if hasattr(norm, "_mean"):
-        put("norm_mean", norm._mean.reshape(-1))
-        put("norm_std", norm._std.reshape(-1))
-        arrays["norm_eps"] = np.array(float(norm.eps), dtype=np.float32)
-    else:
-        arrays["norm_mean"] = np.zeros(policy.spec.obs_dim, dtype=np.float32)
-        arrays["norm_std"] = np.ones(policy.spec.obs_dim, dtype=np.float32)
-        arrays["norm_eps"] = np.array(0.0, dtype=np.float32)
+    arrays, info = to_network(actor, policy.cfg.model.actor_activation, policy.cfg.model.generator_activation,
+                              "beta" if continuous else "gaussian")
     return arrays, info
 
 

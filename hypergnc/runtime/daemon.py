@@ -31,6 +31,7 @@ import numpy as np
 from hypergnc.runtime.mission import MissionRunner, Phase, default_mission, parse_phases, unvalidated_reason
 from hypergnc.runtime.observation import Mission, RobotState
 from hypergnc.runtime.policy import Policy
+from hypergnc.runtime.safety import StateLimits, command_guard, state_problem
 from hypergnc.runtime.transport import ArmRequest, MissionRequest, StateSample, Transport
 from hypergnc.spec import validate_embedding
 
@@ -107,6 +108,7 @@ class Daemon:
             self.warnings.append(f"loop rate {rate:g} Hz differs from the policy's control period "
                                  f"{self.spec.control_dt:g} s ({1.0 / self.spec.control_dt:g} Hz): it was trained "
                                  "to act at that period")
+        self.limits = StateLimits(self.cfg.max_pos_m, self.cfg.max_speed_mps, self.cfg.max_rate_rps)
         self.prev_action = np.zeros(self.n)
         self.armed = False
         self.embedding: np.ndarray | None = None
@@ -221,29 +223,7 @@ class Daemon:
         return True, self.mission.task
 
     def _state_problem(self, st: StateSample) -> str | None:
-        try:
-            pos = np.asarray(st.pos_w, dtype=np.float64).reshape(-1)
-            att = np.asarray(st.att, dtype=np.float64).reshape(-1)
-            vel = np.asarray(st.lin_vel_w, dtype=np.float64).reshape(-1)
-            rate = np.asarray(st.ang_vel_b, dtype=np.float64).reshape(-1)
-        except (TypeError, ValueError):
-            return "malformed state"
-        dim = 3 if self.spec.dof == 6 else 2
-        if pos.shape != (dim,) or vel.shape != (dim,) or rate.shape != ((3,) if dim == 3 else (1,)) \
-                or att.shape != ((4,) if dim == 3 else (1,)):
-            return "state of the wrong size"
-        allv = np.concatenate((pos, att, vel, rate))
-        if not np.isfinite(allv).all():
-            return "non-finite state"
-        if np.linalg.norm(pos) > self.cfg.max_pos_m:
-            return f"position {np.linalg.norm(pos):.2f} m out of range"
-        if np.linalg.norm(vel) > self.cfg.max_speed_mps:
-            return f"speed {np.linalg.norm(vel):.2f} m/s out of range"
-        if np.abs(rate).max() > self.cfg.max_rate_rps:
-            return f"rate {np.abs(rate).max():.2f} rad/s out of range"
-        if dim == 3 and abs(np.linalg.norm(att) - 1.0) > 0.05:
-            return "attitude quaternion not unit"
-        return None
+        return state_problem(self.spec.dof, st, self.limits)
 
     # ------------------------------------------------------------------ one cycle
     def _send(self, command: np.ndarray) -> None:
@@ -300,18 +280,13 @@ class Daemon:
                                                   self.prev_action)
                 for event in events:
                     self._note(event)
-                cmd = np.asarray(self.policy.act(obs), dtype=np.float64)
-                if cmd.shape != self.zero.shape or not np.isfinite(cmd).all():
-                    raise ValueError("policy output is not a finite command of the right size")
+                cmd = command_guard(self.policy.act(obs), self.spec)
                 self.transport.set_stamp(st.stamp)
             except Exception as exc:  # noqa: BLE001 - whatever the policy does, the loop goes safe and lives
                 self.counters["policy_refused"] += 1
                 reason = f"policy refused ({exc})"
                 cmd = None
             if cmd is not None:
-                cmd = np.clip(cmd, 0.0, 1.0)
-                if self.spec.action.kind == "binary":
-                    cmd = (cmd > self.spec.action.threshold).astype(np.float64)
                 self._send(cmd)
                 latency = (time.monotonic() - st.t_rx) * 1e6
                 self.latency_us.append(latency)

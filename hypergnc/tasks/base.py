@@ -19,6 +19,8 @@ if TYPE_CHECKING:
     from hypergnc.sim import RigidBodySim
     from hypergnc.tasks.geometry import Geometry
 
+FIELD_COUNTERS = ("num_active",)  # the obstacle field's plain counter
+
 __all__ = ["FINAL", "MEAN", "SUCCESS", "Task", "TaskContext", "pose_terms", "velocity_penalty"]
 
 
@@ -62,6 +64,45 @@ def pose_terms(cfg, d_p: torch.Tensor, d_h: torch.Tensor, prev_dist: torch.Tenso
         "progress": w_pos * cfg.progress_weight * (prev_dist - d_p) * (
             (cfg.max_distance - d_p) if cfg.progress_distance_factor else 1.0),
     }
+
+
+def tensor_state(obj, counters: tuple[str, ...] = ()) -> dict:
+    """The state an exact resume needs of ``obj``: its tensors (cloned), generator states, dicts of tensor dicts
+    (per-task metric accumulators) and the plain counters named in ``counters``."""
+    out: dict = {}
+    for key, value in vars(obj).items():
+        if isinstance(value, torch.Tensor):
+            out[key] = value.detach().clone()
+        elif isinstance(value, torch.Generator):
+            out[key] = value.get_state()
+        elif isinstance(value, dict) and value and all(isinstance(v, dict) for v in value.values()):
+            out[key] = {k: {m: t.clone() for m, t in d.items()} for k, d in value.items()}
+        elif key in counters:
+            out[key] = value
+    return out
+
+
+def load_tensor_state(obj, state: dict, where: str, counters: tuple[str, ...] = ()) -> None:
+    """Put ``tensor_state``'s output back (in place: views into the simulator's tensors stay views)."""
+    for key, value in state.items():
+        if not hasattr(obj, key):
+            raise ValueError(f"env state: {where}.{key} does not belong to this env (different tasks or robot?)")
+        current = getattr(obj, key)
+        if isinstance(current, torch.Tensor):
+            if current.shape != value.shape:
+                raise ValueError(f"env state: {where}.{key} has shape {tuple(value.shape)}, env has "
+                                 f"{tuple(current.shape)}")
+            current.copy_(value)
+        elif isinstance(current, torch.Generator):
+            current.set_state(value)
+        elif isinstance(current, dict):
+            for k, d in value.items():
+                for m, t in d.items():
+                    current[k][m].copy_(t)
+        elif key in counters or not isinstance(current, (int, float)):
+            setattr(obj, key, value)
+        else:
+            raise ValueError(f"env state: {where}.{key} is not part of the saved state")
 
 
 class Task:
@@ -141,6 +182,21 @@ class Task:
     def metric_values(self) -> dict[str, torch.Tensor]:
         """Per-step values of this task's metrics {name: (n,)}; the env aggregates them per ``metric_kinds``."""
         raise NotImplementedError
+
+    def state_dict(self) -> dict:
+        """This task's resumable state (and its obstacle field's, as ``field.<name>``)."""
+        out = tensor_state(self)
+        field = getattr(self, "field", None)
+        if field is not None:
+            out.update({f"field.{k}": v for k, v in tensor_state(field, FIELD_COUNTERS).items()})
+        return out
+
+    def load_state_dict(self, state: dict) -> None:
+        own = {k: v for k, v in state.items() if not k.startswith("field.")}
+        load_tensor_state(self, own, f"task.{self.name}")
+        rest = {k[6:]: v for k, v in state.items() if k.startswith("field.")}
+        if rest:
+            load_tensor_state(self.field, rest, f"field.{self.name}", FIELD_COUNTERS)
 
     def set_curriculum(self, progress: float) -> None:
         """Training progress x in [0, 1] (obstacle curriculum); tasks without a curriculum ignore it."""

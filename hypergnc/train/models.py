@@ -114,6 +114,53 @@ class HyperModel(MLPModel):
             return self.distribution.deterministic_output(out)
         return out
 
+    def to_network(self, activation: str, generator_activation: str, output: str) -> tuple[dict, dict]:
+        """Arrays and description of the exported network (``to_network``)."""
+        return to_network(self, activation, generator_activation, output)
+
+
+def to_network(actor, activation: str, generator_activation: str, output: str) -> tuple[dict, dict]:
+    """The exported form of an actor (``HyperModel`` or rsl_rl's ``MLPModel``), in the spirit of rsl_rl's
+    ``as_onnx``: float32 NumPy arrays named as ``hypergnc.runtime.network.Network`` reads them, and the network
+    description (``spec.network``). The observation normalizer is read through its public ``mean``/``std``."""
+    import numpy as np
+
+    arrays: dict = {}
+
+    def put(key, t):
+        arrays[key] = t.detach().cpu().float().numpy()  # float32, exactly the trained parameters
+
+    info = {"output": output, "activation": activation, "generator_activation": generator_activation}
+    if isinstance(actor, HyperModel):
+        layers = actor.mlp.layers
+        info.update(kind="hyper", num_layers=len(layers), head_scale=float(layers[0].scale))
+        for i, layer in enumerate(layers):
+            put(f"l{i}.weight", layer.weight)
+            put(f"l{i}.bias", layer.bias)
+            linears = [m for m in layer.generator.net if isinstance(m, torch.nn.Linear)]
+            for j, lin in enumerate(linears):
+                put(f"l{i}.gen{j}.weight", lin.weight)
+                put(f"l{i}.gen{j}.bias", lin.bias)
+            put(f"l{i}.heads.weight", layer.heads.weight)
+            put(f"l{i}.heads.bias", layer.heads.bias)
+    else:
+        linears = [m for m in actor.mlp if isinstance(m, torch.nn.Linear)]
+        info.update(kind="mlp", num_layers=len(linears))
+        for i, lin in enumerate(linears):
+            put(f"l{i}.weight", lin.weight)
+            put(f"l{i}.bias", lin.bias)
+    norm = actor.obs_normalizer
+    obs_dim = arrays["l0.weight"].shape[1]
+    if hasattr(norm, "mean") and hasattr(norm, "std"):
+        put("norm_mean", norm.mean.reshape(-1))
+        put("norm_std", norm.std.reshape(-1))
+        arrays["norm_eps"] = np.array(float(norm.eps), dtype=np.float32)
+    else:
+        arrays["norm_mean"] = np.zeros(obs_dim, dtype=np.float32)
+        arrays["norm_std"] = np.ones(obs_dim, dtype=np.float32)
+        arrays["norm_eps"] = np.array(0.0, dtype=np.float32)
+    return arrays, info
+
 
 class MultiCriticModel(MLPModel):
     """One critic MLP per task; each sample's value comes from its own task's critic (task_id group, one-hot)."""
