@@ -408,9 +408,7 @@ def _torch_eager(bundle: str, obs_set, embedding) -> float | None:
         import torch
     except ImportError:
         return None
-    from pathlib import Path
 
-    import yaml
 
     from hypergnc.runtime import Policy
     from hypergnc.train.hypernet import HyperMLP
@@ -419,11 +417,10 @@ def _torch_eager(bundle: str, obs_set, embedding) -> float | None:
     net = p.network
     if net.kind != "hyper":
         return None
-    cfg = yaml.safe_load(Path(bundle, "config.yaml").read_text())
     hidden = tuple(layer.shape[0] for layer in net.layers[:-1])
     gen_hidden = tuple(w.shape[0] for w, _ in net.layers[0].gen)
     model = HyperMLP(net.obs_dim, net.out_dim, hidden, net.activation, 5, gen_hidden, net.generator_activation,
-                     cfg["model"]["head_scaling"])
+                     "none")  # the heads' scale does not change the cost
     torch.set_num_threads(1)
     x = torch.tensor(obs_set[:1], dtype=torch.float32)
     e = torch.tensor(embedding, dtype=torch.float32).reshape(1, -1)

@@ -336,7 +336,7 @@ def bench_runtime_cmd(bundle, calls, no_torch, json_path) -> None:
               help="Mission file (JSON/YAML list of phases; default docking -> inspection -> stabilization).")
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--nominal", is_flag=True,
-              help="Fly the nominal robot (default: randomized as the policy was trained, from bundle/config.yaml).")
+              help="Fly the nominal robot (default: randomized as the policy was trained, from its spec).")
 @click.option("--json", "json_path", type=click.Path(dir_okay=False), help="Write the phase results as JSON.")
 @click.option("--scripted", is_flag=True, help="Instead: the scripted PD controller docks both robots.")
 @click.option("--allow-unvalidated", is_flag=True,
@@ -405,13 +405,17 @@ def _default_bundle(bundle):
 @click.option("--key", "key_file", type=click.Path(dir_okay=False), help="MAVLink signing key file (both ends).")
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--nominal", is_flag=True,
-              help="Nominal robot (default: randomized as the policy was trained, from bundle/config.yaml).")
+              help="Nominal robot (default: randomized as the policy was trained, from its spec).")
 @click.option("--json", "json_path", type=click.Path(dir_okay=False), help="Write the report as JSON.")
-@click.option("--log/--no-log", "show_log", default=True, show_default=True, help="Print the daemon's event log.")
+@click.option("--log", "log_path", type=click.Path(dir_okay=False),
+              help="Flight log of the daemon: FILE.mcap (state, command, mission, timing, events; `hypergnc plot` "
+                   "draws it) or a CSV.")
+@click.option("--events/--no-events", "show_log", default=True, show_default=True,
+              help="Print the daemon's event log.")
 @click.option("--allow-unvalidated", is_flag=True,
               help="Fly mission phases whose task the bundle does not mark as validated (the report says which).")
 def hil_cmd(bundle, link, plant, mission_file, faults, time_scale, rate_hz, key_file, seed, nominal, json_path,
-            show_log, allow_unvalidated) -> None:
+            log_path, show_log, allow_unvalidated) -> None:
     """Hardware-in-the-loop: the flight daemon flies a bundle over a real link (MAVLink UDP loopback or a CAN
     virtual bus) against a simulated robot and thruster board, with optional faults; prints the report (task
     metrics, latency, loop timing, each fault's time to all-off and recovery, frames rejected)."""
@@ -429,8 +433,7 @@ def hil_cmd(bundle, link, plant, mission_file, faults, time_scale, rate_hz, key_
             key = read_key(key_file)
         parsed = [parse_fault(f) for f in faults]
         result = run_hil(bundle, link, plant, phases, parsed, seed, time_scale, key, randomize=not nominal,
-                         allow_unvalidated=allow_unvalidated,
-                         rate_hz=rate_hz, echo=click.echo)
+                         allow_unvalidated=allow_unvalidated, rate_hz=rate_hz, echo=click.echo, log_path=log_path)
     except (BundleError, MissionError, HilError, ValueError, RuntimeError) as exc:
         raise click.ClickException(str(exc)) from None
     if show_log:
@@ -438,6 +441,23 @@ def hil_cmd(bundle, link, plant, mission_file, faults, time_scale, rate_hz, key_
             click.echo(f"  {line}")
     click.echo(format_report(result))
     _write_json(json_path, result)
+
+
+@main.command("plot")
+@click.argument("log", type=click.Path(dir_okay=False))
+@click.option("--out", "out_dir", type=click.Path(file_okay=False), required=True, help="Folder for the PNGs.")
+def plot_cmd(log, out_dir) -> None:
+    """Draw a flight log (`run --log FILE.mcap`, `hil --log FILE.mcap`): trajectory with goals and obstacles,
+    distance to goal and speed per mission phase with the safe cycles, thruster commands, latency and loop timing."""
+    from hypergnc.logplot import plot_log
+    from hypergnc.runtime.flightlog import LogError
+
+    try:
+        written = plot_log(log, out_dir)
+    except LogError as exc:
+        raise click.ClickException(str(exc)) from None
+    for path in written:
+        click.echo(f"wrote {path}")
 
 
 @main.command("run")
@@ -471,7 +491,9 @@ def hil_cmd(bundle, link, plant, mission_file, faults, time_scale, rate_hz, key_
 @click.option("--allow-unvalidated", is_flag=True,
               help="Fly tasks that the bundle marks as not validated (they failed `hypergnc eval`).")
 @click.option("--duration", type=click.FloatRange(min=0), help="Stop after this many seconds (default: run on).")
-@click.option("--log", "log_path", type=click.Path(dir_okay=False), help="CSV log, one line per cycle.")
+@click.option("--log", "log_path", type=click.Path(dir_okay=False),
+              help="Flight log, one record per cycle: FILE.mcap (state, command, mission, timing, events; Foxglove "
+                   "and PlotJuggler open it, `hypergnc plot` draws it; never overwritten) or a CSV (appended).")
 @click.option("--json", "json_path", type=click.Path(dir_okay=False), help="Write the final report as JSON.")
 def run_cmd(bundle, mavlink_url, can_channel, can_interface, mission_file, rate_hz, stale_periods, key_file,
             system_id, component_id, ground_systems, sign_state, signing_state, bundle_key, arm, allow_unvalidated,
@@ -532,6 +554,8 @@ def run_cmd(bundle, mavlink_url, can_channel, can_interface, mission_file, rate_
         report = daemon.run(duration_s=duration)
     finally:
         transport.close()
+    if report.get("log_path"):
+        click.echo(f"flight log: {report['log_path']}")
     c = report["counters"]
     click.echo(f"stopped after {c.get('cycles', 0)} cycles: overruns {c.get('overruns', 0)}, slips "
                f"{c.get('cycle_slips', 0)}, safe cycles {c.get('safe_cycles', 0)}, bad states "

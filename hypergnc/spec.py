@@ -119,6 +119,7 @@ class PolicySpec:
     method: str | None = None  # the training method (hypergnc, mtrl, ...)
     iteration: int | None = None  # the checkpoint's PPO iteration
     randomization: RandomizationCfg | None = None  # the domain randomization it was trained with
+    episode_length_s: float | None = None  # [s] the episode length it was trained and evaluated with
     version: int = SPEC_VERSION
     extra: dict[str, Any] = field(default_factory=dict)
 
@@ -244,6 +245,7 @@ class PolicySpec:
             method=_optional(data, "method", str, "spec"),
             iteration=_optional(data, "iteration", int, "spec"),
             randomization=_randomization(data.get("randomization")),
+            episode_length_s=_optional_number(data, "episode_length_s", "spec"),
             version=SPEC_VERSION,  # read into today's format (version 1's extra is mapped above)
             extra=extra,
         )

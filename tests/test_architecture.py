@@ -21,7 +21,7 @@ LAYERS = {
     "hypergnc.tasks.geometry": 1, "hypergnc.tasks.scripted": 1, "hypergnc.sim": 1, "hypergnc.envs": 1,
     "hypergnc.train": 1, "hypergnc.export": 1,
     "hypergnc.twin": 2, "hypergnc.hil": 2,
-    "hypergnc.cli": 3, "hypergnc.demo": 3, "hypergnc.bench": 3,
+    "hypergnc.cli": 3, "hypergnc.demo": 3, "hypergnc.bench": 3, "hypergnc.logplot": 3,
 }
 LAYER_NAMES = {0: "flight (numpy)", 1: "training (torch)", 2: "twin and HIL rig", 3: "commands"}
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import subprocess
@@ -714,3 +715,38 @@ def test_can_6dof_state_keeps_the_rotation_for_any_quaternion_sign():
             assert abs(abs(float(np.dot(ev.att, q))) - 1.0) < 1e-4, (q, ev.att)  # ±q: the same rotation
     finally:
         tr.close()
+
+
+def test_hil_flight_log_is_mcap_with_state_command_and_events_and_plots(tmp_path):
+    """`hil --log F.mcap`: the mcap library reads state, command, mission, timing and event channels with their
+    JSON schemas; a second flight to the same name keeps the first; `hypergnc plot` draws the four PNGs."""
+    from mcap.reader import make_reader
+
+    from hypergnc.hil.harness import run_hil
+    from hypergnc.logplot import plot_log
+
+    log = tmp_path / "flight.mcap"
+    phases = [{"task": "docking", "goal": [0.3, 0.2], "goal_att": 0.0, "duration_s": 3.0},
+              {"task": "point_navigation", "goal": [0.0, 0.0], "duration_s": 2.0}]
+    r = run_hil(FP, "can", "sim", phases, [], time_scale=4.0, echo=lambda *_: None, log_path=str(log))
+    assert r["daemon"]["log_path"] == str(log)
+    with open(log, "rb") as fh:
+        reader = make_reader(fh)
+        summary = reader.get_summary()
+        topics = {c.topic for c in summary.channels.values()}
+        counts = {summary.channels[k].topic: v for k, v in summary.statistics.channel_message_counts.items()}
+        schemas = {s.name: s.encoding for s in summary.schemas.values()}
+        msgs = [(c.topic, json.loads(m.data)) for _, c, m in reader.iter_messages()]
+    assert {"/hypergnc/state", "/hypergnc/command", "/hypergnc/mission", "/hypergnc/events",
+            "/hypergnc/timing"} <= topics and set(schemas.values()) == {"jsonschema"}
+    assert counts["/hypergnc/command"] >= 20 and counts["/hypergnc/state"] >= 20
+    events = [m["event"] for t, m in msgs if t == "/hypergnc/events"]
+    assert "armed" in events and any(e.startswith("phase 2/2: point_navigation") for e in events)
+    flown = [m for t, m in msgs if t == "/hypergnc/command" and m["safe"] is None and m["armed"]]
+    assert flown and all(len(m["command"]) == 8 for m in flown)
+    assert {m["task"] for t, m in msgs if t == "/hypergnc/mission"} == {"docking", "point_navigation"}
+    r2 = run_hil(FP, "can", "sim", phases[:1], [], time_scale=4.0, echo=lambda *_: None, log_path=str(log))
+    assert r2["daemon"]["log_path"] == str(tmp_path / "flight.1.mcap") and log.stat().st_size > 0
+    pngs = plot_log(log, tmp_path / "plots")
+    assert [p.name for p in pngs] == ["trajectory.png", "errors.png", "thrusters.png", "timing.png"]
+    assert all(p.stat().st_size > 5000 for p in pngs)

@@ -71,6 +71,26 @@ def sample_observations(policy: LoadedPolicy, per_task: int = 8, steps: int = 20
     return np.concatenate(out)
 
 
+def onnx_docs(spec: PolicySpec) -> dict[str, str]:
+    """Doc strings of the ONNX inputs and outputs: the observation's slots, the embedding, the thrusters."""
+    from hypergnc.robots import load_robot
+
+    slots = "; ".join(f"[{s.offset}:{s.offset + s.size}] {s.name} ({s.unit}, {s.frame}): {s.description}"
+                      for s in spec.obs_slots)
+    robot = load_robot(spec.robot)
+    thrusters = "; ".join(f"[{i}] thruster {i} at {tuple(round(x, 3) for x in p)} m pushing "
+                          f"{tuple(round(x, 3) for x in d)}"
+                          for i, (p, d) in enumerate(zip(robot.thruster_pos_b, robot.thruster_dir_b)))
+    a = spec.action
+    meaning = (f"valve open (1) or closed (0), {a.max_thrust:g} N when open" if a.kind == "binary" else
+               f"thrust = command x {a.max_thrust:g} N")
+    return {"obs": f"policy observation, {spec.obs_dim} numbers (zero where the task does not use a slot): {slots}",
+            "embedding": f"mission embedding (1, {len(spec.embedding_dims)}) in [0, 1]: "
+                         f"{', '.join(spec.embedding_dims)}",
+            "actions": f"thruster command in [0, 1], one per thruster ({meaning}), body frame: {thrusters}",
+            "graph": f"hypergnc {spec.method or ''} policy for {spec.robot} at {1 / spec.control_dt:g} Hz"}
+
+
 def export_bundle(checkpoint: str | Path, out_dir: str | Path, embedding: tuple[float, ...] | None = None,
                   overwrite: bool = False, validated: dict[str, bool] | None = None) -> dict:
     """``validated``: {task: passed evaluation} (``tasks.validated_tasks`` of an eval JSON), written per task into
@@ -105,18 +125,19 @@ def export_bundle(checkpoint: str | Path, out_dir: str | Path, embedding: tuple[
     (out / "weights.npz").write_bytes(buf.getvalue())
     net = Network(arrays, info)
     meta = {"hypergnc_format_version": str(BUNDLE_FORMAT_VERSION), "spec_sha256": sha256_bytes(spec_text.encode()),
-            "robot": spec.robot}
+            "robot": spec.robot, "spec_json": spec_text}
+    docs = onnx_docs(spec)
     files = ["spec.json", "config.yaml", "weights.npz", "policy.onnx", "policy.h", "golden.npz"]
     kind, thr = spec.action.kind, spec.action.threshold
     import onnx
 
     if net.kind == "hyper":
-        onnx.save_model(modulate_model(net, meta), out / "modulate.onnx")
+        onnx.save_model(modulate_model(net, meta, docs), out / "modulate.onnx")
         files.append("modulate.onnx")
-    onnx.save_model(policy_model(net, kind, thr, meta), out / "policy.onnx")
+    onnx.save_model(policy_model(net, kind, thr, meta, docs=docs), out / "policy.onnx")
     if embedding is not None:
         onnx.save_model(policy_model(net, kind, thr, dict(meta, embedding=json.dumps(list(embedding))),
-                                     fixed=net.modulate(np.array(embedding))), out / "policy_fixed.onnx")
+                                     fixed=net.modulate(np.array(embedding)), docs=docs), out / "policy_fixed.onnx")
         files.append("policy_fixed.onnx")
     (out / "policy.h").write_text(header(net, kind, thr, len(spec.embedding_dims),
                                          f"hypergnc policy: {spec.robot}, method {policy.cfg.method}, "

@@ -5,6 +5,10 @@
   thruster command per the spec (Beta mean, or Gaussian mean clipped to [0, 1]; binary thrusters thresholded), and
   ``raw`` (the command before thresholding).
 - ``policy_fixed.onnx``: ``obs`` → ``actions``, ``raw`` with one embedding's weights baked in as constants.
+
+Every node and tensor is named by its place (``layer0/gen1/gemm``, ``head/beta/alpha``), the inputs and outputs carry
+doc strings (the observation's slot layout, the thrusters), and the metadata holds the bundle's ``spec.json``, so
+Netron shows what each number means.
 """
 
 from __future__ import annotations
@@ -23,7 +27,8 @@ class _Graph:
     def __init__(self) -> None:
         self.nodes: list = []
         self.inits: list = []
-        self.count = 0
+        self.scope = ""
+        self.used: dict[str, int] = {}
 
     def const(self, name: str, value) -> str:
         self.inits.append(numpy_helper.from_array(np.asarray(value, dtype=np.float32), name))
@@ -33,20 +38,28 @@ class _Graph:
         self.inits.append(numpy_helper.from_array(np.asarray(value, dtype=np.int64), name))
         return name
 
-    def op(self, op_type: str, inputs: list[str], n_out: int = 1, **attrs) -> str | list[str]:
-        self.count += 1
-        outs = [f"{op_type.lower()}_{self.count}_{k}" for k in range(n_out)]
-        self.nodes.append(helper.make_node(op_type, inputs, outs, **attrs))
+    def _name(self, what: str) -> str:
+        base = f"{self.scope}/{what}" if self.scope else what
+        k = self.used.get(base, 0)
+        self.used[base] = k + 1
+        return base if k == 0 else f"{base}_{k}"
+
+    def op(self, op_type: str, inputs: list[str], n_out: int = 1, name: str | None = None,
+           outputs: list[str] | None = None, **attrs) -> str | list[str]:
+        """A node named ``scope/name`` (default: the op type); its outputs are named after it (or ``outputs``)."""
+        node = self._name(name or op_type.lower())
+        outs = outputs or ([node] if n_out == 1 else [f"{node}:{k}" for k in range(n_out)])
+        self.nodes.append(helper.make_node(op_type, inputs, outs, name=node, **attrs))
         return outs[0] if n_out == 1 else outs
 
     def act(self, name: str, x: str) -> str:
         if name == "identity":
             return x
-        return self.op(ACT_OPS[name], [x])
+        return self.op(ACT_OPS[name], [x], name=name)
 
 
-def _model(g: _Graph, inputs, outputs, name: str, metadata: dict[str, str]) -> onnx.ModelProto:
-    graph = helper.make_graph(g.nodes, name, inputs, outputs, initializer=g.inits)
+def _model(g: _Graph, inputs, outputs, name: str, metadata: dict[str, str], doc: str = "") -> onnx.ModelProto:
+    graph = helper.make_graph(g.nodes, name, inputs, outputs, initializer=g.inits, doc_string=doc)
     model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", OPSET)], producer_name="hypergnc")
     model.ir_version = 9
     helper.set_model_props(model, metadata)
@@ -54,7 +67,8 @@ def _model(g: _Graph, inputs, outputs, name: str, metadata: dict[str, str]) -> o
     return model
 
 
-def modulate_model(net: Network, metadata: dict[str, str]) -> onnx.ModelProto:
+def modulate_model(net: Network, metadata: dict[str, str], docs: dict[str, str] | None = None) -> onnx.ModelProto:
+    docs = docs or {}
     if net.kind != "hyper":
         raise ValueError("modulate.onnx is for hypernet policies")
     g = _Graph()
@@ -63,13 +77,18 @@ def modulate_model(net: Network, metadata: dict[str, str]) -> onnx.ModelProto:
     for i, layer in enumerate(net.layers):
         h = "embedding"
         for j, (w, b) in enumerate(layer.gen):
+            g.scope = f"layer{i}/gen{j}"
             h = g.op("Gemm", [h, g.const(f"l{i}_gen{j}_w", w), g.const(f"l{i}_gen{j}_b", b)], transB=1)
             h = g.act(net.generator_activation, h)
+        g.scope = f"layer{i}/modulation"
         heads = g.op("Gemm", [h, g.const(f"l{i}_heads_w", layer.heads_weight),
-                              g.const(f"l{i}_heads_b", layer.heads_bias)], transB=1)
+                              g.const(f"l{i}_heads_b", layer.heads_bias)], transB=1, name="heads")
         o, n_in = layer.shape
         split = g.const_i64(f"l{i}_split", [o, n_in, o, n_in, o, 1, o, 1])
-        q_ws, k_ws, q_wa, k_wa, q_bs, k_bs, q_ba, k_ba = g.op("Split", [heads, split], n_out=8, axis=1)
+        q_ws, k_ws, q_wa, k_wa, q_bs, k_bs, q_ba, k_ba = g.op(
+            "Split", [heads, split], n_out=8, axis=1, name="qk",
+            outputs=[g._name(n) for n in ("q_w_scale", "k_w_scale", "q_w_add", "k_w_add", "q_b_scale", "k_b_scale",
+                                          "q_b_add", "k_b_add")])
         outer_s = g.op("MatMul", [g.op("Transpose", [q_ws], perm=[1, 0]), k_ws])
         outer_a = g.op("MatMul", [g.op("Transpose", [q_wa], perm=[1, 0]), k_wa])
         one = g.const(f"l{i}_one", 1.0)
@@ -81,48 +100,66 @@ def modulate_model(net: Network, metadata: dict[str, str]) -> onnx.ModelProto:
         b_add = g.op("Mul", [scale, g.op("Mul", [q_ba, k_ba])])
         b_dyn = g.op("Add", [g.op("Mul", [g.const(f"l{i}_b", layer.bias), b_scale]), b_add])
         shape = g.const_i64(f"l{i}_bshape", [o])
-        g.nodes.append(helper.make_node("Identity", [w_dyn], [f"W{i}"]))
-        g.nodes.append(helper.make_node("Reshape", [b_dyn, shape], [f"b{i}"]))
-        outputs += [helper.make_tensor_value_info(f"W{i}", TensorProto.FLOAT, [o, n_in]),
-                    helper.make_tensor_value_info(f"b{i}", TensorProto.FLOAT, [o])]
-    inputs = [helper.make_tensor_value_info("embedding", TensorProto.FLOAT, [1, net.layers[0].gen[0][0].shape[1]])]
-    return _model(g, inputs, outputs, "hypergnc_modulate", metadata)
+        g.op("Identity", [w_dyn], name="W", outputs=[f"W{i}"])
+        g.op("Reshape", [b_dyn, shape], name="b", outputs=[f"b{i}"])
+        outputs += [helper.make_tensor_value_info(f"W{i}", TensorProto.FLOAT, [o, n_in],
+                                                  doc_string=f"layer {i} dynamic weights W_dyn (out {o}, in {n_in})"),
+                    helper.make_tensor_value_info(f"b{i}", TensorProto.FLOAT, [o],
+                                                  doc_string=f"layer {i} dynamic bias b_dyn ({o})")]
+    g.scope = ""
+    inputs = [helper.make_tensor_value_info("embedding", TensorProto.FLOAT, [1, net.layers[0].gen[0][0].shape[1]],
+                                            doc_string=docs.get("embedding", ""))]
+    return _model(g, inputs, outputs, "hypergnc_modulate", metadata,
+                  "mission embedding -> every layer's dynamic weights (recompute only when the embedding changes)")
 
 
 def policy_model(net: Network, kind: str, threshold: float, metadata: dict[str, str],
-                 fixed: list[tuple[np.ndarray, np.ndarray]] | None = None) -> onnx.ModelProto:
+                 fixed: list[tuple[np.ndarray, np.ndarray]] | None = None,
+                 docs: dict[str, str] | None = None) -> onnx.ModelProto:
+    docs = docs or {}
     g = _Graph()
-    inputs = [helper.make_tensor_value_info("obs", TensorProto.FLOAT, ["batch", net.obs_dim])]
-    x = g.op("Div", [g.op("Sub", ["obs", g.const("norm_mean", net.norm_mean)]),
-                     g.const("norm_std_eps", net.norm_std + net.norm_eps)])
+    inputs = [helper.make_tensor_value_info("obs", TensorProto.FLOAT, ["batch", net.obs_dim],
+                                            doc_string=docs.get("obs", ""))]
+    g.scope = "normalize"
+    x = g.op("Div", [g.op("Sub", ["obs", g.const("norm_mean", net.norm_mean)], name="centre"),
+                     g.const("norm_std_eps", net.norm_std + net.norm_eps)], name="scale")
     for i, layer in enumerate(net.layers):
         o, n_in = layer.shape
+        g.scope = f"layer{i}"
         if fixed is None:
             w, b = f"W{i}", f"b{i}"
-            inputs += [helper.make_tensor_value_info(w, TensorProto.FLOAT, [o, n_in]),
-                       helper.make_tensor_value_info(b, TensorProto.FLOAT, [o])]
+            inputs += [helper.make_tensor_value_info(w, TensorProto.FLOAT, [o, n_in],
+                                                     doc_string=f"layer {i} dynamic weights from modulate.onnx"),
+                       helper.make_tensor_value_info(b, TensorProto.FLOAT, [o],
+                                                     doc_string=f"layer {i} dynamic bias from modulate.onnx")]
         else:
             w, b = g.const(f"W{i}", fixed[i][0]), g.const(f"b{i}", fixed[i][1])
         x = g.op("Gemm", [x, w, b], transB=1)
         if i < len(net.layers) - 1:
             x = g.act(net.activation, x)
+    g.scope = f"head/{net.output}"
     if net.output == "beta":
         n = net.out_dim // 2
-        a, b = g.op("Split", [x, g.const_i64("beta_split", [n, n])], n_out=2, axis=1)
+        a, b = g.op("Split", [x, g.const_i64("beta_split", [n, n])], n_out=2, axis=1, name="split",
+                    outputs=[g._name("alpha_logit"), g._name("beta_logit")])
         one = g.const("one", 1.0)
-        alpha = g.op("Add", [g.op("Softplus", [a]), one])
-        beta = g.op("Add", [g.op("Softplus", [b]), one])
-        cmd = g.op("Div", [alpha, g.op("Add", [alpha, beta])])
+        alpha = g.op("Add", [g.op("Softplus", [a]), one], name="alpha")
+        beta = g.op("Add", [g.op("Softplus", [b]), one], name="beta")
+        cmd = g.op("Div", [alpha, g.op("Add", [alpha, beta], name="alpha_plus_beta")], name="mean")
         num = n
     else:
-        cmd = g.op("Clip", [x, g.const("zero_c", 0.0), g.const("one_c", 1.0)])
+        cmd = g.op("Clip", [x, g.const("zero_c", 0.0), g.const("one_c", 1.0)], name="mean_clipped")
         num = net.out_dim
-    g.nodes.append(helper.make_node("Identity", [cmd], ["raw"]))
+    g.scope = "command"
+    g.op("Identity", [cmd], name="raw", outputs=["raw"])
     if kind == "binary":
-        on = g.op("Greater", ["raw", g.const("threshold", threshold)])
-        g.nodes.append(helper.make_node("Cast", [on], ["actions"], to=TensorProto.FLOAT))
+        on = g.op("Greater", ["raw", g.const("threshold", threshold)], name="valve_open")
+        g.op("Cast", [on], to=TensorProto.FLOAT, name="actions", outputs=["actions"])
     else:
-        g.nodes.append(helper.make_node("Identity", ["raw"], ["actions"]))
-    outputs = [helper.make_tensor_value_info("actions", TensorProto.FLOAT, ["batch", num]),
-               helper.make_tensor_value_info("raw", TensorProto.FLOAT, ["batch", num])]
-    return _model(g, inputs, outputs, "hypergnc_policy_fixed" if fixed else "hypergnc_policy", metadata)
+        g.op("Identity", ["raw"], name="actions", outputs=["actions"])
+    outputs = [helper.make_tensor_value_info("actions", TensorProto.FLOAT, ["batch", num],
+                                             doc_string=docs.get("actions", "")),
+               helper.make_tensor_value_info("raw", TensorProto.FLOAT, ["batch", num],
+                                             doc_string="the command before binary thresholding")]
+    return _model(g, inputs, outputs, "hypergnc_policy_fixed" if fixed else "hypergnc_policy", metadata,
+                  docs.get("graph", ""))

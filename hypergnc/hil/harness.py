@@ -91,7 +91,7 @@ def _goal_error(mission, pos) -> float | None:
 def run_hil(bundle: str | Path, link: str = "mavlink", plant: str = "sim", phases_raw: list[dict] | None = None,
             faults: list[Fault] | None = None, seed: int = 0, time_scale: float = 1.0, key: bytes | None = None,
             randomize: bool = True, rate_hz: float | None = None, echo=print,
-            allow_unvalidated: bool = False) -> dict:
+            allow_unvalidated: bool = False, log_path: str | None = None) -> dict:
     from hypergnc.hil.plant import PLANT_DT, make_plant
     from hypergnc.randomization import bundle_randomization
     from hypergnc.runtime import Policy
@@ -102,12 +102,18 @@ def run_hil(bundle: str | Path, link: str = "mavlink", plant: str = "sim", phase
     spec = policy.spec
     # State at 20 Hz (4x the 5 Hz loop); at faster loops, at the physics rate (60 Hz).
     plant_dt = PLANT_DT if not rate_hz or rate_hz <= 10 else 1.0 / 60.0
-    # The plant is randomized as the policy was trained (bundle/config.yaml); --nominal turns it off.
+    # The plant is randomized as the policy was trained (the bundle's spec); --nominal turns it off.
     dr = bundle_randomization(bundle) if randomize else False
     robot_plant = make_plant(plant, spec.robot, seed, dr, plant_dt)
     transport, lk = _open(link, spec, key)
-    daemon = Daemon(policy, transport, phases_raw, DaemonCfg(time_scale=time_scale, rate_hz=rate_hz,
-                                                                allow_unvalidated=allow_unvalidated))
+    try:
+        daemon = Daemon(policy, transport, phases_raw, DaemonCfg(time_scale=time_scale, rate_hz=rate_hz,
+                                                                 allow_unvalidated=allow_unvalidated,
+                                                                 log_path=log_path))
+    except Exception:
+        transport.close()
+        lk.close()
+        raise
     total_s = sum(p.duration_s for p in daemon.phases)
     echo(f"hil: {policy.describe()}")
     echo(f"hil: link {link}, plant {plant}, mission {' -> '.join(p.mission.task for p in daemon.phases)} "

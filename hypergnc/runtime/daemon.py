@@ -19,7 +19,6 @@ Timing is counted per cycle: lateness (wake − deadline), work time, overruns (
 from __future__ import annotations
 
 import collections
-import csv
 import os
 import socket
 import threading
@@ -28,6 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from hypergnc.runtime.flightlog import check_log_path, open_log
 from hypergnc.runtime.mission import MissionRunner, Phase, default_mission, parse_phases, unvalidated_reason
 from hypergnc.runtime.observation import Mission, RobotState
 from hypergnc.runtime.policy import Policy
@@ -48,7 +48,7 @@ class DaemonCfg:
     max_rate_rps: float = 6.0
     goal_tolerance_m: float | None = None  # goal sequences: a goal is reached within this distance ...
     goal_tolerance_rad: float | None = None  # ... and heading error (None: the task's own rule, TaskInfo.reach_*)
-    log_path: str | None = None  # CSV, one line per cycle, flushed every cycle
+    log_path: str | None = None  # flight log: FILE.mcap (state, command, mission, timing, events) or CSV
     allow_unvalidated: bool = False  # fly tasks the bundle marks as not validated (mission file and commands)
     history: int = 100_000  # cycles kept in memory for the report
 
@@ -99,7 +99,10 @@ class Daemon:
         self.echo = echo or (lambda *_: None)
         self.n = self.spec.action.num_thrusters
         self.zero = np.zeros(self.n)
+        if self.cfg.log_path:
+            check_log_path(self.cfg.log_path)
         self.warnings: list[str] = []
+        self.log_path: str | None = None  # the flight log written (an MCAP log never overwrites: the next free name)
         wd_usec = os.environ.get("WATCHDOG_USEC")
         if wd_usec and wd_usec.isdigit() and self.wall_period_s > 0.5 * int(wd_usec) * 1e-6:
             self.warnings.append(f"systemd WatchdogSec ({int(wd_usec) * 1e-6:g} s) is under two loop periods "
@@ -126,7 +129,6 @@ class Daemon:
         self._send_lock = threading.Lock()
         self._watchdog_tripped = False
         self._all_off_left = 0
-        self._log_file = None
         self._log = None
         self._enter_phase(0, announce=False)
         if self.cfg.arm_on_start:
@@ -156,6 +158,8 @@ class Daemon:
     def _note(self, what: str) -> None:
         self.events.append((self.mission_time_s, what))
         self.echo(f"[{self.mission_time_s:7.1f} s] {what}")
+        if self._log is not None:
+            self._log.event(time.monotonic(), self.mission_time_s, what)
 
     def _enter_phase(self, k: int, announce: bool = True) -> None:
         emb = self.runner.start(k)
@@ -312,10 +316,12 @@ class Daemon:
                                     "mission_time_s": self.mission_time_s})
         self.records.append((self.mission_time_s, self.phase_index, reason, cmd))
         if self._log is not None:
-            self._log.writerow([f"{now:.6f}", f"{self.mission_time_s:.3f}", self.phase_index, self.mission.task,
-                                int(self.armed), reason or "", "" if latency is None else f"{latency:.1f}",
-                                " ".join(f"{c:.4f}" for c in (cmd if cmd is not None else []))])
-            self._log_file.flush()
+            m = self.mission
+            self._log.cycle({"t_monotonic": now, "mission_time_s": self.mission_time_s, "phase": self.phase_index,
+                             "task": m.task, "armed": self.armed, "safe": reason, "latency_us": latency,
+                             "command": cmd, "state": self.state, "fresh": reason is None and self.armed,
+                             "embedding": self.embedding, "goal": self.runner.current_goal(),
+                             "obstacles": m.obstacles})
         return cmd
 
     # ------------------------------------------------------------------ loop
@@ -338,13 +344,11 @@ class Daemon:
     def run(self, duration_s: float | None = None, cycles: int | None = None) -> dict:
         """Run until stop(), ``duration_s`` of wall time, or ``cycles`` cycles; always ends with all-off."""
         if self.cfg.log_path:
-            # Append: a restart must not wipe the log of the run before it (often the one that needs reading).
-            new = not os.path.exists(self.cfg.log_path) or os.path.getsize(self.cfg.log_path) == 0
-            self._log_file = open(self.cfg.log_path, "a", newline="")  # noqa: SIM115 - closed in finally
-            self._log = csv.writer(self._log_file)
-            if new:
-                self._log.writerow(["t_monotonic", "mission_time_s", "phase", "task", "armed", "safe",
-                                    "latency_us", "command"])
+            # Never truncated: a restart must not wipe the log of the run before it (often the one that needs
+            # reading): a CSV is appended to, an MCAP log goes to the next free name.
+            self._log = open_log(self.cfg.log_path, {"robot": self.spec.robot, "policy": self.policy.describe(),
+                                                     "rate_hz": f"{1.0 / self.period_s:g}"})
+            self.log_path = str(self._log.path)
         sd_notify("READY=1")
         watchdog = threading.Thread(target=self._watchdog, name="hgnc-watchdog", daemon=True)
         t0 = time.monotonic()
@@ -372,6 +376,8 @@ class Daemon:
                 self.cycle(now)
                 work = time.monotonic() - now
                 self.work_us.append(work * 1e6)
+                if self._log is not None:
+                    self._log.timing(now, self.mission_time_s, late * 1e6, work * 1e6)
                 if work > self.wall_period_s:
                     self.counters["overruns"] += 1
                 self.counters["cycles"] += 1
@@ -390,8 +396,9 @@ class Daemon:
             except Exception as exc:  # noqa: BLE001 - report, the process is ending anyway
                 self._note(f"shutdown: could not send all-off ({exc})")
             watchdog.join(timeout=1.0)
-            if self._log_file is not None:
-                self._log_file.close()
+            if self._log is not None:
+                self._log.close()
+                self._log = None
         return self.report()
 
     def report(self) -> dict:
@@ -408,4 +415,5 @@ class Daemon:
             "work_us": _percentiles(self.work_us),
             "latency_us": _percentiles(self.latency_us),
             "events": [{"t_s": round(t, 3), "event": e} for t, e in self.events],
+            "log_path": self.log_path,
         }

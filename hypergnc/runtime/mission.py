@@ -274,3 +274,10 @@ class MissionRunner:
 
     def goal_error(self, pos) -> float | None:
         return self.info.goal_error(self.mission, pos)
+
+    def current_goal(self) -> np.ndarray | None:
+        """The goal position flown now (a goal sequence's current goal), or None."""
+        m = self.mission
+        if self.info.goal_sequence and m.goals:
+            return np.asarray(m.goals[min(m.goal_index, len(m.goals) - 1)][0])
+        return None if m.goal_pos_w is None else np.asarray(m.goal_pos_w)

@@ -94,6 +94,11 @@ class TaskInfo:
             raise LookupError(f"task {self.name} has no torch implementation bound")
         return self._impl[1]
 
+    def cfg_from_params(self, params: dict):
+        """The task's config dataclass from a spec's ``params`` (nested configs and tuples restored); unknown keys
+        are an error naming them."""
+        return _dataclass_from(self.cfg_cls, params, f"task {self.name} params")
+
     # ------------------------------------------------------------ embedding
     def embedding_range(self) -> tuple[tuple[float, ...], tuple[float, ...]]:
         lo = tuple(float(self.embedding.get(d, (0.0, 0.0))[0]) for d in EMBEDDING_DIMS)
@@ -178,6 +183,29 @@ class TaskInfo:
             else:
                 ok &= v >= bound
         return bool(ok)
+
+
+def _dataclass_from(cls, data: dict, where: str):
+    import dataclasses
+    import typing
+
+    if not isinstance(data, dict):
+        raise ValueError(f"{where}: expected an object, got {data!r}")
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - set(fields))
+    if unknown:
+        raise ValueError(f"{where}: unknown field(s) {', '.join(unknown)}")
+    hints = typing.get_type_hints(cls)
+    kw = {}
+    for key, value in data.items():
+        kind = hints.get(key)
+        if dataclasses.is_dataclass(kind):
+            kw[key] = _dataclass_from(kind, value, f"{where}.{key}")
+        elif isinstance(value, list):
+            kw[key] = tuple(value)
+        else:
+            kw[key] = value
+    return cls(**kw)
 
 
 def write_standard_slots(info: TaskInfo, builder, obs: np.ndarray, frame, mission, used) -> None:

@@ -15,16 +15,15 @@ import numpy as np
 
 
 def _env_for_bundle(bundle: Path, task: str, episodes: int, seed: int):
-    """``hypergnc eval``'s env for one task of the bundle's policy (the training config beside the bundle, with the
-    evaluation settings of ``hypergnc.envs.multitask.evaluation_cfg``), uncompiled: the twin replaces its physics."""
+    """``hypergnc eval``'s env for one task of the bundle's policy, rebuilt from its spec (``env_cfg_from_spec``;
+    with the evaluation settings of ``evaluation_cfg``), uncompiled: the twin replaces its physics."""
     import dataclasses
 
     from hypergnc.envs import MultiTaskEnv
-    from hypergnc.envs.multitask import evaluation_cfg
-    from hypergnc.train.config import load_yaml
+    from hypergnc.envs.multitask import env_cfg_from_spec, evaluation_cfg
+    from hypergnc.runtime import Policy
 
-    cfg = load_yaml((bundle / "config.yaml").read_text())
-    env_cfg = evaluation_cfg(cfg.env, task, episodes, seed)
+    env_cfg = evaluation_cfg(env_cfg_from_spec(Policy.load(bundle).spec), task, episodes, seed)
     return MultiTaskEnv(dataclasses.replace(env_cfg, sim=dataclasses.replace(env_cfg.sim, compile=False)))
 
 
