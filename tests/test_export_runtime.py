@@ -65,6 +65,27 @@ def test_bundle_files_and_onnx_are_valid(bundle):
     assert inputs[0] == "obs" and "W0" in inputs and "b2" in inputs
 
 
+@pytest.mark.parametrize("robot", ROBOTS)
+def test_shipped_onnx_is_readable_in_netron(robot):
+    """Every node named by its place and unique, inputs and outputs documented (the slot layout, the thrusters),
+    the bundle's spec.json in the metadata."""
+    from pathlib import Path
+
+    bundle = Path(__file__).resolve().parent.parent / "models" / robot / "bundle"
+    spec_text = (bundle / "spec.json").read_text()
+    for name in ("modulate.onnx", "policy.onnx", "policy_fixed.onnx"):
+        model = onnx.load(bundle / name)
+        names = [n.name for n in model.graph.node]
+        assert all(names) and len(set(names)) == len(names), name
+        assert all("/" in n for n in names if n not in ("actions", "raw")), name
+        assert all(v.doc_string for v in list(model.graph.input) + list(model.graph.output)), name
+        meta = {p.key: p.value for p in model.metadata_props}
+        assert meta["spec_json"] == spec_text
+    obs_doc = onnx.load(bundle / "policy.onnx").graph.input[0].doc_string
+    assert "goal_pos" in obs_doc and "prev_actions" in obs_doc
+    assert "thruster 7" in onnx.load(bundle / "policy.onnx").graph.output[0].doc_string
+
+
 def test_golden_parity_all_engines(bundle):
     result = CliRunner().invoke(main, ["verify", str(bundle["dir"])])
     assert result.exit_code == 0, result.output
