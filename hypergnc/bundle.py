@@ -73,6 +73,14 @@ def sign_manifest(bundle: str | Path, key: bytes) -> Path:
     return bundle / SIGNATURE
 
 
+def bundle_dir(path: str | Path) -> Path:
+    """A bundle folder, or a model folder holding one in ``bundle/`` (``models/floating_platform``)."""
+    path = Path(path)
+    if not (path / MANIFEST).exists() and (path / "bundle" / MANIFEST).exists():
+        return path / "bundle"
+    return path
+
+
 def read_verified(bundle: str | Path, required: tuple[str, ...] = (),
                   key: bytes | None = None) -> tuple[dict, dict[str, bytes]]:
     """Check the manifest (and with ``key`` its HMAC signature, manifest.sig), then return (manifest,
@@ -80,7 +88,7 @@ def read_verified(bundle: str | Path, required: tuple[str, ...] = (),
 
     The bytes returned are the bytes that were hashed, so a file cannot change between the check and its use.
     """
-    bundle = Path(bundle)
+    bundle = bundle_dir(bundle)
     if not bundle.is_dir():
         raise BundleError(f"{bundle}: not a bundle directory")
     mpath = bundle / MANIFEST

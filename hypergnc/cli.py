@@ -37,7 +37,7 @@ TASK_NAMES = tuple(TASKS)  # the registry in hypergnc/tasks/ (torch-free)
 
 
 @main.command()
-@click.option("--robot", type=click.Choice(ROBOT_NAMES), default="intball2", show_default=True)
+@click.option("--robot", type=click.Choice(ROBOT_NAMES), default="floating_platform", show_default=True)
 @click.option("--method", type=click.Choice(METHOD_NAMES), default="hypergnc", show_default=True,
               help="hypergnc (hypernet actor), the paper's baselines, or their combinations.")
 @click.option("--task", type=click.Choice(TASK_NAMES), help="Train on this one task only (method 'single').")
@@ -50,20 +50,27 @@ TASK_NAMES = tuple(TASKS)  # the registry in hypergnc/tasks/ (torch-free)
 @click.option("--resume", is_flag=True, help="Continue the run in --run-dir from its last checkpoint.")
 @click.option("--save-interval", type=click.IntRange(min=1), help="Checkpoint every N iterations (default 50).")
 @click.option("--no-compile", is_flag=True, help="Do not torch.compile the simulator and models.")
-@click.option("-o", "overrides", multiple=True, metavar="KEY=VALUE",
+@click.option("--config", "config_file", type=click.Path(exists=True, dir_okay=False),
+              help="Start from this config (a run's config.yaml) instead of the method's preset; -o applies on top.")
+@click.option("-o", "--set", "overrides", multiple=True, metavar="KEY=VALUE",
               help="Override a config field, e.g. -o ppo.learning_rate=1e-3 -o env.embedding_sampling=episode.")
-def train(robot, method, task, num_envs, iterations, seed, device, run_dir, resume, save_interval, no_compile,
-          overrides) -> None:
+@click.pass_context
+def train(ctx, robot, method, task, num_envs, iterations, seed, device, run_dir, resume, save_interval, no_compile,
+          config_file, overrides) -> None:
     """Train a policy with PPO (rsl-rl-lib) on the multitask env.
 
     Shows iteration, env steps/s, mean return per task and ETA; logs to TensorBoard; writes atomic checkpoints
     every --save-interval iterations and on Ctrl-C; --resume continues exactly where the run stopped.
     Several GPUs: torchrun --nproc_per_node=N $(which hypergnc) train --device cuda ...
     """
+    from click.core import ParameterSource
+
     from hypergnc.train.cli_train import run_train
 
+    given = {name for name in ("robot", "method", "task", "num_envs", "seed", "config_file", "overrides")
+             if ctx.get_parameter_source(name) not in (ParameterSource.DEFAULT, None)}
     run_train(robot, method, task, num_envs, iterations, seed, device, run_dir, resume, overrides,
-              not no_compile, save_interval)
+              not no_compile, save_interval, config_file=config_file, given=given)
 
 
 @main.command("eval")
@@ -113,7 +120,7 @@ def _parse_embedding(text: str | None):
 
 @main.command("export")
 @click.argument("checkpoint", type=click.Path(exists=True, dir_okay=False))
-@click.option("-o", "--output", "out_dir", type=click.Path(file_okay=False), required=True,
+@click.option("--out", "--output", "out_dir", type=click.Path(file_okay=False), required=True,
               help="Bundle directory to write.")
 @click.option("--embedding", help="Also write policy_fixed.onnx with this embedding baked in: e1,e2,e3,e4,e5.")
 @click.option("--force", is_flag=True, help="Replace a non-empty output directory.")
@@ -202,7 +209,7 @@ def bench() -> None:
 @click.option("--substeps", type=click.IntRange(min=1), default=12, show_default=True,
               help="Physics substeps per 0.2 s control step.")
 @click.option("--device", default="cpu", show_default=True, help="torch device (cpu, cuda, cuda:1, ...).")
-@click.option("--eager", is_flag=True, help="Also time the eager (not compiled) simulator.")
+@click.option("--with-eager", "eager", is_flag=True, help="Also time the eager (not compiled) simulator.")
 @click.option("--json", "json_path", type=click.Path(dir_okay=False, writable=True),
               help="Write the figures to this JSON file.")
 def bench_sim(robot: str, num_envs: tuple[int, ...], steps: int, substeps: int, device: str, eager: bool,
@@ -232,7 +239,7 @@ def bench_sim(robot: str, num_envs: tuple[int, ...], steps: int, substeps: int, 
               help="Total envs, split evenly over the four training tasks.")
 @click.option("--steps", type=click.IntRange(min=1), default=100, show_default=True, help="Timed env steps.")
 @click.option("--device", default="cpu", show_default=True, help="torch device.")
-@click.option("--eager", is_flag=True, help="Use the eager (not compiled) simulator.")
+@click.option("--no-compile", "eager", is_flag=True, help="Use the eager (not compiled) simulator.")
 @click.option("--json", "json_path", type=click.Path(dir_okay=False, writable=True),
               help="Write the figures to this JSON file.")
 def bench_env_cmd(robot: str, num_envs: int, steps: int, device: str, eager: bool, json_path: str | None) -> None:
@@ -381,10 +388,12 @@ def _mission_arg(mission_file):
 def _default_bundle(bundle):
     from hypergnc.demo import shipped_bundle
 
+    from hypergnc.bundle import bundle_dir
+
     bundle = bundle or shipped_bundle("floating_platform")
     if bundle is None:
         raise click.ClickException("no --model given and no shipped model under models/")
-    return bundle
+    return bundle_dir(bundle)
 
 
 @main.command("hil")
@@ -634,7 +643,8 @@ def twin() -> None:
 
 @twin.command("xml")
 @click.option("--robot", type=click.Choice(ROBOT_NAMES), required=True)
-@click.option("-o", "--output", type=click.Path(dir_okay=False), help="Write the MJCF here (default: stdout).")
+@click.option("--out", "--output", "output", type=click.Path(dir_okay=False),
+              help="Write the MJCF here (default: stdout).")
 def twin_xml(robot, output) -> None:
     """Write the robot's MJCF (opens in MuJoCo's viewer: python -m mujoco.viewer --mjcf FILE)."""
     from hypergnc.robots import load_robot
@@ -656,10 +666,11 @@ def twin_xml(robot, output) -> None:
 @click.option("--episodes", type=click.IntRange(min=1), default=4, show_default=True)
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--json", "json_path", type=click.Path(dir_okay=False), help="Write the metrics as JSON.")
-@click.option("--plot", "plot_path", type=click.Path(dir_okay=False), help="Trajectory + thruster PNG.")
+@click.option("--plot", "plot_dir", type=click.Path(file_okay=False),
+              help="Write trajectory.png (path and thruster commands) into this folder.")
 @click.option("--video", "video_path", type=click.Path(dir_okay=False),
               help="Offscreen MP4 (MUJOCO_GL=egl; skipped with a message where no GL is available).")
-def twin_run(bundle, task, mission_file, episodes, seed, json_path, plot_path, video_path) -> None:
+def twin_run(bundle, task, mission_file, episodes, seed, json_path, plot_dir, video_path) -> None:
     """Fly a bundle through hypergnc.runtime.Policy on the MuJoCo twin; print the metric table."""
     from pathlib import Path
 
@@ -671,7 +682,7 @@ def twin_run(bundle, task, mission_file, episodes, seed, json_path, plot_path, v
     bundle = Path(_default_bundle(bundle))
     from hypergnc.twin.runner import plot_trajectory, render_video, run_mission, run_task
 
-    record = bool(plot_path or video_path)
+    record = bool(plot_dir or video_path)
     try:
         if task:
             r = run_task(bundle, task, episodes, seed, record=record)
@@ -689,8 +700,10 @@ def twin_run(bundle, task, mission_file, episodes, seed, json_path, plot_path, v
         from hypergnc.runtime import Policy
 
         spec = Policy.load(bundle).spec
-        if plot_path:
-            click.echo(f"wrote {plot_trajectory(traj, task or 'mission', plot_path, spec.control_dt)}")
+        if plot_dir:
+            Path(plot_dir).mkdir(parents=True, exist_ok=True)
+            path = plot_trajectory(traj, task or "mission", Path(plot_dir) / "trajectory.png", spec.control_dt)
+            click.echo(f"wrote {path}")
         if video_path:
             path, why = render_video(bundle, traj["states"], spec.robot, video_path)
             click.echo(f"wrote {path}" if path else why)

@@ -51,7 +51,9 @@ def bundle_randomization(bundle_dir) -> RandomizationCfg:
     import json
     from pathlib import Path
 
-    bundle_dir = Path(bundle_dir)
+    from hypergnc.bundle import bundle_dir as _resolve
+
+    bundle_dir = _resolve(bundle_dir)
     spec_path = bundle_dir / "spec.json"
     data = None
     if spec_path.exists():

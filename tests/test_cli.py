@@ -35,7 +35,7 @@ def test_bench_sim_writes_json(tmp_path):
 def test_bench_env_writes_json(tmp_path):
     out = tmp_path / "env.json"
     result = CliRunner().invoke(main, ["bench", "env", "--robot", "floating_platform", "--num-envs", "16",
-                                       "--steps", "3", "--eager", "--json", str(out)])
+                                       "--steps", "3", "--no-compile", "--json", str(out)])
     assert result.exit_code == 0, result.output
     assert json.loads(out.read_text())["env_steps_per_s"] > 0
 
@@ -76,3 +76,31 @@ def test_bench_train_times_methods_against_the_bare_reference_and_profiles(tmp_p
     top = sum(v for k, v in p["update"].items() if not k.startswith("  "))
     assert math.isclose(top, p["update_s"], rel_tol=1e-9)
     assert p["rollout"]["sim"] > 0 and p["update"]["critic"] > 0
+
+
+def test_resume_refuses_flags_that_would_change_the_run(tmp_path):
+    """--resume continues exactly: --seed, -o, --num-envs, --method given with it are an error, not ignored."""
+    for extra in (["--seed", "3"], ["-o", "ppo.learning_rate=1e-3"], ["--num-envs", "64"], ["--method", "mtrl"]):
+        result = CliRunner().invoke(main, ["train", "--resume", "--run-dir", str(tmp_path), *extra])
+        assert result.exit_code != 0 and "would change it" in result.output, (extra, result.output)
+    result = CliRunner().invoke(main, ["train", "--resume", "--run-dir", str(tmp_path)])
+    assert result.exit_code != 0 and "config.yaml not found" in result.output
+
+
+def test_train_config_file_and_its_conflicts(tmp_path):
+    from hypergnc.train.config import preset, to_yaml
+
+    cfg = preset("mtrl", "floating_platform")
+    path = tmp_path / "config.yaml"
+    path.write_text(to_yaml(cfg))
+    result = CliRunner().invoke(main, ["train", "--config", str(path), "--method", "hypergnc",
+                                       "--run-dir", str(tmp_path / "r")])
+    assert result.exit_code != 0 and "disagrees with" in result.output
+    result = CliRunner().invoke(main, ["train", "--config", str(path), "-o", "nope.x=1", "--run-dir",
+                                       str(tmp_path / "r")])
+    assert result.exit_code != 0 and "nope" in result.output
+
+
+def test_a_model_folder_is_accepted_where_a_bundle_is():
+    result = CliRunner().invoke(main, ["verify", "models/floating_platform"])
+    assert result.exit_code == 0, result.output

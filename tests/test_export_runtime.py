@@ -204,7 +204,7 @@ def test_set_embedding_recomputes_only_on_change_and_blends(bundle):
 
 def test_export_refuses_a_non_empty_directory(bundle, tmp_path):
     (tmp_path / "x").write_text("keep me")
-    result = CliRunner().invoke(main, ["export", str(bundle["ckpt"]), "-o", str(tmp_path)])
+    result = CliRunner().invoke(main, ["export", str(bundle["ckpt"]), "--out", str(tmp_path)])
     assert result.exit_code != 0 and "--force" in result.output
     assert (tmp_path / "x").read_text() == "keep me"
 
@@ -254,7 +254,7 @@ def test_plain_mlp_policy_exports_and_verifies(tmp_path):
 
 
 def test_export_refuses_actors_that_read_task_ids(tmp_path):
-    result = CliRunner().invoke(main, ["export", str(_tiny_checkpoint(tmp_path, "mtrl_taskid")), "-o",
+    result = CliRunner().invoke(main, ["export", str(_tiny_checkpoint(tmp_path, "mtrl_taskid")), "--out",
                                        str(tmp_path / "b")])
     assert result.exit_code != 0 and "mtrl_taskid" in result.output and "policy observation only" in result.output
 

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hypergnc.bundle import read_verified
+from hypergnc.bundle import bundle_dir, read_verified
 
 TOLERANCE = 1e-5
 
@@ -29,7 +29,7 @@ def _compare(raw: np.ndarray, cmd: np.ndarray, g_raw: np.ndarray, g_cmd: np.ndar
 def verify_bundle(bundle: str | Path) -> dict:
     from hypergnc.runtime.policy import Policy, load_golden
 
-    bundle = Path(bundle)
+    bundle = bundle_dir(bundle)  # a model folder (models/floating_platform) is its bundle/
     manifest, files = read_verified(bundle, required=("golden.npz",))
     golden = load_golden(bundle)
     report = {"bundle": str(bundle), "manifest": "ok", "files": len(manifest["files"]), "engines": {}}

@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from hypergnc.bundle import BundleError, read_verified
+from hypergnc.bundle import bundle_dir as resolve_bundle_dir
 from hypergnc.runtime.network import ACTIVATIONS, BundleFormatError, Network
 from hypergnc.spec import EMBEDDING_DIMS, PolicySpec, SpecError, validate_embedding
 
@@ -56,7 +57,7 @@ class Policy:
     # ------------------------------------------------------------------ loading
     @classmethod
     def load(cls, bundle_dir: str | Path, engine: str = "numpy", key: bytes | None = None) -> Policy:
-        bundle_dir = Path(bundle_dir)
+        bundle_dir = resolve_bundle_dir(bundle_dir)
         manifest, files = read_verified(bundle_dir, required=("spec.json", "weights.npz", "policy.onnx"), key=key)
         try:
             spec = PolicySpec.from_json(files["spec.json"].decode())

@@ -63,10 +63,20 @@ class Progress:
 
 def run_train(robot: str, method: str, task: str | None, num_envs: int | None, iterations: int | None,
               seed: int, device: str, run_dir: str | None, resume: bool, overrides: tuple[str, ...],
-              compile: bool, save_interval: int | None) -> None:
+              compile: bool, save_interval: int | None, config_file: str | None = None,
+              given: set[str] | None = None) -> None:
+    """``given``: the options the user set explicitly (a resumed run refuses those that would change it)."""
     from hypergnc.train.config import ConfigError, apply_override, load_yaml, preset
     from hypergnc.train.runner import Runner, TrainError, latest_checkpoint
 
+    given = given or set()
+    flags = {"robot": "--robot", "method": "--method", "task": "--task", "num_envs": "--num-envs", "seed": "--seed",
+             "config_file": "--config", "overrides": "-o"}
+    if resume and given & set(flags):
+        raise click.ClickException(
+            f"--resume continues the run exactly as it was configured (its config.yaml); "
+            f"{', '.join(flags[g] for g in flags if g in given)} would change it: drop them, or start a new run "
+            "with --config RUN/config.yaml and another --run-dir")
     run_path = Path(run_dir) if run_dir else Path("runs") / f"{robot}_{method}_s{seed}"
     try:
         if resume:
@@ -76,9 +86,24 @@ def run_train(robot: str, method: str, task: str | None, num_envs: int | None, i
             cfg = load_yaml(cfg_file.read_text())
             if iterations is not None:
                 cfg.iterations = iterations
+            if save_interval is not None:
+                cfg.save_interval = save_interval
         else:
-            cfg = preset(method, robot, task)
-            cfg.seed = seed
+            if config_file:
+                cfg = load_yaml(Path(config_file).read_text())
+                for name, value in (("robot", robot), ("method", method)):
+                    if name in given and getattr(cfg, name) != value:
+                        raise click.ClickException(f"--{name} {value} disagrees with {config_file} "
+                                                   f"({name}: {getattr(cfg, name)}); drop one of them")
+                if "task" in given:
+                    raise click.ClickException("--task with --config: set env.tasks in the file or with -o")
+                if "seed" in given:
+                    cfg.seed = seed
+                if not run_dir:
+                    run_path = Path("runs") / f"{cfg.robot}_{cfg.method}_s{cfg.seed}"
+            else:
+                cfg = preset(method, robot, task)
+                cfg.seed = seed
             cfg.compile_models = compile
             cfg.env.sim.compile = compile
             if num_envs is not None:
