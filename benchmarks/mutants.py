@@ -202,6 +202,18 @@ MUTANTS = {
         "from hypergnc.spec import PolicySpec, validate_embedding\nfrom hypergnc.hil import plant  # noqa: F401",
         ["tests/test_architecture.py::test_imports_point_down_the_layers"],
         "the flight runtime imports the HIL rig"),
+    "ros2_quaternion_field_order": (
+        "hypergnc/links/ros2_msgs.py",
+        "    x: t.float64 = 0.0\n    y: t.float64 = 0.0\n    z: t.float64 = 0.0\n    w: t.float64 = 1.0",
+        "    w: t.float64 = 1.0\n    x: t.float64 = 0.0\n    y: t.float64 = 0.0\n    z: t.float64 = 0.0",
+        ["tests/test_ros2.py::test_cdr_bytes_equal_the_ros2_serializer"],
+        "geometry_msgs/Quaternion serialized w first: every ROS 2 node reads a different attitude"),
+    "ros2_body_twist_taken_as_world": (
+        "hypergnc/links/ros2.py",
+        "        lin_w = quat_rotate(quat, lin_b)",
+        "        lin_w = lin_b",
+        ["tests/test_ros2.py::test_odometry_becomes_a_world_frame_state_and_bad_samples_are_refused"],
+        "nav_msgs/Odometry's twist (body frame, REP 105) flown as a world-frame velocity"),
 }
 
 

@@ -386,9 +386,8 @@ def _mission_arg(mission_file):
 
 
 def _default_bundle(bundle):
-    from hypergnc.demo import shipped_bundle
-
     from hypergnc.bundle import bundle_dir
+    from hypergnc.demo import shipped_bundle
 
     bundle = bundle or shipped_bundle("floating_platform")
     if bundle is None:
@@ -476,6 +475,11 @@ def plot_cmd(log, out_dir) -> None:
 @click.option("--can", "can_channel", metavar="CHANNEL", help="CAN channel (can0; a name on the virtual bus).")
 @click.option("--can-interface", type=click.Choice(("socketcan", "virtual")), default="socketcan",
               show_default=True)
+@click.option("--ros2", "ros2", is_flag=True,
+              help="ROS 2 link over DDS: nav_msgs/Odometry on /NS/odom in, std_msgs/Float32MultiArray on "
+                   "/NS/thrusters out, /NS/arm, /NS/mission, /NS/phase, /NS/status (docs: hypergnc.links.ros2).")
+@click.option("--domain", type=click.IntRange(0, 232), default=0, show_default=True, help="ROS 2 / DDS domain id.")
+@click.option("--namespace", default="hypergnc", show_default=True, help="ROS 2 topic namespace NS.")
 @click.option("--mission", "mission_file", type=click.Path(dir_okay=False), help="Mission file (JSON/YAML phases).")
 @click.option("--rate", "rate_hz", type=click.FloatRange(min=0.5, max=100), help="Loop rate [Hz] (default: spec).")
 @click.option("--stale-periods", type=click.FloatRange(min=1), default=3.0, show_default=True,
@@ -504,9 +508,9 @@ def plot_cmd(log, out_dir) -> None:
               help="Flight log, one record per cycle: FILE.mcap (state, command, mission, timing, events; Foxglove "
                    "and PlotJuggler open it, `hypergnc plot` draws it; never overwritten) or a CSV (appended).")
 @click.option("--json", "json_path", type=click.Path(dir_okay=False), help="Write the final report as JSON.")
-def run_cmd(bundle, mavlink_url, can_channel, can_interface, mission_file, rate_hz, stale_periods, key_file,
-            system_id, component_id, ground_systems, sign_state, signing_state, bundle_key, arm, allow_unvalidated,
-            duration, log_path, json_path) -> None:
+def run_cmd(bundle, mavlink_url, can_channel, can_interface, ros2, domain, namespace, mission_file, rate_hz,
+            stale_periods, key_file, system_id, component_id, ground_systems, sign_state, signing_state,
+            bundle_key, arm, allow_unvalidated, duration, log_path, json_path) -> None:
     """The flight daemon: fixed-rate loop, state in, thruster commands out, mission switch by command, failsafes.
     Stops on SIGTERM/SIGINT with all thrusters off. Under systemd use Type=notify and WatchdogSec
     (docs/hypergnc.service is an example)."""
@@ -517,8 +521,8 @@ def run_cmd(bundle, mavlink_url, can_channel, can_interface, mission_file, rate_
     from hypergnc.runtime.daemon import Daemon, DaemonCfg
     from hypergnc.runtime.mission import MissionError
 
-    if bool(mavlink_url) == bool(can_channel):
-        raise click.UsageError("give exactly one of --mavlink URL or --can CHANNEL")
+    if (bool(mavlink_url) + bool(can_channel) + bool(ros2)) != 1:
+        raise click.UsageError("give exactly one link: --mavlink URL, --can CHANNEL or --ros2")
     phases = _mission_arg(mission_file)
     try:
         from hypergnc.bundle import read_key_file
@@ -534,6 +538,12 @@ def run_cmd(bundle, mavlink_url, can_channel, can_interface, mission_file, rate_
                 mavlink_url, spec.dof, spec.action.num_thrusters, key=key, sign_state=sign_state, system_id=system_id,
                 component_id=component_id, allowed_senders=ground_systems or None,
                 signing_state_path=(signing_state or f"{key_file}.state") if key_file else None)
+        elif ros2:
+            from hypergnc.links.ros2 import Ros2Transport
+
+            if key_file:
+                raise click.UsageError("--key: the ROS 2 link has no signing (use DDS Security / SROS2)")
+            transport = Ros2Transport(spec.dof, spec.action.num_thrusters, domain, namespace)
         else:
             from hypergnc.links import read_key
             from hypergnc.links.can import CanTransport

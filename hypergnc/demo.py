@@ -32,7 +32,7 @@ def fly_mission(bundle: str | Path, phases_raw: list[dict] | None = None, seed: 
 
     policy = Policy.load(bundle)
     spec = policy.spec
-    runner = MissionRunner(spec, parse_phases(phases_raw or default_mission(spec), spec,
+    runner = MissionRunner(spec, parse_phases(phases_raw or default_mission(spec, not allow_unvalidated), spec,
                                               allow_unvalidated=allow_unvalidated))
     robot = load_robot(spec.robot)
     dr = bundle_randomization(bundle) if randomize else RandomizationCfg()  # as the policy was trained

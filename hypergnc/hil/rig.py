@@ -55,7 +55,20 @@ def can_pair(spec, key: bytes | None = None, clock_synced: bool = True):
     return transport, plant
 
 
-RIG_LINKS: dict[str, Callable] = {"mavlink": mavlink_pair, "can": can_pair}
+def ros2_pair(spec, key: bytes | None = None, clock_synced: bool = True):
+    """Both ends on a DDS domain of their own (discovery on the loopback interface only)."""
+    from hypergnc.hil.ros2_plant import Ros2PlantLink
+    from hypergnc.links.ros2 import Ros2Transport
+
+    domain = 100 + uuid.uuid4().int % 100  # a fresh domain: parallel rigs do not hear each other
+    namespace = f"hgnc_{uuid.uuid4().hex[:8]}"
+    plant = Ros2PlantLink(spec.action.num_thrusters, domain, namespace)
+    transport = Ros2Transport(spec.dof, spec.action.num_thrusters, domain, namespace, clock_synced=clock_synced,
+                              localhost=True)
+    return transport, plant
+
+
+RIG_LINKS: dict[str, Callable] = {"mavlink": mavlink_pair, "can": can_pair, "ros2": ros2_pair}
 assert set(RIG_LINKS) == set(LINKS), "every flight link has its rig pair"
 
 

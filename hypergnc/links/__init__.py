@@ -23,6 +23,8 @@ LINKS: dict[str, LinkInfo] = {
                         "MAVLink 2 (ODOMETRY / ATT_POS_MOCAP in, SET_ACTUATOR_CONTROL_TARGET out, signing)"),
     "can": LinkInfo("can", "hypergnc.links.can", "CanTransport",
                     "CAN (hypergnc DBC: state frames in, CRC-sealed thruster frames out, SecOC-style commands)"),
+    "ros2": LinkInfo("ros2", "hypergnc.links.ros2", "Ros2Transport",
+                     "ROS 2 over DDS (nav_msgs/Odometry in, std_msgs/Float32MultiArray thrusters out, diagnostics)"),
 }
 
 

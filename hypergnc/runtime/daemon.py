@@ -92,7 +92,8 @@ class Daemon:
             raise ValueError("time_scale must be > 0")
         self.period_s = 1.0 / rate  # mission time per cycle
         self.wall_period_s = self.period_s / self.cfg.time_scale
-        phases = parse_phases(phases_raw or default_mission(self.spec), self.spec,
+        phases = parse_phases(phases_raw or default_mission(self.spec, validated_only=not self.cfg.allow_unvalidated),
+                              self.spec,
                               allow_unvalidated=self.cfg.allow_unvalidated)
         self.runner = MissionRunner(self.spec, phases, self.period_s, self.cfg.goal_tolerance_m,
                                     self.cfg.goal_tolerance_rad)

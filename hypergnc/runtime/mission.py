@@ -41,10 +41,16 @@ class Phase:
     raw: dict = field(default_factory=dict)
 
 
-def default_mission(spec: PolicySpec) -> list[dict]:
+def default_mission(spec: PolicySpec, validated_only: bool = False) -> list[dict]:
     """The default mission (``hypergnc.tasks.DEFAULT_MISSION``: a pose, a sequence of poses, then holding still),
-    each phase the task's own example, sized for the robot."""
-    return tasks_default_mission(spec.dof)
+    each phase the task's own example, sized for the robot. ``validated_only``: without the phases whose task the
+    bundle does not mark validated (a default must fly without --allow-unvalidated), unless none would be left."""
+    phases = tasks_default_mission(spec.dof)
+    if validated_only:
+        names = {t.name for t in spec.tasks}
+        kept = [p for p in phases if p["task"] in names and spec.task(p["task"]).validated]
+        return kept or phases
+    return phases
 
 
 def load_mission_file(path: str | Path) -> list[dict]:

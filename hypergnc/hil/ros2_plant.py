@@ -1,0 +1,88 @@
+"""The robot's end of the ROS 2 link in the HIL harness: nav_msgs/Odometry out, the thruster topic in; like the
+other boards it turns every output off when no command arrives for ``ttl_s``."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from hypergnc.links.ros2 import Endpoints, participant, stamp_of
+from hypergnc.rotation import quat_rotate_inverse
+
+
+class Ros2PlantLink:
+    def __init__(self, num_thrusters: int, domain: int = 0, namespace: str = "hypergnc", ttl_s: float = 0.5,
+                 localhost: bool = True) -> None:
+        from hypergnc.links import ros2_msgs as m
+
+        self.m = m
+        self.n = num_thrusters
+        self.ttl_s = ttl_s
+        self.dp = participant(domain, localhost)
+        self.io = Endpoints(self.dp, namespace.strip("/") or "hypergnc",
+                            reads={"thrusters": m.Float32MultiArray, "status": m.DiagnosticArray, "events": m.String},
+                            writes={"odom": m.Odometry, "arm": m.Bool, "mission": m.Float32MultiArray,
+                                    "phase": m.Int32})
+        self._outputs = np.zeros(num_thrusters)
+        self._last_cmd_t: float | None = None
+        self.ttl_expired = True
+        self.commands_rx = 0
+        self.texts: list[str] = []
+        self.statuses: list = []
+
+    def send_odometry(self, pos, quat, lin_vel_w, ang_vel_b, t_wall: float | None = None) -> None:
+        m = self.m
+        pos = list(pos) + [0.0] * (3 - len(pos))
+        q = np.asarray(quat, dtype=np.float64)
+        v_w = np.array(list(lin_vel_w) + [0.0] * (3 - len(lin_vel_w)))
+        v_b = quat_rotate_inverse(q, v_w)  # REP 105: the twist is in the body (child) frame
+        rate = [0.0, 0.0, float(ang_vel_b[0])] if len(ang_vel_b) == 1 else [float(x) for x in ang_vel_b]
+        msg = m.Odometry(m.Header(stamp_of(time.time() if t_wall is None else t_wall), "world"), "base_link",
+                         m.PoseWithCovariance(m.Pose(m.Point(*map(float, pos)),
+                                                     m.Quaternion(float(q[1]), float(q[2]), float(q[3]), float(q[0])))),
+                         m.TwistWithCovariance(m.Twist(m.Vector3(*map(float, v_b)), m.Vector3(*rate))))
+        self.io.writers["odom"].write(msg)
+
+    def poll(self, now_s: float) -> None:
+        for msg in self.io.take("thrusters"):
+            c = np.asarray(list(msg.data)[: self.n], dtype=np.float64)
+            if c.shape == (self.n,) and np.isfinite(c).all():
+                self._outputs = np.clip(c, 0.0, 1.0)
+                self._last_cmd_t = now_s
+                self.ttl_expired = False
+                self.commands_rx += 1
+        self.texts += [msg.data for msg in self.io.take("events")]
+        self.statuses += self.io.take("status")
+        if self._last_cmd_t is not None and now_s - self._last_cmd_t > self.ttl_s and not self.ttl_expired:
+            self.ttl_expired = True
+            self._outputs = np.zeros(self.n)
+
+    def outputs(self) -> np.ndarray:
+        return self._outputs.copy()
+
+    def close(self) -> None:
+        self.io = None
+        self.dp = None
+
+    # ------------------------------------------------------------ PlantLink (hypergnc.hil.rig)
+    def arm(self) -> None:
+        self.io.writers["arm"].write(self.m.Bool(True))
+
+    def send_plant_state(self, state, quat, corrupt: bool = False) -> None:
+        pos, _, vel, rate = state
+        if corrupt:  # a damaged sample: a NaN position, which the daemon's end refuses
+            pos = np.full(len(pos), np.nan)
+        self.send_odometry(pos, quat, vel, rate)
+
+    def advance(self, now_s: float) -> None:
+        self.poll(now_s)
+
+    def drain(self) -> None:
+        self.io.take("thrusters", 1000)
+
+    def gone_safe(self) -> bool:
+        return self.ttl_expired
+
+    def roundtrip_us(self) -> list[float]:
+        return []
