@@ -49,7 +49,6 @@ def bundle_randomization(bundle_dir) -> RandomizationCfg:
     the spec carried it: the training config beside it), the nominal robot when neither says. Flying a policy
     against perturbations it never saw (Int-Ball2 is trained without any) says little about it."""
     import json
-    from pathlib import Path
 
     from hypergnc.bundle import bundle_dir as _resolve
 

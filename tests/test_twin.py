@@ -164,3 +164,27 @@ def test_gymnasium_env_passes_check_env(name):
         if term or trunc:
             break
     assert trunc and np.isfinite(total)
+
+
+def test_the_twin_env_is_registered_and_needs_no_torch():
+    """`pip install hypergnc[twin]` without torch: gym.make("hypergnc/TwinEnv-v0") resets and steps."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys\n"
+        "class Block:\n"
+        "    def find_spec(self, name, path=None, target=None):\n"
+        "        if name.split('.')[0] in ('torch', 'rsl_rl', 'tensordict'):\n"
+        "            raise ImportError(name)\n"
+        "sys.meta_path.insert(0, Block())\n"
+        "import gymnasium as gym\n"
+        "import hypergnc.twin  # registers the env\n"
+        "env = gym.make('hypergnc/TwinEnv-v0', robot='floating_platform', task='point_navigation')\n"
+        "obs, info = env.reset(seed=1)\n"
+        "obs, r, term, trunc, info = env.step(env.action_space.sample())\n"
+        "assert obs.shape == (42,) and r <= 0 and 'torch' not in sys.modules\n"
+        "print('ok')\n"
+    )
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0 and "ok" in r.stdout, r.stderr[-2000:]

@@ -23,8 +23,8 @@ from tensordict import TensorDict
 
 from hypergnc.robots import load_robot
 from hypergnc.sim import RandomizationCfg, RigidBodySim, SimCfg
-from hypergnc.spec import EMBEDDING_DIMS, ActionSpec, PolicySpec, TaskSpec, observation_slots
-from hypergnc.tasks import MEAN, SUCCESS, TASKS, TRAINING_TASKS, embedding_table
+from hypergnc.spec import EMBEDDING_DIMS, PolicySpec
+from hypergnc.tasks import MEAN, SUCCESS, TASKS, TRAINING_TASKS, policy_spec
 from hypergnc.tasks.base import TaskContext, load_tensor_state, tensor_state
 from hypergnc.tasks.geometry import Geometry
 
@@ -110,30 +110,8 @@ def evaluation_cfg(train: EnvCfg, task: str, episodes: int, seed: int, **overrid
 
 def build_spec(cfg: EnvCfg) -> PolicySpec:
     """The PolicySpec of policies trained on this env config (zero-shot tasks always listed)."""
-    robot = load_robot(cfg.robot)
-    table = embedding_table()
-    names = list(cfg.tasks) + [t for t in TASKS if t not in cfg.tasks]
-    tasks = tuple(
-        TaskSpec(name=t, embedding_low=table[t][0], embedding_high=table[t][1], slots=TASKS[t].slots,
-                 trained=t in cfg.tasks,
-                 params=_jsonable(dataclasses.asdict(cfg.task_cfgs.get(t) or TASKS[t].cfg_cls())))
-        for t in names
-    )
-    return PolicySpec(
-        robot=robot.name,
-        dof=robot.dof,
-        control_dt=cfg.sim.control_dt,
-        obs_slots=observation_slots(robot.dof, robot.num_thrusters, cfg.num_next_goals, cfg.num_obstacles_observed),
-        action=ActionSpec(num_thrusters=robot.num_thrusters, kind=robot.action_type, max_thrust=robot.max_thrust,
-                          distribution="beta" if robot.action_type == "continuous" else "gaussian"),
-        tasks=tasks,
-        num_next_goals=cfg.num_next_goals,
-        num_obstacles_observed=cfg.num_obstacles_observed,
-        obstacle_range=cfg.obstacle_range,
-        robot_radius=robot.radius,
-        randomization=cfg.randomization,
-        episode_length_s=cfg.episode_length_s,
-    )
+    return policy_spec(cfg.robot, cfg.tasks, cfg.sim.control_dt, cfg.num_next_goals, cfg.num_obstacles_observed,
+                       cfg.obstacle_range, cfg.randomization, cfg.episode_length_s, cfg.task_cfgs)
 
 
 def env_cfg_from_spec(spec: PolicySpec) -> EnvCfg:

@@ -55,6 +55,47 @@ def validated_tasks(eval_result: dict) -> dict[str, bool]:
             if info.validation and isinstance(eval_result.get(name), dict)}
 
 
+def policy_spec(robot: str, trained=TRAINING_TASKS, control_dt: float = 0.2, num_next_goals: int = 2,
+                num_obstacles_observed: int = 4, obstacle_range: float = 3.0, randomization=None,
+                episode_length_s: float | None = 60.0, task_cfgs: dict | None = None):
+    """The PolicySpec of a policy trained on ``trained`` on ``robot`` (zero-shot tasks always listed), without torch:
+    the training env (``envs.build_spec``) and the twin's Gymnasium env both build it here."""
+    import dataclasses
+
+    from hypergnc.randomization import RandomizationCfg
+    from hypergnc.robots import load_robot
+    from hypergnc.spec import ActionSpec, PolicySpec, TaskSpec, observation_slots
+
+    rob = load_robot(robot)
+    task_cfgs = task_cfgs or {}
+    names = list(trained) + [t for t in TASKS if t not in trained]
+    tasks = tuple(
+        TaskSpec(name=t, embedding_low=TASKS[t].embedding_range()[0], embedding_high=TASKS[t].embedding_range()[1],
+                 slots=TASKS[t].slots, trained=t in trained,
+                 params=_jsonable(dataclasses.asdict(task_cfgs.get(t) or TASKS[t].cfg_cls())))
+        for t in names
+    )
+    return PolicySpec(
+        robot=rob.name, dof=rob.dof, control_dt=control_dt,
+        obs_slots=observation_slots(rob.dof, rob.num_thrusters, num_next_goals, num_obstacles_observed),
+        action=ActionSpec(num_thrusters=rob.num_thrusters, kind=rob.action_type, max_thrust=rob.max_thrust,
+                          distribution="beta" if rob.action_type == "continuous" else "gaussian"),
+        tasks=tasks, num_next_goals=num_next_goals, num_obstacles_observed=num_obstacles_observed,
+        obstacle_range=obstacle_range, robot_radius=rob.radius,
+        randomization=randomization if randomization is not None else RandomizationCfg(),
+        episode_length_s=episode_length_s,
+    )
+
+
+def _jsonable(value):
+    """Task config values as JSON types (tuples as lists), so that a spec read back from JSON compares equal."""
+    if isinstance(value, dict):
+        return {k: _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    return value
+
+
 def default_mission(dof: int) -> list[dict]:
     """``DEFAULT_MISSION`` as mission phases for a robot of ``dof`` 3 or 6."""
     return [dict(TASKS[name].example_phase[dof]) for name in DEFAULT_MISSION]
@@ -67,4 +108,4 @@ def hold_pose_phase(dof: int, goal, duration_s: float) -> dict:
 
 
 __all__ = ["DEFAULT_MISSION", "FINAL", "MEAN", "POSE_TASK", "SUCCESS", "TASKS", "TRAINING_TASKS", "ZERO_SHOT_TASKS",
-           "TaskInfo", "default_mission", "embedding_table", "hold_pose_phase", "task_info", "validated_tasks"]
+           "TaskInfo", "default_mission", "embedding_table", "hold_pose_phase", "policy_spec", "task_info", "validated_tasks"]

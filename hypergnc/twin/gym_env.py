@@ -31,10 +31,9 @@ TASKS = tuple(n for n, info in _ALL_TASKS.items() if set(info.mission_fields) <=
 
 
 def _spec_for(robot_name: str):
-    from hypergnc.envs import EnvCfg
-    from hypergnc.envs.multitask import build_spec
+    from hypergnc.tasks import policy_spec
 
-    return build_spec(EnvCfg(robot=robot_name))
+    return policy_spec(robot_name)  # the shipped policies' layout, without torch
 
 
 class TwinEnv(gym.Env):

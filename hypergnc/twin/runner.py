@@ -232,7 +232,9 @@ def render_video(bundle: str | Path, traj_states: list, robot_name: str, path: s
             warnings.simplefilter("ignore")
             renderer = mujoco.Renderer(twin.model, 480, 640)
     except Exception as exc:  # noqa: BLE001 - no EGL/OSMesa/GLFW: skip with a message
-        return None, f"video skipped: no OpenGL context ({type(exc).__name__}: {str(exc)[:80]})"
+        return None, (f"video skipped: no OpenGL context ({type(exc).__name__}: {exc}). Set MUJOCO_GL to a "
+                      "backend this machine has: egl (a GPU), osmesa (CPU only: apt install libosmesa6) or glfw "
+                      "(a display)")
     frames = []
     for pos, att, vel, rate in traj_states:
         twin.set_state(pos, att, vel, rate)
