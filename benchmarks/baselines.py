@@ -10,8 +10,8 @@ seed 0, then seed 1, ...), so a cut-short session leaves whole seeds.
 
 ``report`` writes ``summary.json`` (mean over training seeds of each method's eval means, ``_std`` the std over
 training seeds; ``train_loop_s`` the median iteration time x iterations, ``wall_s`` the whole process with
-compilation and checkpoints), ``curves.png`` (per-task training return: mean and min-max band over seeds), and prints the markdown
-tables of docs/results.md with the paper's rows beside ours.
+compilation and checkpoints), ``curves.png`` (each task's metric over the training episodes: mean and min-max band
+over seeds), and prints the markdown table of docs/results.md.
 
 Every method gets the same environment, PPO settings, network sizes, budget and seeds. The one method-specific
 setting is the learning option chosen for hypergnc (docs/learning.md, "priority rewards"): it weights reward terms by
@@ -73,6 +73,9 @@ def run(args) -> None:
             method, overrides, _ = METHODS[name]
             run_dir = out / f"{name}_s{seed}"
             final = run_dir / "checkpoints" / f"model_{iters:06d}.pt"
+            eval_json = out / f"{name}_s{seed}_eval.json"
+            if eval_json.exists():  # done (its checkpoints need not be kept: the eval and the logs are)
+                continue
             if not final.exists():
                 cmd = ["hypergnc", "train", "--robot", args.robot, "--method", method, "--num-envs",
                        str(args.num_envs), "--iterations", str(iters), "--seed", str(seed), "--run-dir",
@@ -83,7 +86,6 @@ def run(args) -> None:
                 t0 = time.time()
                 subprocess.run(cmd, check=True)
                 _add_wall(run_dir, time.time() - t0)
-            eval_json = out / f"{name}_s{seed}_eval.json"
             if not eval_json.exists():
                 cmd = ["hypergnc", "eval", str(final), "--seeds", str(args.eval_seeds), "--episodes",
                        str(args.episodes), "--json", str(eval_json)]
@@ -113,19 +115,14 @@ def _scalars(run_dir: Path, prefix: tuple[str, ...]) -> dict:
 
 
 def _parameters(ckpt: Path) -> dict:
-    """Trainable parameters of the actor and the critic (the paper's count is the actor's and critic's sum)."""
+    """Trainable parameters of the actor and the critic (the paper counts both; normalizer statistics excluded)."""
     import torch
 
-    state = torch.load(ckpt, map_location="cpu", weights_only=False)
-    sd = state.get("model_state_dict") or state.get("model") or {}
-    count = {"actor": 0, "critic": 0}
-    for k, v in sd.items():
-        if not hasattr(v, "numel") or "normalizer" in k or k.endswith(("running_mean", "running_var", "count")):
-            continue
-        if k.startswith("actor") or k.startswith("std") or k.startswith("log_std"):
-            count["actor"] += v.numel()
-        elif k.startswith("critic"):
-            count["critic"] += v.numel()
+    alg = torch.load(ckpt, map_location="cpu", weights_only=False)["alg"]
+    count = {}
+    for part in ("actor", "critic"):
+        sd = alg[f"{part}_state_dict"]
+        count[part] = int(sum(v.numel() for k, v in sd.items() if "normalizer" not in k))
     count["total"] = count["actor"] + count["critic"]
     return count
 
@@ -214,31 +211,41 @@ def _table(summary: dict) -> None:
               f"({', '.join(c['zero_shot_wins'])})")
 
 
+CURVES = (("docking", "e_p", "final position error [m]"), ("track_velocities", "e_v", "velocity error [m/s]"),
+          ("inspection", "sr", "success [%]"), ("navigation_obstacles", "e_p", "final position error [m]"))
+
+
 def _curves(out: Path, runs: dict, png: Path) -> None:
+    """Per-task metric of the training episodes (stochastic actions, the training embeddings and curriculum) over
+    iterations: mean and min-max band over seeds. Metrics, not returns: hypergnc's returns are priority-weighted
+    and do not compare in scale with the baselines'."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     import numpy as np
 
-    fig, axes = plt.subplots(1, len(TASKS), figsize=(4.2 * len(TASKS), 3.3))
+    fig, axes = plt.subplots(1, len(CURVES), figsize=(4.4 * len(CURVES), 3.4))
     for name, seeds in runs.items():
-        per_task = {t: [] for t in TASKS}
+        per_task = {t: [] for t, _, _ in CURVES}
         for s in seeds:
-            sc = _scalars(out / f"{name}_s{s}", ("return/",))
-            for t in TASKS:
-                if f"return/{t}" in sc:
-                    per_task[t].append(dict(sc[f"return/{t}"]))
-        for ax, t in zip(axes, TASKS):
+            sc = _scalars(out / f"{name}_s{s}", ("episode/",))
+            for t, metric, _ in CURVES:
+                if f"episode/{t}/{metric}" in sc:
+                    per_task[t].append(dict(sc[f"episode/{t}/{metric}"]))
+        for ax, (t, metric, label) in zip(axes, CURVES):
             curves = per_task[t]
             if not curves:
                 continue
             steps = sorted(set.intersection(*(set(c) for c in curves)))
-            ys = np.array([[c[x] for x in steps] for c in curves])
-            line, = ax.plot(steps, ys.mean(0), label=f"{name} ({len(curves)} seeds)", lw=1.2)
+            ys = np.array([[c[x] for x in steps] for c in curves])  # sr is logged in percent
+            line, = ax.plot(steps, ys.mean(0), label=f"{name} ({len(curves)} seeds)", lw=1.1)
             ax.fill_between(steps, ys.min(0), ys.max(0), color=line.get_color(), alpha=0.2)
-            ax.set_title(f"episode return: {t.replace('_', ' ')}", fontsize=9)
+            ax.set_title(f"{t.replace('_', ' ')}: {metric} (training episodes)", fontsize=9)
+            ax.set_ylabel(label, fontsize=8)
             ax.set_xlabel("iteration")
+            if metric != "sr":
+                ax.set_yscale("log")
     axes[0].legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(png, dpi=110)

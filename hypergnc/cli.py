@@ -23,12 +23,26 @@ def _write_json(path: str | None, payload) -> None:
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(__version__, prog_name="hypergnc")
-def main() -> None:
+@click.option("--log-level", type=click.Choice(("debug", "info", "warning", "error")), default=None,
+              help="Python logging of the hypergnc.* loggers to stderr (the daemon's events: info; failsafes: "
+                   "warning), as journald expects (no timestamps under systemd).")
+def main(log_level) -> None:
     """hypergnc: train one hypernetwork policy for many GNC tasks on thruster-driven space robots, export it to a
     verified static bundle, and fly it (runtime daemon, MAVLink/CAN bridges, MuJoCo twin).
 
     Robots: intball2 (6-DOF free flyer, 8 propellers) and floating_platform (3-DOF air bearing, 8 binary thrusters).
     """
+    if log_level:
+        import logging
+        import os
+
+        fmt = "%(levelname)s %(name)s: %(message)s" if os.environ.get("INVOCATION_ID") else \
+            "%(asctime)s %(levelname)s %(name)s: %(message)s"
+        handler = logging.StreamHandler()
+        handler.setFormatter(logging.Formatter(fmt))
+        root = logging.getLogger("hypergnc")
+        root.addHandler(handler)
+        root.setLevel(log_level.upper())
 
 
 METHOD_NAMES = ("hypergnc", "mtrl", "mtrl_taskid", "mtrl_sememb", "pcgrad", "multicritic", "single", "hypergnc_mtcr",

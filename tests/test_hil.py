@@ -49,6 +49,13 @@ def test_crc8_check_value_and_golden_frames():
 
 def test_can_codec_round_trips_and_agrees_with_the_dbc():
     db = hcan.load_dbc()
+    # who sends what to whom, and the cyclic frames' periods (candump / CANalyzer read them from the DBC)
+    routes = {m.frame_id: (tuple(m.senders), {r for sig in m.signals for r in sig.receivers}, m.cycle_time)
+              for m in db.messages}
+    assert routes[hcan.ID_THRUSTER_CMD] == (("hgnc",), {"board"}, 200)
+    assert routes[hcan.ID_BOARD_STATUS][:2] == (("board",), {"hgnc"})
+    assert routes[hcan.ID_COMMAND][:2] == routes[hcan.ID_COMMAND_AUTH][:2] == (("ground",), {"hgnc"})
+    assert all(routes[i] == (("mocap",), {"hgnc"}, 50) for i in hcan.STATE_IDS)
     cmd = [0.0, 0.2, 0.4, 0.6, 0.8, 1.0, 0.1, 0.9]
     lo, hi = hcan.encode_thruster_cmd(cmd, 200, 300, binary=False)
     f_lo, f_hi = hcan.decode_thruster_cmd(lo), hcan.decode_thruster_cmd(hi)
@@ -750,3 +757,15 @@ def test_hil_flight_log_is_mcap_with_state_command_and_events_and_plots(tmp_path
     pngs = plot_log(log, tmp_path / "plots")
     assert [p.name for p in pngs] == ["trajectory.png", "errors.png", "thrusters.png", "timing.png"]
     assert all(p.stat().st_size > 5000 for p in pngs)
+
+
+def test_daemon_events_go_to_python_logging(policy, caplog):
+    """Arming logs at info, a failsafe at warning, on the hypergnc.daemon logger (journald under systemd)."""
+    import logging
+
+    caplog.set_level(logging.INFO, logger="hypergnc")
+    d, tr = _daemon(policy, arm_on_start=True)
+    d.cycle(time.monotonic())  # armed, no state yet: safe
+    recs = [(r.levelno, r.getMessage()) for r in caplog.records if r.name == "hypergnc.daemon"]
+    assert any(lvl == logging.INFO and msg.endswith("armed") for lvl, msg in recs)
+    assert any(lvl == logging.WARNING and "SAFE: no fresh state" in msg for lvl, msg in recs)

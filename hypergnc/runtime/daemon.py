@@ -19,6 +19,7 @@ Timing is counted per cycle: lateness (wake − deadline), work time, overruns (
 from __future__ import annotations
 
 import collections
+import logging
 import os
 import socket
 import threading
@@ -60,6 +61,7 @@ def _percentiles(values, qs=(50, 99)) -> dict:
     return {f"p{q}": float(np.percentile(arr, q)) for q in qs} | {"max": float(arr.max())}
 
 
+LOG = logging.getLogger("hypergnc.daemon")
 DISARM_ALL_OFF_CYCLES = 5  # all-off frames sent after a disarm, one per cycle, besides the first
 
 
@@ -159,6 +161,8 @@ class Daemon:
     def _note(self, what: str) -> None:
         self.events.append((self.mission_time_s, what))
         self.echo(f"[{self.mission_time_s:7.1f} s] {what}")
+        (LOG.warning if what.startswith(("SAFE", "WATCHDOG", "mission request rejected")) else LOG.info)(
+            "[%7.1f s] %s", self.mission_time_s, what)
         if self._log is not None:
             self._log.event(time.monotonic(), self.mission_time_s, what)
 
