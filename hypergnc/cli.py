@@ -182,14 +182,25 @@ def export_cmd(checkpoint, out_dir, embedding, force, eval_json, sign_key) -> No
         raise click.ClickException("the exported bundle does not reproduce the checkpoint's actions")
 
 
+def _bundle_arg(positional, option):
+    """BUNDLE as an argument or as --model (the name every other command uses), not both."""
+    if positional and option and positional != option:
+        raise click.UsageError("give the bundle once: as BUNDLE or as --model")
+    if not (positional or option):
+        raise click.UsageError("missing the bundle: BUNDLE or --model B (a bundle or a model folder)")
+    return positional or option
+
+
 @main.command("verify")
-@click.argument("bundle", type=click.Path(file_okay=False))
+@click.argument("bundle", required=False, type=click.Path(file_okay=False))
+@click.option("--model", "model", type=click.Path(file_okay=False), help="The bundle (or model folder), as BUNDLE.")
 @click.option("--json", "json_path", type=click.Path(dir_okay=False), help="Write the report as JSON.")
-def verify_cmd(bundle, json_path) -> None:
+def verify_cmd(bundle, model, json_path) -> None:
     """Check a bundle's manifest and run its golden vectors through every available engine."""
     from hypergnc.bundle import BundleError
     from hypergnc.export.verify import verify_bundle
 
+    bundle = _bundle_arg(bundle, model)
     try:
         report = verify_bundle(bundle)
     except (BundleError, ValueError) as exc:
@@ -331,14 +342,17 @@ def bench_train_cmd(robot, methods, num_envs, iterations, precisions, reference,
 
 
 @bench.command("runtime")
-@click.argument("bundle", type=click.Path(file_okay=False))
+@click.argument("bundle", required=False, type=click.Path(file_okay=False))
+@click.option("--model", "model", type=click.Path(file_okay=False), help="The bundle (or model folder), as BUNDLE.")
 @click.option("--calls", type=click.IntRange(min=100), default=20000, show_default=True)
 @click.option("--no-torch", is_flag=True, help="Skip the torch eager hypernet forward.")
 @click.option("--json", "json_path", type=click.Path(dir_okay=False), help="Write the figures as JSON.")
-def bench_runtime_cmd(bundle, calls, no_torch, json_path) -> None:
+def bench_runtime_cmd(bundle, model, calls, no_torch, json_path) -> None:
     """Latency of act() per engine and of set_embedding(), a torch eager forward, bundle size, runtime RSS."""
     from hypergnc.bench import bench_runtime
+    from hypergnc.bundle import bundle_dir
 
+    bundle = str(bundle_dir(_bundle_arg(bundle, model)))
     r = bench_runtime(bundle, calls, torch_eager=not no_torch)
     for engine in r["engines"]:
         click.echo(f"act {engine:12s} p50 {r['act_p50_us'][engine]:7.2f} us  p99 {r['act_p99_us'][engine]:7.2f} us  "
@@ -412,6 +426,10 @@ def _default_bundle(bundle):
 @main.command("hil")
 @click.option("--model", "bundle", type=click.Path(file_okay=False),
               help="Bundle to fly (default: the shipped Floating Platform policy).")
+@click.option("--can-channel", help="--link can: a SocketCAN interface (vcan0, can0) instead of the in-process "
+              "virtual bus, so candump can watch; needs --can-interface socketcan.")
+@click.option("--can-interface", "can_interface", type=click.Choice(("virtual", "socketcan")), default="virtual",
+              show_default=True, help="--link can: python-can interface.")
 @click.option("--link", type=click.Choice(tuple(LINKS)), default="mavlink", show_default=True,
               help="MAVLink 2 over UDP loopback, or CAN on a python-can virtual bus.")
 @click.option("--plant", type=click.Choice(("twin", "sim")), default="twin", show_default=True,
@@ -436,7 +454,8 @@ def _default_bundle(bundle):
               help="Print the daemon's event log.")
 @click.option("--allow-unvalidated", is_flag=True,
               help="Fly mission phases whose task the bundle does not mark as validated (the report says which).")
-def hil_cmd(bundle, link, plant, mission_file, faults, time_scale, rate_hz, key_file, seed, nominal, json_path,
+def hil_cmd(bundle, can_channel, can_interface, link, plant, mission_file, faults, time_scale, rate_hz, key_file,
+            seed, nominal, json_path,
             log_path, show_log, allow_unvalidated) -> None:
     """Hardware-in-the-loop: the flight daemon flies a bundle over a real link (MAVLink UDP loopback or a CAN
     virtual bus) against a simulated robot and thruster board, with optional faults; prints the report (task
@@ -455,7 +474,9 @@ def hil_cmd(bundle, link, plant, mission_file, faults, time_scale, rate_hz, key_
             key = read_key(key_file)
         parsed = [parse_fault(f) for f in faults]
         result = run_hil(bundle, link, plant, phases, parsed, seed, time_scale, key, randomize=not nominal,
-                         allow_unvalidated=allow_unvalidated, rate_hz=rate_hz, echo=click.echo, log_path=log_path)
+                         allow_unvalidated=allow_unvalidated, rate_hz=rate_hz, echo=click.echo, log_path=log_path,
+                         can_bus=(can_interface, can_channel) if link == "can" and
+                         (can_channel or can_interface != "virtual") else None)
     except (BundleError, MissionError, HilError, ValueError, RuntimeError) as exc:
         raise click.ClickException(str(exc)) from None
     if show_log:

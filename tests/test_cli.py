@@ -104,3 +104,33 @@ def test_train_config_file_and_its_conflicts(tmp_path):
 def test_a_model_folder_is_accepted_where_a_bundle_is():
     result = CliRunner().invoke(main, ["verify", "models/floating_platform"])
     assert result.exit_code == 0, result.output
+
+
+def test_the_readme_command_table_matches_the_help():
+    """Every flag the README's command table shows exists on that command (and every command in it exists)."""
+    import re
+    from pathlib import Path
+
+    import click
+
+    readme = (Path(__file__).resolve().parent.parent / "README.md").read_text()
+    table = readme.split("## Command line", 1)[1].split("\n\n", 2)[1]
+    checked = 0
+    for row in table.splitlines():
+        m = re.match(r"\| `hypergnc ([a-z][a-z0-9 |\\]*?)(?: [A-Z\[(-]|`)", row)
+        if not m:
+            continue
+        words = m.group(1).replace("\\|", "|").split()
+        cmd = main
+        for w in words:
+            names = w.split("|")
+            assert isinstance(cmd, click.Group) and all(n in cmd.commands for n in names), (row, w)
+            cmd = cmd.commands[names[0]]
+        if isinstance(cmd, click.Group):
+            continue
+        opts = {o for p in cmd.params for o in getattr(p, "opts", []) + getattr(p, "secondary_opts", [])}
+        cell = row.split("|")[1] if not row.startswith("| `") else row[2:].split("` |", 1)[0]
+        for flag in re.findall(r"(?<![\w-])(--[a-z][a-z0-9-]*|-o)\b", cell):
+            assert flag in opts, f"README: `hypergnc {' '.join(words)}` has no {flag}"
+            checked += 1
+    assert checked > 30

@@ -769,3 +769,20 @@ def test_daemon_events_go_to_python_logging(policy, caplog):
     recs = [(r.levelno, r.getMessage()) for r in caplog.records if r.name == "hypergnc.daemon"]
     assert any(lvl == logging.INFO and msg.endswith("armed") for lvl, msg in recs)
     assert any(lvl == logging.WARNING and "SAFE: no fresh state" in msg for lvl, msg in recs)
+
+
+def test_hil_on_socketcan_says_how_to_make_a_vcan_where_the_kernel_has_none():
+    """`hil --link can --can-interface socketcan --can-channel vcan0` flies on a real SocketCAN bus (candump can
+    watch); where the kernel has no such interface the error says how to create one."""
+    require("can")
+    from hypergnc.hil.harness import HilError, run_hil
+
+    with pytest.raises(HilError, match="needs --can-channel"):
+        run_hil(FP, "can", "sim", DOCK, [], echo=lambda *_: None, can_bus=("socketcan", None))
+    try:
+        r = run_hil(FP, "can", "sim", [dict(DOCK[0], duration_s=4)], [], time_scale=4.0, echo=lambda *_: None,
+                    can_bus=("socketcan", "hgncvcan9"))
+    except RuntimeError as exc:
+        assert "cannot open CAN bus socketcan:hgncvcan9" in str(exc) and "ip link add dev vcan0 type vcan" in str(exc)
+    else:  # pragma: no cover - a kernel with that interface
+        assert r["daemon"]["mission_complete"]

@@ -76,11 +76,18 @@ def parse_fault(text: str, num_thrusters: int | None = None) -> Fault:
     return Fault(kind, nums[0], nums[1], arg)
 
 
-def _open(link: str, spec, key):
-    from hypergnc.hil.rig import RIG_LINKS, open_pair
+def _open(link: str, spec, key, can_bus=None):
+    from hypergnc.hil.rig import RIG_LINKS, can_pair, open_pair
 
     if link not in RIG_LINKS:
         raise HilError(f"link must be one of {', '.join(RIG_LINKS)}, got {link!r}")
+    if can_bus is not None:
+        if link != "can":
+            raise HilError("a CAN bus (--can-channel / --can-interface) is for --link can")
+        interface, channel = can_bus
+        if interface == "socketcan" and not channel:
+            raise HilError("--can-interface socketcan needs --can-channel (e.g. vcan0)")
+        return can_pair(spec, key, interface=interface, channel=channel)
     return open_pair(link, spec, key, clock_synced=True)
 
 
@@ -91,7 +98,9 @@ def _goal_error(mission, pos) -> float | None:
 def run_hil(bundle: str | Path, link: str = "mavlink", plant: str = "sim", phases_raw: list[dict] | None = None,
             faults: list[Fault] | None = None, seed: int = 0, time_scale: float = 1.0, key: bytes | None = None,
             randomize: bool = True, rate_hz: float | None = None, echo=print,
-            allow_unvalidated: bool = False, log_path: str | None = None) -> dict:
+            allow_unvalidated: bool = False, log_path: str | None = None, can_bus: tuple | None = None) -> dict:
+    """``can_bus``: (interface, channel) for ``link="can"`` on a real bus (``("socketcan", "vcan0")``, so candump
+    can watch); default the in-process virtual bus."""
     from hypergnc.hil.plant import PLANT_DT, make_plant
     from hypergnc.randomization import bundle_randomization
     from hypergnc.runtime import Policy
@@ -105,7 +114,7 @@ def run_hil(bundle: str | Path, link: str = "mavlink", plant: str = "sim", phase
     # The plant is randomized as the policy was trained (the bundle's spec); --nominal turns it off.
     dr = bundle_randomization(bundle) if randomize else False
     robot_plant = make_plant(plant, spec.robot, seed, dr, plant_dt)
-    transport, lk = _open(link, spec, key)
+    transport, lk = _open(link, spec, key, can_bus)
     try:
         daemon = Daemon(policy, transport, phases_raw, DaemonCfg(time_scale=time_scale, rate_hz=rate_hz,
                                                                  allow_unvalidated=allow_unvalidated,

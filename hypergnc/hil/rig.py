@@ -45,13 +45,20 @@ def mavlink_pair(spec, key: bytes | None = None, clock_synced: bool = True):
     return transport, plant
 
 
-def can_pair(spec, key: bytes | None = None, clock_synced: bool = True):
+def can_pair(spec, key: bytes | None = None, clock_synced: bool = True, interface: str = "virtual",
+             channel: str | None = None):
+    """Both ends on a fresh in-process virtual bus, or on a SocketCAN interface (``vcan0``: candump can watch; the
+    error says how to create one where the kernel has none)."""
     from hypergnc.hil.can_board import CanPlantLink
     from hypergnc.links.can import CanTransport
 
-    channel = f"hgnc-{uuid.uuid4().hex[:8]}"
-    plant = CanPlantLink(channel)
-    transport = CanTransport(spec.dof, spec.action.kind == "binary", channel=channel)
+    channel = channel or f"hgnc-{uuid.uuid4().hex[:8]}"
+    plant = CanPlantLink(channel, interface)
+    try:
+        transport = CanTransport(spec.dof, spec.action.kind == "binary", channel=channel, interface=interface)
+    except Exception:
+        plant.close()
+        raise
     return transport, plant
 
 

@@ -108,4 +108,5 @@ def hold_pose_phase(dof: int, goal, duration_s: float) -> dict:
 
 
 __all__ = ["DEFAULT_MISSION", "FINAL", "MEAN", "POSE_TASK", "SUCCESS", "TASKS", "TRAINING_TASKS", "ZERO_SHOT_TASKS",
-           "TaskInfo", "default_mission", "embedding_table", "hold_pose_phase", "policy_spec", "task_info", "validated_tasks"]
+           "TaskInfo", "default_mission", "embedding_table", "hold_pose_phase", "policy_spec", "task_info",
+           "validated_tasks"]
