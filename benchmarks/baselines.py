@@ -122,7 +122,9 @@ def _parameters(ckpt: Path) -> dict:
     count = {}
     for part in ("actor", "critic"):
         sd = alg[f"{part}_state_dict"]
-        count[part] = int(sum(v.numel() for k, v in sd.items() if "normalizer" not in k))
+        multi = any(k.startswith("critics.") for k in sd)  # the multi-critic's heads; its base mlp is unused
+        count[part] = int(sum(v.numel() for k, v in sd.items()
+                              if "normalizer" not in k and not (multi and k.startswith("mlp."))))
     count["total"] = count["actor"] + count["critic"]
     return count
 
