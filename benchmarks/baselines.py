@@ -179,14 +179,23 @@ def report(args) -> None:
     # the paper's claim, counted: hypergnc beats mtrl on how many trained / zero-shot metrics (means over seeds)
     m = summary["methods"]
     if "hypergnc" in m and "mtrl" in m:
-        trained = KEYS[:7]
-        zero = KEYS[7:]
+        common = sorted(set(m["hypergnc"]["seeds"]) & set(m["mtrl"]["seeds"]))  # compare on the same seeds only
+
+        def mean_on(row, key):
+            vals = dict(zip(row["seeds"], row.get(f"{key}_per_seed", [])))
+            picked = [vals[s] for s in common if s in vals]
+            return statistics.fmean(picked) if picked else None
+
         def wins(keys):
-            w = [k for k in keys if k in m["hypergnc"] and k in m["mtrl"] and (
-                (m["hypergnc"][k] > m["mtrl"][k]) if k in HIGHER else (m["hypergnc"][k] < m["mtrl"][k]))]
-            return w
-        summary["hypergnc_vs_mtrl"] = {"trained_wins": wins(trained), "trained_of": len(trained),
-                                       "zero_shot_wins": wins(zero), "zero_shot_of": len(zero)}
+            out = []
+            for k in keys:
+                a, b = mean_on(m["hypergnc"], k), mean_on(m["mtrl"], k)
+                if a is not None and b is not None and ((a > b) if k in HIGHER else (a < b)):
+                    out.append(k)
+            return out
+
+        summary["hypergnc_vs_mtrl"] = {"seeds": common, "trained_wins": wins(KEYS[:7]), "trained_of": 7,
+                                       "zero_shot_wins": wins(KEYS[7:]), "zero_shot_of": 3}
     (docs / "summary.json").write_text(json.dumps(summary, indent=1))
     print(f"wrote {docs / 'summary.json'}")
     _table(summary)
