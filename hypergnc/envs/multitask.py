@@ -117,23 +117,12 @@ def build_spec(cfg: EnvCfg) -> PolicySpec:
 def env_cfg_from_spec(spec: PolicySpec) -> EnvCfg:
     """The training env of a policy rebuilt from its spec alone (robot, layout, control period, randomization,
     episode length, every task's parameters): what ``twin run`` evaluates a bundle in. ``config.yaml`` is not read."""
-    from hypergnc.randomization import RandomizationCfg as _Rand
-
     return EnvCfg(robot=spec.robot, tasks=spec.trained_tasks, num_next_goals=spec.num_next_goals,
                   num_obstacles_observed=spec.num_obstacles_observed, obstacle_range=spec.obstacle_range,
                   episode_length_s=spec.episode_length_s or EnvCfg.episode_length_s,
-                  sim=SimCfg(control_dt=spec.control_dt), randomization=spec.randomization or _Rand(),
+                  sim=SimCfg(control_dt=spec.control_dt), randomization=spec.randomization or RandomizationCfg(),
                   task_cfgs={t.name: TASKS[t.name].cfg_from_params(t.params) for t in spec.tasks
                              if t.params and t.name in TASKS})
-
-
-def _jsonable(value):
-    """Task config values as JSON types (tuples as lists), so that a spec read back from JSON compares equal."""
-    if isinstance(value, dict):
-        return {k: _jsonable(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_jsonable(v) for v in value]
-    return value
 
 
 ENV_COUNTERS = ("common_step_counter", "_next_embedding_id")  # plain ints the exact resume keeps

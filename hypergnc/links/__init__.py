@@ -1,7 +1,8 @@
 """Flight links (tier 0, no torch): the control loop's end of each transport, behind ``runtime.transport.Transport``.
 
-``LINKS`` names them; the CLI's link choices and the HIL harness's rig pairs (``hypergnc.hil.rig``) come from it. A
-new link is one module here (a ``Transport`` subclass) plus its line in ``LINKS`` and its rig pair.
+``LINKS`` names them (module and Transport class of each); the CLI's link choices and the HIL harness's rig pairs
+(``hypergnc.hil.rig``) come from it. A new link is one module here (a ``Transport`` subclass) plus its line in
+``LINKS`` and its rig pair.
 """
 
 from __future__ import annotations
@@ -26,16 +27,6 @@ LINKS: dict[str, LinkInfo] = {
     "ros2": LinkInfo("ros2", "hypergnc.links.ros2", "Ros2Transport",
                      "ROS 2 over DDS (nav_msgs/Odometry in, std_msgs/Float32MultiArray thrusters out, diagnostics)"),
 }
-
-
-def transport_class(name: str):
-    """The ``Transport`` class of link ``name`` (imported on demand: each link has its own optional packages)."""
-    import importlib
-
-    if name not in LINKS:
-        raise ValueError(f"unknown link {name!r}; links: {', '.join(LINKS)}")
-    info = LINKS[name]
-    return getattr(importlib.import_module(info.module), info.transport)
 
 
 def read_key(path: str | Path) -> bytes:
