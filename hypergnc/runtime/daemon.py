@@ -133,7 +133,7 @@ class Daemon:
         self._watchdog_tripped = False
         self._all_off_left = 0
         self._log = None
-        self._enter_phase(0, announce=False)
+        self._set_embedding(self.runner.embedding)  # the runner has entered phase 0
         if self.cfg.arm_on_start:
             self._arm(True)
 
