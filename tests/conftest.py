@@ -1,5 +1,11 @@
-import os
+"""Shared by every test: thread count, the strict-install switch, and the shipped platform bundle with the helpers
+the link, daemon and rig tests fly it with."""
 
+import os
+import time
+from pathlib import Path
+
+import numpy as np
 import pytest
 import torch
 
@@ -26,3 +32,45 @@ def pytest_collection_modifyitems(config, items):
     for item in items:
         if "gpu" in item.keywords:
             item.add_marker(skip)
+
+
+ROOT = Path(__file__).resolve().parent.parent
+FP = ROOT / "models" / "floating_platform" / "bundle"
+DOCK = [{"task": "docking", "goal": [0.5, 0.3], "goal_att": 0.5, "duration_s": 30}]
+
+
+@pytest.fixture(scope="module")
+def policy():
+    """The shipped Floating Platform policy (NumPy runtime), one per test module."""
+    from hypergnc.runtime import Policy
+
+    return Policy.load(FP)
+
+
+def make_daemon(policy, **cfg):
+    """A daemon flying DOCK over a loopback transport: (daemon, transport)."""
+    from hypergnc.runtime.daemon import Daemon, DaemonCfg
+    from hypergnc.runtime.transport import LoopbackTransport
+
+    tr = LoopbackTransport()
+    return Daemon(policy, tr, DOCK, DaemonCfg(**cfg)), tr
+
+
+def random_states(n, seed=0):
+    """``n`` random in-range 3-DOF state samples."""
+    from hypergnc.runtime.transport import StateSample
+
+    rng = np.random.default_rng(seed)
+    return [StateSample(rng.uniform(-1, 1, 2), float(rng.uniform(-3, 3)), rng.uniform(-0.2, 0.2, 2),
+                        rng.uniform(-0.3, 0.3, 1)) for _ in range(n)]
+
+
+def wait_for(fn, timeout=2.0):
+    """``fn()`` polled until it returns something truthy (returned); AssertionError after ``timeout`` seconds."""
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout:
+        out = fn()
+        if out:
+            return out
+        time.sleep(0.005)
+    raise AssertionError("timed out waiting for the link")

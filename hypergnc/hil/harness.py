@@ -24,10 +24,11 @@ from pathlib import Path
 import numpy as np
 
 from hypergnc.runtime.mission import phase_result
-from hypergnc.tasks import TASKS, hold_pose_phase
+from hypergnc.tasks import PHASE_WINDOW_S, TASKS, hold_pose_phase
 
 FAULT_KINDS = ("link_drop", "corrupt", "delay", "stuck_thruster")
-# mission_ok: what a phase's end state must meet is each task's TaskInfo.phase_tolerance (hypergnc/tasks/)
+# mission_ok: what a phase's end (the median over its last PHASE_WINDOW_S) must meet is each task's
+# TaskInfo.phase_tolerance (hypergnc/tasks/)
 
 
 class HilError(ValueError):
@@ -138,6 +139,7 @@ def run_hil(bundle: str | Path, link: str = "mavlink", plant: str = "sim", phase
     rng = np.random.default_rng(seed)
     trace = []  # (t, outputs all off, safe at the plant side, daemon safe reason, armed, goal error, speed)
     phase_results = []
+    window: collections.deque = collections.deque(maxlen=max(1, round(PHASE_WINDOW_S / dt)))  # the phase's last 1 s
     seen_phase, seen_mission = daemon.phase_index, daemon.mission
     armed_at = None
     t_arm = None
@@ -178,8 +180,11 @@ def run_hil(bundle: str | Path, link: str = "mavlink", plant: str = "sim", phase
                     lk.send_plant_state(state, quat, corrupt)
             # Phase bookkeeping (the daemon runs the mission; we read what it is doing).
             if daemon.phase_index != seen_phase:
-                phase_results.append(phase_result(spec.dof, seen_mission, state) | {"phase": seen_phase + 1})
+                phase_results.append(phase_result(spec.dof, seen_mission, list(window) + [state])
+                                     | {"phase": seen_phase + 1})
                 seen_phase = daemon.phase_index
+                window.clear()
+            window.append(state)
             seen_mission = daemon.mission
             plant_safe = lk.gone_safe() or daemon.safe_reason is not None
             trace.append((mission_t, not out.any(), plant_safe, daemon.safe_reason, daemon.armed,
@@ -198,7 +203,8 @@ def run_hil(bundle: str | Path, link: str = "mavlink", plant: str = "sim", phase
         transport.close()
         lk.close()
     if not phase_results or phase_results[-1]["phase"] != daemon.phase_index + 1:
-        phase_results.append(phase_result(spec.dof, daemon.mission, final_state) | {"phase": daemon.phase_index + 1})
+        window.append(final_state)
+        phase_results.append(phase_result(spec.dof, daemon.mission, list(window)) | {"phase": daemon.phase_index + 1})
 
     fault_reports = [_fault_report(f, trace) for f in faults]
     report = daemon.report()

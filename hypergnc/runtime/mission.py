@@ -16,6 +16,7 @@ obstacle tasks ``obstacles: [{pos: [...], radius: 0.15}, ...]``.
 
 from __future__ import annotations
 
+import collections
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -24,7 +25,7 @@ import numpy as np
 
 from hypergnc.runtime.observation import Mission, ObservationBuilder, RobotState
 from hypergnc.spec import PolicySpec, validate_embedding
-from hypergnc.tasks import TASKS
+from hypergnc.tasks import PHASE_WINDOW_S, TASKS
 from hypergnc.tasks import default_mission as tasks_default_mission
 
 
@@ -175,8 +176,8 @@ def parse_phases(raw: list[dict], spec: PolicySpec, allow_unvalidated: bool = Fa
 
 
 def phase_result(dof: int, mission: Mission, state) -> dict:
-    """The end-of-phase errors of ``mission`` for ``state`` (pos, att, lin_vel_w, ang_vel_b) and whether the task's
-    ``phase_tolerance`` is met (``ok``)."""
+    """The end-of-phase errors of ``mission`` for ``state`` (pos, att, lin_vel_w, ang_vel_b), or the median over a
+    list of states (the phase's last ``PHASE_WINDOW_S``), and whether the task's ``phase_tolerance`` is met (``ok``)."""
     return TASKS[mission.task].phase_result(dof, mission, state)
 
 
@@ -201,6 +202,8 @@ class MissionRunner:
         self.goal_tolerance_m = goal_tolerance_m
         self.goal_tolerance_rad = goal_tolerance_rad
         self.builder = ObservationBuilder(spec)
+        # the phase's last PHASE_WINDOW_S of observed states, for its end-of-phase result
+        self.window: collections.deque = collections.deque(maxlen=max(1, round(PHASE_WINDOW_S / self.period_s)))
         self.phase_index = 0
         self.phase_cycles = 0
         self.cycles = 0
@@ -231,6 +234,7 @@ class MissionRunner:
         phase = self.phases[k]
         self.phase_index = k
         self.phase_cycles = 0
+        self.window.clear()
         self.mission = copy_mission(phase.mission)
         if phase.hold_here:
             self.mission.goal_pos_w = None  # filled from the first state of the phase
@@ -258,6 +262,9 @@ class MissionRunner:
         if self.info.advance(m, self.spec.dof, state.pos_w, state.att, self.goal_tolerance_m,
                              self.goal_tolerance_rad):
             events.append(f"{m.task} goal {m.goal_index}/{len(m.goals)} reached")
+        att = state.att if self.spec.dof == 3 else np.array(state.att, dtype=np.float64)
+        self.window.append((np.array(state.pos_w, dtype=np.float64), att, np.array(state.lin_vel_w, dtype=np.float64),
+                            np.array(state.ang_vel_b, dtype=np.float64)))  # copies: a caller may pass views
         return self.builder.build(state, m, prev_action), events
 
     def tick(self) -> str | None:
@@ -274,9 +281,15 @@ class MissionRunner:
                 return "mission complete; holding the last phase"
         return None
 
-    def result(self, state) -> dict:
-        """The current phase's end-of-phase errors for ``state`` (pos, att, lin_vel_w, ang_vel_b), with ``ok``."""
-        return self.info.phase_result(self.spec.dof, self.mission, state) | {"phase": self.phase_index + 1}
+    def result(self, state=None) -> dict:
+        """The current phase's end-of-phase errors, with ``ok``: the median over its last ``PHASE_WINDOW_S`` of
+        observed states and ``state`` (pos, att, lin_vel_w, ang_vel_b; the state after the last command), if given."""
+        window = list(self.window)
+        if state is not None:
+            window = window[1:] + [state] if len(window) == self.window.maxlen else window + [state]
+        if not window:
+            raise MissionError("no state observed in this phase yet")
+        return self.info.phase_result(self.spec.dof, self.mission, window) | {"phase": self.phase_index + 1}
 
     def goal_error(self, pos) -> float | None:
         return self.info.goal_error(self.mission, pos)

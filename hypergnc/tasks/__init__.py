@@ -20,7 +20,7 @@ from hypergnc.tasks import (
     stabilization,
     track_velocities,
 )
-from hypergnc.tasks.info import FINAL, MEAN, SUCCESS, TaskInfo
+from hypergnc.tasks.info import FINAL, MEAN, PHASE_WINDOW_S, SUCCESS, TaskInfo
 
 _MODULES = (docking, track_velocities, inspection, navigation_obstacles, docking_obstacles, stabilization,
             point_navigation)
@@ -107,6 +107,6 @@ def hold_pose_phase(dof: int, goal, duration_s: float) -> dict:
             "duration_s": duration_s}
 
 
-__all__ = ["DEFAULT_MISSION", "FINAL", "MEAN", "POSE_TASK", "SUCCESS", "TASKS", "TRAINING_TASKS", "ZERO_SHOT_TASKS",
-           "TaskInfo", "default_mission", "embedding_table", "hold_pose_phase", "policy_spec", "task_info",
-           "validated_tasks"]
+__all__ = ["DEFAULT_MISSION", "FINAL", "MEAN", "PHASE_WINDOW_S", "POSE_TASK", "SUCCESS", "TASKS", "TRAINING_TASKS",
+           "ZERO_SHOT_TASKS", "TaskInfo", "default_mission", "embedding_table", "hold_pose_phase", "policy_spec",
+           "task_info", "validated_tasks"]

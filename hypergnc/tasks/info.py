@@ -27,6 +27,7 @@ from hypergnc.spec import EMBEDDING_DIMS
 FINAL = "final"  # value at the last step of the episode
 MEAN = "mean"  # mean over the steps of the episode
 SUCCESS = "success"  # 1 if the episode ended with the task done, in percent when reported
+PHASE_WINDOW_S = 1.0  # end-of-phase errors are the median over the phase's last second (TaskInfo.phase_result)
 HIGH = (0.8, 1.0)  # the embedding range of an active dimension [paper table]
 
 
@@ -147,20 +148,32 @@ class TaskInfo:
 
     def phase_result(self, dof: int, mission, state) -> dict[str, Any]:
         """The errors at the end of a mission phase and whether ``phase_tolerance`` is met (``ok``).
-        ``state`` is (pos, att, lin_vel_w, ang_vel_b)."""
-        pos, att, vel, rate = state
-        out: dict[str, Any] = {"task": self.name, "e_v": float(np.linalg.norm(vel)),
-                               "e_w": float(np.linalg.norm(rate))}
+
+        ``state`` is (pos, att, lin_vel_w, ang_vel_b), or a list of them: the phase's last ``PHASE_WINDOW_S``, and
+        each error is then the median over the list. A controller on binary thrusters limit-cycles around its goal
+        (the shipped platform policy swings its yaw rate by ~0.5 rad/s when docked), so one sample of that cycle
+        decides pass or fail by the phase of the cycle it lands on; the median over the last second does not."""
+        states = state if isinstance(state, list) else [state]
+        if not states:
+            raise ValueError("phase_result needs at least one state")
+        rows = [self._errors(dof, mission, s) for s in states]
+        out: dict[str, Any] = {"task": self.name}
+        out.update({k: float(np.median([r[k] for r in rows])) for k in rows[-1]})
         if self.goal_sequence:
             out["goals_reached"] = mission.goal_index
             out["goals"] = len(mission.goals)
             out["ok"] = bool(mission.goal_index >= len(mission.goals))
             return out
-        if mission.goal_pos_w is not None:
+        out["ok"] = bool(all(out.get(k, 0.0) <= v for k, v in self.phase_tolerance.items()))
+        return out
+
+    def _errors(self, dof: int, mission, state) -> dict[str, float]:
+        pos, att, vel, rate = state
+        out = {"e_v": float(np.linalg.norm(vel)), "e_w": float(np.linalg.norm(rate))}
+        if not self.goal_sequence and mission.goal_pos_w is not None:
             out["e_p"] = float(np.linalg.norm(np.asarray(mission.goal_pos_w) - pos))
             if mission.goal_att is not None and "goal_att" in self.slots:
                 out["e_o"] = heading_error(dof, att, mission.goal_att)
-        out["ok"] = bool(all(out.get(k, 0.0) <= v for k, v in self.phase_tolerance.items()))
         return out
 
     def write_obs(self, builder, obs: np.ndarray, frame, mission, used) -> None:

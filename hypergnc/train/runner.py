@@ -173,8 +173,8 @@ class Runner:
         ref = f" (paper: {paper:,})" if paper else ""
         compiled = "compiled" if self.cfg.compile_models else "not compiled (eager models)"
         return (f"{self.cfg.method} on {self.cfg.robot}: {self.env.num_envs} envs "
-                f"({', '.join(self.env.task_names)}), {self.precision}, {compiled}, parameters actor {counts['actor']:,} + critic "
-                f"{counts['critic']:,} = {counts['total']:,}{ref}")
+                f"({', '.join(self.env.task_names)}), {self.precision}, {compiled}, parameters actor "
+                f"{counts['actor']:,} + critic {counts['critic']:,} = {counts['total']:,}{ref}")
 
     # ------------------------------------------------------------------ checkpoints
     def _snapshot(self) -> dict:

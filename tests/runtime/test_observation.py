@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 import torch
+from conftest import FP
 
 from hypergnc.envs import EnvCfg, MultiTaskEnv
 from hypergnc.runtime.observation import Mission, ObservationBuilder, RobotState
@@ -63,13 +64,12 @@ def test_builder_errors_are_clear():
 def test_unvalidated_tasks_are_refused_unless_forced():
     """A bundle exported with an evaluation marks each task validated or not; the flight side refuses the others."""
     import dataclasses
-    from pathlib import Path
 
     from hypergnc.runtime import Policy
     from hypergnc.runtime.mission import MissionError, parse_phases, unvalidated_reason
     from hypergnc.tasks import validated_tasks
 
-    spec = Policy.load(Path(__file__).resolve().parent.parent / "models" / "floating_platform" / "bundle").spec
+    spec = Policy.load(FP).spec
     flags = validated_tasks({"docking": {"e_p": 0.01, "e_o": 0.02}, "point_navigation": {"e_p": 0.5}})
     assert flags == {"docking": True, "point_navigation": False}
     spec = dataclasses.replace(spec, tasks=tuple(dataclasses.replace(t, validated=flags.get(t.name))

@@ -3,11 +3,10 @@
 from __future__ import annotations
 
 import warnings
-from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import require
+from conftest import FP, require
 
 mujoco = require("mujoco")
 
@@ -16,8 +15,6 @@ from hypergnc.twin.compare import closed_loop, open_loop  # noqa: E402
 from hypergnc.twin.mjcf import build_mjcf  # noqa: E402
 from hypergnc.twin.sim import Twin  # noqa: E402
 
-ROOT = Path(__file__).resolve().parent.parent
-FP = ROOT / "models" / "floating_platform" / "bundle"
 ROBOTS = ("floating_platform", "intball2")
 
 

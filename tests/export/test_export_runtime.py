@@ -11,6 +11,7 @@ import onnx
 import pytest
 import torch
 from click.testing import CliRunner
+from conftest import ROOT
 
 from hypergnc.cli import main
 from hypergnc.export.bake import export_bundle, torch_actions
@@ -69,9 +70,8 @@ def test_bundle_files_and_onnx_are_valid(bundle):
 def test_shipped_onnx_is_readable_in_netron(robot):
     """Every node named by its place and unique, inputs and outputs documented (the slot layout, the thrusters),
     the bundle's spec.json in the metadata."""
-    from pathlib import Path
 
-    bundle = Path(__file__).resolve().parent.parent / "models" / robot / "bundle"
+    bundle = ROOT / "models" / robot / "bundle"
     spec_text = (bundle / "spec.json").read_text()
     for name in ("modulate.onnx", "policy.onnx", "policy_fixed.onnx"):
         model = onnx.load(bundle / name)

@@ -168,7 +168,8 @@ def test_inspection_reach_bonus_and_goal_advance():
 
 
 def test_inspection_reach_needs_the_heading_too():
-    """At the goal position with the attitude 0.3 rad off (tolerance π/20 = 0.157 rad): not reached; 0.1 rad: reached."""
+    """At the goal position with the attitude 0.3 rad off (tolerance π/20 = 0.157 rad): not reached; 0.1 rad:
+    reached."""
     import math
 
     from hypergnc.sim.math import quat_mul

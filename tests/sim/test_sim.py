@@ -140,7 +140,8 @@ def test_quaternion_stays_unit_and_follows_the_exact_spin_float32():
     axis = w / torch.linalg.vector_norm(w, dim=-1, keepdim=True)
     dq = torch.cat([torch.cos(angle.double() / 2), torch.sin(angle.double() / 2) * axis.double()], -1)
     expected = quat_mul(q0.double(), dq)
-    err = torch.minimum((sim.quat_w.double() - expected).abs().amax(-1), (sim.quat_w.double() + expected).abs().amax(-1))
+    q = sim.quat_w.double()
+    err = torch.minimum((q - expected).abs().amax(-1), (q + expected).abs().amax(-1))
     assert err.max() < 2e-4, err.max()  # float32, 300 steps at up to ~10 rad/s: measured 3.9e-5
 
 

@@ -9,11 +9,10 @@ import math
 import os
 import socket
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import require
+from conftest import DOCK, FP, require
 
 from hypergnc.hil.fuzz import encode
 from hypergnc.hil.rig import free_udp_port
@@ -29,9 +28,6 @@ from hypergnc.rotation import yaw_quat
 from hypergnc.runtime import Policy
 from hypergnc.runtime.daemon import Daemon, DaemonCfg
 
-ROOT = Path(__file__).resolve().parent.parent
-FP = ROOT / "models" / "floating_platform" / "bundle"
-DOCK = [{"task": "docking", "goal": [0.5, 0.3], "goal_att": 0.5, "duration_s": 30}]
 GROUND = (255, 190)  # the ground station's system / component id
 
 
@@ -50,11 +46,6 @@ def odometry_packet(time_usec, pos=(1.4, -0.6), yaw=2.0, quat=None, vel=(0.0, 0.
     return _packet(lambda m: m.odometry_send(int(time_usec), MAV_FRAME_LOCAL_FRD, MAV_FRAME_LOCAL_FRD, pos[0], pos[1],
                                              0.0, q, vel[0], vel[1], 0.0, 0.0, 0.0, 0.0, [float("nan")] * 21,
                                              [float("nan")] * 21), **kw)
-
-
-@pytest.fixture(scope="module")
-def policy():
-    return Policy.load(FP)
 
 
 @pytest.fixture

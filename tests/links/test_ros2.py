@@ -1,22 +1,24 @@
-"""The ROS 2 link: our CDR bytes against an independent ROS 2 serializer (rosbags), the state conversion, malformed
-input refused, requests, and a HIL mission flown over DDS."""
+"""The ROS 2 link: CDR bytes against an independent ROS 2 serializer, topics, refused samples."""
 
 from __future__ import annotations
 
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import require
+from conftest import FP, require
+
+from hypergnc.links import ros2_msgs as m
 
 require("cyclonedds")
+
+
 rosbags = require("rosbags.typesys")
 
-from hypergnc.links import ros2_msgs as m  # noqa: E402
 
-FP = Path(__file__).resolve().parent.parent / "models" / "floating_platform" / "bundle"
 TS = rosbags.get_typestore(rosbags.Stores.ROS2_HUMBLE)
+
+
 T = TS.types
 
 
@@ -137,12 +139,3 @@ def test_odometry_becomes_a_world_frame_state_and_bad_samples_are_refused():
     finally:
         transport.close()
         plant.close()
-
-
-def test_hil_mission_flies_over_ros2():
-    from hypergnc.hil.harness import run_hil
-
-    phases = [{"task": "docking", "goal": [0.3, 0.2], "goal_att": 0.0, "duration_s": 25.0}]
-    r = run_hil(FP, "ros2", "sim", phases, [], time_scale=5.0, echo=lambda *_: None)
-    assert r["mission_ok"], r["metrics"]
-    assert r["link_counters"]["states"] > 100 and r["link_counters"].get("frames_rejected", 0) == 0

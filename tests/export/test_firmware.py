@@ -9,14 +9,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import STRICT
+from conftest import ROOT, STRICT
 
 from hypergnc.hil import can_board
 from hypergnc.links import can as hcan
 from hypergnc.runtime import Policy
 from hypergnc.runtime.policy import load_golden
 
-ROOT = Path(__file__).resolve().parent.parent
 FW = ROOT / "firmware_ref"
 BUNDLES = {"floating_platform": ROOT / "models/floating_platform/bundle", "intball2": ROOT / "models/intball2/bundle"}
 

@@ -1,0 +1,191 @@
+"""The HIL harness: missions flown over each link against the plants, faults, the run command, flight logs."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+
+import pytest
+from conftest import DOCK, FP, ROOT, require
+
+# ---------------------------------------------------------------------------------------------- harness
+# Measured (4 runs per link, time scale 4, shipped platform policy): time to all-off 0.30-0.35 s for a link drop (the
+# board's TTL), 0.60-0.80 s for corrupted frames and 0.60-0.75 s for 1 s-late states (the daemon's 3-period stale
+# limit, 0.6 s, plus up to one cycle); docking e_p 0.006-0.010 m after the faults (0.009-0.056 m with the previous
+# policy). A daemon whose stale limit doubled (1.2 s) fails these.
+TIME_TO_SAFE_S = 1.05
+
+
+DELAY_TO_SAFE_S = 1.05
+
+
+FAULTED_DOCKING_E_P = 0.10
+
+
+@pytest.mark.parametrize("link", ["mavlink", "can"])
+def test_harness_flies_and_every_fault_ends_safe(link):
+    from hypergnc.hil.harness import parse_fault, run_hil
+
+    mission = [{"task": "docking", "goal": [0.6, 0.4], "goal_att": 0.8, "duration_s": 24}]
+    faults = [parse_fault("link_drop:6:2"), parse_fault("corrupt:12:2")]
+    r = run_hil(FP, link, "sim", mission, faults, seed=0, time_scale=4.0, echo=lambda *_: None)
+    assert r["daemon"]["mission_complete"]
+    for f in r["faults"]:
+        assert f["ended_safe"] and f["recovered"], f
+        assert f["time_to_safe_s"] <= TIME_TO_SAFE_S, f
+    assert r["frames_rejected"] > 0  # the corrupted frames
+    assert r["latency_us"]["p50"] is not None and r["metrics"]["phases"][0]["task"] == "docking"
+    assert r["metrics"]["phases"][0]["e_p"] < FAULTED_DOCKING_E_P
+
+
+@pytest.mark.parametrize("link", ["mavlink", "can"])
+def test_harness_flies_intball2_over_the_link(link):
+    """6-DOF over the real codecs: quaternion state in (MAVLink ODOMETRY / CAN state frames), 8 duties out.
+    Measured (3 runs per link): e_p 0.7-1.0 mm, e_o 1-3 mrad, once on MAVLink 9.9 mm / 0.10 rad (the loop's own
+    thread timing); a wrong 6-DOF decode misses by metres and radians."""
+    from hypergnc.hil.harness import run_hil
+
+    mission = [{"task": "docking", "goal": [0.6, 0.4, -0.3], "goal_att": [0.9553, 0.0, 0.2955, 0.0],
+                "duration_s": 30}]
+    r = run_hil(ROOT / "models" / "intball2" / "bundle", link, "sim", mission, [], seed=0, time_scale=4.0,
+                echo=lambda *_: None)
+    assert r["mission_ok"] and r["daemon"]["mission_complete"]
+    (phase,) = r["metrics"]["phases"]
+    assert phase["e_p"] < 0.03 and phase["e_o"] < 0.3, phase
+    c = r["daemon"]["counters"]
+    assert c.get("bad_states", 0) == 0 and c.get("safe_cycles", 0) == 0 and c["states"] >= 4 * c["cycles"] - 8
+
+
+def test_harness_delay_goes_safe_on_the_source_clock_and_a_stuck_valve_is_flown_against():
+    from hypergnc.hil.harness import parse_fault, run_hil
+
+    mission = [{"task": "docking", "goal": [0.6, 0.4], "goal_att": 0.8, "duration_s": 36}]
+    faults = [parse_fault("delay:6:3:1.0"), parse_fault("stuck_thruster:16:2:2")]
+    r = run_hil(FP, "mavlink", "sim", mission, faults, seed=0, time_scale=4.0, echo=lambda *_: None)
+    delay, stuck = r["faults"]
+    # states 1 s late carry their source stamps: the daemon sees them age past 3 periods and goes all-off
+    assert delay["ended_safe"] and delay["recovered"], delay
+    assert delay["time_to_safe_s"] <= DELAY_TO_SAFE_S, delay
+    assert r["daemon"]["counters"].get("old_state_cycles", 0) + r["daemon"]["counters"].get("stale_cycles", 0) > 0
+    # a valve stuck open cannot be switched off: the loop flies against it and docks again afterwards
+    assert stuck["ended_safe"] and stuck["max_speed_mps"] < 1.0, stuck
+    assert stuck["recovered"] and stuck["goal_error_after_m"] <= 0.15, stuck
+    assert r["daemon"]["mission_complete"]
+
+
+def test_parse_fault_errors():
+    from hypergnc.hil.harness import HilError, parse_fault
+
+    assert parse_fault("stuck_thruster:1:2:3").arg == 3
+    for bad, msg in (("link_drop:1", "expected"), ("boom:1:2", "kind"), ("delay:a:2", "numbers"),
+                     ("corrupt:1:2:5", "fraction"), ("link_drop:1:0", "DURATION")):
+        with pytest.raises(HilError, match=msg):
+            parse_fault(bad)
+
+
+def test_run_command_flies_against_the_plant(tmp_path):
+    from hypergnc.hil.mavlink_plant import MavlinkPlantLink
+    from hypergnc.hil.rig import free_udp_port
+    from hypergnc.rotation import yaw_quat
+
+    port = free_udp_port()
+    plant = MavlinkPlantLink(f"udpin:127.0.0.1:{port}", 8)
+    log = tmp_path / "cycles.csv"
+    proc = subprocess.Popen([sys.executable, "-m", "hypergnc.cli", "run", "--model", str(FP), "--mavlink",
+                             f"udpout:127.0.0.1:{port}", "--arm", "--rate", "20", "--duration", "4", "--log",
+                             str(log), "--mission", str(_mission_file(tmp_path))], stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True)
+    try:
+        t0 = time.monotonic()
+        while proc.poll() is None and time.monotonic() - t0 < 60:
+            plant.poll(time.monotonic())
+            plant.send_state(int(time.monotonic() * 1e6), [0.0, 0.0], yaw_quat(0.0), [0.0, 0.0], [0.0])
+            time.sleep(0.02)
+        out, _ = proc.communicate(timeout=30)
+        for _ in range(20):
+            plant.poll(time.monotonic())
+            time.sleep(0.01)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        plant.close()
+    assert proc.returncode == 0, out
+    rows = [ln.split(",") for ln in log.read_text().splitlines()[1:]]
+    flown = [r for r in rows if r[4] == "1" and r[5] == "" and any(float(c) > 0 for c in r[7].split())]
+    assert len(flown) > 10, "the daemon must actually fly (not sit in safe mode): " + out[-500:]
+    assert plant.commands_rx > 10 and plant.heartbeats >= 1
+    assert plant.last_heartbeat.type == 45  # MAV_TYPE_SPACECRAFT_ORBITER
+    assert not plant.outputs().any()  # the last command: all off
+    assert "stopped after" in out and log.read_text().count("\n") > 10
+
+
+def _mission_file(tmp_path):
+    import json
+
+    path = tmp_path / "m.json"
+    path.write_text(json.dumps(DOCK))
+    return path
+
+
+def test_hil_flight_log_is_mcap_with_state_command_and_events_and_plots(tmp_path):
+    """`hil --log F.mcap`: the mcap library reads state, command, mission, timing and event channels with their
+    JSON schemas; a second flight to the same name keeps the first; `hypergnc plot` draws the four PNGs."""
+    from mcap.reader import make_reader
+
+    from hypergnc.hil.harness import run_hil
+    from hypergnc.logplot import plot_log
+
+    log = tmp_path / "flight.mcap"
+    phases = [{"task": "docking", "goal": [0.3, 0.2], "goal_att": 0.0, "duration_s": 3.0},
+              {"task": "point_navigation", "goal": [0.0, 0.0], "duration_s": 2.0}]
+    r = run_hil(FP, "can", "sim", phases, [], time_scale=4.0, echo=lambda *_: None, log_path=str(log))
+    assert r["daemon"]["log_path"] == str(log)
+    with open(log, "rb") as fh:
+        reader = make_reader(fh)
+        summary = reader.get_summary()
+        topics = {c.topic for c in summary.channels.values()}
+        counts = {summary.channels[k].topic: v for k, v in summary.statistics.channel_message_counts.items()}
+        schemas = {s.name: s.encoding for s in summary.schemas.values()}
+        msgs = [(c.topic, json.loads(m.data)) for _, c, m in reader.iter_messages()]
+    assert {"/hypergnc/state", "/hypergnc/command", "/hypergnc/mission", "/hypergnc/events",
+            "/hypergnc/timing"} <= topics and set(schemas.values()) == {"jsonschema"}
+    assert counts["/hypergnc/command"] >= 20 and counts["/hypergnc/state"] >= 20
+    events = [m["event"] for t, m in msgs if t == "/hypergnc/events"]
+    assert "armed" in events and any(e.startswith("phase 2/2: point_navigation") for e in events)
+    flown = [m for t, m in msgs if t == "/hypergnc/command" and m["safe"] is None and m["armed"]]
+    assert flown and all(len(m["command"]) == 8 for m in flown)
+    assert {m["task"] for t, m in msgs if t == "/hypergnc/mission"} == {"docking", "point_navigation"}
+    r2 = run_hil(FP, "can", "sim", phases[:1], [], time_scale=4.0, echo=lambda *_: None, log_path=str(log))
+    assert r2["daemon"]["log_path"] == str(tmp_path / "flight.1.mcap") and log.stat().st_size > 0
+    pngs = plot_log(log, tmp_path / "plots")
+    assert [p.name for p in pngs] == ["trajectory.png", "errors.png", "thrusters.png", "timing.png"]
+    assert all(p.stat().st_size > 5000 for p in pngs)
+
+
+def test_hil_on_socketcan_says_how_to_make_a_vcan_where_the_kernel_has_none():
+    """`hil --link can --can-interface socketcan --can-channel vcan0` flies on a real SocketCAN bus (candump can
+    watch); where the kernel has no such interface the error says how to create one."""
+    require("can")
+    from hypergnc.hil.harness import HilError, run_hil
+
+    with pytest.raises(HilError, match="needs --can-channel"):
+        run_hil(FP, "can", "sim", DOCK, [], echo=lambda *_: None, can_bus=("socketcan", None))
+    try:
+        r = run_hil(FP, "can", "sim", [dict(DOCK[0], duration_s=4)], [], time_scale=4.0, echo=lambda *_: None,
+                    can_bus=("socketcan", "hgncvcan9"))
+    except RuntimeError as exc:
+        assert "cannot open CAN bus socketcan:hgncvcan9" in str(exc) and "ip link add dev vcan0 type vcan" in str(exc)
+    else:  # pragma: no cover - a kernel with that interface
+        assert r["daemon"]["mission_complete"]
+
+
+def test_hil_mission_flies_over_ros2():
+    require("cyclonedds")
+    from hypergnc.hil.harness import run_hil
+
+    phases = [{"task": "docking", "goal": [0.3, 0.2], "goal_att": 0.0, "duration_s": 25.0}]
+    r = run_hil(FP, "ros2", "sim", phases, [], time_scale=5.0, echo=lambda *_: None)
+    assert r["mission_ok"], r["metrics"]
+    assert r["link_counters"]["states"] > 100 and r["link_counters"].get("frames_rejected", 0) == 0
