@@ -114,8 +114,15 @@ def _scalars(run_dir: Path, prefix: tuple[str, ...]) -> dict:
     return out
 
 
-def _parameters(ckpt: Path) -> dict:
-    """Trainable parameters of the actor and the critic (the paper counts both; normalizer statistics excluded)."""
+def _parameters(run_dir: Path, iterations: int) -> dict:
+    """Trainable parameters of the actor and the critic (the paper counts both; normalizer statistics excluded), from
+    the run's final checkpoint; kept in the run's ``parameters.json`` so the report runs without the checkpoints."""
+    kept = run_dir / "parameters.json"
+    if kept.exists():
+        return json.loads(kept.read_text())
+    ckpt = run_dir / "checkpoints" / f"model_{iterations:06d}.pt"
+    if not ckpt.exists():
+        raise SystemExit(f"{run_dir}: neither parameters.json nor the final checkpoint {ckpt.name} to count from")
     import torch
 
     alg = torch.load(ckpt, map_location="cpu", weights_only=False)["alg"]
@@ -126,6 +133,7 @@ def _parameters(ckpt: Path) -> dict:
         count[part] = int(sum(v.numel() for k, v in sd.items()
                               if "normalizer" not in k and not (multi and k.startswith("mlp."))))
     count["total"] = count["actor"] + count["critic"]
+    kept.write_text(json.dumps(count) + "\n")
     return count
 
 
@@ -169,8 +177,7 @@ def report(args) -> None:
             train_s.append(statistics.median(per_it) * meta["iterations"] if per_it else float("nan"))
         row["wall_s"] = statistics.fmean(walls) if walls else None
         row["train_loop_s"] = statistics.fmean(train_s)
-        ckpt = out / f"{name}_s{seeds[0]}" / "checkpoints" / f"model_{meta['iterations']:06d}.pt"
-        row["parameters"] = _parameters(ckpt)
+        row["parameters"] = _parameters(out / f"{name}_s{seeds[0]}", meta["iterations"])
         summary["methods"][name] = row
         per_method_runs[name] = seeds
         if name in CORE:
