@@ -233,7 +233,7 @@ class Runner:
             from torch.utils.tensorboard import SummaryWriter
         except ImportError:  # tensorboard not installed: train without logs
             return
-        self.writer = SummaryWriter(log_dir=str(self.run_dir / "tensorboard"), purge_step=self.iteration)
+        self.writer = SummaryWriter(log_dir=str(self.run_dir / "tensorboard"), purge_step=self.iteration + 1)
 
     def learn(self, iterations: int | None = None, progress=None) -> list[dict]:
         """Train until iteration ``iterations`` (default cfg.iterations). Returns the per-iteration history."""

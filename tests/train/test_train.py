@@ -121,6 +121,13 @@ def test_resume_gives_identical_parameters(tmp_path):
     for k in opt_a:
         assert torch.equal(opt_a[k]["exp_avg"], opt_b[k]["exp_avg"])
     assert straight.alg.learning_rate == resumed.alg.learning_rate
+    # The TensorBoard log continues without a gap: iteration k is logged at step k, and resuming after
+    # iteration 2 keeps step 2 (purging drops only what a run logged past its checkpoint).
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+    resumed.writer.flush()
+    log = EventAccumulator(str(tmp_path / "b" / "tensorboard"), size_guidance={"scalars": 0})
+    log.Reload()
+    assert [e.step for e in log.Scalars("loss/value")] == [1, 2, 3, 4]
 
 
 def test_interrupt_mid_iteration_writes_a_checkpoint_that_resumes_exactly(tmp_path):
