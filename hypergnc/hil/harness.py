@@ -203,8 +203,10 @@ def run_hil(bundle: str | Path, link: str = "mavlink", plant: str = "sim", phase
         transport.close()
         lk.close()
     if not phase_results or phase_results[-1]["phase"] != daemon.phase_index + 1:
-        window.append(final_state)
-        phase_results.append(phase_result(spec.dof, daemon.mission, list(window)) | {"phase": daemon.phase_index + 1})
+        # The loop's last state is already in the window (the plant is stepped only in the loop): the final read
+        # is used alone only when the phase never saw a state.
+        phase_results.append(phase_result(spec.dof, daemon.mission, list(window) or [final_state])
+                             | {"phase": daemon.phase_index + 1})
 
     fault_reports = [_fault_report(f, trace) for f in faults]
     report = daemon.report()
