@@ -220,6 +220,13 @@ MUTANTS = {
         "        rows = [self._errors(dof, mission, s) for s in states[-1:]]",
         ["tests/runtime/test_mission.py"],
         "a phase judged by the one sample it ends on: a limit cycle passes or fails by chance"),
+    "validated_task_any_embedding": (
+        "hypergnc/runtime/mission.py",
+        "    if embedding is None:\n        if ts.validated:\n            return None",
+        "    if ts.validated:\n        return None\n    if embedding is None:\n        pass",
+        ["tests/runtime/test_observation.py::test_unvalidated_tasks_are_refused_unless_forced",
+         "tests/links/test_link_security.py::test_a_mission_switch_to_an_unvalidated_task_is_denied"],
+        "a validated task flies any embedding sent with it, e.g. docking's values with safe 0.7 (leaves the arena)"),
 }
 
 

@@ -99,17 +99,27 @@ def _att(value, spec: PolicySpec, where: str):
 
 
 def unvalidated_reason(spec: PolicySpec, task: str, embedding=None) -> str | None:
-    """Why flying ``task`` (with ``embedding``, or the task's own) is refused, or None. Only a task the bundle marks
-    ``validated: true`` (it passed `hypergnc eval`, see ``TaskInfo.validation``) flies, or a phase
-    whose embedding lies inside the range of such a task (that embedding is what was shown to fly)."""
+    """Why flying ``task`` (with ``embedding``, or the task's own) is refused, or None. What flies is what
+    `hypergnc eval` showed to fly: a task the bundle marks ``validated: true`` (see ``TaskInfo.validation``) with
+    its own embedding range, or any phase whose embedding lies inside the range of such a task. An explicit
+    embedding outside every validated range is refused even for a validated task: the evaluation drew embeddings
+    from the task's range only, and outside it the behaviour is not smooth (Int-Ball2: docking's values with
+    safe = 0.7 leave the arena, docs/learning.md)."""
     ts = spec.task(task)
-    if ts.validated:
-        return None
-    if embedding is not None:
+    if embedding is None:
+        if ts.validated:
+            return None
+    else:
         for other in spec.tasks:
             if other.validated and all(lo - 1e-9 <= e <= hi + 1e-9 for e, lo, hi in
                                        zip(embedding, other.embedding_low, other.embedding_high)):
                 return None
+        if ts.validated:
+            shown = "; ".join(t.name + " [" + ", ".join(f"{lo:g}-{hi:g}" for lo, hi in
+                                                        zip(t.embedding_low, t.embedding_high)) + "]"
+                              for t in spec.tasks if t.validated)
+            return (f"embedding {[round(float(e), 3) for e in embedding]} lies outside every validated task's "
+                    f"range ({shown}); fly it only with --allow-unvalidated")
     why = ("did not pass evaluation in this bundle (spec.json validated: false)" if ts.validated is False else
            "was never evaluated for this bundle (export it with --eval)")
     return f"task {task!r} {why}; fly it only with --allow-unvalidated"

@@ -310,6 +310,20 @@ def test_a_mission_switch_to_an_unvalidated_task_is_denied(policy, link):
     d.cycle()
     assert replies and replies[-1][0] is False and "did not pass evaluation" in replies[-1][1]
     assert d.mission.task == "docking"
+    # A validated task with an embedding outside every validated range (docking's values, safe 0.7): denied,
+    # whether the request names the task or only sends the embedding; the flown embedding is unchanged.
+    before = d.embedding.copy()
+    off = [*spec.task("docking").embedding_mean()[:4], 0.7]
+    dock = [t.name for t in spec.tasks].index("docking")
+    for task_index in (dock, float("nan")):
+        send(_packet(lambda m: m.command_long_send(1, 1, CMD_SET_MISSION, 0, *off, task_index, 0)))
+        d.cycle()
+        assert replies[-1][0] is False and "outside every validated" in replies[-1][1], replies[-1]
+        assert np.array_equal(d.embedding, before)
+    send(_packet(lambda m: m.command_long_send(1, 1, CMD_SET_MISSION, 0,
+                                               *spec.task("docking").embedding_mean(), dock, 0)))
+    d.cycle()
+    assert replies[-1][0] is True, replies[-1]
 
 
 def test_structured_fuzz_finds_no_violation_and_its_oracle_can_fail(policy, monkeypatch):

@@ -89,7 +89,7 @@ def test_disarmed_sends_nothing_and_shutdown_sends_all_off(policy):
 
 def test_mission_switch_takes_effect_on_the_next_cycle(policy):
     d, tr = make_daemon(policy, arm_on_start=True)
-    new = (0.5, 0.9, 0.2, 0.6, 0.0)
+    new = (0.85, 0.95, 0.0, 0.82, 0.0)  # inside docking's range (validated), not its middle
     states = random_states(3)
     t = time.monotonic()
     for k, s in enumerate(states[:2]):

@@ -83,6 +83,14 @@ def test_unvalidated_tasks_are_refused_unless_forced():
     dock = spec.task("docking").embedding_mean()
     assert unvalidated_reason(spec, "point_navigation", dock) is None
     assert "never evaluated" in unvalidated_reason(spec, "stabilization")  # null: refused as well
+    # a validated task with an embedding no evaluation drew (docking's values, safe 0.7) is refused too
+    off = [*dock[:4], 0.7]
+    assert "outside every validated task's range" in unvalidated_reason(spec, "docking", off)
+    with pytest.raises(MissionError, match="outside every validated"):
+        parse_phases([{"task": "docking", "goal": goal, "embedding": off, "duration_s": 5}], spec)
+    assert parse_phases([{"task": "docking", "goal": goal, "embedding": off, "duration_s": 5}], spec,
+                        allow_unvalidated=True)
+    assert parse_phases([{"task": "docking", "goal": goal, "embedding": list(dock), "duration_s": 5}], spec)
 
 
 def _axis_angle(axis, angle):
