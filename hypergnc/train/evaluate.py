@@ -124,6 +124,16 @@ def rollout(policy: LoadedPolicy, env: MultiTaskEnv, record: bool = False) -> di
     return out
 
 
+def _shown_path(path) -> str:
+    """The checkpoint as the eval JSON records it: relative to the working directory when inside it, so a result
+    committed with a project carries no machine's absolute path."""
+    p = Path(path).resolve()
+    try:
+        return str(p.relative_to(Path.cwd().resolve()))
+    except ValueError:
+        return str(path)
+
+
 def evaluate(path: str | Path, seeds: int = 5, episodes: int = 128, tasks: tuple[str, ...] | None = None,
              device: str = "cpu", randomization=None, progress=None, record: bool = False) -> dict:
     policy = LoadedPolicy(path, device)
@@ -154,7 +164,7 @@ def evaluate(path: str | Path, seeds: int = 5, episodes: int = 128, tasks: tuple
         entry["return"] = float(r.mean())
         entry["episodes"] = int(r.numel())
         results[task] = entry
-    meta = {"checkpoint": str(path), "robot": policy.cfg.robot, "method": policy.cfg.method,
+    meta = {"checkpoint": _shown_path(path), "robot": policy.cfg.robot, "method": policy.cfg.method,
             "iteration": policy.ckpt["iteration"], "seeds": seeds, "episodes_per_seed": episodes}
     return {"results": results, "meta": meta, "examples": examples, "history": policy.ckpt.get("history", [])}
 

@@ -1,5 +1,6 @@
 """Hypernet layer, methods, PCGrad, checkpoint/resume, learning, evaluation."""
 
+from pathlib import Path
 
 import pytest
 import torch
@@ -243,7 +244,7 @@ def test_short_run_raises_docking_return(method):
     assert after > before + 35.0, (before, after)
 
 
-def test_eval_protocol_on_a_tiny_checkpoint(tmp_path):
+def test_eval_protocol_on_a_tiny_checkpoint(tmp_path, monkeypatch):
     from hypergnc.train.evaluate import evaluate, format_tables, to_json
 
     runner = Runner(tiny(save_interval=1), tmp_path / "run")
@@ -257,6 +258,13 @@ def test_eval_protocol_on_a_tiny_checkpoint(tmp_path):
     assert report["results"]["docking"]["episodes"] == 6
     text = format_tables(report["results"])
     assert "docking/e_p" in text and "Zero-shot" in text
+    # the JSON names the checkpoint relative to the working directory (no machine path in a committed result)
+    from hypergnc.train.evaluate import _shown_path
+
+    ckpt = latest_checkpoint(tmp_path / "run")
+    assert report["meta"]["checkpoint"] == str(ckpt)  # outside the working directory: as given
+    monkeypatch.chdir(tmp_path)
+    assert _shown_path(ckpt.resolve()) == str(Path("run") / "checkpoints" / ckpt.name)
 
 
 def test_bad_checkpoint_is_refused(tmp_path):
