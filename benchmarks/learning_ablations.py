@@ -113,6 +113,43 @@ def report(args) -> None:
         fig.tight_layout()
         fig.savefig(args.png, dpi=110)
         print(f"wrote {args.png}")
+    if args.metrics_png:
+        _metrics_png(out, names, args.metrics_png)
+
+
+# The training metric of each task (stochastic actions, the training embedding draws), smoothed: unlike the returns,
+# comparable between variants whose rewards differ (priority rewards scale them).
+TRAIN_METRICS = [("docking", "e_p", True), ("track_velocities", "e_v", True), ("inspection", "sr", False),
+                 ("navigation_obstacles", "e_p", True)]
+
+
+def _metrics_png(out: Path, names: list[str], png: str, window: int = 9) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    fig, axes = plt.subplots(1, len(TRAIN_METRICS), figsize=(4.2 * len(TRAIN_METRICS), 3.4))
+    bases = list(dict.fromkeys(n.removesuffix("_s1") for n in names))  # a variant's seeds share a colour
+    for n in names:
+        s = _scalars(out / n)
+        style = "--" if n.endswith("_s1") else "-"
+        colour = f"C{bases.index(n.removesuffix('_s1')) % 10}"
+        for ax, (task, metric, log) in zip(axes, TRAIN_METRICS):
+            xs = s.get(f"episode/{task}/{metric}", [])
+            if len(xs) < window:
+                continue
+            y = np.convolve([v for _, v in xs], np.ones(window) / window, mode="valid")
+            ax.plot([x for x, _ in xs][window - 1:], y, style, color=colour, label=n)
+            ax.set_title(f"training {task} {metric}")
+            ax.set_xlabel("iteration")
+            if log:
+                ax.set_yscale("log")
+    axes[0].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(png, dpi=90)
+    print(f"wrote {png}")
 
 
 def main(argv=None) -> int:
@@ -127,7 +164,8 @@ def main(argv=None) -> int:
     r.add_argument("--variants", nargs="*", choices=list(VARIANTS))
     p = sub.add_parser("report", help="markdown table and curves from finished variants")
     p.add_argument("--out", required=True)
-    p.add_argument("--png")
+    p.add_argument("--png", help="per-task return curves and the learning rate")
+    p.add_argument("--metrics-png", help="per-task training metrics (comparable across reward changes)")
     args = ap.parse_args(argv)
     run(args) if args.cmd == "run" else report(args)
     return 0
