@@ -236,9 +236,17 @@ def scratch_copy() -> Path:
     subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", "-f", str(tmp / "repo"), "HEAD"],
                    check=True, capture_output=True)
     repo = tmp / "repo"
-    diff = subprocess.run(["git", "-C", str(ROOT), "diff", "HEAD"], check=True, capture_output=True).stdout
+    # --binary: a change to a checkpoint or a PNG applies too (a text diff of one does not)
+    diff = subprocess.run(["git", "-C", str(ROOT), "diff", "--binary", "HEAD"], check=True,
+                          capture_output=True).stdout
     if diff:
-        subprocess.run(["git", "-C", str(repo), "apply", "--whitespace=nowarn"], input=diff, check=True)
+        applied = subprocess.run(["git", "-C", str(repo), "apply", "--whitespace=nowarn"], input=diff,
+                                 capture_output=True)
+        if applied.returncode != 0:
+            subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(repo)], capture_output=True)
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise SystemExit("mutants: the working tree's changes do not apply to a copy of HEAD: "
+                             + applied.stderr.decode(errors="replace").strip())
     untracked = subprocess.run(["git", "-C", str(ROOT), "ls-files", "--others", "--exclude-standard"],
                                check=True, capture_output=True, text=True).stdout.split()
     for name in untracked:
