@@ -76,6 +76,16 @@ class TaskSpec:
     def embedding_mean(self) -> tuple[float, ...]:
         return tuple(0.5 * (lo + hi) for lo, hi in zip(self.embedding_low, self.embedding_high))
 
+    def embedding_in_range(self, embedding) -> bool:
+        """Whether ``embedding`` lies inside this task's range (each dimension, 1e-9 slack)."""
+        return all(lo - 1e-9 <= e <= hi + 1e-9 for e, lo, hi in zip(embedding, self.embedding_low,
+                                                                      self.embedding_high))
+
+    def range_text(self) -> str:
+        """``name [lo-hi, ...]``, for messages."""
+        return f"{self.name} [" + ", ".join(f"{lo:g}-{hi:g}" for lo, hi in zip(self.embedding_low,
+                                                                              self.embedding_high)) + "]"
+
 
 @dataclass(frozen=True)
 class ActionSpec:

@@ -106,20 +106,15 @@ def unvalidated_reason(spec: PolicySpec, task: str, embedding=None) -> str | Non
     from the task's range only, and outside it the behaviour is not smooth (Int-Ball2: docking's values with
     safe = 0.7 leave the arena, docs/learning.md)."""
     ts = spec.task(task)
+    validated = [t for t in spec.tasks if t.validated]
     if embedding is None:
         if ts.validated:
             return None
-    else:
-        for other in spec.tasks:
-            if other.validated and all(lo - 1e-9 <= e <= hi + 1e-9 for e, lo, hi in
-                                       zip(embedding, other.embedding_low, other.embedding_high)):
-                return None
-        if ts.validated:
-            shown = "; ".join(t.name + " [" + ", ".join(f"{lo:g}-{hi:g}" for lo, hi in
-                                                        zip(t.embedding_low, t.embedding_high)) + "]"
-                              for t in spec.tasks if t.validated)
-            return (f"embedding {[round(float(e), 3) for e in embedding]} lies outside every validated task's "
-                    f"range ({shown}); fly it only with --allow-unvalidated")
+    elif any(t.embedding_in_range(embedding) for t in validated):
+        return None
+    elif ts.validated:
+        return (f"embedding {[round(float(e), 3) for e in embedding]} lies outside every validated task's range "
+                f"({'; '.join(t.range_text() for t in validated)}); fly it only with --allow-unvalidated")
     why = ("did not pass evaluation in this bundle (spec.json validated: false)" if ts.validated is False else
            "was never evaluated for this bundle (export it with --eval)")
     return f"task {task!r} {why}; fly it only with --allow-unvalidated"
