@@ -75,6 +75,11 @@ class EnvCfg:
     """Training only: draw each dimension a task uses from U(this, the table's high) instead of the table's range
     (e.g. 0.3 instead of 0.8), so that with ``priority_rewards`` the generators see each priority over a wide span.
     The spec keeps the paper's ranges; the embedding a task flies by default stays the table mean."""
+    embedding_train_ranges: tuple[str, ...] = ()
+    """Training only: set the draw range of named dimensions of named tasks, each entry 'task:dim:low:high'
+    (e.g. 'docking:safe:0:1' — docking episodes, which have no obstacles, see every `safe` value, so `safe` cannot
+    change how the policy docks when nothing is in the way). Applied after ``embedding_active_low`` and
+    ``embedding_noise``; the priority reference (and so the reward) stays the table's."""
     num_next_goals: int = 2
     """Subsequent inspection goals in the observation."""
     num_obstacles_observed: int = 4
@@ -95,6 +100,29 @@ class EnvCfg:
     """Per-task config objects (task name → its Cfg dataclass) replacing the defaults."""
 
 
+def parse_train_ranges(entries, tasks) -> list[tuple[str, str, float, float]]:
+    """``EnvCfg.embedding_train_ranges`` checked: (task, dim, low, high) each, or a ValueError naming the entry."""
+    out = []
+    for entry in entries:
+        parts = str(entry).split(":")
+        where = f"env.embedding_train_ranges entry {entry!r}"
+        if len(parts) != 4:
+            raise ValueError(f"{where}: expected 'task:dim:low:high', e.g. 'docking:safe:0:1'")
+        task, dim = parts[0].strip(), parts[1].strip()
+        if task not in tasks:
+            raise ValueError(f"{where}: task {task!r} is not trained here (tasks: {', '.join(tasks)})")
+        if dim not in EMBEDDING_DIMS:
+            raise ValueError(f"{where}: unknown dimension {dim!r} (dimensions: {', '.join(EMBEDDING_DIMS)})")
+        try:
+            low, high = float(parts[2]), float(parts[3])
+        except ValueError:
+            raise ValueError(f"{where}: low and high must be numbers") from None
+        if not 0.0 <= low <= high <= 1.0:
+            raise ValueError(f"{where}: need 0 <= low <= high <= 1, got {low}, {high}")
+        out.append((task, dim, low, high))
+    return out
+
+
 def evaluation_cfg(train: EnvCfg, task: str, episodes: int, seed: int, **overrides) -> EnvCfg:
     """The env a trained policy is evaluated in: its training env (robot, observation layout, randomization, task
     configs, robot reward) with one task of ``episodes`` envs, embeddings drawn once per episode from the paper's
@@ -102,7 +130,7 @@ def evaluation_cfg(train: EnvCfg, task: str, episodes: int, seed: int, **overrid
     obstacle curriculum). The one-hot task id refers to the training tasks (a zero-shot task gets all zeros)."""
     fields = dict(tasks=(task,), envs_per_task=episodes, seed=seed, embedding_sampling="episode",
                   embedding_noise=0.0, embedding_override=None, priority_rewards=False, embedding_active_low=None,
-                  curriculum_steps=0, sim=SimCfg(control_dt=train.sim.control_dt, physics_dt=train.sim.physics_dt),
+                  embedding_train_ranges=(), curriculum_steps=0, sim=SimCfg(control_dt=train.sim.control_dt, physics_dt=train.sim.physics_dt),
                   task_id_tasks=tuple(train.tasks))
     fields.update(overrides)
     return dataclasses.replace(train, **fields)
@@ -192,6 +220,10 @@ class MultiTaskEnv(VecEnv):
         if cfg.embedding_noise > 0.0:
             inactive = emb_high == 0.0
             emb_high = torch.where(inactive, torch.full_like(emb_high, cfg.embedding_noise), emb_high)
+        for task_name, dim, low, high in parse_train_ranges(cfg.embedding_train_ranges, self.task_names):
+            block = self.blocks[self.task_names.index(task_name)]
+            emb_low[block, EMBEDDING_DIMS.index(dim)] = low
+            emb_high[block, EMBEDDING_DIMS.index(dim)] = high
         self.emb_low, self.emb_high = emb_low, emb_high
         self.priority = torch.ones(n, len(EMBEDDING_DIMS), **kw)
         if cfg.priority_rewards:

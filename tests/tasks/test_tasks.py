@@ -385,6 +385,23 @@ def test_embedding_active_low_widens_training_draws_only():
         make_env("floating_platform", "docking", n=4, embedding_active_low=1.5)
 
 
+def test_embedding_train_ranges_set_one_dimension_of_one_task():
+    env = MultiTaskEnv(EnvCfg(robot="floating_platform", tasks=("docking", "navigation_obstacles"),
+                              envs_per_task=2048, embedding_active_low=0.3,
+                              embedding_train_ranges=("docking:safe:0:1", "navigation_obstacles:pos:0.9:0.95")))
+    dock, nav = env.embedding[:2048], env.embedding[2048:]
+    assert dock[:, 4].min() < 0.05 and dock[:, 4].max() > 0.95, "docking's safe drawn over [0, 1]"
+    assert dock[:, 0].min() < 0.35, "the other dimensions keep embedding_active_low"
+    assert nav[:, 0].min() >= 0.9 and nav[:, 0].max() <= 0.95, "the entry overrides embedding_active_low"
+    assert nav[:, 4].min() < 0.35 and (env.priority_ref[:2048, 4] == 0).all(), "the reward reference stays the table's"
+    assert env.spec.task("docking").embedding_high[4] == 0.0, "the spec keeps the paper's table"
+    for bad, msg in (("dock:safe:0:1", "not trained here"), ("docking:speed:0:1", "unknown dimension"),
+                     ("docking:safe:0", "task:dim:low:high"), ("docking:safe:0.6:0.2", "low <= high"),
+                     ("docking:safe:a:1", "numbers")):
+        with pytest.raises(ValueError, match=msg):
+            make_env("floating_platform", "docking", n=4, embedding_train_ranges=(bad,))
+
+
 @pytest.mark.parametrize("robot", ROBOTS)
 @pytest.mark.parametrize("task_name", ["navigation_obstacles", "docking_obstacles"])
 def test_obstacles_never_cover_the_start_or_the_goal(robot, task_name):
