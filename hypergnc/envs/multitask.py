@@ -154,6 +154,10 @@ def env_cfg_from_spec(spec: PolicySpec) -> EnvCfg:
 
 
 ENV_COUNTERS = ("common_step_counter", "_next_embedding_id")  # plain ints the exact resume keeps
+# Tensors the env builds from its config (the training draw ranges, the priority references, the task layout):
+# never saved, and skipped in older checkpoints that hold them, so that a run resumed with a changed config (a
+# fine-tune switching on embedding_active_low or embedding_train_ranges) trains with the new config, not the old one.
+ENV_CONFIG_TENSORS = ("emb_low", "emb_high", "priority_ref", "task_index", "task_one_hot", "_reaction_axes")
 
 
 class MultiTaskEnv(VecEnv):
@@ -446,7 +450,7 @@ class MultiTaskEnv(VecEnv):
     # ------------------------------------------------------------------ checkpointing
     def state_dict(self) -> dict[str, Any]:
         """Every tensor, generator state and counter of the env, sim and tasks (resume gives identical runs)."""
-        out = {f"env.{k}": v for k, v in tensor_state(self, ENV_COUNTERS).items()}
+        out = {f"env.{k}": v for k, v in tensor_state(self, ENV_COUNTERS).items() if k not in ENV_CONFIG_TENSORS}
         out.update({f"sim.{k}": v for k, v in tensor_state(self.sim).items()})
         for task in self.tasks:
             for k, v in task.state_dict().items():  # "field.x": the task's obstacle field
@@ -463,6 +467,7 @@ class MultiTaskEnv(VecEnv):
         for prefix, values in groups.items():
             kind, _, task = prefix.partition(".")
             if prefix == "env":
+                values = {k: v for k, v in values.items() if k not in ENV_CONFIG_TENSORS}
                 load_tensor_state(self, values, "env", ENV_COUNTERS)
             elif prefix == "sim":
                 load_tensor_state(self.sim, values, "sim")

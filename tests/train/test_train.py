@@ -131,6 +131,27 @@ def test_resume_gives_identical_parameters(tmp_path):
     assert [e.step for e in log.Scalars("loss/value")] == [1, 2, 3, 4]
 
 
+def test_resume_with_a_changed_config_trains_with_the_new_config(tmp_path):
+    # A fine-tune resumes a run with new training options; the env must draw from the new ranges, not restore the
+    # checkpoint's (a resumed run once kept the old draw ranges and silently ignored embedding_active_low).
+    first = Runner(tiny(save_interval=1), tmp_path / "run")
+    first.learn(1)
+    assert "env.emb_low" not in first.env.state_dict()
+    cfg = tiny(save_interval=1)
+    cfg.env.embedding_active_low = 0.3
+    cfg.env.embedding_train_ranges = ("docking:safe:0:1",)
+    tuned = Runner(cfg, tmp_path / "run")
+    tuned.load(latest_checkpoint(tmp_path / "run"))
+    dock = tuned.env.blocks[tuned.env.task_names.index("docking")]
+    assert tuned.env.emb_low[dock, 0].max().item() == pytest.approx(0.3)
+    assert tuned.env.emb_high[dock, 4].min().item() == pytest.approx(1.0)
+    # an older checkpoint that still holds the draw ranges loads, and they are ignored
+    old = first.env.state_dict()
+    old["env.emb_low"] = torch.full_like(tuned.env.emb_low, 0.8)
+    tuned.env.load_state_dict(old)
+    assert tuned.env.emb_low[dock, 0].max().item() == pytest.approx(0.3)
+
+
 def test_interrupt_mid_iteration_writes_a_checkpoint_that_resumes_exactly(tmp_path):
     straight = Runner(tiny(seed=4), tmp_path / "a")
     straight.learn(3)
