@@ -227,6 +227,12 @@ MUTANTS = {
         ["tests/runtime/test_observation.py::test_unvalidated_tasks_are_refused_unless_forced",
          "tests/links/test_link_security.py::test_a_mission_switch_to_an_unvalidated_task_is_denied"],
         "a validated task flies any embedding sent with it, e.g. docking's values with safe 0.7 (leaves the arena)"),
+    "resume_restores_draw_ranges": (
+        "hypergnc/envs/multitask.py",
+        'ENV_CONFIG_TENSORS = ("emb_low", "emb_high", "priority_ref", "task_index", "task_one_hot", "_reaction_axes")',
+        'ENV_CONFIG_TENSORS = ("task_index", "task_one_hot", "_reaction_axes")',
+        ["tests/train/test_train.py::test_resume_with_a_changed_config_trains_with_the_new_config"],
+        "a fine-tune that widens the embedding draws resumes on the checkpoint's old ranges and silently ignores it"),
 }
 
 
