@@ -3,8 +3,9 @@
 Each variant copies ``models/<robot>/run`` (config, spec, last full checkpoint) into ``OUT/<name>``, applies its
 config changes, resumes for ``--iterations`` more and runs ``hypergnc eval`` (``--seeds`` × ``--episodes``).
 
-    python benchmarks/finetune_ablation.py run --out runs/ft --variants P0 P1 F0 F0b F1 F2
-    python benchmarks/finetune_ablation.py report --out docs/learning_runs/finetune_safe --png docs/learning_finetune_safe.png
+    python benchmarks/finetune_ablation.py run --out runs/ft --variants P0 P1 F0 F0b F1 F2 F3
+    python benchmarks/finetune_ablation.py report --out docs/learning_runs/finetune_safe \
+        --png docs/learning_finetune_safe.png
 """
 
 from __future__ import annotations

@@ -130,7 +130,8 @@ def evaluation_cfg(train: EnvCfg, task: str, episodes: int, seed: int, **overrid
     obstacle curriculum). The one-hot task id refers to the training tasks (a zero-shot task gets all zeros)."""
     fields = dict(tasks=(task,), envs_per_task=episodes, seed=seed, embedding_sampling="episode",
                   embedding_noise=0.0, embedding_override=None, priority_rewards=False, embedding_active_low=None,
-                  embedding_train_ranges=(), curriculum_steps=0, sim=SimCfg(control_dt=train.sim.control_dt, physics_dt=train.sim.physics_dt),
+                  embedding_train_ranges=(), curriculum_steps=0,
+                  sim=SimCfg(control_dt=train.sim.control_dt, physics_dt=train.sim.physics_dt),
                   task_id_tasks=tuple(train.tasks))
     fields.update(overrides)
     return dataclasses.replace(train, **fields)

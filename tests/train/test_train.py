@@ -183,7 +183,9 @@ def test_config_overrides_are_type_checked():
     apply_override(cfg, "ppo.learning_rate=1e-3")
     apply_override(cfg, "model.actor_hidden=64,64")
     apply_override(cfg, "env.embedding_sampling=episode")
+    apply_override(cfg, "env.embedding_train_ranges=docking:safe:0:1,navigation_obstacles:att:0:1")
     assert cfg.ppo.learning_rate == 1e-3 and cfg.model.actor_hidden == (64, 64)
+    assert cfg.env.embedding_train_ranges == ("docking:safe:0:1", "navigation_obstacles:att:0:1")
     with pytest.raises(ConfigError, match="unknown key 'learning_rat'"):
         apply_override(cfg, "ppo.learning_rat=1")
     with pytest.raises(ConfigError, match="cannot read 'abc' as float"):
@@ -261,7 +263,8 @@ def test_short_run_raises_docking_return(method):
     before = _docking_return(runner)
     runner.learn(60)
     after = _docking_return(runner)
-    # measured (seed 0, bf16): -2.4 -> 66.3 (hypergnc), -1.9 -> 72.2 (mtrl); a no-op or much weaker update gains < 35
+    # measured (seed 0, bf16): -2.4 -> 45.1 (hypergnc), -1.9 -> 76.4 (mtrl) (earlier code: 66.3, 72.2); at 40
+    # iterations only 24.7 / 59.6, so the run is not shortened; a no-op or much weaker update gains < 35
     assert after > before + 35.0, (before, after)
 
 
