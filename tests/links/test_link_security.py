@@ -316,7 +316,7 @@ def test_a_mission_switch_to_an_unvalidated_task_is_denied(policy, link):
     off = [*spec.task("docking").embedding_mean()[:4], 0.7]
     dock = [t.name for t in spec.tasks].index("docking")
     for task_index in (dock, float("nan")):
-        send(_packet(lambda m: m.command_long_send(1, 1, CMD_SET_MISSION, 0, *off, task_index, 0)))
+        send(_packet(lambda m, ti=task_index: m.command_long_send(1, 1, CMD_SET_MISSION, 0, *off, ti, 0)))
         d.cycle()
         assert replies[-1][0] is False and "outside every validated" in replies[-1][1], replies[-1]
         assert np.array_equal(d.embedding, before)
