@@ -87,6 +87,20 @@ def test_resume_refuses_flags_that_would_change_the_run(tmp_path):
     assert result.exit_code != 0 and "config.yaml not found" in result.output
 
 
+def test_resume_honours_no_compile(tmp_path):
+    """--no-compile with --resume runs eager (it was once ignored: a resumed run compiled anyway)."""
+    run = tmp_path / "run"
+    base = ["train", "--robot", "floating_platform", "--num-envs", "8", "--run-dir", str(run), "--no-compile"]
+    result = CliRunner().invoke(main, [*base, "--iterations", "1", "--save-interval", "1"])
+    assert result.exit_code == 0, result.output
+    cfg = run / "config.yaml"
+    cfg.write_text(cfg.read_text().replace("compile_models: false", "compile_models: true"))
+    result = CliRunner().invoke(main, ["train", "--resume", "--run-dir", str(run), "--iterations", "2",
+                                       "--no-compile"])
+    assert result.exit_code == 0, result.output
+    assert "not compiled" in result.output and "bf16 eager" in result.output, result.output
+
+
 def test_train_config_file_and_its_conflicts(tmp_path):
     from hypergnc.train.config import preset, to_yaml
 

@@ -88,6 +88,9 @@ def run_train(robot: str, method: str, task: str | None, num_envs: int | None, i
                 cfg.iterations = iterations
             if save_interval is not None:
                 cfg.save_interval = save_interval
+            if not compile:  # eager changes speed, not what is trained: honoured, not ignored
+                cfg.compile_models = False
+                cfg.env.sim.compile = False
         else:
             if config_file:
                 cfg = load_yaml(Path(config_file).read_text())
