@@ -105,6 +105,11 @@ def load_tensor_state(obj, state: dict, where: str, counters: tuple[str, ...] = 
             raise ValueError(f"env state: {where}.{key} is not part of the saved state")
 
 
+# ``priority`` is a view into the env's priority weights when ``env.priority_rewards`` is on, None when off: the
+# config decides, so a resume never restores it (a saved snapshot would freeze the weights, or switch them back on).
+TASK_CONFIG_STATE = ("priority",)
+
+
 class Task:
     """Base class. A subclass is bound to its description with ``@INFO.implemented_by(Cfg)`` (which sets ``info``,
     ``name``, ``slots``, ``metric_kinds`` and ``uses_obstacles`` from it) and implements the hooks."""
@@ -185,14 +190,14 @@ class Task:
 
     def state_dict(self) -> dict:
         """This task's resumable state (and its obstacle field's, as ``field.<name>``)."""
-        out = tensor_state(self)
+        out = {k: v for k, v in tensor_state(self).items() if k not in TASK_CONFIG_STATE}
         field = getattr(self, "field", None)
         if field is not None:
             out.update({f"field.{k}": v for k, v in tensor_state(field, FIELD_COUNTERS).items()})
         return out
 
     def load_state_dict(self, state: dict) -> None:
-        own = {k: v for k, v in state.items() if not k.startswith("field.")}
+        own = {k: v for k, v in state.items() if not k.startswith("field.") and k not in TASK_CONFIG_STATE}
         load_tensor_state(self, own, f"task.{self.name}")
         rest = {k[6:]: v for k, v in state.items() if k.startswith("field.")}
         if rest:

@@ -145,6 +145,14 @@ def test_resume_with_a_changed_config_trains_with_the_new_config(tmp_path):
     dock = tuned.env.blocks[tuned.env.task_names.index("docking")]
     assert tuned.env.emb_low[dock, 0].max().item() == pytest.approx(0.3)
     assert tuned.env.emb_high[dock, 4].min().item() == pytest.approx(1.0)
+    # priority rewards follow the new config too: a saved snapshot of the weights is not restored into a task
+    cfg_off = tiny(save_interval=1)
+    cfg_off.env.priority_rewards = False
+    off = Runner(cfg_off, tmp_path / "off")
+    state = tuned.env.state_dict()
+    state["task.docking.priority"] = torch.full((off.env.tasks[0].n, 5), 3.0)
+    off.env.load_state_dict(state)
+    assert all(t.priority is None for t in off.env.tasks)
     # an older checkpoint that still holds the draw ranges loads, and they are ignored
     old = first.env.state_dict()
     old["env.emb_low"] = torch.full_like(tuned.env.emb_low, 0.8)
