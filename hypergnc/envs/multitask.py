@@ -451,7 +451,7 @@ class MultiTaskEnv(VecEnv):
     # ------------------------------------------------------------------ checkpointing
     def state_dict(self) -> dict[str, Any]:
         """Every tensor, generator state and counter of the env, sim and tasks (resume gives identical runs)."""
-        out = {f"env.{k}": v for k, v in tensor_state(self, ENV_COUNTERS).items() if k not in ENV_CONFIG_TENSORS}
+        out = {f"env.{k}": v for k, v in tensor_state(self, ENV_COUNTERS, ENV_CONFIG_TENSORS).items()}
         out.update({f"sim.{k}": v for k, v in tensor_state(self.sim).items()})
         for task in self.tasks:
             for k, v in task.state_dict().items():  # "field.x": the task's obstacle field
@@ -468,8 +468,7 @@ class MultiTaskEnv(VecEnv):
         for prefix, values in groups.items():
             kind, _, task = prefix.partition(".")
             if prefix == "env":
-                values = {k: v for k, v in values.items() if k not in ENV_CONFIG_TENSORS}
-                load_tensor_state(self, values, "env", ENV_COUNTERS)
+                load_tensor_state(self, values, "env", ENV_COUNTERS, ENV_CONFIG_TENSORS)
             elif prefix == "sim":
                 load_tensor_state(self.sim, values, "sim")
             elif kind in ("task", "field") and task in tasks:

@@ -66,11 +66,14 @@ def pose_terms(cfg, d_p: torch.Tensor, d_h: torch.Tensor, prev_dist: torch.Tenso
     }
 
 
-def tensor_state(obj, counters: tuple[str, ...] = ()) -> dict:
+def tensor_state(obj, counters: tuple[str, ...] = (), config: tuple[str, ...] = ()) -> dict:
     """The state an exact resume needs of ``obj``: its tensors (cloned), generator states, dicts of tensor dicts
-    (per-task metric accumulators) and the plain counters named in ``counters``."""
+    (per-task metric accumulators) and the plain counters named in ``counters``. Attributes named in ``config`` are
+    built from the config and never saved (a run resumed with a changed config must use the new one)."""
     out: dict = {}
     for key, value in vars(obj).items():
+        if key in config:
+            continue
         if isinstance(value, torch.Tensor):
             out[key] = value.detach().clone()
         elif isinstance(value, torch.Generator):
@@ -82,9 +85,13 @@ def tensor_state(obj, counters: tuple[str, ...] = ()) -> dict:
     return out
 
 
-def load_tensor_state(obj, state: dict, where: str, counters: tuple[str, ...] = ()) -> None:
-    """Put ``tensor_state``'s output back (in place: views into the simulator's tensors stay views)."""
+def load_tensor_state(obj, state: dict, where: str, counters: tuple[str, ...] = (),
+                      config: tuple[str, ...] = ()) -> None:
+    """Put ``tensor_state``'s output back (in place: views into the simulator's tensors stay views); entries named
+    in ``config`` (saved by older checkpoints) are skipped."""
     for key, value in state.items():
+        if key in config:
+            continue
         if not hasattr(obj, key):
             raise ValueError(f"env state: {where}.{key} does not belong to this env (different tasks or robot?)")
         current = getattr(obj, key)
@@ -190,15 +197,15 @@ class Task:
 
     def state_dict(self) -> dict:
         """This task's resumable state (and its obstacle field's, as ``field.<name>``)."""
-        out = {k: v for k, v in tensor_state(self).items() if k not in TASK_CONFIG_STATE}
+        out = tensor_state(self, config=TASK_CONFIG_STATE)
         field = getattr(self, "field", None)
         if field is not None:
             out.update({f"field.{k}": v for k, v in tensor_state(field, FIELD_COUNTERS).items()})
         return out
 
     def load_state_dict(self, state: dict) -> None:
-        own = {k: v for k, v in state.items() if not k.startswith("field.") and k not in TASK_CONFIG_STATE}
-        load_tensor_state(self, own, f"task.{self.name}")
+        own = {k: v for k, v in state.items() if not k.startswith("field.")}
+        load_tensor_state(self, own, f"task.{self.name}", config=TASK_CONFIG_STATE)
         rest = {k[6:]: v for k, v in state.items() if k.startswith("field.")}
         if rest:
             load_tensor_state(self.field, rest, f"field.{self.name}", FIELD_COUNTERS)
