@@ -78,6 +78,9 @@ class AdaptiveLinear(nn.Module):
         """When set, ``forward`` keeps ``energy``: the mean over the (distinct) embeddings of the squared Frobenius
         norms of the four rank-1 modulation terms, Σ |q|²|k|² (the size of the modulation, for a penalty)."""
         self.energy: torch.Tensor | None = None
+        self.valid_rows: int | None = None
+        """With ``index``, only the first ``valid_rows`` embeddings are real (the rest pad the count to a bucket
+        size, see ``bucket_size``): the energy is their mean."""
 
     def head_vectors(self, e: torch.Tensor, index: torch.Tensor | None = None) -> tuple[torch.Tensor, ...]:
         """The eight rank-1 vectors for embeddings e (B, embedding_dim) (optionally gathered by ``index``)."""
@@ -85,7 +88,8 @@ class AdaptiveLinear(nn.Module):
         if self.track_energy:
             v = torch.split(out, self._split, dim=-1)
             sq = [x.pow(2).sum(-1) for x in v]
-            self.energy = (self.scale ** 2) * (sq[0] * sq[1] + sq[2] * sq[3] + sq[4] * sq[5] + sq[6] * sq[7]).mean()
+            rows = (self.scale ** 2) * (sq[0] * sq[1] + sq[2] * sq[3] + sq[4] * sq[5] + sq[6] * sq[7])
+            self.energy = (rows[: self.valid_rows] if index is not None and self.valid_rows else rows).mean()
         if index is not None:
             out = torch.index_select(out, 0, index)  # one gather for all eight vectors
         return torch.split(out, self._split, dim=-1)
@@ -110,6 +114,19 @@ class AdaptiveLinear(nn.Module):
         w = self.weight * (1.0 + s * torch.outer(q_ws, k_ws)) + s * torch.outer(q_wa, k_wa)
         b = self.bias * (1.0 + s * q_bs * k_bs) + s * q_ba * k_ba
         return w, b
+
+
+def bucket_size(n: int, minimum: int = 64) -> int:
+    """The smallest of 2^k and 3·2^(k-1) that holds ``n`` (at least ``minimum``).
+
+    Embeddings held per episode give a different number of distinct embeddings in every minibatch; a compiled
+    network (``dynamic=False``) recompiles for every new shape, which made compiled training with
+    ``embedding_sampling: episode`` crawl. Padding the distinct embeddings to these sizes bounds the shapes to a
+    handful (at most a third of the generator rows wasted; the generators are small next to the main layers)."""
+    size = minimum
+    while size < n:
+        size = size * 3 // 2 if size & (size - 1) == 0 else size * 4 // 3
+    return size
 
 
 class HyperMLP(nn.Module):
@@ -150,10 +167,11 @@ class HyperMLP(nn.Module):
         x = self.layers[-1](x.float(), e, index)
         return x.reshape(*x.shape[:-1], *self.out_shape)
 
-    def set_track_energy(self, on: bool) -> None:
+    def set_track_energy(self, on: bool, valid_rows: int | None = None) -> None:
         for layer in self.layers:
             layer.track_energy = on
             layer.energy = None
+            layer.valid_rows = valid_rows
 
     def energy(self) -> torch.Tensor | None:
         """Σ over layers of the modulation energy of the last forward (None unless tracking)."""

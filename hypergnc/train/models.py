@@ -18,7 +18,7 @@ from rsl_rl.utils import resolve_class, unpad_trajectories
 from tensordict import TensorDict
 from torch import nn
 
-from hypergnc.train.hypernet import HyperMLP
+from hypergnc.train.hypernet import HyperMLP, bucket_size
 
 
 def _init_inputs(model: MLPModel, obs: TensorDict, obs_groups: dict[str, list[str]], obs_set: str,
@@ -87,17 +87,19 @@ class HyperModel(MLPModel):
     def forward(self, obs: TensorDict, masks=None, hidden_state=None, stochastic_output: bool = False):
         obs = unpad_trajectories(obs, masks) if masks is not None else obs
         latent = self.get_latent(obs, masks, hidden_state)
-        e, index = obs[self.embedding_group], None
+        e, index, distinct = obs[self.embedding_group], None, None
         if "embedding_id" in obs.keys():
-            # Embeddings held per episode repeat across a minibatch: run the generators once per distinct one.
+            # Embeddings held per episode repeat across a minibatch: run the generators once per distinct one,
+            # padded (zero rows, never indexed) to a bucket size so that a compiled network sees few shapes.
             ids = obs["embedding_id"].reshape(-1)
             uniq, inverse = torch.unique(ids, return_inverse=True)
             if uniq.numel() < 0.75 * ids.numel():
-                e = e.new_zeros(uniq.numel(), e.shape[-1]).index_copy_(0, inverse, e)
+                distinct = uniq.numel()
+                e = e.new_zeros(bucket_size(distinct), e.shape[-1]).index_copy_(0, inverse, e)
                 index = inverse
         penalize = self.modulation_penalty > 0.0 and torch.is_grad_enabled()
         if penalize:
-            self.mlp.set_track_energy(True)
+            self.mlp.set_track_energy(True, distinct)
         out = self.mlp(latent, e, index)
         if penalize:
             self.last_modulation_energy = self.mlp.energy().detach()

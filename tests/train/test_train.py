@@ -66,6 +66,37 @@ def test_distinct_embedding_index_path_matches():
         torch.testing.assert_close(a, b)
 
 
+def test_held_embeddings_are_padded_to_few_shapes_without_changing_numbers():
+    """Held embeddings: the generators run on the distinct embeddings, padded to a bucket size (a compiled network
+    recompiles per shape; unpadded counts made compiled episode-sampled training ~10x slower). Outputs equal the
+    per-sample path; the modulation energy is the mean over the real distinct embeddings only, not the padding."""
+    from tensordict import TensorDict
+
+    from hypergnc.train.hypernet import bucket_size
+    from hypergnc.train.models import HyperModel
+
+    sizes = {bucket_size(n) for n in range(1, 20000)}
+    assert len(sizes) <= 20 and all(bucket_size(n) >= n for n in range(1, 20000))
+    assert all(bucket_size(n) <= max(64, 1.5 * n) for n in range(1, 20000))
+    torch.manual_seed(0)
+    n, table = 200, torch.rand(37, 5)
+    ids = torch.randint(0, 37, (n, 1))
+    obs = TensorDict({"policy": torch.randn(n, 6), "embedding": table[ids[:, 0]], "embedding_id": ids}, batch_size=[n])
+    model = HyperModel(obs, {"actor": ["policy"]}, "actor", 4, hidden_dims=(8,), obs_normalization=False,
+                       generator_hidden=(8,), modulation_penalty=0.1)
+    for layer in model.mlp.layers:
+        torch.nn.init.normal_(layer.heads.weight, std=0.3)
+    rows, forward = [], model.mlp.forward
+    model.mlp.forward = lambda x, e, index=None: rows.append(e.shape[0]) or forward(x, e, index)
+    out, energy = model(obs), model.last_modulation_energy
+    used = torch.unique(ids)
+    assert rows == [bucket_size(used.numel())] and rows[0] > used.numel()  # padded
+    torch.testing.assert_close(out, model(obs.exclude("embedding_id")))
+    model.mlp.set_track_energy(True)
+    forward(torch.zeros(used.numel(), 6), table[used])
+    torch.testing.assert_close(energy, model.mlp.energy().detach())
+
+
 def test_pcgrad_projection_by_hand():
     g = torch.tensor([[1.0, 0.0], [-1.0, 1.0]])
     # g1.g2 = -1 < 0: g1' = g1 + 1/2 g2 = (0.5, 0.5); g2' = g2 + g1 = (0, 1).
