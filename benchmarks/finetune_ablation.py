@@ -1,7 +1,8 @@
 """Fine-tune ablation: resume a shipped run with changed training options, then evaluate (docs/learning.md).
 
-Each variant copies ``models/<robot>/run`` (config, spec, last full checkpoint) into ``OUT/<name>``, applies its
-config changes, resumes for ``--iterations`` more and runs ``hypergnc eval`` (``--seeds`` × ``--episodes``).
+Each variant fine-tunes the last full checkpoint of ``models/<robot>/run`` into ``OUT/<name>`` with its config
+changes (``hypergnc train --init CKPT -o ...``) for ``--iterations`` more and runs ``hypergnc eval``
+(``--seeds`` × ``--episodes``).
 
     python benchmarks/finetune_ablation.py run --out runs/ft --variants P0 P1 F0 F0b F1 F2 F3
     python benchmarks/finetune_ablation.py report --out docs/learning_runs/finetune_safe \
@@ -15,8 +16,6 @@ import json
 import shutil
 import subprocess
 from pathlib import Path
-
-import yaml
 
 ROOT = Path(__file__).resolve().parent.parent
 NO_CHANGE: dict = {}
@@ -46,16 +45,12 @@ def run(args) -> None:
         src, dst = ROOT / "models" / robot / "run", out / name
         if dst.exists():
             shutil.rmtree(dst)
-        (dst / "checkpoints").mkdir(parents=True)
-        shutil.copy(src / "config.yaml", dst)
-        shutil.copy(src / "spec.json", dst)
         last = sorted((src / "checkpoints").glob("model_*.pt"))[-1]
-        shutil.copy(last, dst / "checkpoints")
-        cfg = yaml.safe_load((dst / "config.yaml").read_text())
-        cfg["iterations"] = int(last.stem.split("_")[1]) + args.iterations
-        cfg["env"].update(changes)
-        (dst / "config.yaml").write_text(yaml.safe_dump(cfg, sort_keys=False))
-        subprocess.run(["hypergnc", "train", "--resume", "--run-dir", str(dst)], check=True)
+        sets = [f"env.{k}={'null' if v is None else '[' + ', '.join(v) + ']' if isinstance(v, list) else v}"
+                for k, v in changes.items()]
+        subprocess.run(["hypergnc", "train", "--init", str(last), "--run-dir", str(dst), "--iterations",
+                        str(int(last.stem.split("_")[1]) + args.iterations), *(a for o in sets for a in ("-o", o))],
+                       check=True)
         ckpt = sorted((dst / "checkpoints").glob("model_*.pt"))[-1]
         subprocess.run(["hypergnc", "eval", str(ckpt), "--seeds", str(args.seeds), "--episodes",
                         str(args.episodes), "--json", str(dst / "eval.json")], check=True)

@@ -62,6 +62,10 @@ TASK_NAMES = tuple(TASKS)  # the registry in hypergnc/tasks/ (torch-free)
 @click.option("--run-dir", type=click.Path(file_okay=False), help="Where checkpoints, logs and config go "
               "(default runs/ROBOT_METHOD_sSEED).")
 @click.option("--resume", is_flag=True, help="Continue the run in --run-dir from its last checkpoint.")
+@click.option("--init", "init_ckpt", type=click.Path(exists=True, dir_okay=False), metavar="CHECKPOINT",
+              help="Fine-tune: start a new run in --run-dir from this full checkpoint (networks, optimizer, "
+              "environment state, iteration count) with its config, or --config, changed by -o. --iterations is "
+              "the final iteration number, as with --resume.")
 @click.option("--save-interval", type=click.IntRange(min=1), help="Checkpoint every N iterations (default 50).")
 @click.option("--no-compile", is_flag=True, help="Do not torch.compile the simulator and models.")
 @click.option("--config", "config_file", type=click.Path(exists=True, dir_okay=False),
@@ -69,12 +73,14 @@ TASK_NAMES = tuple(TASKS)  # the registry in hypergnc/tasks/ (torch-free)
 @click.option("-o", "--set", "overrides", multiple=True, metavar="KEY=VALUE",
               help="Override a config field, e.g. -o ppo.learning_rate=1e-3 -o env.embedding_sampling=episode.")
 @click.pass_context
-def train(ctx, robot, method, task, num_envs, iterations, seed, device, run_dir, resume, save_interval, no_compile,
-          config_file, overrides) -> None:
+def train(ctx, robot, method, task, num_envs, iterations, seed, device, run_dir, resume, init_ckpt, save_interval,
+          no_compile, config_file, overrides) -> None:
     """Train a policy with PPO (rsl-rl-lib) on the multitask env.
 
     Shows iteration, env steps/s, mean return per task and ETA; logs to TensorBoard; writes atomic checkpoints
     every --save-interval iterations and on Ctrl-C; --resume continues exactly where the run stopped.
+    Fine-tune with changed options: hypergnc train --init RUN/checkpoints/model_001726.pt --run-dir runs/ft
+    --iterations 1876 -o env.embedding_sampling=episode.
     Several GPUs: torchrun --nproc_per_node=N $(which hypergnc) train --device cuda ...
     """
     from click.core import ParameterSource
@@ -84,7 +90,7 @@ def train(ctx, robot, method, task, num_envs, iterations, seed, device, run_dir,
     given = {name for name in ("robot", "method", "task", "num_envs", "seed", "config_file", "overrides")
              if ctx.get_parameter_source(name) not in (ParameterSource.DEFAULT, None)}
     run_train(robot, method, task, num_envs, iterations, seed, device, run_dir, resume, overrides,
-              not no_compile, save_interval, config_file=config_file, given=given)
+              not no_compile, save_interval, config_file=config_file, given=given, init=init_ckpt)
 
 
 @main.command("eval")

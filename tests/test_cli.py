@@ -101,6 +101,48 @@ def test_resume_honours_no_compile(tmp_path):
     assert "not compiled" in result.output and "bf16 eager" in result.output, result.output
 
 
+def test_init_fine_tunes_a_checkpoint_with_changed_options(tmp_path):
+    """--init: a new run from a full checkpoint with -o changes; the iteration count, weights and the changed option
+    carry over; what cannot fit is refused with a message that names it."""
+    import torch
+    import yaml
+
+    src = tmp_path / "src"
+    base = ["train", "--robot", "floating_platform", "--num-envs", "8", "--no-compile"]
+    result = CliRunner().invoke(main, [*base, "--run-dir", str(src), "--iterations", "2", "--save-interval", "1"])
+    assert result.exit_code == 0, result.output
+    ckpt = src / "checkpoints" / "model_000002.pt"
+    ft = tmp_path / "ft"
+    result = CliRunner().invoke(main, ["train", "--init", str(ckpt), "--run-dir", str(ft), "--iterations", "3",
+                                       "--no-compile", "-o", "env.embedding_sampling=episode",
+                                       "-o", "ppo.entropy_coef=0.001"])
+    assert result.exit_code == 0, result.output
+    assert "fine-tuning from" in result.output and "(iteration 2)" in result.output
+    cfg = yaml.safe_load((ft / "config.yaml").read_text())
+    assert cfg["env"]["embedding_sampling"] == "episode" and cfg["ppo"]["entropy_coef"] == 0.001
+    assert cfg["env"]["envs_per_task"] == 2  # from the checkpoint's config, not the preset's
+    assert sorted(p.name for p in (ft / "checkpoints").glob("model_*.pt")) == ["model_000003.pt"]
+    start = torch.load(ckpt, weights_only=False)["alg"]["actor_state_dict"]
+    tuned = torch.load(ft / "checkpoints" / "model_000003.pt", weights_only=False)
+    assert len(tuned["history"]) == 3
+    drift = max((tuned["alg"]["actor_state_dict"][k] - v).abs().max().item() for k, v in start.items()
+                if k.startswith("mlp."))
+    assert 0 < drift < 0.1  # one more update from the checkpoint's weights, not a fresh network
+
+    def refused(*extra):
+        r = CliRunner().invoke(main, ["train", "--init", str(ckpt), "--no-compile", *extra])
+        assert r.exit_code != 0 and "Traceback" not in r.output, r.output
+        return r.output
+
+    assert "final iteration number" in refused("--run-dir", str(tmp_path / "a"), "--iterations", "2")
+    assert "do not fit this config" in refused("--run-dir", str(tmp_path / "b"), "--iterations", "3",
+                                               "-o", "model.actor_hidden=[16,16]")
+    assert "has shape" in refused("--run-dir", str(tmp_path / "c"), "--iterations", "3", "--num-envs", "16")
+    assert "needs --run-dir" in refused("--iterations", "3")
+    assert "a fine-tune keeps it" in refused("--run-dir", str(tmp_path / "d"), "--method", "mtrl")
+    assert "pick one" in refused("--resume", "--run-dir", str(src))
+
+
 def test_train_config_file_and_its_conflicts(tmp_path):
     from hypergnc.train.config import preset, to_yaml
 

@@ -64,12 +64,16 @@ class Progress:
 def run_train(robot: str, method: str, task: str | None, num_envs: int | None, iterations: int | None,
               seed: int, device: str, run_dir: str | None, resume: bool, overrides: tuple[str, ...],
               compile: bool, save_interval: int | None, config_file: str | None = None,
-              given: set[str] | None = None) -> None:
-    """``given``: the options the user set explicitly (a resumed run refuses those that would change it)."""
+              given: set[str] | None = None, init: str | None = None) -> None:
+    """``given``: the options the user set explicitly (a resumed run refuses those that would change it).
+    ``init``: a checkpoint to fine-tune from (a new run with its config, or ``config_file``, and the overrides)."""
     from hypergnc.train.config import ConfigError, apply_override, load_yaml, preset
-    from hypergnc.train.runner import Runner, TrainError, latest_checkpoint
+    from hypergnc.train.runner import Runner, TrainError, latest_checkpoint, load_checkpoint
 
     given = given or set()
+    if init and resume:
+        raise click.ClickException("--init starts a new run from a checkpoint, --resume continues one: pick one")
+    init_ckpt = None
     flags = {"robot": "--robot", "method": "--method", "task": "--task", "num_envs": "--num-envs", "seed": "--seed",
              "config_file": "--config", "overrides": "-o"}
     if resume and given & set(flags):
@@ -92,6 +96,22 @@ def run_train(robot: str, method: str, task: str | None, num_envs: int | None, i
                 cfg.compile_models = False
                 cfg.env.sim.compile = False
         else:
+            if init:
+                init_ckpt = load_checkpoint(init)
+                if init_ckpt.get("state") is None:
+                    raise click.ClickException(
+                        f"--init {init}: a slim (shipped) checkpoint has no optimizer moments or environment "
+                        "state; fine-tune from a full one (models/ROBOT/run/checkpoints/)")
+                if not config_file:
+                    cfg = load_yaml(init_ckpt["config_yaml"])
+                    for name, value in (("robot", robot), ("method", method)):
+                        if name in given and getattr(cfg, name) != value:
+                            raise click.ClickException(f"--{name} {value}: {init} was trained with {name} "
+                                                       f"{getattr(cfg, name)}; a fine-tune keeps it")
+                    if "task" in given:
+                        raise click.ClickException("--task with --init: set env.tasks with -o")
+                    if "seed" in given:
+                        cfg.seed = seed
             if config_file:
                 cfg = load_yaml(Path(config_file).read_text())
                 for name, value in (("robot", robot), ("method", method)):
@@ -104,6 +124,9 @@ def run_train(robot: str, method: str, task: str | None, num_envs: int | None, i
                     cfg.seed = seed
                 if not run_dir:
                     run_path = Path("runs") / f"{cfg.robot}_{cfg.method}_s{cfg.seed}"
+            elif init:
+                if not run_dir:
+                    raise click.ClickException("--init needs --run-dir: the fine-tune is a new run")
             else:
                 cfg = preset(method, robot, task)
                 cfg.seed = seed
@@ -121,6 +144,14 @@ def run_train(robot: str, method: str, task: str | None, num_envs: int | None, i
                 raise click.ClickException(f"{run_path} already holds checkpoints: pass --resume to continue it, "
                                            "or choose another --run-dir")
         runner = Runner(cfg, run_path, device=device)
+        if init:
+            runner.load(init, fine_tune=True)
+            if cfg.iterations <= runner.iteration:
+                raise click.ClickException(
+                    f"--init: {init} is at iteration {runner.iteration} and the run would stop at "
+                    f"{cfg.iterations}; --iterations is the final iteration number, e.g. "
+                    f"--iterations {runner.iteration + 150} for 150 more")
+            click.echo(f"fine-tuning from {init} (iteration {runner.iteration})")
         if resume:
             ckpt = latest_checkpoint(run_path)
             if ckpt is None:

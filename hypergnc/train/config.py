@@ -152,7 +152,8 @@ def _convert(text: str, kind, key: str):
         if origin is tuple:
             inner = args[0] if args else str
             parts = [p for p in text.strip("()[] ").split(",") if p.strip()]
-            return tuple(_convert(p.strip(), inner, key) for p in parts)
+            # YAML-style quoted items ('a', "b") read as the strings inside the quotes
+            return tuple(_convert(p.strip().strip("'\""), inner, key) for p in parts)
     except ValueError:
         raise ConfigError(f"-o {key}: cannot read {text!r} as {getattr(kind, '__name__', kind)}") from None
     raise ConfigError(f"-o {key}: this field cannot be set from the command line")

@@ -21,7 +21,7 @@ from pathlib import Path
 import torch
 
 from hypergnc.envs import MultiTaskEnv
-from hypergnc.train.config import METHODS, PAPER_PARAMETERS, TrainCfg, to_yaml
+from hypergnc.train.config import METHODS, PAPER_PARAMETERS, TrainCfg, load_yaml, to_yaml
 from hypergnc.train.models import count_parameters
 
 CHECKPOINT_VERSION = 1
@@ -202,14 +202,30 @@ class Runner:
         _atomic_save(self.checkpoint(snapshot), path)
         return path
 
-    def load(self, path: str | Path) -> None:
+    def load(self, path: str | Path, fine_tune: bool = False) -> None:
+        """Continue from checkpoint ``path``. ``fine_tune``: the config may differ from the checkpoint's (robot,
+        method, tasks and network sizes must not); config-derived env tensors come from the new config."""
         try:
             ckpt = torch.load(path, map_location=self.device, weights_only=False)
         except (OSError, RuntimeError, EOFError) as exc:
             raise TrainError(f"cannot read checkpoint {path}: {exc}") from None
         if not isinstance(ckpt, dict) or ckpt.get("version") != CHECKPOINT_VERSION:
             raise TrainError(f"{path}: not a hypergnc checkpoint of version {CHECKPOINT_VERSION}")
-        self.alg.load(ckpt["alg"], None, strict=True)
+        if fine_tune and "config_yaml" in ckpt:
+            old = load_yaml(ckpt["config_yaml"])
+            for name in ("robot", "method"):
+                if getattr(old, name) != getattr(self.cfg, name):
+                    raise TrainError(f"{path} was trained with {name} {getattr(old, name)}, the new config has "
+                                     f"{getattr(self.cfg, name)}: a fine-tune keeps it")
+            if list(old.env.tasks) != list(self.cfg.env.tasks):
+                raise TrainError(f"{path} was trained on tasks {list(old.env.tasks)}, the new config has "
+                                 f"{list(self.cfg.env.tasks)}: a fine-tune keeps them (and their order)")
+        try:
+            self.alg.load(ckpt["alg"], None, strict=True)
+        except RuntimeError as exc:
+            detail = str(exc).strip().splitlines()
+            raise TrainError(f"{path}: its networks do not fit this config ({detail[-1].strip() if detail else exc})"
+                             ) from None
         self.alg.learning_rate = ckpt["learning_rate"]
         for group in self.alg.optimizer.param_groups:
             group["lr"] = self.alg.learning_rate
@@ -218,7 +234,10 @@ class Runner:
             warnings.warn(f"{path}: no env state in this checkpoint; training continues with new episodes",
                           stacklevel=2)
         else:
-            self.env.load_state_dict(state["env"])
+            try:
+                self.env.load_state_dict(state["env"])
+            except ValueError as exc:
+                raise TrainError(f"{path}: {exc}") from None
             torch.set_rng_state(state["torch_rng"].cpu())
             if state.get("pcgrad_rng") is not None and hasattr(self.alg, "pcgrad_generator"):
                 self.alg.pcgrad_generator.set_state(state["pcgrad_rng"])

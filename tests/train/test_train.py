@@ -225,6 +225,9 @@ def test_config_overrides_are_type_checked():
     apply_override(cfg, "env.embedding_train_ranges=docking:safe:0:1,navigation_obstacles:att:0:1")
     assert cfg.ppo.learning_rate == 1e-3 and cfg.model.actor_hidden == (64, 64)
     assert cfg.env.embedding_train_ranges == ("docking:safe:0:1", "navigation_obstacles:att:0:1")
+    apply_override(cfg, "env.embedding_train_ranges=['docking:safe:0:1', \"inspection:vel:0:1\"]")  # YAML quotes
+    assert cfg.env.embedding_train_ranges == ("docking:safe:0:1", "inspection:vel:0:1")
+    apply_override(cfg, "env.embedding_train_ranges=docking:safe:0:1,navigation_obstacles:att:0:1")
     with pytest.raises(ConfigError, match="unknown key 'learning_rat'"):
         apply_override(cfg, "ppo.learning_rat=1")
     with pytest.raises(ConfigError, match="cannot read 'abc' as float"):
