@@ -80,6 +80,14 @@ class EnvCfg:
     (e.g. 'docking:safe:0:1' — docking episodes, which have no obstacles, see every `safe` value, so `safe` cannot
     change how the policy docks when nothing is in the way). Applied after ``embedding_active_low`` and
     ``embedding_noise``; the priority reference (and so the reward) stays the table's."""
+    observation_decoys: tuple[str, ...] = ()
+    """Training only: fill a slot a task does not use with a plausible value its reward ignores, each entry
+    'task:slot'. Supported: 'TASK:goal_att' — the attitude-goal slot shows the error to a random attitude drawn per
+    episode (e.g. 'navigation_obstacles:goal_att'). Measured reason (``benchmarks/composition_probe.py``): docking
+    with obstacles is the only task that observes an attitude goal *and* obstacles; navigation flown with a random
+    attitude goal in that slot misses its goal by 0.74 m instead of 0.013 m, and docking with obstacles flown with
+    the slot zeroed under navigation's embedding reaches 0.014 m. A decoy teaches the navigation behaviour to
+    ignore the slot where its embedding says attitude does not matter (att = 0)."""
     num_next_goals: int = 2
     """Subsequent inspection goals in the observation."""
     num_obstacles_observed: int = 4
@@ -123,14 +131,38 @@ def parse_train_ranges(entries, tasks) -> list[tuple[str, str, float, float]]:
     return out
 
 
+DECOY_SLOTS = ("goal_att",)
+
+
+def parse_decoys(entries, tasks, uses_slot) -> list[tuple[str, str]]:
+    """``EnvCfg.observation_decoys`` checked: (task, slot) each, or a ValueError naming the entry. ``uses_slot(task,
+    slot)`` says whether the task fills the slot itself (a decoy there would overwrite its observation)."""
+    out = []
+    for entry in entries:
+        parts = str(entry).split(":")
+        where = f"env.observation_decoys entry {entry!r}"
+        if len(parts) != 2:
+            raise ValueError(f"{where}: expected 'task:slot', e.g. 'navigation_obstacles:goal_att'")
+        task, slot = parts[0].strip(), parts[1].strip()
+        if task not in tasks:
+            raise ValueError(f"{where}: task {task!r} is not trained here (tasks: {', '.join(tasks)})")
+        if slot not in DECOY_SLOTS:
+            raise ValueError(f"{where}: no decoy for slot {slot!r} (supported: {', '.join(DECOY_SLOTS)})")
+        if uses_slot(task, slot):
+            raise ValueError(f"{where}: {task} observes {slot} itself")
+        out.append((task, slot))
+    return out
+
+
 def evaluation_cfg(train: EnvCfg, task: str, episodes: int, seed: int, **overrides) -> EnvCfg:
     """The env a trained policy is evaluated in: its training env (robot, observation layout, randomization, task
     configs, robot reward) with one task of ``episodes`` envs, embeddings drawn once per episode from the paper's
     table, and every training-only option off (embedding noise, priority rewards, the widened active range, the
-    obstacle curriculum). The one-hot task id refers to the training tasks (a zero-shot task gets all zeros)."""
+    training draw ranges, observation decoys, the obstacle curriculum). The one-hot task id refers to the training
+    tasks (a zero-shot task gets all zeros)."""
     fields = dict(tasks=(task,), envs_per_task=episodes, seed=seed, embedding_sampling="episode",
                   embedding_noise=0.0, embedding_override=None, priority_rewards=False, embedding_active_low=None,
-                  embedding_train_ranges=(), curriculum_steps=0,
+                  embedding_train_ranges=(), observation_decoys=(), curriculum_steps=0,
                   sim=SimCfg(control_dt=train.sim.control_dt, physics_dt=train.sim.physics_dt),
                   task_id_tasks=tuple(train.tasks))
     fields.update(overrides)
@@ -230,6 +262,16 @@ class MultiTaskEnv(VecEnv):
             emb_low[block, EMBEDDING_DIMS.index(dim)] = low
             emb_high[block, EMBEDDING_DIMS.index(dim)] = high
         self.emb_low, self.emb_high = emb_low, emb_high
+        decoys = parse_decoys(cfg.observation_decoys, self.task_names, lambda t, slot: slot in TASKS[t].slots)
+        self._decoy_blocks = [self.blocks[self.task_names.index(t)] for t, _ in decoys]
+        # The decoy attitude goals, drawn per episode in decoy blocks: state (an exact resume keeps them), always
+        # allocated so that checkpoints with and without decoys load into each other; no draws without decoys.
+        # Their own generator: the other draws (goals, starts, embeddings) stay those of the same run without decoys.
+        self.decoy_generator = torch.Generator(device=self.device)
+        self.decoy_generator.manual_seed(cfg.seed + 7919)
+        self._decoy_geo = Geometry(self.robot.dof, self.decoy_generator, self.device)
+        self.decoy_goal_att = torch.zeros(n, 4, **kw) if self.robot.dof == 6 else torch.zeros(n, **kw)
+        self._draw_missing_decoys()
         self.priority = torch.ones(n, len(EMBEDDING_DIMS), **kw)
         if cfg.priority_rewards:
             for task, block in zip(self.tasks, self.blocks):
@@ -370,11 +412,20 @@ class MultiTaskEnv(VecEnv):
             if local.numel() == 0:
                 continue
             task.reset(local)
+            if block in self._decoy_blocks:
+                self.decoy_goal_att[block][local] = self._decoy_geo.random_attitude(local.numel())
             for running in self._metric_running[task.name].values():
                 running[local] = 0.0
         self.episode_length_buf[ids] = 0
         self.episode_return[ids] = 0.0
         self.prev_actions[ids] = 0.0
+
+    def _draw_missing_decoys(self) -> None:
+        """Draw the decoy goals of decoy blocks that have none (a new env, or one loaded from a checkpoint saved
+        without decoys: all zeros)."""
+        for block in self._decoy_blocks:
+            if not self.decoy_goal_att[block].any():
+                self.decoy_goal_att[block] = self._decoy_geo.random_attitude(block.stop - block.start)
 
     def _refresh_priority(self) -> None:
         ref = self.priority_ref
@@ -433,6 +484,11 @@ class MultiTaskEnv(VecEnv):
         obs[:, pa.offset : pa.offset + pa.size] = self.prev_actions
         for task, block in zip(self.tasks, self.blocks):
             task.observe(obs[block])
+        if self._decoy_blocks:
+            ga = slots.slot("goal_att")
+            for block in self._decoy_blocks:
+                obs[block, ga.offset : ga.offset + ga.size] = self.geo.att_obs(self.tasks[self.blocks.index(block)].att,
+                                                                              self.decoy_goal_att[block])
 
     # ------------------------------------------------------------------ helpers for trainers and evaluation
     def reset(self) -> TensorDict:
@@ -478,6 +534,7 @@ class MultiTaskEnv(VecEnv):
                 raise ValueError(f"env state: {prefix!r} does not belong to this env (different tasks or robot?)")
         for task, values in per_task.items():
             tasks[task].load_state_dict(values)
+        self._draw_missing_decoys()
 
     def pop_episode_stats(self) -> dict[str, float]:
         """Mean return of the episodes finished per task since the last call (host sync; call at log time)."""

@@ -403,6 +403,45 @@ def test_embedding_train_ranges_set_one_dimension_of_one_task():
 
 
 @pytest.mark.parametrize("robot", ROBOTS)
+def test_observation_decoy_shows_a_random_attitude_goal_the_reward_ignores(robot):
+    from hypergnc.envs.multitask import evaluation_cfg
+
+    kw = dict(robot=robot, tasks=("navigation_obstacles",), envs_per_task=64, seed=5)
+    plain = MultiTaskEnv(EnvCfg(**kw))
+    decoy = MultiTaskEnv(EnvCfg(**kw, observation_decoys=("navigation_obstacles:goal_att",)))
+    ga = decoy.spec.slot("goal_att")
+    obs_p, obs_d = plain.reset()["policy"], decoy.reset()["policy"]
+    seen = obs_d[:, ga.offset: ga.offset + ga.size]
+    assert (obs_p[:, ga.offset: ga.offset + ga.size] == 0).all(), "without a decoy the slot is empty"
+    task = decoy.tasks[0]
+    torch.testing.assert_close(seen, decoy.geo.att_obs(task.att, decoy.decoy_goal_att))
+    if robot == "intball2":  # rotation-matrix columns of a real attitude error: unit columns
+        torch.testing.assert_close(seen[:, :3].norm(dim=-1), torch.ones(64))
+    assert seen.std(0).min() > 0.1, "a different goal per env"
+    others = [s for s in decoy.spec.obs_slots if s.name != "goal_att"]
+    for s in others:  # everything else identical to the plain env (same seed)
+        torch.testing.assert_close(obs_d[:, s.offset: s.offset + s.size], obs_p[:, s.offset: s.offset + s.size])
+    actions = torch.rand(64, decoy.num_actions, generator=torch.Generator().manual_seed(1))
+    before = decoy.decoy_goal_att.clone()
+    _, r_p, _, _ = plain.step(actions)
+    _, r_d, _, _ = decoy.step(actions)
+    torch.testing.assert_close(r_d, r_p)  # the reward does not see it
+    done = torch.zeros(64, dtype=torch.bool)
+    done[:5] = True
+    decoy._reset_envs(done)
+    assert not torch.equal(decoy.decoy_goal_att[:5], before[:5]) and torch.equal(decoy.decoy_goal_att[5:], before[5:])
+    # a checkpoint saved without decoys loads and the decoys get goals; evaluation never shows decoys
+    decoy.load_state_dict(plain.state_dict())
+    assert decoy.decoy_goal_att.abs().sum(-1).min() > 0 if robot == "intball2" else decoy.decoy_goal_att.any()
+    assert evaluation_cfg(decoy.cfg, "navigation_obstacles", 4, 0).observation_decoys == ()
+    for bad, msg in (("dock:goal_att", "not trained here"), ("navigation_obstacles:goal_pos", "no decoy"),
+                     ("navigation_obstacles", "task:slot"), ("docking:goal_att", "observes goal_att itself")):
+        with pytest.raises(ValueError, match=msg):
+            make_env(robot, "docking" if bad.startswith("docking") else "navigation_obstacles", n=4,
+                     observation_decoys=(bad,))
+
+
+@pytest.mark.parametrize("robot", ROBOTS)
 @pytest.mark.parametrize("task_name", ["navigation_obstacles", "docking_obstacles"])
 def test_obstacles_never_cover_the_start_or_the_goal(robot, task_name):
     env = make_env(robot, task_name, n=1024, seed=3)

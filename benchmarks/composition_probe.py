@@ -1,0 +1,95 @@
+"""Why does docking with obstacles fail zero-shot? Separate the embedding from the observation.
+
+Docking with obstacles observes what no training task observes together: an attitude goal (``goal_att``, only
+docking fills it) *and* obstacles (only navigation fills them). This flies the docking-with-obstacles environment
+and the navigation environment with the slot that the other task never sees either filled or zeroed, under each
+task's own embedding, and prints e_p, e_o and the collision rate (deterministic actions, as ``hypergnc eval``):
+
+- docking with obstacles, its own embedding / navigation's embedding, goal_att as observed / zeroed;
+- navigation with obstacles, its embedding, goal_att zero (as trained) / filled with a random attitude goal.
+
+    python benchmarks/composition_probe.py CHECKPOINT [CHECKPOINT ...] --episodes 64 --seeds 0 --json out.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+from hypergnc.tasks import TASKS
+from hypergnc.train.evaluate import LoadedPolicy, rollout
+
+
+def table_embedding(task: str) -> tuple[float, ...]:
+    """The middle of the task's table ranges (what ``hypergnc eval`` draws around)."""
+    lo, hi = TASKS[task].embedding_range()
+    return tuple(round((a + b) / 2, 6) for a, b in zip(lo, hi))
+
+
+def _patch_goal_att(env, mode: str) -> None:
+    """Zero the goal_att slot of every observation (``zero``), or fill it from a random attitude goal drawn per
+    episode (``random``; the task's reward does not see it)."""
+    task = env.tasks[0]
+    slot = task.ctx.slots["goal_att"]
+    observe, reset = task.observe, task.reset
+    if mode == "random":
+        task.probe_goal_att = task.geo.random_attitude(task.n)
+
+        def reset_with_goal(ids):
+            reset(ids)
+            task.probe_goal_att[ids] = task.geo.random_attitude(ids.numel())
+
+        task.reset = reset_with_goal
+
+    def observe_patched(obs):
+        observe(obs)
+        if mode == "zero":
+            obs[:, slot.offset: slot.offset + slot.size] = 0.0
+        else:
+            task.put(obs, "goal_att", task.geo.att_obs(task.att, task.probe_goal_att))
+
+    task.observe = observe_patched
+
+
+def probe(path: str, episodes: int, seeds: list[int]) -> dict:
+    policy = LoadedPolicy(path)
+    own, nav = table_embedding("docking_obstacles"), table_embedding("navigation_obstacles")
+    conditions = [
+        ("docking_obstacles", "own embedding, goal_att observed (eval)", own, None),
+        ("docking_obstacles", "own embedding, goal_att zeroed", own, "zero"),
+        ("docking_obstacles", "navigation's embedding, goal_att observed", nav, None),
+        ("docking_obstacles", "navigation's embedding, goal_att zeroed", nav, "zero"),
+        ("navigation_obstacles", "own embedding, goal_att zero (as trained)", nav, None),
+        ("navigation_obstacles", "own embedding, random goal_att observed", nav, "random"),
+    ]
+    out = {}
+    for task, label, embedding, patch in conditions:
+        per_seed = []
+        for seed in seeds:
+            env = policy.make_env(task, episodes, seed=seed, embedding_override=embedding)
+            if patch:
+                _patch_goal_att(env, patch)
+            metrics = rollout(policy, env)["metrics"]
+            per_seed.append({k: float(v.float().nanmean()) for k, v in metrics.items()})
+        key = f"{task}: {label}"
+        out[key] = per_seed
+        cells = "  ".join(f"{k} " + " / ".join(f"{s[k]:.3g}" for s in per_seed) for k in per_seed[0])
+        print(f"{path}  {key:70s} {cells}", flush=True)
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("checkpoints", nargs="+")
+    ap.add_argument("--episodes", type=int, default=64)
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0])
+    ap.add_argument("--json", help="write the metrics here")
+    args = ap.parse_args()
+    result = {p: probe(p, args.episodes, args.seeds) for p in args.checkpoints}
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump({"episodes": args.episodes, "seeds": args.seeds, "results": result}, f, indent=1)
+
+
+if __name__ == "__main__":
+    main()
