@@ -31,6 +31,11 @@ VARIANTS = {
            {"embedding_active_low": None, "embedding_train_ranges": ["docking:safe:0:1"]}),
     "F3": ("intball2", "Int-Ball2, F1 + navigation att U(0, 1)",
            {"embedding_train_ranges": ["docking:safe:0:1", "navigation_obstacles:att:0:1"]}),
+    # navigation observes a random attitude goal its reward ignores (controls: P0 and F0b)
+    "PD": ("floating_platform", "platform + navigation decoy goal_att",
+           {"observation_decoys": ["navigation_obstacles:goal_att"]}),
+    "FD": ("intball2", "Int-Ball2, U(0.3, high) + navigation decoy goal_att",
+           {"observation_decoys": ["navigation_obstacles:goal_att"]}),
 }
 COLUMNS = (("docking", "e_p"), ("docking", "e_o"), ("track_velocities", "e_v"), ("inspection", "sr"),
            ("navigation_obstacles", "e_p"), ("navigation_obstacles", "collided"), ("docking_obstacles", "e_p"),
