@@ -36,6 +36,8 @@ VARIANTS = {
            {"observation_decoys": ["navigation_obstacles:goal_att"]}),
     "FD": ("intball2", "Int-Ball2, U(0.3, high) + navigation decoy goal_att",
            {"observation_decoys": ["navigation_obstacles:goal_att"]}),
+    "FD0": ("intball2", "Int-Ball2, table ranges + navigation decoy goal_att (control F0)",
+            {"embedding_active_low": None, "observation_decoys": ["navigation_obstacles:goal_att"]}),
 }
 COLUMNS = (("docking", "e_p"), ("docking", "e_o"), ("track_velocities", "e_v"), ("inspection", "sr"),
            ("navigation_obstacles", "e_p"), ("navigation_obstacles", "collided"), ("docking_obstacles", "e_p"),
