@@ -233,6 +233,24 @@ MUTANTS = {
         'ENV_CONFIG_TENSORS = ("task_index", "task_one_hot", "_reaction_axes")',
         ["tests/train/test_train.py::test_resume_with_a_changed_config_trains_with_the_new_config"],
         "a fine-tune that widens the embedding draws resumes on the checkpoint's old ranges and silently ignores it"),
+    "decoy_not_redrawn": (
+        "hypergnc/envs/multitask.py",
+        "                self.decoy_goal_att[block][local] = self._decoy_geo.random_attitude(local.numel())",
+        "                pass",
+        ["tests/tasks/test_tasks.py::test_observation_decoy_shows_a_random_attitude_goal_the_reward_ignores"],
+        "the decoy attitude goal is drawn once and never per episode: the policy can learn the constant"),
+    "padded_energy_averaged": (
+        "hypergnc/train/hypernet.py",
+        "rows[: self.valid_rows] if index is not None and self.valid_rows else rows",
+        "rows",
+        ["tests/train/test_train.py::test_held_embeddings_are_padded_to_few_shapes_without_changing_numbers"],
+        "the modulation penalty averages over the zero rows that pad the distinct embeddings"),
+    "init_ignores_checkpoint": (
+        "hypergnc/train/cli_train.py",
+        "            runner.load(init, fine_tune=True)\n            if cfg.iterations <= runner.iteration:",
+        "            load_checkpoint(init)\n            if cfg.iterations <= runner.iteration:",
+        ["tests/test_cli.py::test_init_fine_tunes_a_checkpoint_with_changed_options"],
+        "--init takes the checkpoint's config but trains a fresh network from iteration 0"),
 }
 
 

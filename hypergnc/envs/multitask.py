@@ -82,8 +82,10 @@ class EnvCfg:
     ``embedding_noise``; the priority reference (and so the reward) stays the table's."""
     observation_decoys: tuple[str, ...] = ()
     """Training only: fill a slot a task does not use with a plausible value its reward ignores, each entry
-    'task:slot'. Supported: 'TASK:goal_att' — the attitude-goal slot shows the error to a random attitude drawn per
-    episode (e.g. 'navigation_obstacles:goal_att'). Measured reason (``benchmarks/composition_probe.py``): docking
+    'task:slot' or 'task:slot:p' (in a share p of the episodes, drawn per episode; default 1). Supported:
+    'TASK:goal_att' — the attitude-goal slot shows the error to a random attitude drawn per episode (e.g.
+    'navigation_obstacles:goal_att:0.5'; with p < 1 the task also keeps being seen with the slot empty, the input of
+    point navigation and stabilization). Measured reason (``benchmarks/composition_probe.py``): docking
     with obstacles is the only task that observes an attitude goal *and* obstacles; navigation flown with a random
     attitude goal in that slot misses its goal by 0.74 m instead of 0.013 m, and docking with obstacles flown with
     the slot zeroed under navigation's embedding reaches 0.014 m. A decoy teaches the navigation behaviour to
@@ -134,15 +136,21 @@ def parse_train_ranges(entries, tasks) -> list[tuple[str, str, float, float]]:
 DECOY_SLOTS = ("goal_att",)
 
 
-def parse_decoys(entries, tasks, uses_slot) -> list[tuple[str, str]]:
-    """``EnvCfg.observation_decoys`` checked: (task, slot) each, or a ValueError naming the entry. ``uses_slot(task,
-    slot)`` says whether the task fills the slot itself (a decoy there would overwrite its observation)."""
+def parse_decoys(entries, tasks, uses_slot) -> list[tuple[str, str, float]]:
+    """``EnvCfg.observation_decoys`` checked: (task, slot, share of episodes) each, or a ValueError naming the entry.
+    ``uses_slot(task, slot)`` says whether the task fills the slot itself (a decoy would overwrite its observation)."""
     out = []
     for entry in entries:
         parts = str(entry).split(":")
         where = f"env.observation_decoys entry {entry!r}"
-        if len(parts) != 2:
-            raise ValueError(f"{where}: expected 'task:slot', e.g. 'navigation_obstacles:goal_att'")
+        if len(parts) not in (2, 3):
+            raise ValueError(f"{where}: expected 'task:slot' or 'task:slot:p', e.g. 'navigation_obstacles:goal_att'")
+        try:
+            share = float(parts[2]) if len(parts) == 3 else 1.0
+        except ValueError:
+            raise ValueError(f"{where}: the share of episodes must be a number in (0, 1]") from None
+        if not 0.0 < share <= 1.0:
+            raise ValueError(f"{where}: the share of episodes must be in (0, 1], got {share}")
         task, slot = parts[0].strip(), parts[1].strip()
         if task not in tasks:
             raise ValueError(f"{where}: task {task!r} is not trained here (tasks: {', '.join(tasks)})")
@@ -150,7 +158,7 @@ def parse_decoys(entries, tasks, uses_slot) -> list[tuple[str, str]]:
             raise ValueError(f"{where}: no decoy for slot {slot!r} (supported: {', '.join(DECOY_SLOTS)})")
         if uses_slot(task, slot):
             raise ValueError(f"{where}: {task} observes {slot} itself")
-        out.append((task, slot))
+        out.append((task, slot, share))
     return out
 
 
@@ -263,7 +271,8 @@ class MultiTaskEnv(VecEnv):
             emb_high[block, EMBEDDING_DIMS.index(dim)] = high
         self.emb_low, self.emb_high = emb_low, emb_high
         decoys = parse_decoys(cfg.observation_decoys, self.task_names, lambda t, slot: slot in TASKS[t].slots)
-        self._decoy_blocks = [self.blocks[self.task_names.index(t)] for t, _ in decoys]
+        self._decoy_blocks = [self.blocks[self.task_names.index(t)] for t, _, _ in decoys]
+        self._decoy_share = [share for _, _, share in decoys]
         # The decoy attitude goals, drawn per episode in decoy blocks: state (an exact resume keeps them), always
         # allocated so that checkpoints with and without decoys load into each other; no draws without decoys.
         # Their own generator: the other draws (goals, starts, embeddings) stay those of the same run without decoys.
@@ -271,6 +280,7 @@ class MultiTaskEnv(VecEnv):
         self.decoy_generator.manual_seed(cfg.seed + 7919)
         self._decoy_geo = Geometry(self.robot.dof, self.decoy_generator, self.device)
         self.decoy_goal_att = torch.zeros(n, 4, **kw) if self.robot.dof == 6 else torch.zeros(n, **kw)
+        self.decoy_on = torch.ones(n, dtype=torch.bool, **kw)  # episodes that show their decoy (share < 1)
         self._draw_missing_decoys()
         self.priority = torch.ones(n, len(EMBEDDING_DIMS), **kw)
         if cfg.priority_rewards:
@@ -414,6 +424,9 @@ class MultiTaskEnv(VecEnv):
             task.reset(local)
             if block in self._decoy_blocks:
                 self.decoy_goal_att[block][local] = self._decoy_geo.random_attitude(local.numel())
+                share = self._decoy_share[self._decoy_blocks.index(block)]
+                if share < 1.0:  # no draw at share 1: the stream stays that of the runs before shares existed
+                    self.decoy_on[block][local] = self._decoy_geo.uniform(local.numel()) < share
             for running in self._metric_running[task.name].values():
                 running[local] = 0.0
         self.episode_length_buf[ids] = 0
@@ -423,9 +436,12 @@ class MultiTaskEnv(VecEnv):
     def _draw_missing_decoys(self) -> None:
         """Draw the decoy goals of decoy blocks that have none (a new env, or one loaded from a checkpoint saved
         without decoys: all zeros)."""
-        for block in self._decoy_blocks:
+        for block, share in zip(self._decoy_blocks, self._decoy_share):
             if not self.decoy_goal_att[block].any():
-                self.decoy_goal_att[block] = self._decoy_geo.random_attitude(block.stop - block.start)
+                k = block.stop - block.start
+                self.decoy_goal_att[block] = self._decoy_geo.random_attitude(k)
+                if share < 1.0:
+                    self.decoy_on[block] = self._decoy_geo.uniform(k) < share
 
     def _refresh_priority(self) -> None:
         ref = self.priority_ref
@@ -486,9 +502,11 @@ class MultiTaskEnv(VecEnv):
             task.observe(obs[block])
         if self._decoy_blocks:
             ga = slots.slot("goal_att")
-            for block in self._decoy_blocks:
-                obs[block, ga.offset : ga.offset + ga.size] = self.geo.att_obs(self.tasks[self.blocks.index(block)].att,
-                                                                              self.decoy_goal_att[block])
+            for block, share in zip(self._decoy_blocks, self._decoy_share):
+                seen = self.geo.att_obs(self.tasks[self.blocks.index(block)].att, self.decoy_goal_att[block])
+                if share < 1.0:
+                    seen = seen * self.decoy_on[block].unsqueeze(-1)
+                obs[block, ga.offset : ga.offset + ga.size] = seen
 
     # ------------------------------------------------------------------ helpers for trainers and evaluation
     def reset(self) -> TensorDict:

@@ -434,8 +434,15 @@ def test_observation_decoy_shows_a_random_attitude_goal_the_reward_ignores(robot
     decoy.load_state_dict(plain.state_dict())
     assert decoy.decoy_goal_att.abs().sum(-1).min() > 0 if robot == "intball2" else decoy.decoy_goal_att.any()
     assert evaluation_cfg(decoy.cfg, "navigation_obstacles", 4, 0).observation_decoys == ()
+    # in a share of the episodes only: the others keep the slot empty (point navigation's and stabilization's input)
+    half = MultiTaskEnv(EnvCfg(**{**kw, "envs_per_task": 512},
+                               observation_decoys=("navigation_obstacles:goal_att:0.5",)))
+    shown = half.reset()["policy"][:, ga.offset: ga.offset + ga.size].abs().sum(-1) > 0
+    assert 0.4 < shown.float().mean() < 0.6 and torch.equal(shown, half.decoy_on)
     for bad, msg in (("dock:goal_att", "not trained here"), ("navigation_obstacles:goal_pos", "no decoy"),
-                     ("navigation_obstacles", "task:slot"), ("docking:goal_att", "observes goal_att itself")):
+                     ("navigation_obstacles", "task:slot"), ("docking:goal_att", "observes goal_att itself"),
+                     ("navigation_obstacles:goal_att:0", "in \\(0, 1\\]"),
+                     ("navigation_obstacles:goal_att:x", "must be a number")):
         with pytest.raises(ValueError, match=msg):
             make_env(robot, "docking" if bad.startswith("docking") else "navigation_obstacles", n=4,
                      observation_decoys=(bad,))
