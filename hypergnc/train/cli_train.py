@@ -73,6 +73,8 @@ def run_train(robot: str, method: str, task: str | None, num_envs: int | None, i
     given = given or set()
     if init and resume:
         raise click.ClickException("--init starts a new run from a checkpoint, --resume continues one: pick one")
+    if init and not run_dir:
+        raise click.ClickException("--init needs --run-dir: the fine-tune is a new run")
     init_ckpt = None
     flags = {"robot": "--robot", "method": "--method", "task": "--task", "num_envs": "--num-envs", "seed": "--seed",
              "config_file": "--config", "overrides": "-o"}
@@ -125,8 +127,7 @@ def run_train(robot: str, method: str, task: str | None, num_envs: int | None, i
                 if not run_dir:
                     run_path = Path("runs") / f"{cfg.robot}_{cfg.method}_s{cfg.seed}"
             elif init:
-                if not run_dir:
-                    raise click.ClickException("--init needs --run-dir: the fine-tune is a new run")
+                pass  # the checkpoint's config, read above
             else:
                 cfg = preset(method, robot, task)
                 cfg.seed = seed
