@@ -126,9 +126,7 @@ def run_train(robot: str, method: str, task: str | None, num_envs: int | None, i
                     cfg.seed = seed
                 if not run_dir:
                     run_path = Path("runs") / f"{cfg.robot}_{cfg.method}_s{cfg.seed}"
-            elif init:
-                pass  # the checkpoint's config, read above
-            else:
+            elif not init:  # with --init, the checkpoint's config (read above)
                 cfg = preset(method, robot, task)
                 cfg.seed = seed
             cfg.compile_models = compile
