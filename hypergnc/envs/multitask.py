@@ -89,7 +89,9 @@ class EnvCfg:
     with obstacles is the only task that observes an attitude goal *and* obstacles; navigation flown with a random
     attitude goal in that slot misses its goal by 0.74 m instead of 0.013 m, and docking with obstacles flown with
     the slot zeroed under navigation's embedding reaches 0.014 m. A decoy teaches the navigation behaviour to
-    ignore the slot where its embedding says attitude does not matter (att = 0)."""
+    ignore the slot where its embedding says attitude does not matter (att = 0); it does, and docking with obstacles
+    then fails on the embedding instead (docs/learning.md, "Docking with obstacles: an input no training task
+    shows")."""
     num_next_goals: int = 2
     """Subsequent inspection goals in the observation."""
     num_obstacles_observed: int = 4
@@ -158,6 +160,8 @@ def parse_decoys(entries, tasks, uses_slot) -> list[tuple[str, str, float]]:
             raise ValueError(f"{where}: no decoy for slot {slot!r} (supported: {', '.join(DECOY_SLOTS)})")
         if uses_slot(task, slot):
             raise ValueError(f"{where}: {task} observes {slot} itself")
+        if any(t == task and s == slot for t, s, _ in out):
+            raise ValueError(f"{where}: {task}:{slot} is given twice")
         out.append((task, slot, share))
     return out
 
@@ -425,7 +429,7 @@ class MultiTaskEnv(VecEnv):
             if block in self._decoy_blocks:
                 self.decoy_goal_att[block][local] = self._decoy_geo.random_attitude(local.numel())
                 share = self._decoy_share[self._decoy_blocks.index(block)]
-                if share < 1.0:  # no draw at share 1: the stream stays that of the runs before shares existed
+                if share < 1.0:  # no draw at share 1: its random stream is that of a plain 'task:slot' entry
                     self.decoy_on[block][local] = self._decoy_geo.uniform(local.numel()) < share
             for running in self._metric_running[task.name].values():
                 running[local] = 0.0

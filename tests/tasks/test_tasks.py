@@ -446,6 +446,9 @@ def test_observation_decoy_shows_a_random_attitude_goal_the_reward_ignores(robot
         with pytest.raises(ValueError, match=msg):
             make_env(robot, "docking" if bad.startswith("docking") else "navigation_obstacles", n=4,
                      observation_decoys=(bad,))
+    with pytest.raises(ValueError, match="given twice"):
+        make_env(robot, "navigation_obstacles", n=4,
+                 observation_decoys=("navigation_obstacles:goal_att", "navigation_obstacles:goal_att:0.5"))
 
 
 @pytest.mark.parametrize("robot", ROBOTS)
