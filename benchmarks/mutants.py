@@ -235,7 +235,7 @@ MUTANTS = {
         "a fine-tune that widens the embedding draws resumes on the checkpoint's old ranges and silently ignores it"),
     "decoy_not_redrawn": (
         "hypergnc/envs/multitask.py",
-        "                self.decoy_goal_att[block][local] = self._decoy_geo.random_attitude(local.numel())",
+        "                self._draw_decoys(i, local)",
         "                pass",
         ["tests/tasks/test_tasks.py::test_observation_decoy_shows_a_random_attitude_goal_the_reward_ignores"],
         "the decoy attitude goal is drawn once and never per episode: the policy can learn the constant"),

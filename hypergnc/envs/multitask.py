@@ -275,8 +275,7 @@ class MultiTaskEnv(VecEnv):
             emb_high[block, EMBEDDING_DIMS.index(dim)] = high
         self.emb_low, self.emb_high = emb_low, emb_high
         decoys = parse_decoys(cfg.observation_decoys, self.task_names, lambda t, slot: slot in TASKS[t].slots)
-        self._decoy_blocks = [self.blocks[self.task_names.index(t)] for t, _, _ in decoys]
-        self._decoy_share = [share for _, _, share in decoys]
+        self._decoy_share = {self.task_names.index(t): share for t, _, share in decoys}  # task index → share
         # The decoy attitude goals, drawn per episode in decoy blocks: state (an exact resume keeps them), always
         # allocated so that checkpoints with and without decoys load into each other; no draws without decoys.
         # Their own generator: the other draws (goals, starts, embeddings) stay those of the same run without decoys.
@@ -421,31 +420,32 @@ class MultiTaskEnv(VecEnv):
         if ids.numel() == 0:
             return
         self.sim.randomize(ids)
-        for task, block in zip(self.tasks, self.blocks):
+        for i, (task, block) in enumerate(zip(self.tasks, self.blocks)):
             local = mask[block].nonzero().squeeze(-1)
             if local.numel() == 0:
                 continue
             task.reset(local)
-            if block in self._decoy_blocks:
-                self.decoy_goal_att[block][local] = self._decoy_geo.random_attitude(local.numel())
-                share = self._decoy_share[self._decoy_blocks.index(block)]
-                if share < 1.0:  # no draw at share 1: its random stream is that of a plain 'task:slot' entry
-                    self.decoy_on[block][local] = self._decoy_geo.uniform(local.numel()) < share
+            if i in self._decoy_share:
+                self._draw_decoys(i, local)
             for running in self._metric_running[task.name].values():
                 running[local] = 0.0
         self.episode_length_buf[ids] = 0
         self.episode_return[ids] = 0.0
         self.prev_actions[ids] = 0.0
 
+    def _draw_decoys(self, i: int, local: torch.Tensor) -> None:
+        """New decoy goals (and, for a share < 1, whether they are shown) for the envs ``local`` of task ``i``."""
+        block, share = self.blocks[i], self._decoy_share[i]
+        self.decoy_goal_att[block][local] = self._decoy_geo.random_attitude(local.numel())
+        if share < 1.0:  # no draw at share 1: its random stream is that of a plain 'task:slot' entry
+            self.decoy_on[block][local] = self._decoy_geo.uniform(local.numel()) < share
+
     def _draw_missing_decoys(self) -> None:
         """Draw the decoy goals of decoy blocks that have none (a new env, or one loaded from a checkpoint saved
         without decoys: all zeros)."""
-        for block, share in zip(self._decoy_blocks, self._decoy_share):
-            if not self.decoy_goal_att[block].any():
-                k = block.stop - block.start
-                self.decoy_goal_att[block] = self._decoy_geo.random_attitude(k)
-                if share < 1.0:
-                    self.decoy_on[block] = self._decoy_geo.uniform(k) < share
+        for i in self._decoy_share:
+            if not self.decoy_goal_att[self.blocks[i]].any():
+                self._draw_decoys(i, torch.arange(self.tasks[i].n, device=self.device))
 
     def _refresh_priority(self) -> None:
         ref = self.priority_ref
@@ -504,10 +504,11 @@ class MultiTaskEnv(VecEnv):
         obs[:, pa.offset : pa.offset + pa.size] = self.prev_actions
         for task, block in zip(self.tasks, self.blocks):
             task.observe(obs[block])
-        if self._decoy_blocks:
+        if self._decoy_share:
             ga = slots.slot("goal_att")
-            for block, share in zip(self._decoy_blocks, self._decoy_share):
-                seen = self.geo.att_obs(self.tasks[self.blocks.index(block)].att, self.decoy_goal_att[block])
+            for i, share in self._decoy_share.items():
+                block = self.blocks[i]
+                seen = self.geo.att_obs(self.tasks[i].att, self.decoy_goal_att[block])
                 if share < 1.0:
                     seen = seen * self.decoy_on[block].unsqueeze(-1)
                 obs[block, ga.offset : ga.offset + ga.size] = seen
