@@ -104,29 +104,22 @@ def run_train(robot: str, method: str, task: str | None, num_envs: int | None, i
                     raise click.ClickException(
                         f"--init {init}: a slim (shipped) checkpoint has no optimizer moments or environment "
                         "state; fine-tune from a full one (models/ROBOT/run/checkpoints/)")
-                if not config_file:
-                    cfg = load_yaml(init_ckpt["config_yaml"])
-                    for name, value in (("robot", robot), ("method", method)):
-                        if name in given and getattr(cfg, name) != value:
-                            raise click.ClickException(f"--{name} {value}: {init} was trained with {name} "
-                                                       f"{getattr(cfg, name)}; a fine-tune keeps it")
-                    if "task" in given:
-                        raise click.ClickException("--task with --init: set env.tasks with -o")
-                    if "seed" in given:
-                        cfg.seed = seed
-            if config_file:
-                cfg = load_yaml(Path(config_file).read_text())
+            if config_file or init:  # the file's config, else the checkpoint's
+                cfg = load_yaml(Path(config_file).read_text() if config_file else init_ckpt["config_yaml"])
+                source, option = (config_file, "--config") if config_file else (init, "--init")
                 for name, value in (("robot", robot), ("method", method)):
                     if name in given and getattr(cfg, name) != value:
-                        raise click.ClickException(f"--{name} {value} disagrees with {config_file} "
-                                                   f"({name}: {getattr(cfg, name)}); drop one of them")
+                        raise click.ClickException(
+                            f"--{name} {value} disagrees with {source} ({name}: {getattr(cfg, name)}); "
+                            + ("drop one of them" if config_file else "a fine-tune keeps it"))
                 if "task" in given:
-                    raise click.ClickException("--task with --config: set env.tasks in the file or with -o")
+                    raise click.ClickException(f"--task with {option}: set env.tasks "
+                                               + ("in the file or with -o" if config_file else "with -o"))
                 if "seed" in given:
                     cfg.seed = seed
                 if not run_dir:
                     run_path = Path("runs") / f"{cfg.robot}_{cfg.method}_s{cfg.seed}"
-            elif not init:  # with --init, the checkpoint's config (read above)
+            else:
                 cfg = preset(method, robot, task)
                 cfg.seed = seed
             cfg.compile_models = compile
