@@ -16,8 +16,10 @@ from __future__ import annotations
 import argparse
 import json
 
+from embedding_hold_probe import fly  # benchmarks/ (the script's folder) is on the path
+
 from hypergnc.tasks import TASKS
-from hypergnc.train.evaluate import LoadedPolicy, rollout
+from hypergnc.train.evaluate import LoadedPolicy
 
 
 def table_embedding(task: str) -> tuple[float, ...]:
@@ -64,17 +66,14 @@ def probe(path: str, episodes: int, seeds: list[int]) -> dict:
     ]
     out = {}
     for task, label, embedding, patch in conditions:
-        per_seed = []
-        for seed in seeds:
+        def make_env(seed, task=task, embedding=embedding, patch=patch):
             env = policy.make_env(task, episodes, seed=seed, embedding_override=embedding)
             if patch:
                 _patch_goal_att(env, patch)
-            metrics = rollout(policy, env)["metrics"]
-            per_seed.append({k: float(v.float().nanmean()) for k, v in metrics.items()})
+            return env
+
         key = f"{task}: {label}"
-        out[key] = per_seed
-        cells = "  ".join(f"{k} " + " / ".join(f"{s[k]:.3g}" for s in per_seed) for k in per_seed[0])
-        print(f"{path}  {key:70s} {cells}", flush=True)
+        out[key] = fly(policy, make_env, seeds, path, key, 70)
     return out
 
 

@@ -16,6 +16,17 @@ import json
 from hypergnc.train.evaluate import LoadedPolicy, rollout
 
 
+def fly(policy: LoadedPolicy, make_env, seeds: list[int], path: str, label: str, width: int) -> list[dict]:
+    """The mean metrics of one rollout per seed in ``make_env(seed)``, printed as one row ``label``."""
+    per_seed = []
+    for seed in seeds:
+        metrics = rollout(policy, make_env(seed))["metrics"]
+        per_seed.append({k: float(v.float().nanmean()) for k, v in metrics.items()})
+    cells = "  ".join(f"{k} " + " / ".join(f"{s[k]:.3g}" for s in per_seed) for k in per_seed[0])
+    print(f"{path}  {label:{width}s} {cells}", flush=True)
+    return per_seed
+
+
 def probe(path: str, task: str, episodes: int, seeds: list[int], active_low: float) -> dict:
     policy = LoadedPolicy(path)
     conditions = {
@@ -26,13 +37,8 @@ def probe(path: str, task: str, episodes: int, seeds: list[int], active_low: flo
     }
     out = {}
     for label, kw in conditions.items():
-        per_seed = []
-        for seed in seeds:
-            metrics = rollout(policy, policy.make_env(task, episodes, seed=seed, **kw))["metrics"]
-            per_seed.append({k: float(v.float().nanmean()) for k, v in metrics.items()})
-        out[label] = per_seed
-        cells = "  ".join(f"{k} " + " / ".join(f"{s[k]:.3g}" for s in per_seed) for k in per_seed[0])
-        print(f"{path}  {label:28s} {cells}", flush=True)
+        out[label] = fly(policy, lambda seed, kw=kw: policy.make_env(task, episodes, seed=seed, **kw), seeds, path,
+                         label, 28)
     return out
 
 
