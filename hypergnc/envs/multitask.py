@@ -112,17 +112,25 @@ class EnvCfg:
     """Per-task config objects (task name → its Cfg dataclass) replacing the defaults."""
 
 
+def _task_entry(entry, option: str, lengths: tuple[int, ...], form: str, tasks) -> tuple[str, list[str]]:
+    """A 'task:...' entry of a list option split into its stripped fields, its length and its task checked:
+    (where, fields) — ``where`` names the entry for the caller's own errors."""
+    parts = [p.strip() for p in str(entry).split(":")]
+    where = f"env.{option} entry {entry!r}"
+    if len(parts) not in lengths:
+        raise ValueError(f"{where}: expected {form}")
+    if parts[0] not in tasks:
+        raise ValueError(f"{where}: task {parts[0]!r} is not trained here (tasks: {', '.join(tasks)})")
+    return where, parts
+
+
 def parse_train_ranges(entries, tasks) -> list[tuple[str, str, float, float]]:
     """``EnvCfg.embedding_train_ranges`` checked: (task, dim, low, high) each, or a ValueError naming the entry."""
     out = []
     for entry in entries:
-        parts = str(entry).split(":")
-        where = f"env.embedding_train_ranges entry {entry!r}"
-        if len(parts) != 4:
-            raise ValueError(f"{where}: expected 'task:dim:low:high', e.g. 'docking:safe:0:1'")
-        task, dim = parts[0].strip(), parts[1].strip()
-        if task not in tasks:
-            raise ValueError(f"{where}: task {task!r} is not trained here (tasks: {', '.join(tasks)})")
+        where, parts = _task_entry(entry, "embedding_train_ranges", (4,),
+                                   "'task:dim:low:high', e.g. 'docking:safe:0:1'", tasks)
+        task, dim = parts[0], parts[1]
         if dim not in EMBEDDING_DIMS:
             raise ValueError(f"{where}: unknown dimension {dim!r} (dimensions: {', '.join(EMBEDDING_DIMS)})")
         try:
@@ -143,19 +151,15 @@ def parse_decoys(entries, tasks, uses_slot) -> list[tuple[str, str, float]]:
     ``uses_slot(task, slot)`` says whether the task fills the slot itself (a decoy would overwrite its observation)."""
     out = []
     for entry in entries:
-        parts = str(entry).split(":")
-        where = f"env.observation_decoys entry {entry!r}"
-        if len(parts) not in (2, 3):
-            raise ValueError(f"{where}: expected 'task:slot' or 'task:slot:p', e.g. 'navigation_obstacles:goal_att'")
+        where, parts = _task_entry(entry, "observation_decoys", (2, 3),
+                                   "'task:slot' or 'task:slot:p', e.g. 'navigation_obstacles:goal_att'", tasks)
         try:
             share = float(parts[2]) if len(parts) == 3 else 1.0
         except ValueError:
             raise ValueError(f"{where}: the share of episodes must be a number in (0, 1]") from None
         if not 0.0 < share <= 1.0:
             raise ValueError(f"{where}: the share of episodes must be in (0, 1], got {share}")
-        task, slot = parts[0].strip(), parts[1].strip()
-        if task not in tasks:
-            raise ValueError(f"{where}: task {task!r} is not trained here (tasks: {', '.join(tasks)})")
+        task, slot = parts[0], parts[1]
         if slot not in DECOY_SLOTS:
             raise ValueError(f"{where}: no decoy for slot {slot!r} (supported: {', '.join(DECOY_SLOTS)})")
         if uses_slot(task, slot):
