@@ -114,6 +114,26 @@ def latest_checkpoint(run_dir: Path) -> Path | None:
     return ckpts[-1] if ckpts else None
 
 
+def _wait_past_event_files(log_dir: Path) -> None:
+    """Wait, if needed, until the clock has left the second of the newest event file in ``log_dir``.
+
+    TensorBoard reads a run's event files in name order, and a name is '…tfevents.<second>.<host>.<pid>.<counter>':
+    within one second of one process the counter decides, and '10' sorts before '9'. A resumed writer opened in the
+    same second as the file it continues could then be read first, and the steps it logs purged as out of order when
+    the older file follows (a resume test lost iterations 3-4 that way). A file stamped more than a second ahead
+    (clock skew) is not waited for.
+    """
+    stamps = [int(p.name.split(".")[3]) for p in log_dir.glob("events.out.tfevents.*")
+              if len(p.name.split(".")) > 3 and p.name.split(".")[3].isdigit()]
+    if not stamps:
+        return
+    until = max(stamps) + 1
+    if until - time.time() > 2.0:
+        return
+    while (left := until - time.time()) > 0:
+        time.sleep(min(left, 0.1))
+
+
 class Runner:
     def __init__(self, cfg: TrainCfg, run_dir: str | Path | None = None, device: str = "cpu",
                  quiet: bool = False) -> None:
@@ -252,7 +272,9 @@ class Runner:
             from torch.utils.tensorboard import SummaryWriter
         except ImportError:  # tensorboard not installed: train without logs
             return
-        self.writer = SummaryWriter(log_dir=str(self.run_dir / "tensorboard"), purge_step=self.iteration + 1)
+        log_dir = self.run_dir / "tensorboard"
+        _wait_past_event_files(log_dir)
+        self.writer = SummaryWriter(log_dir=str(log_dir), purge_step=self.iteration + 1)
 
     def learn(self, iterations: int | None = None, progress=None) -> list[dict]:
         """Train until iteration ``iterations`` (default cfg.iterations). Returns the per-iteration history."""

@@ -1,5 +1,6 @@
 """Hypernet layer, methods, PCGrad, checkpoint/resume, learning, evaluation."""
 
+import time
 from pathlib import Path
 
 import pytest
@@ -135,7 +136,25 @@ def test_parameter_counts_by_hand():
     assert plain["actor"] == _mlp([obs, 32, 32, out]) and plain["critic"] == _mlp([obs, 256, 256, 1])
 
 
-def test_resume_gives_identical_parameters(tmp_path):
+def test_resume_gives_identical_parameters(tmp_path, monkeypatch):
+    # TensorBoard reads a run's event files in name order: '<second>.<host>.<pid>.<counter>'. The counter starts at
+    # 8, so run b's two writers get 9 and 10 ('10' sorts before '9'), and the clock stands still unless slept on:
+    # the resumed writer must still be read after the run it continues (CI once lost iterations 3-4 this way).
+    import types
+
+    from tensorboard.summary.writer import event_file_writer
+
+    import hypergnc.train.runner as runner_module
+
+    clock = [float(int(time.time()))]
+
+    def sleep(s):
+        clock[0] += s
+
+    fake = types.SimpleNamespace(time=lambda: clock[0], sleep=sleep, perf_counter=time.perf_counter)
+    monkeypatch.setattr(event_file_writer, "time", fake)
+    monkeypatch.setattr(runner_module, "time", fake)
+    monkeypatch.setattr(event_file_writer._global_uid, "_value", 8)
     straight = Runner(tiny(seed=3, save_interval=2), tmp_path / "a")
     straight.learn(4)
     first = Runner(tiny(seed=3, save_interval=2), tmp_path / "b")
