@@ -30,7 +30,9 @@ INFO = TaskInfo(
     metrics={"e_p": FINAL, "e_o": FINAL, "collided": FINAL},
     table=("e_p", "e_o"),
     paper={"e_p": 0.076, "e_o": 0.182},
-    validation=(("e_p", "max", 0.20), ("collided", "max", 0.10)),
+    # Docking includes the attitude: a policy that reaches the position past the obstacles but not the attitude (as
+    # navigation's behaviour does) has not docked (paper Int-Ball2: 0.182 rad).
+    validation=(("e_p", "max", 0.20), ("e_o", "max", 0.20), ("collided", "max", 0.10)),
     phase_tolerance={"e_p": 0.15},
     example_phase={3: {"task": "docking_obstacles", "goal": [1.5, 0.0], "goal_att": 0.0, "duration_s": 30,
                        "obstacles": [{"pos": [0.75, 0.1], "radius": 0.15}]},

@@ -72,6 +72,10 @@ def test_unvalidated_tasks_are_refused_unless_forced():
     spec = Policy.load(FP).spec
     flags = validated_tasks({"docking": {"e_p": 0.01, "e_o": 0.02}, "point_navigation": {"e_p": 0.5}})
     assert flags == {"docking": True, "point_navigation": False}
+    # docking with obstacles that reaches the position but not the attitude (navigation's behaviour) has not docked
+    reached = {"e_p": 0.09, "collided": 0.0}
+    assert validated_tasks({"docking_obstacles": {**reached, "e_o": 0.67}}) == {"docking_obstacles": False}
+    assert validated_tasks({"docking_obstacles": {**reached, "e_o": 0.15}}) == {"docking_obstacles": True}
     spec = dataclasses.replace(spec, tasks=tuple(dataclasses.replace(t, validated=flags.get(t.name))
                                                  for t in spec.tasks))
     goal = [0.5, 0.3]
