@@ -183,7 +183,8 @@ def export_cmd(checkpoint, out_dir, embedding, force, eval_json, sign_key) -> No
             raise click.ClickException(str(exc)) from None
     report = verify_bundle(out_dir)
     for engine, r in report["engines"].items():
-        click.echo(f"  {engine:18s} max |delta| {r['max_abs_diff']:.2e}  {'ok' if r['ok'] else 'FAILED'}")
+        click.echo(f"  {engine:18s} max |delta| {r['max_abs_diff']:.2e} (tolerance {r['tolerance']:.0e})  "
+                   f"{'ok' if r['ok'] else 'FAILED'}")
     if not report["ok"]:
         raise click.ClickException("the exported bundle does not reproduce the checkpoint's actions")
 
@@ -213,8 +214,8 @@ def verify_cmd(bundle, model, json_path) -> None:
         raise click.ClickException(str(exc)) from None
     click.echo(f"{bundle}: manifest ok ({report['files']} files)")
     for engine, r in report["engines"].items():
-        click.echo(f"  {engine:18s} max |delta| {r['max_abs_diff']:.2e}  mismatched commands "
-                   f"{r['command_mismatches']}  {'ok' if r['ok'] else 'FAILED'}")
+        click.echo(f"  {engine:18s} max |delta| {r['max_abs_diff']:.2e} (tolerance {r['tolerance']:.0e})  "
+                   f"mismatched commands {r['command_mismatches']}  {'ok' if r['ok'] else 'FAILED'}")
     if "modulate_onnx" in report:
         r = report["modulate_onnx"]
         status = "ok" if r["ok"] else "FAILED"

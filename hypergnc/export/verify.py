@@ -10,20 +10,24 @@ import numpy as np
 from hypergnc.bundle import bundle_dir, read_verified
 
 TOLERANCE = 1e-5
+FLOAT32_TOLERANCE = 1e-4
+"""ONNX Runtime runs the policy in float32: its rounding on a trained policy's raw outputs (in [-1, 1]) is measured up
+to 3.2e-5 (the platform bundle, one golden observation where the network is steep; 9e-6 elsewhere and for the C
+float32 inference), so 1e-5 would fail a correct export. A wrong weight, bias or activation moves them by far more."""
 
 
 def _compare(raw: np.ndarray, cmd: np.ndarray, g_raw: np.ndarray, g_cmd: np.ndarray, threshold: float,
-             binary: bool) -> dict:
+             binary: bool, tol: float = TOLERANCE) -> dict:
     d_raw = float(np.abs(raw - g_raw).max())
     if binary:
         # A binary command may differ only where the continuous value sits on the threshold (within tolerance).
         differ = cmd != g_cmd
-        ambiguous = np.abs(g_raw - threshold) <= TOLERANCE
+        ambiguous = np.abs(g_raw - threshold) <= tol
     else:
-        differ = np.abs(cmd - g_cmd) > TOLERANCE
+        differ = np.abs(cmd - g_cmd) > tol
         ambiguous = np.zeros_like(differ)
-    return {"max_abs_diff": d_raw, "command_mismatches": int((differ & ~ambiguous).sum()),
-            "ok": d_raw <= TOLERANCE and not (differ & ~ambiguous).any()}
+    return {"max_abs_diff": d_raw, "tolerance": tol, "command_mismatches": int((differ & ~ambiguous).sum()),
+            "ok": d_raw <= tol and not (differ & ~ambiguous).any()}
 
 
 def verify_bundle(bundle: str | Path) -> dict:
@@ -51,7 +55,8 @@ def verify_bundle(bundle: str | Path) -> dict:
             for j, o in enumerate(golden["observations"]):
                 raw[k, j] = policy.act_raw(o)
                 cmd[k, j] = policy.act(o)
-        report["engines"][engine] = _compare(raw, cmd, golden["raw"], golden["actions"], thr, policy.binary)
+        tol = FLOAT32_TOLERANCE if engine == "onnxruntime" else TOLERANCE
+        report["engines"][engine] = _compare(raw, cmd, golden["raw"], golden["actions"], thr, policy.binary, tol)
     if "modulate.onnx" in files and "onnxruntime" in engines:
         policy = policies["onnxruntime"]
         worst = 0.0
@@ -72,6 +77,6 @@ def verify_bundle(bundle: str | Path) -> dict:
         actions, raw = sess.run(["actions", "raw"], {"obs": golden["observations"].astype(np.float32)})
         ref = policies["numpy"]
         report["engines"]["onnxruntime_fixed"] = _compare(raw, actions, golden["raw"][k], golden["actions"][k],
-                                                          ref.threshold, ref.binary)
+                                                          ref.threshold, ref.binary, FLOAT32_TOLERANCE)
     report["ok"] = all(r["ok"] for r in report["engines"].values()) and report.get("modulate_onnx", {}).get("ok", True)
     return report
