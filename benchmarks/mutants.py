@@ -251,6 +251,24 @@ MUTANTS = {
         "            load_checkpoint(init)\n            if cfg.iterations <= runner.iteration:",
         ["tests/test_cli.py::test_init_fine_tunes_a_checkpoint_with_changed_options"],
         "--init takes the checkpoint's config but trains a fresh network from iteration 0"),
+    "float32_tolerance_loose": (
+        "hypergnc/export/verify.py",
+        "FLOAT32_TOLERANCE = 1e-4",
+        "FLOAT32_TOLERANCE = 1e-3",
+        ["tests/export/test_export_runtime.py::test_verify_fails_on_wrong_golden"],
+        "the ONNX Runtime parity check passes a bundle whose actions are 3e-4 off"),
+    "float64_runtime_at_float32_tolerance": (
+        "hypergnc/export/verify.py",
+        'tol = FLOAT32_TOLERANCE if engine == "onnxruntime" else TOLERANCE',
+        "tol = FLOAT32_TOLERANCE",
+        ["tests/export/test_export_runtime.py::test_verify_fails_on_wrong_golden"],
+        "the float64 NumPy runtime is checked at the float32 engines' looser tolerance"),
+    "docking_obstacles_without_attitude": (
+        "hypergnc/tasks/docking_obstacles.py",
+        'validation=(("e_p", "max", 0.20), ("e_o", "max", 0.20), ("collided", "max", 0.10)),',
+        'validation=(("e_p", "max", 0.20), ("collided", "max", 0.10)),',
+        ["tests/runtime/test_observation.py::test_unvalidated_tasks_are_refused_unless_forced"],
+        "docking with obstacles is validated (and flown) when it reaches the position but not the attitude"),
 }
 
 

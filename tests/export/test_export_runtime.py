@@ -153,18 +153,31 @@ def test_missing_file_and_unknown_version_are_refused(bundle, tmp_path):
         Policy.load(copy)
 
 
-def test_verify_fails_on_wrong_golden(bundle, tmp_path):
+def _shifted_golden(bundle, tmp_path, shift: float):
     from hypergnc.bundle import write_manifest
 
-    copy = tmp_path / "b"
+    copy = tmp_path / f"b{shift:g}"
     shutil.copytree(bundle["dir"], copy)
     g = load_golden(copy)
-    g["raw"] = g["raw"] + 1e-3
+    g["raw"] = g["raw"] + shift
     np.savez(copy / "golden.npz", **g)
     m = json.loads((copy / "manifest.json").read_text())
     write_manifest(copy, list(m["files"]), m["source_checkpoint_sha256"])
-    result = CliRunner().invoke(main, ["verify", str(copy)])
+    return copy
+
+
+def test_verify_fails_on_wrong_golden(bundle, tmp_path):
+    from hypergnc.export.verify import verify_bundle
+
+    result = CliRunner().invoke(main, ["verify", str(_shifted_golden(bundle, tmp_path, 1e-3))])
     assert result.exit_code == 1 and "FAILED" in result.output
+    # Each engine at its own tolerance: 3e-4 is over the float32 engines' 1e-4, 3e-5 only over the float64
+    # runtime's 1e-5 (ONNX Runtime's float32 rounding is measured up to 3.2e-5 on a shipped policy).
+    engines = verify_bundle(_shifted_golden(bundle, tmp_path, 3e-4))["engines"]
+    assert set(engines) == {"numpy", "onnxruntime", "onnxruntime_fixed"}
+    assert not any(r["ok"] for r in engines.values()), engines
+    engines = verify_bundle(_shifted_golden(bundle, tmp_path, 3e-5))["engines"]
+    assert not engines["numpy"]["ok"] and engines["onnxruntime"]["ok"] and engines["onnxruntime_fixed"]["ok"], engines
 
 
 def test_invalid_embedding_and_observation(bundle):
