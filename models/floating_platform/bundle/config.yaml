@@ -1,10 +1,10 @@
 method: hypergnc
 robot: floating_platform
 num_steps_per_env: 16
-iterations: 750
+iterations: 1500
 save_interval: 50
 seed: 0
-curriculum_iterations: 0
+curriculum_iterations: 1200
 random_episode_start: true
 compile_models: true
 precision: auto
@@ -22,10 +22,14 @@ env:
   embedding_override: null
   priority_rewards: true
   embedding_active_low: 0.3
+  embedding_train_ranges:
+  - navigation_obstacles:att:0:1
+  observation_decoys:
+  - navigation_obstacles:goal_att:0.5
   num_next_goals: 2
   num_obstacles_observed: 4
   obstacle_range: 3.0
-  curriculum_steps: 12000
+  curriculum_steps: 19200
   seed: 0
   sim:
     control_dt: 0.2
