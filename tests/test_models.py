@@ -97,9 +97,13 @@ def test_shipped_slim_checkpoint_acts_as_its_bundle_and_resumes_for_fine_tuning(
     obs = env.get_observations()
     ref = lp.act(obs).clamp(0.0, 1.0).numpy()
     pol = Policy.load(folder / "bundle")
+    # ref is torch float32: its rounding on the shipped platform policy reaches 2.9e-5 on one of these states, as ONNX
+    # Runtime's float32 does on a golden observation; the float64 runtime is held to the float32 engines' tolerance.
+    from hypergnc.export.verify import FLOAT32_TOLERANCE
+
     for i in range(16):
         pol.set_embedding(obs["embedding"][i].tolist())
-        np.testing.assert_allclose(pol.act_raw(obs["policy"][i].numpy()), ref[i], atol=2e-5, rtol=0)
+        np.testing.assert_allclose(pol.act_raw(obs["policy"][i].numpy()), ref[i], atol=FLOAT32_TOLERANCE, rtol=0)
     # a slim checkpoint has no env state: it resumes (fine-tuning) with a warning, models and optimizer intact
     ckpt = load_checkpoint(folder / "checkpoint.pt")
     assert "state" not in ckpt
