@@ -123,8 +123,8 @@ def _wait_past_event_files(log_dir: Path) -> None:
     the older file follows (a resume test lost iterations 3-4 that way). A file stamped more than a second ahead
     (clock skew) is not waited for.
     """
-    stamps = [int(p.name.split(".")[3]) for p in log_dir.glob("events.out.tfevents.*")
-              if len(p.name.split(".")) > 3 and p.name.split(".")[3].isdigit()]
+    fields = [p.name.split(".") for p in log_dir.glob("events.out.tfevents.*")]
+    stamps = [int(f[3]) for f in fields if len(f) > 3 and f[3].isdigit()]
     if not stamps:
         return
     until = max(stamps) + 1
