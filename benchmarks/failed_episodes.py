@@ -13,24 +13,17 @@ from __future__ import annotations
 import argparse
 import json
 
-import torch
-
 from hypergnc.spec import EMBEDDING_DIMS
-from hypergnc.train.evaluate import LoadedPolicy
+from hypergnc.train.evaluate import LoadedPolicy, rollout
 
 
-@torch.inference_mode()
 def failures(path: str, task: str, metric: str, over: float, seeds: list[int], episodes: int) -> list[dict]:
     """The episodes with ``metric`` > ``over``: seed, index, every metric of the episode, and its embedding."""
     policy = LoadedPolicy(path)
     found = []
     for seed in seeds:
-        env = policy.make_env(task, episodes, seed=seed)
-        obs = env.reset()
-        embedding = obs["embedding"].clone()  # held for the episode (evaluation draws once per episode)
-        for _ in range(env.max_episode_length):
-            obs, _, _, _ = env.step(policy.act(obs))
-        metrics = env.first_episode_metrics[task]
+        flown = rollout(policy, policy.make_env(task, episodes, seed=seed))
+        metrics, embedding = flown["metrics"], flown["embedding"]
         if metric not in metrics:
             raise SystemExit(f"{task} has no metric {metric!r} (metrics: {', '.join(metrics)})")
         bad = (metrics[metric] > over).nonzero().flatten().tolist()

@@ -94,8 +94,10 @@ class LoadedPolicy:
 
 @torch.inference_mode()
 def rollout(policy: LoadedPolicy, env: MultiTaskEnv, record: bool = False) -> dict:
-    """One episode in every env; returns first-episode metrics (and trajectories when ``record``)."""
+    """One episode in every env; returns first-episode metrics, the embedding each env held for it (evaluation draws
+    once per episode), and trajectories when ``record``."""
     obs = env.reset()
+    embedding = obs["embedding"].clone()
     traj = {"pos": [], "actions": []} if record else None
     if record:  # goals and obstacles of the first episode (an auto-reset would replace them)
         task = env.tasks[0]
@@ -115,7 +117,7 @@ def rollout(policy: LoadedPolicy, env: MultiTaskEnv, record: bool = False) -> di
         obs, _, dones, _ = env.step(actions)
         alive &= ~dones[:4].unsqueeze(-1)
     out = {"metrics": {k: v.clone() for k, v in env.first_episode_metrics[env.task_names[0]].items()},
-           "return": env.first_episode_return.clone()}
+           "return": env.first_episode_return.clone(), "embedding": embedding}
     if record:
         out["trajectory"] = {"pos": torch.stack(traj["pos"]).cpu(), "actions": torch.stack(traj["actions"]).cpu()}
         for key in ("goal", "obstacles"):
