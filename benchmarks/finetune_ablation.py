@@ -38,6 +38,9 @@ VARIANTS = {
            {"observation_decoys": ["navigation_obstacles:goal_att"]}),
     "FD0": ("intball2", "Int-Ball2, table ranges + navigation decoy goal_att (control F0)",
             {"embedding_active_low": None, "observation_decoys": ["navigation_obstacles:goal_att"]}),
+    # a quarter of navigation's episodes without obstacles: the empty obstacle slot of point navigation (control F0)
+    "FE": ("intball2", "Int-Ball2, table ranges + obstacle-free navigation episodes 0.25 (control F0)",
+           {"embedding_active_low": None, "obstacle_free_episodes": ["navigation_obstacles:0.25"]}),
 }
 COLUMNS = (("docking", "e_p"), ("docking", "e_o"), ("track_velocities", "e_v"), ("inspection", "sr"),
            ("navigation_obstacles", "e_p"), ("navigation_obstacles", "collided"), ("docking_obstacles", "e_p"),

@@ -92,6 +92,13 @@ class EnvCfg:
     ignore the slot where its embedding says attitude does not matter (att = 0); it does, and docking with obstacles
     then fails on the embedding instead (docs/learning.md, "Docking with obstacles: an input no training task
     shows")."""
+    obstacle_free_episodes: tuple[str, ...] = ()
+    """Training only: in a share of a task's episodes, no obstacles at all, each entry 'task:p' (e.g.
+    'navigation_obstacles:0.25'; drawn per episode). Measured reason: after the obstacle curriculum every navigation
+    episode has obstacles within the observed range at its goal, so the empty obstacle slot — the input of point
+    navigation (and of docking) — is never seen with navigation's embedding: the shipped Int-Ball2 policy flown with
+    navigation's own embedding in the obstacle-free point-navigation env stops 0.062 m short instead of 0.015 m in
+    its own env (docs/learning.md, "Point navigation: the empty obstacle slot")."""
     num_next_goals: int = 2
     """Subsequent inspection goals in the observation."""
     num_obstacles_observed: int = 4
@@ -170,15 +177,36 @@ def parse_decoys(entries, tasks, uses_slot) -> list[tuple[str, str, float]]:
     return out
 
 
+def parse_obstacle_free(entries, tasks, has_obstacles) -> dict[str, float]:
+    """``EnvCfg.obstacle_free_episodes`` checked: task → share of obstacle-free episodes, or a ValueError naming the
+    entry. ``has_obstacles(task)`` says whether the task places obstacles."""
+    out: dict[str, float] = {}
+    for entry in entries:
+        where, parts = _task_entry(entry, "obstacle_free_episodes", (2,),
+                                   "'task:p', e.g. 'navigation_obstacles:0.25'", tasks)
+        try:
+            share = float(parts[1])
+        except ValueError:
+            raise ValueError(f"{where}: the share of episodes must be a number in (0, 1]") from None
+        if not 0.0 < share <= 1.0:
+            raise ValueError(f"{where}: the share of episodes must be in (0, 1], got {share}")
+        if not has_obstacles(parts[0]):
+            raise ValueError(f"{where}: {parts[0]} has no obstacles")
+        if parts[0] in out:
+            raise ValueError(f"{where}: {parts[0]} is given twice")
+        out[parts[0]] = share
+    return out
+
+
 def evaluation_cfg(train: EnvCfg, task: str, episodes: int, seed: int, **overrides) -> EnvCfg:
     """The env a trained policy is evaluated in: its training env (robot, observation layout, randomization, task
     configs, robot reward) with one task of ``episodes`` envs, embeddings drawn once per episode from the paper's
     table, and every training-only option off (embedding noise, priority rewards, the widened active range, the
-    training draw ranges, observation decoys, the obstacle curriculum). The one-hot task id refers to the training
-    tasks (a zero-shot task gets all zeros)."""
+    training draw ranges, observation decoys, obstacle-free episodes, the obstacle curriculum). The one-hot task id
+    refers to the training tasks (a zero-shot task gets all zeros)."""
     fields = dict(tasks=(task,), envs_per_task=episodes, seed=seed, embedding_sampling="episode",
                   embedding_noise=0.0, embedding_override=None, priority_rewards=False, embedding_active_low=None,
-                  embedding_train_ranges=(), observation_decoys=(), curriculum_steps=0,
+                  embedding_train_ranges=(), observation_decoys=(), obstacle_free_episodes=(), curriculum_steps=0,
                   sim=SimCfg(control_dt=train.sim.control_dt, physics_dt=train.sim.physics_dt),
                   task_id_tasks=tuple(train.tasks))
     fields.update(overrides)
@@ -289,6 +317,12 @@ class MultiTaskEnv(VecEnv):
         self.decoy_goal_att = torch.zeros(n, 4, **kw) if self.robot.dof == 6 else torch.zeros(n, **kw)
         self.decoy_on = torch.ones(n, dtype=torch.bool, **kw)  # episodes that show their decoy (share < 1)
         self._draw_missing_decoys()
+        free = parse_obstacle_free(cfg.obstacle_free_episodes, self.task_names,
+                                   lambda t: "obstacles" in TASKS[t].slots)
+        self._free_share = {self.task_names.index(t): share for t, share in free.items()}  # task index → share
+        # Own generator (state, like the decoys'): the other draws stay those of the same run without the option.
+        self.free_generator = torch.Generator(device=self.device)
+        self.free_generator.manual_seed(cfg.seed + 104729)
         self.priority = torch.ones(n, len(EMBEDDING_DIMS), **kw)
         if cfg.priority_rewards:
             for task, block in zip(self.tasks, self.blocks):
@@ -431,6 +465,9 @@ class MultiTaskEnv(VecEnv):
             task.reset(local)
             if i in self._decoy_share:
                 self._draw_decoys(i, local)
+            if i in self._free_share:
+                draw = torch.rand(local.numel(), generator=self.free_generator, device=self.device)
+                task.field.clear(local[draw < self._free_share[i]])
             for running in self._metric_running[task.name].values():
                 running[local] = 0.0
         self.episode_length_buf[ids] = 0

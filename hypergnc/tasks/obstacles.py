@@ -81,6 +81,11 @@ class ObstacleField:
         self.radius[ids] = g.uniform(k, m, low=cfg.radius_range[0], high=cfg.radius_range[1])
         self.active[ids] = active
 
+    def clear(self, ids: torch.Tensor) -> None:
+        """No obstacles for envs ``ids`` this episode (parked, inactive): an obstacle-free episode."""
+        self.pos_w[ids] = PARKED
+        self.active[ids] = False
+
     def clearance(self, pos_w: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(relative position obstacle − robot (n, k, dim), surface clearance [m] (n, k))."""
         rel = self.pos_w - pos_w.unsqueeze(1)

@@ -452,6 +452,45 @@ def test_observation_decoy_shows_a_random_attitude_goal_the_reward_ignores(robot
 
 
 @pytest.mark.parametrize("robot", ROBOTS)
+def test_obstacle_free_episodes_show_the_empty_obstacle_slot_in_a_share_of_episodes(robot):
+    from hypergnc.envs.multitask import evaluation_cfg
+
+    kw = dict(robot=robot, tasks=("navigation_obstacles",), envs_per_task=512, seed=4)
+    env = MultiTaskEnv(EnvCfg(**kw, obstacle_free_episodes=("navigation_obstacles:0.25",)))
+    plain = MultiTaskEnv(EnvCfg(**kw))
+    sl = env.spec.slot("obstacles")
+    field = env.tasks[0].field
+    free = ~field.active.any(-1)
+    assert 0.19 < free.float().mean() < 0.31, "about a quarter of the episodes have no obstacle"
+    assert plain.tasks[0].field.active.any(-1).all(), "without the option every episode has obstacles"
+    obs = env.get_observations()["policy"][:, sl.offset: sl.offset + sl.size]
+    assert (obs[free] == 0).all() and (obs[~free].abs().sum(-1) > 0).all()
+    # the other draws (goals, starts, obstacles of the other episodes) are those of the same seed without the option
+    torch.testing.assert_close(env.tasks[0].goal_pos_w, plain.tasks[0].goal_pos_w)
+    torch.testing.assert_close(field.pos_w[~free], plain.tasks[0].field.pos_w[~free])
+    # nothing to hit: an obstacle-free episode never collides, wherever the robot flies
+    env.sim.pos_w[:] = plain.tasks[0].field.pos_w[:, 0]  # onto the first obstacle of the plain env
+    assert not field.update(env.sim.pos_w)[free].any() and field.update(env.sim.pos_w)[~free].all()
+    # redrawn per episode on reset; evaluation never removes obstacles
+    done = torch.zeros(512, dtype=torch.bool)
+    done[:256] = True
+    before = free.clone()
+    env._reset_envs(done)
+    after = ~field.active.any(-1)
+    assert torch.equal(after[256:], before[256:]) and not torch.equal(after[:256], before[:256])
+    assert evaluation_cfg(env.cfg, "navigation_obstacles", 4, 0).obstacle_free_episodes == ()
+    for bad, msg in (("docking:0.5", "has no obstacles"), ("navigation_obstacles", "task:p"),
+                     ("navigation_obstacles:0", "in \\(0, 1\\]"), ("navigation_obstacles:x", "must be a number"),
+                     ("dock:0.5", "not trained here")):
+        with pytest.raises(ValueError, match=msg):
+            make_env(robot, "docking" if bad.startswith("docking") else "navigation_obstacles", n=4,
+                     obstacle_free_episodes=(bad,))
+    with pytest.raises(ValueError, match="given twice"):
+        make_env(robot, "navigation_obstacles", n=4,
+                 obstacle_free_episodes=("navigation_obstacles:0.5", "navigation_obstacles:0.25"))
+
+
+@pytest.mark.parametrize("robot", ROBOTS)
 @pytest.mark.parametrize("task_name", ["navigation_obstacles", "docking_obstacles"])
 def test_obstacles_never_cover_the_start_or_the_goal(robot, task_name):
     env = make_env(robot, task_name, n=1024, seed=3)
