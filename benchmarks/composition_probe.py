@@ -8,7 +8,14 @@ task's own embedding, and prints e_p, e_o and the collision rate (deterministic 
 - docking with obstacles, its own embedding / navigation's embedding, goal_att as observed / zeroed;
 - navigation with obstacles, its embedding, goal_att zero (as trained) / filled with a random attitude goal.
 
+``--group point`` asks the same of point navigation, which observes no obstacle at all (an empty obstacle slot that
+navigation, after its obstacle curriculum, never shows) under an embedding without ``safe``:
+
+- point navigation, its own embedding / navigation's embedding / navigation's, started 3.5-5 m out as navigation;
+- navigation with obstacles, point navigation's embedding (``safe`` 0) / its own.
+
     python benchmarks/composition_probe.py CHECKPOINT [CHECKPOINT ...] --episodes 64 --seeds 0 --json out.json
+    python benchmarks/composition_probe.py CHECKPOINT --group point --json point.json
 """
 
 from __future__ import annotations
@@ -19,6 +26,7 @@ import json
 from embedding_hold_probe import fly  # benchmarks/ (the script's folder) is on the path
 
 from hypergnc.tasks import TASKS
+from hypergnc.tasks.point_navigation import PointNavigationCfg
 from hypergnc.train.evaluate import LoadedPolicy
 
 
@@ -53,8 +61,27 @@ def _patch_goal_att(env, mode: str) -> None:
     task.observe = observe_patched
 
 
-def probe(path: str, episodes: int, seeds: list[int]) -> dict:
+def point_conditions() -> list[tuple[str, str, tuple[float, ...], dict]]:
+    own, nav = table_embedding("point_navigation"), table_embedding("navigation_obstacles")
+    far = {"task_cfgs": {"point_navigation": PointNavigationCfg(start_distance=(3.5, 5.0))}}
+    return [
+        ("point_navigation", "own embedding (eval)", own, {}),
+        ("point_navigation", "navigation's embedding", nav, {}),
+        ("point_navigation", "navigation's embedding, start 3.5-5 m", nav, far),
+        ("navigation_obstacles", "point navigation's embedding (safe 0)", own, {}),
+        ("navigation_obstacles", "own embedding", nav, {}),
+    ]
+
+
+def probe(path: str, episodes: int, seeds: list[int], group: str = "docking") -> dict:
     policy = LoadedPolicy(path)
+    if group == "point":
+        out = {}
+        for task, label, embedding, kw in point_conditions():
+            key = f"{task}: {label}"
+            out[key] = fly(policy, lambda seed, task=task, embedding=embedding, kw=kw: policy.make_env(
+                task, episodes, seed=seed, embedding_override=embedding, **kw), seeds, path, key, 70)
+        return out
     own, nav = table_embedding("docking_obstacles"), table_embedding("navigation_obstacles")
     conditions = [
         ("docking_obstacles", "own embedding, goal_att observed (eval)", own, None),
@@ -82,9 +109,11 @@ def main() -> None:
     ap.add_argument("checkpoints", nargs="+")
     ap.add_argument("--episodes", type=int, default=64)
     ap.add_argument("--seeds", type=int, nargs="+", default=[0])
+    ap.add_argument("--group", choices=("docking", "point"), default="docking",
+                    help="docking with obstacles (default) or point navigation")
     ap.add_argument("--json", help="write the metrics here")
     args = ap.parse_args()
-    result = {p: probe(p, args.episodes, args.seeds) for p in args.checkpoints}
+    result = {p: probe(p, args.episodes, args.seeds, args.group) for p in args.checkpoints}
     if args.json:
         with open(args.json, "w") as f:
             json.dump({"episodes": args.episodes, "seeds": args.seeds, "results": result}, f, indent=1)
