@@ -269,6 +269,18 @@ MUTANTS = {
         'validation=(("e_p", "max", 0.20), ("collided", "max", 0.10)),',
         ["tests/runtime/test_observation.py::test_unvalidated_tasks_are_refused_unless_forced"],
         "docking with obstacles is validated (and flown) when it reaches the position but not the attitude"),
+    "obstacle_free_in_evaluation": (
+        "hypergnc/envs/multitask.py",
+        "observation_decoys=(), obstacle_free_episodes=(), curriculum_steps=0,",
+        "observation_decoys=(), curriculum_steps=0,",
+        ["tests/tasks/test_tasks.py::test_obstacle_free_episodes_show_the_empty_obstacle_slot_in_a_share_of_episodes"],
+        "evaluation keeps the training-only obstacle-free episodes (navigation is scored partly without obstacles)"),
+    "obstacle_free_every_episode": (
+        "hypergnc/envs/multitask.py",
+        "task.field.clear(local[draw < self._free_share[i]])",
+        "task.field.clear(local)",
+        ["tests/tasks/test_tasks.py::test_obstacle_free_episodes_show_the_empty_obstacle_slot_in_a_share_of_episodes"],
+        "the obstacle-free share is ignored: every episode of the task loses its obstacles"),
 }
 
 
