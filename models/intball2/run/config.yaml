@@ -1,7 +1,7 @@
 method: hypergnc
 robot: intball2
 num_steps_per_env: 16
-iterations: 1726
+iterations: 3450
 save_interval: 25
 seed: 0
 curriculum_iterations: 700
@@ -21,7 +21,13 @@ env:
   embedding_noise: 0.0
   embedding_override: null
   priority_rewards: true
-  embedding_active_low: 0.3
+  embedding_active_low: null
+  embedding_train_ranges:
+  - navigation_obstacles:att:0:1
+  observation_decoys:
+  - navigation_obstacles:goal_att:0.5
+  obstacle_free_episodes:
+  - navigation_obstacles:0.25
   num_next_goals: 2
   num_obstacles_observed: 4
   obstacle_range: 3.0
