@@ -153,6 +153,17 @@ def parse_train_ranges(entries, tasks) -> list[tuple[str, str, float, float]]:
 DECOY_SLOTS = ("goal_att",)
 
 
+def _episode_share(where: str, text: str) -> float:
+    """The share-of-episodes field of an option entry, a number in (0, 1], or a ValueError naming the entry."""
+    try:
+        share = float(text)
+    except ValueError:
+        raise ValueError(f"{where}: the share of episodes must be a number in (0, 1]") from None
+    if not 0.0 < share <= 1.0:
+        raise ValueError(f"{where}: the share of episodes must be in (0, 1], got {share}")
+    return share
+
+
 def parse_decoys(entries, tasks, uses_slot) -> list[tuple[str, str, float]]:
     """``EnvCfg.observation_decoys`` checked: (task, slot, share of episodes) each, or a ValueError naming the entry.
     ``uses_slot(task, slot)`` says whether the task fills the slot itself (a decoy would overwrite its observation)."""
@@ -160,12 +171,7 @@ def parse_decoys(entries, tasks, uses_slot) -> list[tuple[str, str, float]]:
     for entry in entries:
         where, parts = _task_entry(entry, "observation_decoys", (2, 3),
                                    "'task:slot' or 'task:slot:p', e.g. 'navigation_obstacles:goal_att'", tasks)
-        try:
-            share = float(parts[2]) if len(parts) == 3 else 1.0
-        except ValueError:
-            raise ValueError(f"{where}: the share of episodes must be a number in (0, 1]") from None
-        if not 0.0 < share <= 1.0:
-            raise ValueError(f"{where}: the share of episodes must be in (0, 1], got {share}")
+        share = _episode_share(where, parts[2]) if len(parts) == 3 else 1.0
         task, slot = parts[0], parts[1]
         if slot not in DECOY_SLOTS:
             raise ValueError(f"{where}: no decoy for slot {slot!r} (supported: {', '.join(DECOY_SLOTS)})")
@@ -184,12 +190,7 @@ def parse_obstacle_free(entries, tasks, has_obstacles) -> dict[str, float]:
     for entry in entries:
         where, parts = _task_entry(entry, "obstacle_free_episodes", (2,),
                                    "'task:p', e.g. 'navigation_obstacles:0.25'", tasks)
-        try:
-            share = float(parts[1])
-        except ValueError:
-            raise ValueError(f"{where}: the share of episodes must be a number in (0, 1]") from None
-        if not 0.0 < share <= 1.0:
-            raise ValueError(f"{where}: the share of episodes must be in (0, 1], got {share}")
+        share = _episode_share(where, parts[1])
         if not has_obstacles(parts[0]):
             raise ValueError(f"{where}: {parts[0]} has no obstacles")
         if parts[0] in out:
