@@ -97,7 +97,7 @@ class EnvCfg:
     'navigation_obstacles:0.25'; drawn per episode). Measured reason: after the obstacle curriculum every navigation
     episode has obstacles within the observed range at its goal, so the empty obstacle slot — the input of point
     navigation (and of docking) — is never seen with navigation's embedding: the shipped Int-Ball2 policy flown with
-    navigation's own embedding in the obstacle-free point-navigation env stops 0.062 m short instead of 0.015 m in
+    navigation's own embedding in the obstacle-free point-navigation env stops 0.058 m short instead of 0.013 m in
     its own env (docs/learning.md, "Point navigation: the empty obstacle slot")."""
     num_next_goals: int = 2
     """Subsequent inspection goals in the observation."""
