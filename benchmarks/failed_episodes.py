@@ -6,12 +6,21 @@ flies the task as ``hypergnc eval`` does (the embedding drawn once per episode f
 deterministic actions) and prints every episode whose final metric is over a threshold, with its embedding.
 
     python benchmarks/failed_episodes.py CHECKPOINT [CHECKPOINT ...] --task docking --metric e_p --over 0.05
+
+For a goal-sequence task (inspection), ``--goals`` says instead how far each failed episode got (goals reached of
+its goals, the distance and heading error to the goal it was on at the end) and how long the successful episodes
+took, by their number of goals: whether the policy fails by getting stuck or by running out of time.
+
+    python benchmarks/failed_episodes.py CHECKPOINT --task inspection --goals
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+from collections import defaultdict
+
+import torch
 
 from hypergnc.spec import EMBEDDING_DIMS
 from hypergnc.train.evaluate import LoadedPolicy, rollout
@@ -38,6 +47,45 @@ def failures(path: str, task: str, metric: str, over: float, seeds: list[int], e
     return found
 
 
+def goal_sequence(path: str, task: str, seeds: list[int], episodes: int) -> dict:
+    """Per failed episode: goals reached (before its last step) of its goals and the error to the goal it was on at
+    the end; per goal count: successful episodes and the mean / longest time they took [s]."""
+    policy = LoadedPolicy(path)
+    failed, took = [], defaultdict(list)
+    for seed in seeds:
+        env = policy.make_env(task, episodes, seed=seed)
+        t = env.tasks[0]
+        if not hasattr(t, "goal_index"):
+            raise SystemExit(f"{task} is not a goal-sequence task (--goals is for inspection)")
+        obs = env.reset()
+        goals = t.num_goals.cpu().clone()
+        ended = torch.full((env.num_envs,), -1)
+        for step in range(env.max_episode_length):
+            before, d, h = t.goal_index.cpu().clone(), t.distance().cpu().clone(), t.heading_error().cpu().clone()
+            obs, _, dones, _ = env.step(policy.act(obs))
+            new = dones.cpu() & (ended < 0)
+            success = new & (step < env.max_episode_length - 1)
+            for i in new.nonzero().flatten().tolist():
+                if success[i]:
+                    took[int(goals[i])].append((step + 1) * env.cfg.sim.control_dt)
+                else:
+                    failed.append({"seed": seed, "episode": i, "goals": int(goals[i]), "reached": int(before[i]),
+                                   "d_p": float(d[i]), "d_h": float(h[i])})
+            ended[new] = step
+    print(f"{path}: {len(failed)} of {len(seeds) * episodes} episodes failed")
+    for row in failed:
+        print(f"   seed {row['seed']} episode {row['episode']}: {row['reached']} of {row['goals']} goals, "
+              f"at the end {row['d_p']:.3f} m / {row['d_h']:.3f} rad from goal {row['reached'] + 1}")
+    by_count = {}
+    for n in sorted(set(took) | {r["goals"] for r in failed}):
+        ok, bad = took.get(n, []), sum(r["goals"] == n for r in failed)
+        by_count[n] = {"succeeded": len(ok), "failed": bad, "mean_s": sum(ok) / len(ok) if ok else None,
+                       "max_s": max(ok) if ok else None}
+        times = f"took {by_count[n]['mean_s']:.1f} s on average, {by_count[n]['max_s']:.1f} s at most" if ok else ""
+        print(f"   {n} goals: {len(ok)} succeeded, {bad} failed  {times}")
+    return {"failed": failed, "by_goal_count": by_count}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("checkpoints", nargs="+")
@@ -46,9 +94,15 @@ def main() -> None:
     ap.add_argument("--over", type=float, default=0.05, help="threshold on the metric (default 0.05)")
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
     ap.add_argument("--episodes", type=int, default=128)
+    ap.add_argument("--goals", action="store_true",
+                    help="goal-sequence task: goals reached per failed episode, time taken per goal count")
     ap.add_argument("--json", help="write the failed episodes per checkpoint as JSON")
     args = ap.parse_args()
-    out = {p: failures(p, args.task, args.metric, args.over, args.seeds, args.episodes) for p in args.checkpoints}
+    if args.goals:
+        out = {p: goal_sequence(p, args.task, args.seeds, args.episodes) for p in args.checkpoints}
+    else:
+        out = {p: failures(p, args.task, args.metric, args.over, args.seeds, args.episodes)
+               for p in args.checkpoints}
     if args.json:
         with open(args.json, "w") as f:
             json.dump(out, f, indent=1)

@@ -281,6 +281,12 @@ MUTANTS = {
         "task.field.clear(local)",
         ["tests/tasks/test_tasks.py::test_obstacle_free_episodes_show_the_empty_obstacle_slot_in_a_share_of_episodes"],
         "the obstacle-free share is ignored: every episode of the task loses its obstacles"),
+    "inspection_ten_goals": (
+        "hypergnc/tasks/inspection.py",
+        "num_goals: tuple[int, int] = (6, 9)",
+        "num_goals: tuple[int, int] = (6, 10)",
+        ["tests/tasks/test_tasks.py::test_inspection_draws_six_to_nine_goals_as_the_authors_code"],
+        "inspection read as the table's 6-10 goals, not the authors' randi(6, 10) = 6-9"),
 }
 
 

@@ -8,9 +8,14 @@ The progress term follows the authors' inspection code (3.0·Δd_p), not the pap
 with the factor, inspection paid ~6 reward/step against ~0.7 for velocity tracking and its value loss (~1000) and
 KL dominated the shared update (measured in the 49 M-step Int-Ball2 run); ``progress_distance_factor`` restores it.
 distances to the current goal; a goal is reached when d_p < 0.1 m and d_h < π/20, then the next becomes current
-(the progress baseline restarts from the new goal, so switching goals earns no progress jump). 6–10 goals, each
+(the progress baseline restarts from the new goal, so switching goals earns no progress jump). 6–9 goals, each
 1–5 m from the previous; start 0.5–5 m from the first. The episode ends (terminated, success) when all goals are
 reached, and fails beyond 30 m. Metrics: mean attitude error over the trajectory e_o and success rate sr [ref].
+The goal count follows the authors' code: their config reads ``min_num_goals = 6``, ``max_num_goals = 10``
+(``go_through_poses_6DoF_cfg.py``; the 2-D task's is the same), drawn with Warp's ``randi(state, low, high)``,
+which samples [low, high) — 6 to 9 goals, never 10 (ten is only the size of the goal buffer). Read as 6–10, one
+episode in five had ten goals, and the shipped Int-Ball2 policy's failures were almost all there: out of time
+one goal short (``benchmarks/failed_episodes.py --goals``; docs/learning.md, "Inspection's failures").
 The observation holds the current goal (goal_pos, goal_att) and the next ``num_next_goals`` (zero past the last).
 """
 
@@ -86,7 +91,7 @@ class InspectionCfg:
     max_distance: float = 30.0  # d_max [m]
     reach_distance: float = INFO.reach_m  # [m] (the flight side's rule too: TaskInfo.advance)
     reach_angle: float = INFO.reach_rad  # [rad]
-    num_goals: tuple[int, int] = (6, 10)  # inclusive range
+    num_goals: tuple[int, int] = (6, 9)  # inclusive range; the authors' randi(6, 10) draws [6, 10)
     goal_spacing: tuple[float, float] = (1.0, 5.0)  # [m] distance from one goal to the next
     start_distance: tuple[float, float] = (0.5, 5.0)  # [m] from the first goal
 

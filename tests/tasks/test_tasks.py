@@ -167,6 +167,16 @@ def test_inspection_reach_bonus_and_goal_advance():
     assert (obs[:, s.offset : s.offset + s.size] == 0).all()
 
 
+@pytest.mark.parametrize("robot", ["intball2", "floating_platform"])
+def test_inspection_draws_six_to_nine_goals_as_the_authors_code(robot):
+    """The authors' randi(6, 10) samples [6, 10): every count from 6 to 9 occurs, 10 never, over 512 episodes
+    (with 6-10 drawn, about 100 of them would have ten goals)."""
+    env = make_env(robot, "inspection", n=512)
+    counts = torch.bincount(env.tasks[0].num_goals, minlength=11)
+    assert counts[:6].sum() == 0 and counts[10] == 0
+    assert (counts[6:10] > 80).all(), counts.tolist()
+
+
 def test_inspection_reach_needs_the_heading_too():
     """At the goal position with the attitude 0.3 rad off (tolerance π/20 = 0.157 rad): not reached; 0.1 rad:
     reached."""
