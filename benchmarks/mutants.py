@@ -287,6 +287,12 @@ MUTANTS = {
         "num_goals: tuple[int, int] = (6, 10)",
         ["tests/tasks/test_tasks.py::test_inspection_draws_six_to_nine_goals_as_the_authors_code"],
         "inspection read as the table's 6-10 goals, not the authors' randi(6, 10) = 6-9"),
+    "evaluation_keeps_spec_goal_count": (
+        "hypergnc/envs/multitask.py",
+        "task_cfgs=protocol_task_cfgs(train.task_cfgs), ",
+        "",
+        ["tests/tasks/test_tasks.py::test_evaluation_draws_the_protocols_goal_count_whatever_the_spec_says"],
+        "evaluation takes inspection's goal count from the policy's spec: old bundles fly 6-10 goals in the twin"),
 }
 
 

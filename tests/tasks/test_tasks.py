@@ -177,6 +177,24 @@ def test_inspection_draws_six_to_nine_goals_as_the_authors_code(robot):
     assert (counts[6:10] > 80).all(), counts.tolist()
 
 
+def test_evaluation_draws_the_protocols_goal_count_whatever_the_spec_says():
+    """A bundle whose spec records the old 6-10 goals (every bundle exported before the fix) is still evaluated —
+    ``hypergnc eval`` and ``twin run`` both build ``evaluation_cfg`` — over the protocol's 6-9; training from that
+    spec keeps its 6-10."""
+    import dataclasses
+
+    from hypergnc.envs.multitask import build_spec, env_cfg_from_spec, evaluation_cfg
+
+    old = TASKS["inspection"].cfg_cls(num_goals=(6, 10))
+    spec = build_spec(EnvCfg(robot="intball2", tasks=tuple(TRAINING_TASKS), task_cfgs={"inspection": old}))
+    assert spec.task("inspection").params["num_goals"] == [6, 10]
+    train = env_cfg_from_spec(spec)
+    env = MultiTaskEnv(evaluation_cfg(train, "inspection", 512, seed=0))
+    assert int(env.tasks[0].num_goals.max()) == 9 and int(env.tasks[0].num_goals.min()) == 6
+    env = MultiTaskEnv(dataclasses.replace(train, tasks=("inspection",), envs_per_task=512))
+    assert int(env.tasks[0].num_goals.max()) == 10
+
+
 def test_inspection_reach_needs_the_heading_too():
     """At the goal position with the attitude 0.3 rad off (tolerance π/20 = 0.157 rad): not reached; 0.1 rad:
     reached."""
