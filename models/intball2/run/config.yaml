@@ -1,7 +1,7 @@
 method: hypergnc
 robot: intball2
 num_steps_per_env: 16
-iterations: 3450
+iterations: 3525
 save_interval: 25
 seed: 0
 curriculum_iterations: 700
@@ -25,7 +25,7 @@ env:
   embedding_train_ranges:
   - navigation_obstacles:att:0:1
   observation_decoys:
-  - navigation_obstacles:goal_att:0.5
+  - navigation_obstacles:goal_att:0.25
   obstacle_free_episodes:
   - navigation_obstacles:0.25
   num_next_goals: 2
