@@ -199,20 +199,15 @@ def parse_obstacle_free(entries, tasks, has_obstacles) -> dict[str, float]:
     return out
 
 
-# Task parameters that belong to the evaluation protocol rather than to the policy: evaluation (``hypergnc eval``
-# and ``twin run``) takes them from this hypergnc's task defaults, whatever the policy trained with or its spec
-# records (a spec written before inspection's goal count followed the authors' code still says 6-10).
-PROTOCOL_PARAMS = {"inspection": ("num_goals",)}
-
-
 def protocol_task_cfgs(task_cfgs: dict[str, Any]) -> dict[str, Any]:
-    """``task_cfgs`` with every ``PROTOCOL_PARAMS`` field set to its default (tasks absent stay absent: they use
-    the defaults anyway)."""
+    """``task_cfgs`` with every field a task names in ``TaskInfo.protocol_params`` set to its default (tasks absent
+    stay absent: they use the defaults anyway)."""
     out = dict(task_cfgs)
-    for name, fields in PROTOCOL_PARAMS.items():
-        if out.get(name) is not None:
+    for name, cfg in task_cfgs.items():
+        fields = TASKS[name].protocol_params if name in TASKS else ()
+        if cfg is not None and fields:
             default = TASKS[name].cfg_cls()
-            out[name] = dataclasses.replace(out[name], **{f: getattr(default, f) for f in fields})
+            out[name] = dataclasses.replace(cfg, **{f: getattr(default, f) for f in fields})
     return out
 
 
@@ -221,7 +216,8 @@ def evaluation_cfg(train: EnvCfg, task: str, episodes: int, seed: int, **overrid
     configs, robot reward) with one task of ``episodes`` envs, embeddings drawn once per episode from the paper's
     table, and every training-only option off (embedding noise, priority rewards, the widened active range, the
     training draw ranges, observation decoys, obstacle-free episodes, the obstacle curriculum). The one-hot task id
-    refers to the training tasks (a zero-shot task gets all zeros). ``PROTOCOL_PARAMS`` are the protocol's."""
+    refers to the training tasks (a zero-shot task gets all zeros). Protocol parameters are this hypergnc's
+    (``TaskInfo.protocol_params``)."""
     fields = dict(tasks=(task,), task_cfgs=protocol_task_cfgs(train.task_cfgs), envs_per_task=episodes, seed=seed,
                   embedding_sampling="episode",
                   embedding_noise=0.0, embedding_override=None, priority_rewards=False, embedding_active_low=None,

@@ -52,6 +52,9 @@ class TaskInfo:
     flight-worthy precision for these robots, not the paper's targets. The flight side refuses an unvalidated task."""
     phase_tolerance: dict[str, float] = field(default_factory=dict)
     """HIL ``mission_ok``: bounds on the end state of a mission phase (e_p [m], e_o [rad], e_v [m/s])."""
+    protocol_params: tuple[str, ...] = ()
+    """Config fields that belong to the evaluation protocol, not to the policy: evaluation (``hypergnc eval``,
+    ``twin run``) takes them from this hypergnc's defaults, whatever the policy trained with or its spec records."""
     goal_sequence: bool = False
     hold_here: bool = False
     reach_m: float = 0.1

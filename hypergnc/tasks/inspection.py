@@ -60,6 +60,7 @@ INFO = TaskInfo(
     table=("e_o", "sr"),
     paper={"e_o": 0.597, "sr": 91.25},
     validation=(("sr", "min", 80.0),),
+    protocol_params=("num_goals",),  # a spec written before the authors' count (6-9) still says 6-10
     goal_sequence=True,
     reach_m=0.1,
     reach_rad=math.pi / 20,
