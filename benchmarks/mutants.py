@@ -293,6 +293,18 @@ MUTANTS = {
         "",
         ["tests/tasks/test_tasks.py::test_evaluation_draws_the_protocols_goal_count_whatever_the_spec_says"],
         "evaluation takes inspection's goal count from the policy's spec: old bundles fly 6-10 goals in the twin"),
+    "probe_flies_the_training_env": (
+        "hypergnc/train/runner.py",
+        "flown = rollout(types.SimpleNamespace(act=actor), env)",
+        "flown = rollout(types.SimpleNamespace(act=actor), self.env)",
+        ["tests/train/test_train.py::test_zero_shot_probe_logs_the_compositions_without_changing_the_training"],
+        "the zero-shot probe resets and flies the training env: training is no longer that of the run without it"),
+    "probe_new_starts_each_time": (
+        "hypergnc/train/runner.py",
+        "self.cfg.probe_episodes, seed=PROBE_SEED)",
+        "self.cfg.probe_episodes, seed=PROBE_SEED + self.iteration)",
+        ["tests/train/test_train.py::test_zero_shot_probe_logs_the_compositions_without_changing_the_training"],
+        "each probe draws new starts: its curve mixes the policy's change with the episodes' change"),
 }
 
 

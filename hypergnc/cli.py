@@ -81,6 +81,8 @@ def train(ctx, robot, method, task, num_envs, iterations, seed, device, run_dir,
     every --save-interval iterations and on Ctrl-C; --resume continues exactly where the run stopped.
     Fine-tune with changed options: hypergnc train --init RUN/checkpoints/model_001726.pt --run-dir runs/ft
     --iterations 1876 -o env.embedding_sampling=episode.
+    Watch the zero-shot compositions while training: -o probe_interval=50 flies them every 50 iterations as
+    hypergnc eval does (-o probe_episodes=32) and logs probe/TASK/METRIC.
     Several GPUs: torchrun --nproc_per_node=N $(which hypergnc) train --device cuda ...
     """
     from click.core import ParameterSource

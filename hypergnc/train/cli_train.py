@@ -55,6 +55,10 @@ class Progress:
             self.live.update(Text(line))
         elif it % self.every == 0 or it == total or done == 1:
             click.echo(line)
+        if "probe" in record:  # the zero-shot probe (probe_interval): one line whenever it ran
+            click.echo(f"probe it {it}: " + " | ".join(
+                f"{task} " + " ".join(f"{m} {v:.3f}" for m, v in metrics.items())
+                for task, metrics in record["probe"].items()))
 
     def close(self) -> None:
         if self.live is not None:

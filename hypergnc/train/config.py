@@ -77,6 +77,16 @@ class TrainCfg:
     random_episode_start: bool = True
     """Start training with random episode lengths (as rsl_rl's init_at_random_ep_len) so that the envs' episodes do
     not all end on the same step."""
+    probe_interval: int = 0
+    """Every this many iterations, fly ``probe_tasks`` as ``hypergnc eval`` does (``probe_episodes`` episodes
+    each, deterministic actions, the same starts every time) and log their metrics as ``probe/<task>/<metric>``;
+    0: off. The zero-shot compositions are never trained, so nothing else in the log shows them, and they drift
+    between checkpoints while the trained tasks improve (docs/learning.md, "the decoy in a quarter"). The probe
+    uses its own envs and random streams: the training itself is unchanged by it. Cost: about 5 s a probe for the
+    three zero-shot tasks at 32 episodes on 2 CPU cores (4 % of Int-Ball2's training time at an interval of 50)."""
+    probe_episodes: int = 32
+    probe_tasks: tuple[str, ...] = ()
+    """Tasks the probe flies (default: the zero-shot tasks)."""
     compile_models: bool = False
     """torch.compile the actor's and critic's networks (see hypergnc/train/precision.py; ~30 s of compiling)."""
     precision: str = "auto"

@@ -15,6 +15,7 @@ import os
 import signal
 import sys
 import time
+import types
 import warnings
 from pathlib import Path
 
@@ -25,6 +26,7 @@ from hypergnc.train.config import METHODS, PAPER_PARAMETERS, TrainCfg, load_yaml
 from hypergnc.train.models import count_parameters
 
 CHECKPOINT_VERSION = 1
+PROBE_SEED = 20_000  # the probe's episodes (hypergnc eval flies seeds 10,000 + s)
 
 
 class TrainError(RuntimeError):
@@ -309,6 +311,9 @@ class Runner:
                               file=sys.stderr)
                     break
                 self.iteration += 1
+                interval = self.cfg.probe_interval
+                if interval and self.rank == 0 and (self.iteration % interval == 0 or self.iteration == total):
+                    record["probe"] = self.probe()
                 self.history.append(record)
                 self._log(record)
                 if progress is not None:
@@ -359,6 +364,33 @@ class Runner:
                         if k.startswith("episode/") and sum(t.numel() for t in v) > 0},
         }
 
+    def probe(self) -> dict[str, dict[str, float]]:
+        """The current actor on ``cfg.probe_tasks`` (default: the zero-shot tasks) as ``hypergnc eval`` flies them:
+        ``cfg.probe_episodes`` episodes each, fixed seed (the same starts at every probe), deterministic actions.
+        Fresh envs and a forked random state, so training draws nothing it would not draw without the probe."""
+        from hypergnc.envs.multitask import evaluation_cfg
+        from hypergnc.tasks import TASKS, ZERO_SHOT_TASKS
+        from hypergnc.train.evaluate import rollout
+
+        tasks = tuple(self.cfg.probe_tasks) or ZERO_SHOT_TASKS
+        unknown = [t for t in tasks if t not in TASKS]
+        if unknown:
+            raise TrainError(f"probe_tasks: unknown task(s) {', '.join(unknown)}; known: {', '.join(TASKS)}")
+        actor = self.alg.actor
+        was_training = actor.training
+        out = {}
+        with torch.random.fork_rng(devices=[]), torch.inference_mode():
+            actor.eval()
+            try:
+                for task in tasks:
+                    env = MultiTaskEnv(evaluation_cfg(self.cfg.env, task, self.cfg.probe_episodes, seed=PROBE_SEED),
+                                       device=self.device)
+                    flown = rollout(types.SimpleNamespace(act=actor), env)
+                    out[task] = {m: float(v.float().mean()) for m, v in flown["metrics"].items()}
+            finally:
+                actor.train(was_training)
+        return out
+
     def _log(self, r: dict) -> None:
         w = self.writer
         if w is None:
@@ -381,6 +413,9 @@ class Runner:
         w.add_scalar("perf/rollout_s", r["rollout_s"], it)
         w.add_scalar("perf/update_s", r["update_s"], it)
         w.add_scalar("train/learning_rate", r["learning_rate"], it)
+        for task, metrics in r.get("probe", {}).items():
+            for m, v in metrics.items():
+                w.add_scalar(f"probe/{task}/{m}", v, it)
 
 
 def slim_checkpoint(src: str | Path, dst: str | Path) -> Path:

@@ -497,3 +497,38 @@ def test_advantages_are_normalized_within_each_task(mode):
         assert (stds - 1).abs().max() > 0.05, "the tasks' scales should differ under batch normalization"
     stats = runner.alg.task_stats
     assert all(stats[f"{t}/advantage_std"] > 0 for t in runner.env.task_names)
+
+
+def test_zero_shot_probe_logs_the_compositions_without_changing_the_training(tmp_path):
+    """probe_interval: the zero-shot tasks flown every N iterations into the history and TensorBoard; the trained
+    parameters are those of the same run without the probe, the probe is what a LoadedPolicy flies from the
+    saved checkpoint with the same seed, and it repeats exactly (same starts each time)."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    from hypergnc.train.evaluate import LoadedPolicy, rollout
+    from hypergnc.train.runner import PROBE_SEED
+
+    tasks = ("point_navigation", "stabilization")
+    plain_cfg, probed_cfg = tiny(seed=5), tiny(seed=5, probe_interval=1, probe_episodes=4, probe_tasks=tasks)
+    for cfg in (plain_cfg, probed_cfg):
+        cfg.env.episode_length_s = 8.0  # 40 steps: a short probe
+    plain = Runner(plain_cfg, tmp_path / "a")
+    plain.learn(2)
+    probed = Runner(probed_cfg, tmp_path / "b")
+    probed.learn(2)
+    a, b = plain.alg.save(), probed.alg.save()
+    for k, v in a["actor_state_dict"].items():
+        assert torch.equal(v, b["actor_state_dict"][k]), k
+    assert [sorted(h["probe"]) for h in probed.history] == [sorted(tasks)] * 2
+    last = probed.history[-1]["probe"]
+    assert all(torch.isfinite(torch.tensor(v)) for m in last.values() for v in m.values())
+    assert probed.probe() == last
+    policy = LoadedPolicy(latest_checkpoint(tmp_path / "b"))
+    flown = rollout(policy, policy.make_env("point_navigation", 4, seed=PROBE_SEED))
+    assert float(flown["metrics"]["e_p"].mean()) == pytest.approx(last["point_navigation"]["e_p"], rel=1e-3)
+    probed.writer.flush()
+    log = EventAccumulator(str(tmp_path / "b" / "tensorboard"), size_guidance={"scalars": 0})
+    log.Reload()
+    assert [e.step for e in log.Scalars("probe/stabilization/e_w")] == [1, 2]
+    with pytest.raises(TrainError, match="unknown task"):
+        Runner(tiny(probe_interval=1, probe_tasks=("hover",))).probe()
