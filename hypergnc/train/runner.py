@@ -136,6 +136,18 @@ def _wait_past_event_files(log_dir: Path) -> None:
         time.sleep(min(left, 0.1))
 
 
+def _check_probe(cfg: TrainCfg) -> None:
+    """The probe options checked before any training (a bad one would otherwise surface at the first probe)."""
+    from hypergnc.tasks import TASKS
+
+    if cfg.probe_interval < 0 or cfg.probe_episodes < 1:
+        raise TrainError(f"probe_interval must be >= 0 (0: off) and probe_episodes >= 1, got {cfg.probe_interval} "
+                         f"and {cfg.probe_episodes}")
+    unknown = [t for t in cfg.probe_tasks if t not in TASKS]
+    if unknown:
+        raise TrainError(f"probe_tasks: unknown task(s) {', '.join(unknown)}; known: {', '.join(TASKS)}")
+
+
 class Runner:
     def __init__(self, cfg: TrainCfg, run_dir: str | Path | None = None, device: str = "cpu",
                  quiet: bool = False) -> None:
@@ -154,6 +166,7 @@ class Runner:
         seed = cfg.seed + self.rank
         torch.manual_seed(seed)
         cfg.env.seed = seed
+        _check_probe(cfg)
         if cfg.env.robot != cfg.robot:  # both say which robot: they must agree (no silent override)
             raise TrainError(f"env.robot is {cfg.env.robot!r} but robot is {cfg.robot!r}: set the robot with --robot "
                              "(it sets both)")
@@ -369,13 +382,10 @@ class Runner:
         ``cfg.probe_episodes`` episodes each, fixed seed (the same starts at every probe), deterministic actions.
         Fresh envs and a forked random state, so training draws nothing it would not draw without the probe."""
         from hypergnc.envs.multitask import evaluation_cfg
-        from hypergnc.tasks import TASKS, ZERO_SHOT_TASKS
+        from hypergnc.tasks import ZERO_SHOT_TASKS
         from hypergnc.train.evaluate import rollout
 
         tasks = tuple(self.cfg.probe_tasks) or ZERO_SHOT_TASKS
-        unknown = [t for t in tasks if t not in TASKS]
-        if unknown:
-            raise TrainError(f"probe_tasks: unknown task(s) {', '.join(unknown)}; known: {', '.join(TASKS)}")
         actor = self.alg.actor
         was_training = actor.training
         out = {}

@@ -530,5 +530,7 @@ def test_zero_shot_probe_logs_the_compositions_without_changing_the_training(tmp
     log = EventAccumulator(str(tmp_path / "b" / "tensorboard"), size_guidance={"scalars": 0})
     log.Reload()
     assert [e.step for e in log.Scalars("probe/stabilization/e_w")] == [1, 2]
-    with pytest.raises(TrainError, match="unknown task"):
-        Runner(tiny(probe_interval=1, probe_tasks=("hover",))).probe()
+    with pytest.raises(TrainError, match="unknown task"):  # refused before any training
+        Runner(tiny(probe_interval=1, probe_tasks=("hover",)))
+    with pytest.raises(TrainError, match="probe_interval must be >= 0"):
+        Runner(tiny(probe_interval=-5))
