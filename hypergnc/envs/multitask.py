@@ -60,6 +60,15 @@ class EnvCfg:
     """Episode length [s] (300 control steps at 5 Hz); reaching it truncates (bootstrapped)."""
     embedding_sampling: str = "step"
     """'step': resample each env's embedding every step (reference code); 'episode': once per episode."""
+    embedding_held_share: float = 0.0
+    """Training only, with 'step' sampling: this share of each task's envs (the first of its block) holds one
+    embedding for the whole episode, drawn at its reset, while the rest resample every step. Measured reason: a
+    policy trained with per-step resampling fits the behaviour averaged over each task's embedding range, not the
+    behaviour at any one held embedding — the shipped Int-Ball2 policy flown in the obstacle-free env under
+    navigation's range stops 0.008 m from its goal with the embedding resampled every step and 0.019 m with it held,
+    each held embedding with its own steady offset (0.005-0.028 m across the range), and point navigation's
+    embedding, outside every range, with 0.036 m (docs/learning.md, "Point navigation: a steady offset per held
+    embedding"). The flight side holds the embedding."""
     embedding_noise: float = 0.0
     """Training only: each inactive embedding dimension (the task's range is exactly 0) is drawn U(0, noise) instead
     of 0, so the generators see a neighbourhood of each task's embedding, not four isolated points."""
@@ -215,11 +224,11 @@ def evaluation_cfg(train: EnvCfg, task: str, episodes: int, seed: int, **overrid
     """The env a trained policy is evaluated in: its training env (robot, observation layout, randomization, task
     configs, robot reward) with one task of ``episodes`` envs, embeddings drawn once per episode from the paper's
     table, and every training-only option off (embedding noise, priority rewards, the widened active range, the
-    training draw ranges, observation decoys, obstacle-free episodes, the obstacle curriculum). The one-hot task id
-    refers to the training tasks (a zero-shot task gets all zeros). Protocol parameters are this hypergnc's
-    (``TaskInfo.protocol_params``)."""
+    training draw ranges, the held share, observation decoys, obstacle-free episodes, the obstacle curriculum). The
+    one-hot task id refers to the training tasks (a zero-shot task gets all zeros). Protocol parameters are this
+    hypergnc's (``TaskInfo.protocol_params``)."""
     fields = dict(tasks=(task,), task_cfgs=protocol_task_cfgs(train.task_cfgs), envs_per_task=episodes, seed=seed,
-                  embedding_sampling="episode",
+                  embedding_sampling="episode", embedding_held_share=0.0,
                   embedding_noise=0.0, embedding_override=None, priority_rewards=False, embedding_active_low=None,
                   embedding_train_ranges=(), observation_decoys=(), obstacle_free_episodes=(), curriculum_steps=0,
                   sim=SimCfg(control_dt=train.sim.control_dt, physics_dt=train.sim.physics_dt),
@@ -249,7 +258,8 @@ ENV_COUNTERS = ("common_step_counter", "_next_embedding_id")  # plain ints the e
 # Tensors the env builds from its config (the training draw ranges, the priority references, the task layout):
 # never saved, and skipped in older checkpoints that hold them, so that a run resumed with a changed config (a
 # fine-tune switching on embedding_active_low or embedding_train_ranges) trains with the new config, not the old one.
-ENV_CONFIG_TENSORS = ("emb_low", "emb_high", "priority_ref", "task_index", "task_one_hot", "_reaction_axes")
+ENV_CONFIG_TENSORS = ("emb_low", "emb_high", "priority_ref", "task_index", "task_one_hot", "_reaction_axes",
+                      "_embedding_held")
 
 
 class MultiTaskEnv(VecEnv):
@@ -265,6 +275,11 @@ class MultiTaskEnv(VecEnv):
             raise ValueError(f"env.envs_per_task must be >= 1, got {cfg.envs_per_task}")
         if cfg.embedding_sampling not in ("step", "episode"):
             raise ValueError(f"env.embedding_sampling must be 'step' or 'episode', got {cfg.embedding_sampling!r}")
+        if not 0.0 <= cfg.embedding_held_share <= 1.0:
+            raise ValueError(f"env.embedding_held_share must be in [0, 1], got {cfg.embedding_held_share}")
+        if cfg.embedding_held_share and cfg.embedding_sampling != "step":
+            raise ValueError("env.embedding_held_share applies to embedding_sampling 'step' (with 'episode' every "
+                             f"embedding is held already), got embedding_sampling {cfg.embedding_sampling!r}")
         self.cfg = cfg
         self.device = torch.device(device)
         self.robot = load_robot(cfg.robot)
@@ -321,6 +336,11 @@ class MultiTaskEnv(VecEnv):
             emb_low[block, EMBEDDING_DIMS.index(dim)] = low
             emb_high[block, EMBEDDING_DIMS.index(dim)] = high
         self.emb_low, self.emb_high = emb_low, emb_high
+        held = torch.zeros(n, dtype=torch.bool, **kw)
+        k = round(cfg.embedding_held_share * cfg.envs_per_task)
+        for block in self.blocks:
+            held[block.start: block.start + k] = True
+        self._embedding_held = held if k else None
         decoys = parse_decoys(cfg.observation_decoys, self.task_names, lambda t, slot: slot in TASKS[t].slots)
         self._decoy_share = {self.task_names.index(t): share for t, _, share in decoys}  # task index → share
         # The decoy attitude goals, drawn per episode in decoy blocks: state (an exact resume keeps them), always
@@ -515,6 +535,8 @@ class MultiTaskEnv(VecEnv):
         u = torch.rand(self.embedding.shape, generator=self.generator, device=self.device)
         sample = self.emb_low + u * (self.emb_high - self.emb_low)
         if self.cfg.embedding_sampling == "step":
+            if self._embedding_held is not None:  # held envs keep theirs until they reset
+                sample = torch.where((self._embedding_held & ~reset_mask).unsqueeze(-1), self.embedding, sample)
             self.embedding.copy_(sample)
         else:
             self.embedding.copy_(torch.where(reset_mask.unsqueeze(-1), sample, self.embedding))

@@ -309,6 +309,35 @@ def test_embedding_sampling_modes_and_override():
         env.set_embedding((1.0, 2.0, 0.0, 0.0, 0.0))
 
 
+def test_held_share_keeps_a_block_share_of_embeddings_for_the_episode():
+    from hypergnc.envs.multitask import evaluation_cfg
+
+    cfg = EnvCfg(robot="intball2", tasks=("docking", "navigation_obstacles"), envs_per_task=8, seed=2,
+                 embedding_sampling="step", embedding_held_share=0.25)
+    env = MultiTaskEnv(cfg)
+    held = torch.zeros(16, dtype=torch.bool)
+    held[[0, 1, 8, 9]] = True  # the first quarter of each task's block
+    before = env.embedding.clone()
+    for _ in range(3):
+        obs, _, done, _ = env.step(torch.zeros(16, 8))
+        assert not done.any()
+        assert torch.equal(env.embedding[held], before[held]), "held envs keep their embedding"
+        assert (env.embedding[~held] != before[~held]).any(dim=-1).all(), "the others resample every step"
+        assert torch.equal(obs["embedding"], env.embedding)
+    env.episode_length_buf[0] = env.max_episode_length - 1  # env 0 (held) reaches its time limit now
+    env.step(torch.zeros(16, 8))
+    assert not torch.equal(env.embedding[0], before[0]), "a held env draws a new embedding at its reset"
+    assert torch.equal(env.embedding[[1, 8, 9]], before[[1, 8, 9]])
+    lo, hi = env.emb_low[0], env.emb_high[0]
+    assert ((env.embedding[0] >= lo) & (env.embedding[0] <= hi)).all(), "drawn from the task's range"
+    assert evaluation_cfg(cfg, "docking", 4, 0).embedding_held_share == 0.0, "training only"
+    assert "_embedding_held" not in {k.split(".", 1)[1] for k in env.state_dict()}, "built from the config"
+    for bad, msg in ((dict(embedding_held_share=1.5), "in \\[0, 1\\]"),
+                     (dict(embedding_held_share=0.5, embedding_sampling="episode"), "applies to embedding_sampling")):
+        with pytest.raises(ValueError, match=msg):
+            make_env("intball2", "docking", n=4, **bad)
+
+
 def test_bad_env_config_is_named():
     with pytest.raises(ValueError, match="unknown task 'dock'"):
         MultiTaskEnv(EnvCfg(tasks=("dock",)))
