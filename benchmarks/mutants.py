@@ -305,6 +305,18 @@ MUTANTS = {
         "self.cfg.probe_episodes, seed=PROBE_SEED + self.iteration)",
         ["tests/train/test_train.py::test_zero_shot_probe_logs_the_compositions_without_changing_the_training"],
         "each probe draws new starts: its curve mixes the policy's change with the episodes' change"),
+    "held_share_resamples": (
+        "hypergnc/envs/multitask.py",
+        "sample = torch.where((self._embedding_held & ~reset_mask).unsqueeze(-1), self.embedding, sample)",
+        "sample = torch.where((self._embedding_held & reset_mask).unsqueeze(-1), self.embedding, sample)",
+        ["tests/tasks/test_tasks.py::test_held_share_keeps_a_block_share_of_embeddings_for_the_episode"],
+        "the held share keeps the old embedding at a reset and resamples it every step in between"),
+    "resume_takes_todays_task_defaults": (
+        "hypergnc/train/cli_train.py",
+        "            cfg.env.task_cfgs = checkpoint_task_cfgs(source)",
+        "            cfg.env.task_cfgs = {}",
+        ["tests/test_cli.py::test_resume_and_init_keep_the_task_parameters_the_checkpoint_trained_with"],
+        "a resumed run takes today's task defaults: a run trained before a default changed cannot be resumed"),
 }
 
 

@@ -143,6 +143,33 @@ def test_init_fine_tunes_a_checkpoint_with_changed_options(tmp_path):
     assert "pick one" in refused("--resume", "--run-dir", str(src))
 
 
+def test_resume_and_init_keep_the_task_parameters_the_checkpoint_trained_with(tmp_path):
+    """A run trained before a task default changed (inspection's goal count 6-10 became 6-9) resumes and fine-tunes
+    with its own parameters: the env state it restores has their shapes (this once refused the shipped run)."""
+    import torch
+
+    from hypergnc.spec import PolicySpec
+    from hypergnc.tasks.inspection import InspectionCfg
+    from hypergnc.train.config import preset
+    from hypergnc.train.runner import Runner
+
+    cfg = preset("hypergnc", "floating_platform")
+    cfg.env.envs_per_task, cfg.save_interval, cfg.compile_models, cfg.env.sim.compile = 2, 1, False, False
+    cfg.env.task_cfgs = {"inspection": InspectionCfg(num_goals=(6, 10))}
+    run = tmp_path / "run"
+    Runner(cfg, run).learn(1)
+    for args in (["--resume", "--run-dir", str(run), "--iterations", "2", "--no-compile"],
+                 ["--init", str(run / "checkpoints" / "model_000002.pt"), "--run-dir", str(tmp_path / "ft"),
+                  "--iterations", "3", "--no-compile"]):
+        result = CliRunner().invoke(main, ["train", *args])
+        assert result.exit_code == 0, result.output
+        assert "inspection: keeps the checkpoint's num_goals (6, 10) (default now (6, 9))" in result.output
+    tuned = torch.load(tmp_path / "ft" / "checkpoints" / "model_000003.pt", weights_only=False)
+    spec = PolicySpec.from_json(tuned["spec_json"])
+    assert tuple(spec.task("inspection").params["num_goals"]) == (6, 10)
+    assert tuned["state"]["env"]["task.inspection.goals_pos_w"].shape[1] == 10
+
+
 def test_train_config_file_and_its_conflicts(tmp_path):
     from hypergnc.train.config import preset, to_yaml
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import sys
 import time
@@ -71,8 +72,9 @@ def run_train(robot: str, method: str, task: str | None, num_envs: int | None, i
               given: set[str] | None = None, init: str | None = None) -> None:
     """``given``: the options the user set explicitly (a resumed run refuses those that would change it).
     ``init``: a checkpoint to fine-tune from (a new run with its config, or ``config_file``, and the overrides)."""
+    from hypergnc.tasks import TASKS
     from hypergnc.train.config import ConfigError, apply_override, load_yaml, preset
-    from hypergnc.train.runner import Runner, TrainError, latest_checkpoint, load_checkpoint
+    from hypergnc.train.runner import Runner, TrainError, checkpoint_task_cfgs, latest_checkpoint, load_checkpoint
 
     given = given or set()
     if init and resume:
@@ -139,6 +141,17 @@ def run_train(robot: str, method: str, task: str | None, num_envs: int | None, i
             if (run_path / "checkpoints").exists() and any((run_path / "checkpoints").glob("model_*.pt")):
                 raise click.ClickException(f"{run_path} already holds checkpoints: pass --resume to continue it, "
                                            "or choose another --run-dir")
+        source = init_ckpt
+        if resume and latest_checkpoint(run_path) is not None:
+            source = load_checkpoint(latest_checkpoint(run_path))
+        if source is not None:  # the task parameters the checkpoint trained with, whatever today's defaults
+            cfg.env.task_cfgs = checkpoint_task_cfgs(source)
+            for name, kept in cfg.env.task_cfgs.items():
+                default = TASKS[name].cfg_cls()
+                changed = [f"{f.name} {getattr(kept, f.name)} (default now {getattr(default, f.name)})"
+                           for f in dataclasses.fields(kept) if getattr(kept, f.name) != getattr(default, f.name)]
+                if changed:
+                    click.echo(f"{name}: keeps the checkpoint's {', '.join(changed)}")
         runner = Runner(cfg, run_path, device=device)
         if init:
             runner.load(init, fine_tune=True)

@@ -111,6 +111,20 @@ def _atomic_write(text: str, path: Path) -> None:
     os.replace(tmp, path)
 
 
+def checkpoint_task_cfgs(ckpt: dict) -> dict:
+    """The task parameters a checkpoint's run trained with (from its spec), as ``EnvCfg.task_cfgs``: a resumed or
+    fine-tuned run keeps them even where this hypergnc's defaults have changed since (the env state it restores has
+    their shapes, e.g. inspection's goal buffers). Empty for a checkpoint without a spec."""
+    from hypergnc.spec import PolicySpec
+    from hypergnc.tasks import TASKS
+
+    text = ckpt.get("spec_json")
+    if not text:
+        return {}
+    return {t.name: TASKS[t.name].cfg_from_params(t.params) for t in PolicySpec.from_json(text).tasks
+            if t.params and t.name in TASKS and TASKS[t.name].trained}
+
+
 def latest_checkpoint(run_dir: Path) -> Path | None:
     ckpts = sorted((run_dir / "checkpoints").glob("model_*.pt"))
     return ckpts[-1] if ckpts else None
