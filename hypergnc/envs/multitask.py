@@ -67,8 +67,9 @@ class EnvCfg:
     behaviour at any one held embedding — the shipped Int-Ball2 policy flown in the obstacle-free env under
     navigation's range stops 0.008 m from its goal with the embedding resampled every step and 0.019 m with it held,
     each held embedding with its own steady offset (0.005-0.028 m across the range), and point navigation's
-    embedding, outside every range, with 0.036 m (docs/learning.md, "Point navigation: a steady offset per held
-    embedding"). The flight side holds the embedding."""
+    embedding, outside every range, with 0.035 m. The flight side holds the embedding. Measured: 0.25 for 200
+    iterations from the shipped checkpoint left those offsets and point navigation where they were and made
+    stabilization worse (docs/learning.md, "Point navigation: a steady offset per held embedding"); default off."""
     embedding_noise: float = 0.0
     """Training only: each inactive embedding dimension (the task's range is exactly 0) is drawn U(0, noise) instead
     of 0, so the generators see a neighbourhood of each task's embedding, not four isolated points."""
