@@ -229,8 +229,8 @@ MUTANTS = {
         "a validated task flies any embedding sent with it, e.g. docking's values with safe 0.7 (leaves the arena)"),
     "resume_restores_draw_ranges": (
         "hypergnc/envs/multitask.py",
-        'ENV_CONFIG_TENSORS = ("emb_low", "emb_high", "priority_ref", "task_index", "task_one_hot", "_reaction_axes")',
-        'ENV_CONFIG_TENSORS = ("task_index", "task_one_hot", "_reaction_axes")',
+        'ENV_CONFIG_TENSORS = ("emb_low", "emb_high", "priority_ref", "task_index",',
+        'ENV_CONFIG_TENSORS = ("task_index",',
         ["tests/train/test_train.py::test_resume_with_a_changed_config_trains_with_the_new_config"],
         "a fine-tune that widens the embedding draws resumes on the checkpoint's old ranges and silently ignores it"),
     "decoy_not_redrawn": (
@@ -350,12 +350,14 @@ def run(names: list[str]) -> list[dict]:
     env = dict(os.environ, PYTHONPATH=str(repo), HYPERGNC_REQUIRE_ALL="1")
     results = []
     try:
+        stale = [f"{name} ({MUTANTS[name][0]})" for name in names
+                 if (repo / MUTANTS[name][0]).read_text().count(MUTANTS[name][1]) != 1]
+        if stale:  # checked before any test runs: a stale mutant would otherwise stop the check halfway
+            raise SystemExit(f"mutants: the text to change is not found exactly once for {', '.join(stale)}")
         for name in names:
             path, old, new, tests, what = MUTANTS[name]
             src = repo / path
             original = src.read_text()
-            if original.count(old) != 1:
-                raise SystemExit(f"mutant {name}: the text to change is not found exactly once in {path}")
             src.write_text(original.replace(old, new))
             t0 = time.perf_counter()
             proc = subprocess.run([sys.executable, "-m", "pytest", "-q", "-x", "-p", "no:cacheprovider", *tests],

@@ -40,7 +40,8 @@ class Ros2PlantLink:
         rate = [0.0, 0.0, float(ang_vel_b[0])] if len(ang_vel_b) == 1 else [float(x) for x in ang_vel_b]
         msg = m.Odometry(m.Header(stamp_of(time.time() if t_wall is None else t_wall), "world"), "base_link",
                          m.PoseWithCovariance(m.Pose(m.Point(*map(float, pos)),
-                                                     m.Quaternion(float(q[1]), float(q[2]), float(q[3]), float(q[0])))),
+                                                     m.Quaternion(x=float(q[1]), y=float(q[2]), z=float(q[3]),
+                                                                  w=float(q[0])))),
                          m.TwistWithCovariance(m.Twist(m.Vector3(*map(float, v_b)), m.Vector3(*rate))))
         self.io.writers["odom"].write(msg)
 

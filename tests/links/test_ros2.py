@@ -41,7 +41,7 @@ def _vec(x, y, z):
 CASES = {
     "nav_msgs/msg/Odometry": (
         m.Odometry(m.Header(m.Time(5, 6), "world"), "base_link",
-                   m.PoseWithCovariance(m.Pose(m.Point(1.0, -2.0, 0.5), m.Quaternion(0.1, 0.2, 0.3, 0.927)),
+                   m.PoseWithCovariance(m.Pose(m.Point(1.0, -2.0, 0.5), m.Quaternion(x=0.1, y=0.2, z=0.3, w=0.927)),
                                         [float(i) for i in range(36)]),
                    m.TwistWithCovariance(m.Twist(m.Vector3(0.1, 0.2, 0.3), m.Vector3(-0.4, 0.5, 0.6)))),
         lambda: _ref("nav_msgs/msg/Odometry", header=_header(5, 6, "world"), child_frame_id="base_link",
