@@ -105,7 +105,7 @@ def run_train(robot: str, method: str, task: str | None, num_envs: int | None, i
                 cfg.env.sim.compile = False
         else:
             if init:
-                init_ckpt = load_checkpoint(init)
+                init_ckpt = load_checkpoint(init, map_location=device)
                 if init_ckpt.get("state") is None:
                     raise click.ClickException(
                         f"--init {init}: a slim (shipped) checkpoint has no optimizer moments or environment "
@@ -141,9 +141,9 @@ def run_train(robot: str, method: str, task: str | None, num_envs: int | None, i
             if (run_path / "checkpoints").exists() and any((run_path / "checkpoints").glob("model_*.pt")):
                 raise click.ClickException(f"{run_path} already holds checkpoints: pass --resume to continue it, "
                                            "or choose another --run-dir")
-        source = init_ckpt
-        if resume and latest_checkpoint(run_path) is not None:
-            source = load_checkpoint(latest_checkpoint(run_path))
+        source, latest = init_ckpt, latest_checkpoint(run_path) if resume else None
+        if latest is not None:
+            source = load_checkpoint(latest, map_location=device)
         if source is not None:  # the task parameters the checkpoint trained with, whatever today's defaults
             cfg.env.task_cfgs = checkpoint_task_cfgs(source)
             for name, kept in cfg.env.task_cfgs.items():
@@ -154,7 +154,7 @@ def run_train(robot: str, method: str, task: str | None, num_envs: int | None, i
                     click.echo(f"{name}: keeps the checkpoint's {', '.join(changed)}")
         runner = Runner(cfg, run_path, device=device)
         if init:
-            runner.load(init, fine_tune=True)
+            runner.load(init, fine_tune=True, ckpt=init_ckpt)
             if cfg.iterations <= runner.iteration:
                 raise click.ClickException(
                     f"--init: {init} is at iteration {runner.iteration} and the run would stop at "
@@ -162,11 +162,10 @@ def run_train(robot: str, method: str, task: str | None, num_envs: int | None, i
                     f"--iterations {runner.iteration + 150} for 150 more")
             click.echo(f"fine-tuning from {init} (iteration {runner.iteration})")
         if resume:
-            ckpt = latest_checkpoint(run_path)
-            if ckpt is None:
+            if latest is None:
                 raise click.ClickException(f"--resume: no checkpoint in {run_path / 'checkpoints'}")
-            runner.load(ckpt)
-            click.echo(f"resumed {ckpt} at iteration {runner.iteration}")
+            runner.load(latest, ckpt=source)
+            click.echo(f"resumed {latest} at iteration {runner.iteration}")
     except (ConfigError, TrainError, ValueError) as exc:
         raise click.ClickException(str(exc)) from None
     lead = runner.rank == 0  # under torchrun, rank 0 alone reports (and writes logs and checkpoints)

@@ -251,13 +251,15 @@ class Runner:
         _atomic_save(self.checkpoint(snapshot), path)
         return path
 
-    def load(self, path: str | Path, fine_tune: bool = False) -> None:
+    def load(self, path: str | Path, fine_tune: bool = False, ckpt: dict | None = None) -> None:
         """Continue from checkpoint ``path``. ``fine_tune``: the config may differ from the checkpoint's (robot,
-        method, tasks and network sizes must not); config-derived env tensors come from the new config."""
-        try:
-            ckpt = torch.load(path, map_location=self.device, weights_only=False)
-        except (OSError, RuntimeError, EOFError) as exc:
-            raise TrainError(f"cannot read checkpoint {path}: {exc}") from None
+        method, tasks and network sizes must not); config-derived env tensors come from the new config. ``ckpt``:
+        the file's contents when the caller has read them already (``path`` then only names it)."""
+        if ckpt is None:
+            try:
+                ckpt = torch.load(path, map_location=self.device, weights_only=False)
+            except (OSError, RuntimeError, EOFError) as exc:
+                raise TrainError(f"cannot read checkpoint {path}: {exc}") from None
         if not isinstance(ckpt, dict) or ckpt.get("version") != CHECKPOINT_VERSION:
             raise TrainError(f"{path}: not a hypergnc checkpoint of version {CHECKPOINT_VERSION}")
         if fine_tune and "config_yaml" in ckpt:
