@@ -247,8 +247,9 @@ MUTANTS = {
         "the modulation penalty averages over the zero rows that pad the distinct embeddings"),
     "init_ignores_checkpoint": (
         "hypergnc/train/cli_train.py",
-        "            runner.load(init, fine_tune=True)\n            if cfg.iterations <= runner.iteration:",
-        "            load_checkpoint(init)\n            if cfg.iterations <= runner.iteration:",
+        "            runner.load(init, fine_tune=True, ckpt=init_ckpt)\n"
+        "            if cfg.iterations <= runner.iteration:",
+        "            pass\n            if cfg.iterations <= runner.iteration:",
         ["tests/test_cli.py::test_init_fine_tunes_a_checkpoint_with_changed_options"],
         "--init takes the checkpoint's config but trains a fresh network from iteration 0"),
     "float32_tolerance_loose": (
