@@ -3,7 +3,12 @@ PYTHON ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
 
-.PHONY: setup test demo bench lint clean
+.PHONY: setup mcu-tools test demo bench lint clean
+
+# The Cortex-M tests (firmware_ref under qemu-system-arm) need Debian's ARM toolchain and emulator: installed here
+# when missing and we may (root, or passwordless sudo); otherwise the test suite stops and says what to install.
+MCU_PACKAGES := gcc-arm-none-eabi libnewlib-arm-none-eabi qemu-system-arm
+MCU_TOOLS := arm-none-eabi-gcc arm-none-eabi-nm arm-none-eabi-size qemu-system-arm
 
 $(BIN)/hypergnc: pyproject.toml constraints.txt
 	$(PYTHON) -m venv $(VENV)
@@ -13,7 +18,17 @@ $(BIN)/hypergnc: pyproject.toml constraints.txt
 
 setup: $(BIN)/hypergnc
 
-test: setup
+mcu-tools:
+	@missing=""; for p in $(MCU_TOOLS); do command -v $$p >/dev/null || missing="$$missing $$p"; done; \
+	if [ -n "$$missing" ]; then \
+		if [ "$$(id -u)" = 0 ]; then SUDO=""; elif sudo -n true 2>/dev/null; then SUDO="sudo -n"; else \
+			echo "missing:$$missing; install: apt-get install $(MCU_PACKAGES)"; exit 0; fi; \
+		echo "installing $(MCU_PACKAGES) (missing:$$missing)"; \
+		$$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq \
+			--no-install-recommends $(MCU_PACKAGES) >/dev/null; \
+	fi
+
+test: setup mcu-tools
 	HYPERGNC_REQUIRE_ALL=1 $(BIN)/python -m pytest -q
 
 demo: setup

@@ -1,4 +1,5 @@
-/* hgnc_policy.c: see hgnc_policy.h. Only <math.h> from libc. */
+/* hgnc_policy.c: see hgnc_policy.h. Only <math.h> from libc, single precision throughout: on a single-precision
+ * FPU (Cortex-M4F) no double-precision routine is linked (tests/export/test_firmware.py checks the ELF). */
 #include "hgnc_policy.h"
 
 #include <math.h>
@@ -21,8 +22,20 @@
 #endif
 /* compile-time size checks (a negative array size fails the build) */
 typedef char hgnc_check_width[(HGNC_L0_IN <= HGNC_MAX_WIDTH && HGNC_L0_OUT <= HGNC_MAX_WIDTH &&
-                               HGNC_L1_OUT <= HGNC_MAX_WIDTH && HGNC_L0_GEN0_OUT <= HGNC_MAX_WIDTH) ? 1 : -1];
+                               HGNC_L1_OUT <= HGNC_MAX_WIDTH) ? 1 : -1];
 
+#if HGNC_COMPACT
+/* A compact bundle: no generators, the rank-1 vectors of each baked embedding (HGNC_NUM_EMBEDDINGS of them). */
+typedef struct {
+    int in, out;
+    const float *w, *b;
+    const float *vectors; /* HGNC_NUM_EMBEDDINGS x hout */
+    int hout;
+} layer_t;
+
+#define LAYER(L) {HGNC_L##L##_IN, HGNC_L##L##_OUT, hgnc_l##L##_weight, hgnc_l##L##_bias, hgnc_l##L##_vectors, \
+                  HGNC_L##L##_HEADS_OUT}
+#else
 typedef struct {
     int in, out, ngen;
     const float *w, *b;
@@ -32,8 +45,13 @@ typedef struct {
     int hout;
 } layer_t;
 
+typedef char hgnc_check_gen_width[HGNC_L0_GEN0_OUT <= HGNC_MAX_WIDTH ? 1 : -1];
 #if HGNC_L0_GEN_LAYERS > HGNC_MAX_GEN || HGNC_L1_GEN_LAYERS > HGNC_MAX_GEN
 #error "at most 3 generator layers"
+#endif
+/* Every layer has the same generator depth (the exporter writes one per layer, same config). */
+#if HGNC_L1_GEN_LAYERS != HGNC_L0_GEN_LAYERS
+#error "layers with different generator depths are not supported"
 #endif
 
 #if HGNC_L0_GEN_LAYERS == 2
@@ -50,6 +68,7 @@ typedef struct {
 #endif
 #define LAYER(L) {HGNC_L##L##_IN, HGNC_L##L##_OUT, HGNC_L##L##_GEN_LAYERS, hgnc_l##L##_weight, hgnc_l##L##_bias, \
                   GENS(L), hgnc_l##L##_heads_weight, hgnc_l##L##_heads_bias, HGNC_L##L##_HEADS_OUT}
+#endif
 
 static const layer_t LAYERS[HGNC_NUM_LAYERS] = {
     LAYER(0), LAYER(1),
@@ -58,19 +77,22 @@ static const layer_t LAYERS[HGNC_NUM_LAYERS] = {
 #endif
 };
 
-/* Every layer has the same generator depth (the exporter writes one per layer, same config). */
-#if HGNC_L1_GEN_LAYERS != HGNC_L0_GEN_LAYERS
-#error "layers with different generator depths are not supported"
-#endif
+/* tanh through one expf: about 2x faster than glibc's tanhf, absolute error < 1e-7 (x large: 1 - 0 = 1) */
+static float tanh_f(float x) { return 1.0f - 2.0f / (expf(2.0f * x) + 1.0f); }
 
-static double act_fn(int id, double x) {
-    switch (id) {
-    case 1: return tanh(x);
-    case 2: return x > 0.0 ? x : expm1(x);
-    case 3: return x > 0.0 ? x : 0.0;
-    default: return x;
-    }
+#if !HGNC_COMPACT
+static float gen_act(float x) {
+#if HGNC_GEN_ACTIVATION == 1
+    return tanh_f(x);
+#elif HGNC_GEN_ACTIVATION == 2
+    return x > 0.0f ? x : expm1f(x);
+#elif HGNC_GEN_ACTIVATION == 3
+    return x > 0.0f ? x : 0.0f;
+#else
+    return x;
+#endif
 }
+#endif
 
 void hgnc_init(hgnc_ctx_t *ctx) {
     int i;
@@ -80,68 +102,112 @@ void hgnc_init(hgnc_ctx_t *ctx) {
     ctx->ready = 0;
 }
 
-/* The eight rank-1 vectors of one layer, in double, into `heads` (q_ws, k_ws, q_wa, k_wa, q_bs, k_bs, q_ba, k_ba). */
-static void head_vectors(const layer_t *L, const float *e, double *heads) {
-    double h[2][HGNC_MAX_WIDTH];
+#if HGNC_COMPACT
+/* The baked embedding equal to e (within HGNC_EMBEDDING_MATCH per number), or -1. */
+static int find_embedding(const float *e) {
+    int k, i;
+    for (k = 0; k < HGNC_NUM_EMBEDDINGS; ++k) {
+        for (i = 0; i < HGNC_EMBEDDING_DIM; ++i) {
+            if (fabsf(e[i] - hgnc_embeddings[k * HGNC_EMBEDDING_DIM + i]) > HGNC_EMBEDDING_MATCH) break;
+        }
+        if (i == HGNC_EMBEDDING_DIM) return k;
+    }
+    return -1;
+}
+
+static const float *head_vectors(const layer_t *L, int k, float *heads) {
+    (void)heads;
+    return L->vectors + k * L->hout;
+}
+#else
+/* The eight rank-1 vectors of one layer (q_ws, k_ws, q_wa, k_wa, q_bs, k_bs, q_ba, k_ba) into `heads`. */
+static const float *head_vectors(const layer_t *L, const float *e, float *heads) {
+    float h[2][HGNC_MAX_WIDTH];
     int cur = 0, j, o, i, n = HGNC_EMBEDDING_DIM;
     for (i = 0; i < n; ++i) h[0][i] = e[i];
     for (j = 0; j < L->ngen; ++j) {
         const float *w = L->gw[j], *b = L->gb[j];
+        const int gin = L->gin[j];
         for (o = 0; o < L->gout[j]; ++o) {
-            double acc = b[o];
-            for (i = 0; i < L->gin[j]; ++i) acc += (double)w[o * L->gin[j] + i] * h[cur][i];
-            h[1 - cur][o] = act_fn(HGNC_GEN_ACTIVATION, acc);
+            const float *row = w + o * gin;
+            float acc = b[o];
+            for (i = 0; i < gin; ++i) acc += row[i] * h[cur][i];
+            h[1 - cur][o] = gen_act(acc);
         }
         cur = 1 - cur;
         n = L->gout[j];
     }
     for (o = 0; o < L->hout; ++o) {
-        double acc = L->hb[o];
-        for (i = 0; i < n; ++i) acc += (double)L->hw[o * n + i] * h[cur][i];
+        const float *row = L->hw + o * n;
+        float acc = L->hb[o];
+        for (i = 0; i < n; ++i) acc += row[i] * h[cur][i];
         heads[o] = acc;
     }
+    return heads;
 }
+#endif
 
 int hgnc_set_embedding(hgnc_ctx_t *ctx, const float *e) {
     /* Pass 1 checks the embedding and every generated vector before any weight is written, so a refused
-     * embedding keeps the previous weights; pass 2 recomputes one layer at a time and writes it (2 KB of stack
+     * embedding keeps the previous weights; pass 2 recomputes one layer at a time and writes it (1 KB of stack
      * for one layer's vectors instead of all three: set_embedding is rare, RAM is not). */
-    double heads[HGNC_MAX_HEADS];
+    float heads[HGNC_MAX_HEADS];
     int l, i, o, pass, woff = 0, boff = 0;
-    const double s = HGNC_HEAD_SCALE;
+    const float s = HGNC_HEAD_SCALE;
+#if HGNC_COMPACT
+    int which;
+#endif
     for (i = 0; i < HGNC_EMBEDDING_DIM; ++i) {
         if (!isfinite(e[i]) || e[i] < 0.0f || e[i] > 1.0f) return HGNC_ERR_EMBEDDING;
     }
+#if HGNC_COMPACT
+    which = find_embedding(e);
+    if (which < 0) return HGNC_ERR_EMBEDDING; /* not one of the baked embeddings */
+#define HGNC_HEADS_ARG which
+#else
+#define HGNC_HEADS_ARG e
+#endif
     for (pass = 0; pass < 2; ++pass) {
         for (l = 0; l < HGNC_NUM_LAYERS; ++l) {
             const layer_t *L = &LAYERS[l];
             const int O = L->out, I = L->in;
-            const double *q_ws = heads, *k_ws = q_ws + O, *q_wa = k_ws + I, *k_wa = q_wa + O;
-            const double *q_bs = k_wa + I, *k_bs = q_bs + O, *q_ba = k_bs + 1, *k_ba = q_ba + O;
-            head_vectors(L, e, heads);
+            const float *q_ws = head_vectors(L, HGNC_HEADS_ARG, heads), *k_ws = q_ws + O, *q_wa = k_ws + I;
+            const float *k_wa = q_wa + O, *q_bs = k_wa + I, *k_bs = q_bs + O, *q_ba = k_bs + 1, *k_ba = q_ba + O;
             if (pass == 0) {
                 for (i = 0; i < L->hout; ++i) {
-                    if (!isfinite(heads[i])) return HGNC_ERR_NUMERIC;
+                    if (!isfinite(q_ws[i])) return HGNC_ERR_NUMERIC;
                 }
                 continue;
             }
             for (o = 0; o < O; ++o) {
-                double folded = 0.0; /* first layer: b - W_dyn * mean / (std + eps) */
+                const float *w0 = L->w + o * I;
+                const float sq = s * q_ws[o], sa = s * q_wa[o];
+                float folded = 0.0f, folded_err = 0.0f; /* first layer: W_dyn * mean / (std + eps), compensated */
                 for (i = 0; i < I; ++i) {
-                    double w = (double)L->w[o * I + i] * (1.0 + s * q_ws[o] * k_ws[i]) + s * q_wa[o] * k_wa[i];
+                    /* W (1 + s q k) + s q' k' as two fused multiply-adds (one instruction each on the FPU):
+                     * W + W (s q k) does not round 1 + s q k, which loses the bits of a small s q k */
+                    float w = fmaf(sa, k_wa[i], fmaf(w0[i], sq * k_ws[i], w0[i]));
                     if (l == 0) {
-                        w /= (double)hgnc_norm_std[i] + (double)HGNC_NORM_EPS;
-                        folded += w * (double)hgnc_norm_mean[i];
+                        w /= hgnc_norm_std[i] + HGNC_NORM_EPS;
+                        /* the folded bias cancels (b - sum w mean): the product's rounding error, exact through
+                         * fmaf, and the sum's (Fast2Sum ordering is not known: Knuth's TwoSum) are carried */
+                        {
+                            const float p = w * hgnc_norm_mean[i], pe = fmaf(w, hgnc_norm_mean[i], -p);
+                            const float t = folded + p, bp = t - folded;
+                            folded_err += ((folded - (t - bp)) + (p - bp)) + pe;
+                            folded = t;
+                        }
                     }
-                    ctx->weight[woff + i * O + o] = (float)w;
+                    ctx->weight[woff + i * O + o] = w;
                 }
-                ctx->bias[boff + o] = (float)((double)L->b[o] * (1.0 + s * q_bs[o] * k_bs[0]) + s * q_ba[o] * k_ba[0]
-                                              - folded);
+                ctx->bias[boff + o] = fmaf(s * q_ba[o], k_ba[0], fmaf(L->b[o], s * q_bs[o] * k_bs[0], L->b[o]))
+                                      - folded - folded_err;
             }
             woff += I * O;
             boff += O;
         }
     }
+#undef HGNC_HEADS_ARG
     for (i = 0; i < HGNC_EMBEDDING_DIM; ++i) ctx->embedding[i] = e[i];
     ctx->ready = 1;
     return HGNC_OK;
@@ -149,8 +215,7 @@ int hgnc_set_embedding(hgnc_ctx_t *ctx, const float *e) {
 
 static float act_f(float x) {
 #if HGNC_ACTIVATION == 1
-    /* tanh through one expf: about 2x faster than glibc's tanhf, absolute error < 1e-7 (x large: 1 - 0 = 1) */
-    return 1.0f - 2.0f / (expf(2.0f * x) + 1.0f);
+    return tanh_f(x);
 #elif HGNC_ACTIVATION == 2
     return x > 0.0f ? x : expm1f(x);
 #elif HGNC_ACTIVATION == 3

@@ -15,6 +15,10 @@
 
 #include "policy.h"
 
+#ifndef HGNC_COMPACT
+#define HGNC_COMPACT 0 /* 1: a compact bundle (only its baked embeddings, no generators on the device) */
+#endif
+
 #define HGNC_OK 0
 #define HGNC_ERR_EMBEDDING (-1)   /* not finite or outside [0, 1]: the previous weights are kept */
 #define HGNC_ERR_NOT_READY (-2)   /* hgnc_act before a successful hgnc_set_embedding */

@@ -27,7 +27,7 @@ static uint32_t now_ms(void *user) {
 
 static void print_outputs(void) {
     int i;
-    for (i = 0; i < HGNC_NUM_OUTPUTS; ++i) printf(" %.9g", last_set[i]);
+    for (i = 0; i < HGNC_NUM_OUTPUTS; ++i) printf(" %.9g", (double)last_set[i]);
     printf("\n");
 }
 

@@ -1,5 +1,6 @@
 """firmware_ref/: the C policy against the NumPy runtime on the golden vectors, and the C thruster board against the
-Python codec and board emulator. Builds with make (skipped where no C compiler is installed)."""
+Python codec and board emulator, on the host and on Cortex-M4F / Cortex-M7 under qemu-system-arm (semihosting).
+Builds with make (skipped where no C compiler or ARM toolchain is installed; ``make test`` installs them)."""
 
 from __future__ import annotations
 
@@ -11,6 +12,8 @@ import numpy as np
 import pytest
 from conftest import ROOT, STRICT
 
+from hypergnc.export import firmware as mcu
+from hypergnc.export.verify import FLOAT32_TOLERANCE
 from hypergnc.hil import can_board
 from hypergnc.links import can as hcan
 from hypergnc.runtime import Policy
@@ -23,6 +26,12 @@ HAVE_CC = shutil.which("cc") is not None and shutil.which("make") is not None
 if STRICT and not HAVE_CC:
     raise RuntimeError("make test needs a C compiler (cc) and make for the C policy and board tests")
 pytestmark = pytest.mark.skipif(not HAVE_CC, reason="needs a C compiler and make")
+MISSING_MCU = mcu.toolchain_missing()
+if STRICT and MISSING_MCU:
+    raise RuntimeError(f"make test needs {', '.join(MISSING_MCU)} for the Cortex-M tests (Debian packages "
+                       f"{' '.join(mcu.DEBIAN_PACKAGES)}; `make test` installs them as root)")
+needs_mcu = pytest.mark.skipif(bool(MISSING_MCU), reason=f"needs {', '.join(MISSING_MCU)}")
+TARGETS = ["host", pytest.param("m4f", marks=needs_mcu), pytest.param("m7", marks=needs_mcu)]
 
 
 def _build(tmp: Path, bundle: Path, sanitize: bool = False) -> Path:
@@ -34,28 +43,63 @@ def _build(tmp: Path, bundle: Path, sanitize: bool = False) -> Path:
     return Path(f"{build}-san") if sanitize else build
 
 
-def _run(prog: Path, text: str) -> list[str]:
-    proc = subprocess.run([str(prog)], input=text, capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 0, proc.stderr
-    return proc.stdout.splitlines()
+class Program:
+    """One test driver (policy_test or board_test) on the host or on a Cortex-M target under QEMU."""
+
+    def __init__(self, build: Path, name: str, target: str = "host") -> None:
+        self.target = target
+        self.path = build / name if target == "host" else build / target / f"{name}.elf"
+
+    def __call__(self, text: str) -> list[str]:
+        if self.target != "host":
+            return mcu.run(self.target, self.path, text).splitlines()
+        proc = subprocess.run([str(self.path)], input=text, capture_output=True, text=True, timeout=120)
+        assert proc.returncode == 0, proc.stderr
+        return proc.stdout.splitlines()
 
 
-def _fmt(values) -> str:
-    return " ".join(f"{float(v):.9g}" for v in values)
+_BUILDS: dict = {}
 
 
-@pytest.fixture(scope="module", params=sorted(BUNDLES))
+def _programs(tmp: Path, bundle: Path, target: str, sanitize: bool = False) -> tuple[Program, Program]:
+    """(policy_test, board_test) for ``target``; the host build with the sanitizers if asked. Built once per
+    (bundle, target) per session."""
+    key = (bundle, target, sanitize)
+    if key not in _BUILDS:
+        if target == "host":
+            build = _build(tmp, bundle, sanitize)
+        else:
+            build = mcu.build(bundle, tmp / "mcu", targets=(target,))
+        _BUILDS[key] = build
+    build = _BUILDS[key]
+    return Program(build, "policy_test", target), Program(build, "board_test", target)
+
+
+def _hex(values) -> str:
+    """float32 bit patterns, the drivers' exact number format (firmware_ref/test/hexio.h)."""
+    return " ".join(f"{b:08x}" for b in np.asarray(values, dtype=np.float32).reshape(-1).view(np.uint32))
+
+
+def _unhex(words) -> np.ndarray:
+    return np.array([int(w, 16) for w in words], dtype=np.uint32).view(np.float32).astype(np.float64)
+
+
+@pytest.fixture(scope="module", params=[(b, t) for b in sorted(BUNDLES) for t in ("host", "m4f", "m7")],
+                ids=lambda p: f"{p[0]}-{p[1]}")
 def built(request, tmp_path_factory):
-    bundle = BUNDLES[request.param]
-    return bundle, _build(tmp_path_factory.mktemp(request.param), bundle)
+    name, target = request.param
+    if target != "host" and MISSING_MCU:
+        pytest.skip(f"needs {', '.join(MISSING_MCU)}")
+    bundle = BUNDLES[name]
+    return bundle, _programs(tmp_path_factory.mktemp(f"{name}-{target}"), bundle, target)[0]
 
 
 def _parity_script(golden, n_obs=None) -> str:
     lines = []
     obs = golden["observations"][:n_obs]
     for e in golden["embeddings"]:
-        lines.append("E " + _fmt(e))
-        lines += ["O " + _fmt(o) for o in obs]
+        lines.append("E " + _hex(e))
+        lines += ["O " + _hex(o) for o in obs]
     return "\n".join(lines) + "\n"
 
 
@@ -66,17 +110,23 @@ def _parse(lines):
         if tag == "E":
             sets.append(int(rc))
         elif tag == "A":
-            acts.append((int(rc), np.array(vals, dtype=np.float64)))
+            acts.append((int(rc), _unhex(vals)))
         elif tag == "R":
-            raws.append((int(rc), np.array(vals, dtype=np.float64)))
+            raws.append((int(rc), _unhex(vals)))
     return sets, acts, raws
 
 
 def test_c_policy_matches_the_numpy_runtime_on_the_golden_vectors(built):
-    bundle, build = built
+    """Every golden embedding from scratch and every golden observation: the raw command within float32's bound
+    (FLOAT32_TOLERANCE, as ONNX Runtime's float32 path) of the NumPy runtime (float64) and of the golden file.
+
+    The C policy is single precision throughout, set_embedding included (no soft-float on a single-precision FPU);
+    measured: 3.1e-5 (Floating Platform, one steep golden observation; p99 2.9e-6) and 4.5e-6 (Int-Ball2), alike on
+    the host and under QEMU. A wrong weight, bias, activation or fold moves the outputs by 1e-2 and more."""
+    bundle, program = built
     golden = load_golden(bundle)
     policy = Policy.load(bundle)
-    sets, acts, raws = _parse(_run(build / "policy_test", _parity_script(golden)))
+    sets, acts, raws = _parse(program(_parity_script(golden)))
     n_e, n_o = len(golden["embeddings"]), len(golden["observations"])
     assert sets == [0] * n_e and len(raws) == n_e * n_o
     c_raw = np.array([r for _, r in raws]).reshape(n_e, n_o, -1)
@@ -85,23 +135,24 @@ def test_c_policy_matches_the_numpy_runtime_on_the_golden_vectors(built):
     for i, e in enumerate(golden["embeddings"]):  # set_embedding included: every embedding from scratch
         policy.set_embedding(e)
         ref_raw[i] = [policy.act_raw(o) for o in golden["observations"]]
-    assert np.abs(c_raw - ref_raw).max() <= 1e-5
-    assert np.abs(c_raw - golden["raw"]).max() <= 1e-5
+    assert np.abs(c_raw - ref_raw).max() <= FLOAT32_TOLERANCE
+    assert np.abs(c_raw - golden["raw"]).max() <= FLOAT32_TOLERANCE
+    assert np.median(np.abs(c_raw - ref_raw)) <= 1e-6  # the bound is for a few steep points, not the typical one
     if policy.binary:
-        clear = np.abs(golden["raw"] - policy.threshold) > 1e-5  # not on the threshold itself
+        clear = np.abs(golden["raw"] - policy.threshold) > FLOAT32_TOLERANCE  # not on the threshold itself
         assert np.array_equal(c_act[clear], golden["actions"][clear])
     else:
-        assert np.abs(c_act - golden["actions"]).max() <= 1e-5
+        assert np.abs(c_act - golden["actions"]).max() <= FLOAT32_TOLERANCE
 
 
 def test_invalid_embedding_is_refused_and_keeps_the_weights(built):
-    bundle, build = built
+    bundle, program = built
     golden = load_golden(bundle)
-    obs = "O " + _fmt(golden["observations"][3])
-    e = "E " + _fmt(golden["embeddings"][1])
-    bad_obs = "O " + " ".join(["nan"] + ["0"] * (golden["observations"].shape[1] - 1))
-    lines = _run(build / "policy_test", "\n".join([
-        obs, e, obs, "E 0.5 0.5 1.5 0 0", obs, "E nan 0 0 0 0", obs, "E -0.1 0 0 0 0", obs, bad_obs, "I"]) + "\n")
+    obs = "O " + _hex(golden["observations"][3])
+    e = "E " + _hex(golden["embeddings"][1])
+    bad_obs = "O " + _hex([np.nan] + [0.0] * (golden["observations"].shape[1] - 1))
+    lines = program("\n".join([obs, e, obs, "E " + _hex([0.5, 0.5, 1.5, 0, 0]), obs, "E " + _hex([np.nan, 0, 0, 0, 0]),
+                                obs, "E " + _hex([-0.1, 0, 0, 0, 0]), obs, bad_obs, "I"]) + "\n")
     sets, acts, raws = _parse(lines[:-1])
     assert acts[0][0] == -2 and not acts[0][1].any()  # not ready before the first embedding
     assert sets == [0, -1, -1, -1]
@@ -111,12 +162,53 @@ def test_invalid_embedding_is_refused_and_keeps_the_weights(built):
     assert int(info[5]) <= 16 * 1024  # the context (dynamic weights) fits the 16 KB RAM budget
 
 
+def test_c_policy_refuses_overflowing_observations(built):
+    """Issue item 11: |obs| >= 1e38 is finite but overflows the first layer: the C policy returned HGNC_OK with
+    NaN commands. Now HGNC_ERR_OUTPUT (-5) and all off; an ordinary observation after it acts again."""
+    bundle, program = built
+    golden = load_golden(bundle)
+    obs = np.array(golden["observations"][0], dtype=np.float64)
+    huge = np.full_like(obs, 3e38)
+    script = "E " + _hex(golden["embeddings"][0]) + "\nO " + _hex(huge) + "\nO " + _hex(obs) + "\n"
+    sets, acts, raws = _parse(program(script))
+    assert sets == [0]
+    assert acts[0][0] == -5 and not acts[0][1].any() and np.isfinite(acts[0][1]).all()
+    assert acts[1][0] == 0
+
+
+@needs_mcu
+def test_m4f_image_links_no_double_precision_routine(tmp_path):
+    """On a single-precision FPU every double operation is a soft-float call (the double-precision set_embedding
+    linked 13 of them, ~17 M instructions a call): the linked Cortex-M4F images have none."""
+    build = _programs(tmp_path, BUNDLES["intball2"], "m4f")[0].path.parent
+    for elf in ("policy_test.elf", "bench.elf"):
+        assert mcu.double_precision_symbols(build / elf) == [], elf
+    # the check itself sees them: a double multiply in a test translation unit links __aeabi_dmul
+    src = tmp_path / "d.c"
+    src.write_text("volatile double x = 3.0, y;\nint main(void) { y = x * x; return 0; }\n")
+    elf = tmp_path / "d.elf"
+    subprocess.run([mcu.ARM_CC, "-mcpu=cortex-m4", "-mthumb", "-mfloat-abi=hard", "-mfpu=fpv4-sp-d16",
+                    "--specs=nosys.specs", str(src), "-o", str(elf)], check=True, capture_output=True)
+    assert "__aeabi_dmul" in mcu.double_precision_symbols(elf)
+
+
 def _board_emulator_outputs(b: can_board.BoardEmulator):
     return [float(x) for x in b.outputs]
 
 
-def test_board_decodes_the_python_codec_frames_like_the_emulator(tmp_path):
-    build = _build(tmp_path, BUNDLES["floating_platform"])
+@pytest.fixture(scope="module", params=TARGETS)
+def board(request, tmp_path_factory):
+    """board_test on each target (the host build under AddressSanitizer + UBSan)."""
+    target = request.param
+    return _programs(tmp_path_factory.mktemp(f"board-{target}"), BUNDLES["floating_platform"], target,
+                     sanitize=target == "host")[1]
+
+
+def _board_emulator_outputs(b: can_board.BoardEmulator):
+    return [float(x) for x in b.outputs]
+
+
+def test_board_decodes_the_python_codec_frames_like_the_emulator(board):
     frames = []  # (now_ms, id, data)
     t = 0
     for seq in range(1, 40):
@@ -145,7 +237,7 @@ def test_board_decodes_the_python_codec_frames_like_the_emulator(tmp_path):
                 rc = 0
             py.append(("F", emu.state, _board_emulator_outputs(emu), rc))
     script.append("S")
-    lines = _run(build / "board_test", "\n".join(script) + "\n")
+    lines = board("\n".join(script) + "\n")
     expired_seen = False
     for line, ref in zip(lines[:-1], py):
         parts = line.split()
@@ -163,8 +255,7 @@ def test_board_decodes_the_python_codec_frames_like_the_emulator(tmp_path):
     assert st == emu.status() and st.rejected >= 1 and st.expired >= 1
 
 
-def test_random_frames_never_set_outputs_unless_valid_and_sanitizers_run_clean(tmp_path):
-    build = _build(tmp_path, BUNDLES["floating_platform"], sanitize=True)
+def test_random_frames_never_set_outputs_unless_valid(board):
     rng = np.random.default_rng(0)
     script, valid = [], []
     for k in range(3000):
@@ -178,8 +269,9 @@ def test_random_frames_never_set_outputs_unless_valid_and_sanitizers_run_clean(t
             valid.append(True)
         except hcan.FrameError:
             valid.append(False)
-    lines = _run(build / "board_test", "\n".join(script) + "\n")
+    lines = board("\n".join(script) + "\n")
     emu = can_board.BoardEmulator()
+    assert len(lines) == len(script)
     for k, line in enumerate(lines):
         parts = line.split()
         rc, outs = int(parts[1]), np.array(parts[3:], dtype=np.float64)
@@ -188,18 +280,20 @@ def test_random_frames_never_set_outputs_unless_valid_and_sanitizers_run_clean(t
         if not valid[k]:
             assert rc == -1 and not outs.any()
         assert np.allclose(outs, emu.outputs, atol=1e-6)
-    # the policy under the sanitizers too
+
+
+def test_policy_runs_clean_under_the_sanitizers(tmp_path):
     golden = load_golden(BUNDLES["floating_platform"])
-    sets, acts, raws = _parse(_run(build / "policy_test", _parity_script(golden, n_obs=8)))
+    program = _programs(tmp_path, BUNDLES["floating_platform"], "host", sanitize=True)[0]
+    sets, acts, raws = _parse(program(_parity_script(golden, n_obs=8)))
     assert sets == [0] * len(golden["embeddings"])
     assert np.abs(np.array([r for _, r in raws]).reshape(len(golden["embeddings"]), 8, -1)
-                  - golden["raw"][:, :8]).max() <= 1e-5
+                  - golden["raw"][:, :8]).max() <= FLOAT32_TOLERANCE
 
 
-def test_c_board_per_output_ttl_restart_and_extended_ids(tmp_path):
+def test_c_board_per_output_ttl_restart_and_extended_ids(board):
     """Issue items 7, 9, 10 in the C board, frame for frame against the Python emulator: a duty half renews only its
     half; a restarted loop (seq from 1) is obeyed once every output is off; an extended id is ignored."""
-    build = _build(tmp_path, BUNDLES["floating_platform"], sanitize=True)
     lo, hi = hcan.encode_thruster_cmd([1.0] * 8, 1, 100, binary=False)
     events = [(0, hcan.ID_THRUSTER_CMD, lo), (0, hcan.ID_THRUSTER_CMD, hi)]
     for k in range(2, 8):
@@ -219,7 +313,8 @@ def test_c_board_per_output_ttl_restart_and_extended_ids(tmp_path):
             script.append(f"F {now} {can_id:x} {data.hex()}")
             got = emu.receive(data, now, extended=bool(can_id & 0x80000000))
             ref.append((emu.state, list(emu.outputs), {True: 1, False: -1, None: 0}[got]))
-    lines = _run(build / "board_test", "\n".join(script) + "\n")
+    lines = board("\n".join(script) + "\n")
+    assert len(lines) == len(ref)
     for line, (state, outs, rc) in zip(lines, ref):
         parts = line.split()
         if parts[0] == "F":
@@ -232,17 +327,3 @@ def test_c_board_per_output_ttl_restart_and_extended_ids(tmp_path):
     assert ref[-2][1] == [1.0] * 8 and ref[-1][2] == 0  # restart obeyed; extended ignored, outputs unchanged
     half = ref[3]  # after the first tick with only the low half renewed
     assert half[1][:4] == [1.0] * 4
-
-
-def test_c_policy_refuses_overflowing_observations(tmp_path):
-    """Issue item 11: |obs| >= 1e38 is finite but overflows the first layer: the C policy returned HGNC_OK with
-    NaN commands. Now HGNC_ERR_OUTPUT (-5) and all off; an ordinary observation after it acts again."""
-    build = _build(tmp_path, BUNDLES["floating_platform"], sanitize=True)
-    golden = load_golden(BUNDLES["floating_platform"])
-    obs = np.array(golden["observations"][0], dtype=np.float64)
-    huge = np.full_like(obs, 3e38)
-    script = "E " + _fmt(golden["embeddings"][0]) + "\nO " + _fmt(huge) + "\nO " + _fmt(obs) + "\n"
-    sets, acts, raws = _parse(_run(build / "policy_test", script))
-    assert sets == [0]
-    assert acts[0][0] == -5 and not acts[0][1].any() and np.isfinite(acts[0][1]).all()
-    assert acts[1][0] == 0
