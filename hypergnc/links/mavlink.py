@@ -44,7 +44,7 @@ import numpy as np
 
 from hypergnc.rotation import quat_rotate as _rotate
 from hypergnc.rotation import quat_yaw
-from hypergnc.runtime.transport import ArmRequest, MissionRequest, StateSample, Transport
+from hypergnc.runtime.transport import ArmRequest, MissionRequest, StampOrder, StateSample, Transport
 
 os.environ.setdefault("MAVLINK20", "1")
 
@@ -116,7 +116,8 @@ MAX_DATAGRAMS_PER_POLL = 4096  # a flood cannot hold the loop: at most this many
 POLL_BUDGET_S = 0.005  # ... or this long per poll; the rest waits for the next cycle (their arrival time is kept)
 RESYNC_S = 1.0  # [s] after this long without an accepted state, a backwards time_usec is taken (source restart)
 PLANAR_LIMITS = {"z": 10.0, "vz": 5.0, "tilt": 0.2, "roll_pitch_rate": 5.0}  # [m, m/s, rad, rad/s] 3-DOF sanity
-MAX_COMMANDS_PER_POLL = 8  # COMMAND_LONGs acted on per poll; more are dropped and counted
+MAX_COMMANDS_PER_POLL = 8  # COMMAND_LONGs acted on per poll; more are dropped and counted (never a DISARM)
+MAX_QUEUED_STATES = 64  # states kept between two polls (the newest is flown); older ones are dropped
 SIGNING_WINDOW = 6000 * 1000  # [10 µs] a new signing stream may be at most 1 minute behind our clock
 _SIGNING_EPOCH = 1420070400.0  # MAVLink 2 signing timestamps: 10 µs units since 2015-01-01 00:00 UTC
 
@@ -139,32 +140,110 @@ def verify_signature(key: bytes, msgbuf: bytes) -> tuple[bool, int, int]:
     return hmac.compare_digest(digest, bytes(msgbuf[-6:])), link_id, timestamp
 
 
+STATE_FILE_MAX_BYTES = 1 << 20  # a replay-state file larger than this is not ours: refused, never read whole
+
+
+def read_small_file(path: Path, what: str, max_bytes: int = STATE_FILE_MAX_BYTES) -> bytes:
+    """The bytes of a small regular file, read with a bound (a FIFO, a device or a huge file is refused, not read);
+    ValueError naming the file otherwise."""
+    import stat
+
+    try:
+        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_NOFOLLOW", 0))
+    except OSError as exc:
+        raise ValueError(f"{what} {path} cannot be opened ({exc.strerror or exc})") from None
+    try:
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode):
+            raise ValueError(f"{what} {path} is not a regular file")
+        if st.st_size > max_bytes:
+            raise ValueError(f"{what} {path} is {st.st_size} bytes (at most {max_bytes}): not a state file")
+        data = os.read(fd, max_bytes + 1)
+    finally:
+        os.close(fd)
+    if len(data) > max_bytes:
+        raise ValueError(f"{what} {path} grew past {max_bytes} bytes while read")
+    return data
+
+
+def _stamp48(value, what: str) -> int:
+    if type(value) is not int or not 0 <= value < 1 << 48:  # also refuses 1e999, true and "12"
+        raise ValueError(f"{what} must be an integer in 0..2^48-1, got {value!r}"[:120])
+    return value
+
+
 class SigningState:
     """Replay protection for signed MAVLink 2 that survives restarts.
 
     A stream is (link_id, system, component). A signed packet is accepted only after its signature checks out, and
-    only if its timestamp is newer than the newest accepted on that stream (a new stream: not more than a minute
-    behind our clock). Nothing is recorded for a packet whose signature fails, so a forged packet cannot block later
-    genuine ones. With ``path`` the table and our outgoing timestamp are written atomically after every accepted
-    command and on close, so a command captured before a restart is still a replay after it.
+    only if its timestamp is newer than the newest accepted on that stream; a new stream may be at most a minute
+    behind our clock and never older than when this daemon started (a command captured before a restart is old,
+    whatever the file says). Nothing is recorded for a packet whose signature fails, so a forged packet cannot block
+    later genuine ones. With ``path`` the table and our outgoing timestamp are written atomically after every
+    accepted command and on close, sealed with an HMAC of ``key``, so a command captured before a restart is still a
+    replay after it even when our clock went back.
+
+    A missing, empty, unreadable or unsealed file (deleted, reset by hand, another key's) sets ``lost``: the link
+    then refuses every ARM, and says why, unless ``new_key`` (the operator's word that this key was never used).
     """
 
-    def __init__(self, path: str | Path | None = None) -> None:
+    def __init__(self, path: str | Path | None = None, key: bytes | None = None, new_key: bool = False,
+                 start: int | None = None) -> None:
         self.path = Path(path) if path else None
+        self.key = key
         self.streams: dict[tuple[int, int, int], int] = {}
         self.tx_timestamp = 0
-        if self.path is not None and self.path.exists():
-            import json
+        self.start = signing_now() if start is None else int(start)
+        self.lost = ""  # why the replay state cannot be trusted (ARM refused while set)
+        self.save_error = ""  # the last save's failure (ARM refused until a save works again)
+        if self.path is None:
+            return
+        try:
+            problem = self._load()
+        except ValueError as exc:
+            problem = str(exc)
+        if problem and not new_key:
+            self.lost = problem
+        elif problem:
+            self.streams, self.tx_timestamp = {}, 0
 
-            try:
-                data = json.loads(self.path.read_text())
-                self.tx_timestamp = int(data.get("tx_timestamp", 0))
-                for k, v in data.get("streams", {}).items():
-                    link, sysid, compid = (int(x) for x in k.split(":"))
-                    self.streams[(link, sysid, compid)] = int(v)
-            except (ValueError, TypeError, AttributeError) as exc:
-                raise ValueError(f"signing state {self.path} is unreadable ({exc}); remove it only if no captured "
-                                 "command can be replayed (it holds the replay table)") from None
+    def _seal(self, body: str) -> str:
+        import hashlib
+        import hmac
+
+        return hmac.new(self.key or b"", b"HGNC-REPLAY-STATE" + body.encode(), hashlib.sha256).hexdigest()
+
+    def _load(self) -> str:
+        """'' when the file holds a sealed table, else why not (the table is left empty)."""
+        import hmac
+        import json
+
+        if not self.path.exists() and not self.path.is_symlink():
+            return f"replay state {self.path} is missing"
+        raw = read_small_file(self.path, "replay state")
+        try:
+            data = json.loads(raw.decode())
+            if not isinstance(data, dict):
+                raise TypeError("not a JSON object")
+            body, mac = data.get("body"), data.get("hmac")
+            if not isinstance(body, str) or not isinstance(mac, str):
+                return f"replay state {self.path} is not sealed (empty, reset or written by hand)"
+            if self.key is not None and not hmac.compare_digest(mac, self._seal(body)):
+                return f"replay state {self.path} is not sealed with this key (altered, or another key's)"
+            table = json.loads(body)
+            if not isinstance(table, dict) or not isinstance(table.get("streams", {}), dict):
+                raise TypeError("no streams table")
+            tx = _stamp48(table.get("tx_timestamp", 0), "tx_timestamp")
+            streams = {}
+            for k, v in table.get("streams", {}).items():
+                link, sysid, compid = (int(x) for x in str(k).split(":"))
+                streams[(link, sysid, compid)] = _stamp48(v, f"stream {k}")
+        except (ValueError, TypeError, AttributeError, UnicodeDecodeError) as exc:
+            raise ValueError(f"replay state {self.path} is unreadable ({exc})"[:300]) from None
+        if not streams and not tx:
+            return f"replay state {self.path} is empty"
+        self.streams, self.tx_timestamp = streams, tx
+        return ""
 
     def floor(self) -> int:
         """Our clock for the new-stream rule: never behind what we have seen or sent."""
@@ -178,18 +257,39 @@ class SigningState:
             return False, "replayed or old signing timestamp"
         if last is None and timestamp + SIGNING_WINDOW < self.floor():
             return False, "signing timestamp more than a minute old"
+        if last is None and timestamp < self.start:
+            return False, "signing timestamp from before this daemon started"
         self.streams[key] = timestamp
         return True, ""
 
+    def arm_refusal(self) -> str:
+        """Why an ARM must be refused now ('' when it may act)."""
+        if self.lost:
+            return (f"{self.lost}: a captured command could be replayed; restart with --new-key only if this key "
+                    "was never used (or re-key)")
+        if self.save_error:
+            return f"replay state cannot be saved ({self.save_error})"
+        return ""
+
     def save(self) -> None:
-        if self.path is None:
-            return
+        """Write the sealed table atomically; OSError when it cannot (``save_error`` says why until one works)."""
+        if self.path is None or self.lost:
+            return  # a lost table is not rewritten: the next start must still know it was lost
         import json
 
+        body = json.dumps({"tx_timestamp": self.tx_timestamp,
+                           "streams": {f"{a}:{b}:{c}": v for (a, b, c), v in self.streams.items()}})
         tmp = self.path.with_name(self.path.name + ".tmp")
-        tmp.write_text(json.dumps({"tx_timestamp": self.tx_timestamp,
-                                   "streams": {f"{a}:{b}:{c}": v for (a, b, c), v in self.streams.items()}}))
-        os.replace(tmp, self.path)
+        try:
+            with open(tmp, "w") as f:
+                f.write(json.dumps({"body": body, "hmac": self._seal(body)}))
+                f.flush()
+                os.fsync(f.fileno())
+            os.replace(tmp, self.path)
+        except OSError as exc:
+            self.save_error = exc.strerror or str(exc)
+            raise
+        self.save_error = ""
 
 
 def _parse_udp_url(url: str):
@@ -204,17 +304,35 @@ def _parse_udp_url(url: str):
     return None
 
 
+RECV_BUFFER_BYTES = 8 << 20  # asked of the kernel (capped at net.core.rmem_max): a flood's backlog fits in it
+
+
+def parse_peer(text: str) -> tuple[str, int]:
+    """HOST:PORT (an IPv4 address or a name) of the operator's chosen output peer."""
+    host, _, port = str(text).rpartition(":")
+    try:
+        if not host or not 0 < int(port) < 65536:
+            raise ValueError
+        return host, int(port)
+    except ValueError:
+        raise ValueError(f"peer {text!r}: expected HOST:PORT") from None
+
+
 class _UdpEndpoint:
     """One UDP socket. Every datagram is read with its kernel arrival time (SO_TIMESTAMPNS), so a datagram read late
-    (a loop stall, a flood ahead of it) keeps the age it really has. ``udpin``: replies go to the single peer that
-    last sent an accepted message (no list of clients that grows with every sender)."""
+    (a loop stall, a flood ahead of it) keeps the age it really has. Where commands and replies go is
+    ``MavlinkTransport``'s rule (``_move_peer``): a fixed peer (``udpout``, or ``peer``) never moves."""
 
-    def __init__(self, mode: str, host: str, port: int) -> None:
+    def __init__(self, mode: str, host: str, port: int, peer: tuple[str, int] | None = None) -> None:
         import socket
 
         self.socket_mod = socket
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.setblocking(False)
+        try:  # a large receive buffer: a flood between two reads must not push the operator's DISARM out
+            self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RECV_BUFFER_BYTES)
+        except OSError:
+            pass
         # Linux's SO_TIMESTAMPNS (= SCM_TIMESTAMPNS = 35); Python's socket module does not name it. Elsewhere the
         # arrival time is the read time (a backlog then reads fresher than it is; documented in docs/safety.md).
         self._so_ts = getattr(socket, "SO_TIMESTAMPNS", 35 if sys.platform.startswith("linux") else None)
@@ -235,7 +353,9 @@ class _UdpEndpoint:
         except OSError as exc:
             self.sock.close()
             raise RuntimeError(f"cannot open MAVLink UDP {mode} {host}:{port} ({exc})") from None
-        self.fixed_peer = mode == "out"
+        if peer is not None:
+            self.peer = peer
+        self.fixed_peer = mode == "out" or peer is not None
 
     def recv(self):
         """One datagram (data, arrival time on time.monotonic(), address) or None when the socket is empty."""
@@ -260,6 +380,12 @@ class _UdpEndpoint:
         if not self.fixed_peer:
             self.peer = addr
 
+    def readable(self, timeout: float) -> bool:
+        import select
+
+        r, _, _ = select.select([self.sock], [], [], max(0.0, timeout))
+        return bool(r)
+
     def write(self, buf) -> None:
         if self.peer is not None:
             self.sock.sendto(bytes(buf), self.peer)
@@ -277,6 +403,8 @@ class _StreamEndpoint:
     def recv(self):
         data = self.conn.recv(4096)
         return (bytes(data), time.monotonic(), None) if data else None
+
+    fixed_peer = True  # a byte stream has one peer
 
     def accept_peer(self, addr) -> None:
         pass
@@ -302,7 +430,8 @@ class MavlinkTransport(Transport):
     def __init__(self, url: str, dof: int, num_thrusters: int = 8, key: bytes | None = None,
                  sign_state: bool = False, system_id: int = 1, target_system: int = 0,
                  clock_synced: bool = False, component_id: int = 1, allowed_senders=None,
-                 signing_state_path: str | Path | None = None) -> None:
+                 signing_state_path: str | Path | None = None, peer: str | None = None,
+                 new_key: bool = False) -> None:
         super().__init__()
         if num_thrusters > 8:
             raise ValueError("SET_ACTUATOR_CONTROL_TARGET carries 8 controls")
@@ -322,11 +451,14 @@ class MavlinkTransport(Transport):
         self.signed = key is not None
         self.sign_state = sign_state
         udp = _parse_udp_url(url)
-        self.endpoint = _UdpEndpoint(*udp) if udp else _StreamEndpoint(url, system_id)
+        fixed = parse_peer(peer) if peer else None
+        if fixed is not None and udp is None:
+            raise ValueError("--peer is for UDP links (udpin:/udpout:)")
+        self.signing = SigningState(signing_state_path, key, new_key) if key is not None else None
+        self.endpoint = _UdpEndpoint(*udp, peer=fixed) if udp else _StreamEndpoint(url, system_id)
         self.datagrams = udp is not None
         self._stream_parser = None if udp else self._new_parser()
         self.mav = self.mavlink.MAVLink(self.endpoint, self.system_id, self.component_id)
-        self.signing = SigningState(signing_state_path) if key is not None else None
         if key is not None:
             self.mav.signing.secret_key = key
             self.mav.signing.sign_outgoing = True
@@ -336,12 +468,20 @@ class MavlinkTransport(Transport):
             self.warnings.append("MAVLink commands are not authenticated (no --key): anyone on this link can arm")
         if self.allowed_senders is None:
             self.warnings.append("MAVLink commands are accepted from any system id (no --ground-system)")
+        if not self.endpoint.fixed_peer:
+            self.warnings.append(
+                "udpin without --peer: thruster commands and replies go to " + (
+                    "the sender of the last valid signed message" if key is not None else
+                    "the first sender of an accepted message, for good (no key: nothing else can be trusted)"))
+        if self.signing is not None and self.signing.lost:
+            self.warnings.append(f"ARM refused for this run: {self.signing.arm_refusal()}")
+        self._queued: list = []  # events taken from the socket while the loop waited (``wait``)
+        self._queued_commands = 0
+        self.states = StampOrder(RESYNC_S, restart_jump=10_000_000)
         self._mocap = _MocapDiff()
         self._lock = threading.Lock()
         self._last_heartbeat = 0.0
         self._stamp = 0
-        self._last_state_stamp: int | None = None
-        self._last_state_rx = -1e9
         self.heartbeat_period_s = 1.0
         self._commands_this_poll = 0
 
@@ -352,12 +492,35 @@ class MavlinkTransport(Transport):
 
     # ------------------------------------------------------------------ in
     def poll(self) -> list:
-        events: list = []
+        """Commands first, then states: what ``wait`` queued, then at most MAX_DATAGRAMS_PER_POLL datagrams or
+        POLL_BUDGET_S more."""
+        self._drain(MAX_DATAGRAMS_PER_POLL, POLL_BUDGET_S)
+        events, self._queued, self._queued_commands = self._queued, [], 0
         self._commands_this_poll = 0
-        t_end = time.monotonic() + POLL_BUDGET_S
-        for k in range(MAX_DATAGRAMS_PER_POLL):
+        return [e for e in events if not isinstance(e, StateSample)] + [e for e in events if isinstance(e, StateSample)]
+
+    def wait(self, timeout: float, stop) -> bool:
+        """Read the socket until ``timeout`` passes: the kernel's buffer never fills between two cycles, however
+        fast a flood comes. True as soon as a command is queued."""
+        if not self.datagrams:
+            return super().wait(timeout, stop)
+        end = time.monotonic() + timeout
+        while not stop.is_set():
+            left = end - time.monotonic()
+            if left <= 0:
+                break
+            if self.endpoint.readable(min(left, 0.05)):
+                self._drain(MAX_DATAGRAMS_PER_POLL, POLL_BUDGET_S, count_budget=False)
+                if self._queued_commands:
+                    return True
+        return self._queued_commands > 0
+
+    def _drain(self, max_datagrams: int, budget_s: float, count_budget: bool = True) -> None:
+        t_end = time.monotonic() + budget_s
+        for k in range(max_datagrams):
             if k and time.monotonic() > t_end:
-                self.count("poll_budget_exhausted")
+                if count_budget:
+                    self.count("poll_budget_exhausted")
                 break
             try:
                 got = self.endpoint.recv()
@@ -373,9 +536,16 @@ class MavlinkTransport(Transport):
             msgs = self._parse_datagram(data) if self.datagrams else self._parse_stream(data)
             for msg in msgs:
                 ev = self._checked_event(msg, t_rx, addr)
-                if ev is not None:
-                    events.append(ev)
-        return events
+                if ev is None:
+                    continue
+                if isinstance(ev, StateSample):
+                    states = [e for e in self._queued if isinstance(e, StateSample)]
+                    if len(states) >= MAX_QUEUED_STATES:  # only the newest is flown: drop the oldest queued
+                        self._queued.remove(states[0])
+                        self.count("states_superseded")
+                else:
+                    self._queued_commands += 1
+                self._queued.append(ev)
 
     def _parse_stream(self, data: bytes) -> list:
         try:
@@ -409,14 +579,15 @@ class MavlinkTransport(Transport):
         return out
 
     def _checked_event(self, msg, t_rx: float, addr=None):
-        """The event (or None) after the link checks; counts every rejection. A sender whose message passes them
-        becomes the peer replies go to (``addr``)."""
+        """The event (or None) after the link checks; counts every rejection. Only a sender that proved itself
+        moves the output peer (``_move_peer``)."""
         kind = msg.get_type()
         if kind == "BAD_DATA":
             self.count("frames_rejected", getattr(msg, "reason", "bad data"))
             return None
         is_command = kind == "COMMAND_LONG"
         is_state = kind in ("ODOMETRY", "ATT_POS_MOCAP")
+        signed_ok = False
         if self.key is not None and (is_command or (is_state and self.sign_state)):
             buf = bytes(msg.get_msgbuf())
             ok, link_id, ts = verify_signature(self.key, buf)
@@ -429,8 +600,8 @@ class MavlinkTransport(Transport):
                 self.count("replays_rejected", f"{kind}: {why}")
                 self.count("frames_rejected", f"{kind}: {why}")
                 return None
-            if is_command:
-                self.signing.save()
+            signed_ok = True
+        stop = is_command and msg.command == CMD_ARM_DISARM and msg.param1 == 0.0
         if is_command:
             if msg.target_system != self.system_id or msg.target_component not in (self.component_id, 0):
                 self.count("foreign_target", f"COMMAND_LONG for {msg.target_system}/{msg.target_component}")
@@ -439,35 +610,52 @@ class MavlinkTransport(Transport):
                 self.count("foreign_sender", f"COMMAND_LONG from system {msg.get_srcSystem()}")
                 return None
             self._commands_this_poll += 1
-            if self._commands_this_poll > MAX_COMMANDS_PER_POLL:
+            if self._commands_this_poll > MAX_COMMANDS_PER_POLL and not stop:  # a stop is never rate-limited
                 self.count("commands_throttled")
                 return None
+            if signed_ok and not stop:
+                # Saved before the command can act. A stop is not saved (a replayed DISARM is safe, and a slow
+                # or failing disk must not delay it); a failed save refuses an ARM, loudly, but drops nothing.
+                try:
+                    self.signing.save()
+                except OSError as exc:
+                    self.count("state_save_failed", f"replay state not saved: {exc}")
         if not (is_command or is_state):
-            if kind == "HEARTBEAT" and addr is not None:
-                self.endpoint.accept_peer(addr)
-            return None
+            return None  # HEARTBEAT and the rest: never a reason to send anyone the thrusters' stream
         if is_command and addr is not None:  # passed every check: its ACK (even UNSUPPORTED) must reach the sender
-            self.endpoint.accept_peer(addr)
+            self._move_peer(addr, signed_ok)
         try:
             ev = self._event(kind, msg, t_rx)
-            if is_state and addr is not None:  # a state only once its content passed too
-                self.endpoint.accept_peer(addr)
+            if is_state and addr is not None and ev is not None:  # a state only once its content passed too
+                self._move_peer(addr, signed_ok)
+            if isinstance(ev, ArmRequest) and ev.arm and self.signing is not None:
+                ev.refused = self.signing.arm_refusal()
             return ev
         except (ValueError, TypeError, IndexError) as exc:
             self.count("frames_rejected", f"{kind}: {exc}")
             return None
 
+    def _move_peer(self, addr, authenticated: bool) -> None:
+        """Where thruster commands and replies go. A fixed peer (udpout, ``peer``) never moves. With a key, only a
+        message with a valid signature that is not a replay moves it: unsigned traffic (HEARTBEAT, unsigned
+        states) from anyone never does. Without a key nothing can be told apart, so the first sender of an
+        accepted message keeps it for good (a later stranger cannot take the thrusters' stream away)."""
+        if self.endpoint.fixed_peer:
+            return
+        if self.key is not None:
+            if authenticated:
+                self.endpoint.accept_peer(addr)
+        elif self.endpoint.peer is None:
+            self.endpoint.accept_peer(addr)
+
     def _fresh_stamp(self, stamp: int, t_rx: float) -> bool:
-        """States whose time_usec goes backwards are old: dropped. A jump back of more than 10 s (a restarted
-        source), or any stamp once no state has been accepted for RESYNC_S (a forged future stamp must not hold
-        the real stream out for long), starts over."""
-        last = self._last_state_stamp
-        if (last is not None and stamp <= last and last - stamp < 10_000_000
-                and t_rx - self._last_state_rx < RESYNC_S):
+        """States whose time_usec goes backwards are old: dropped (the shared rule, ``StampOrder``). A jump back
+        of more than 10 s (a restarted source), or any stamp once no state has been accepted for RESYNC_S (a
+        forged future stamp must not hold the real stream out for long), starts over."""
+        last = self.states.last
+        if not self.states.newer(stamp, t_rx):
             self.count("old_states_dropped", f"time_usec {stamp} after {last}")
             return False
-        self._last_state_stamp = stamp
-        self._last_state_rx = t_rx
         return True
 
     def _quat(self, q) -> np.ndarray:

@@ -132,6 +132,7 @@ class Daemon:
         self._send_lock = threading.Lock()
         self._watchdog_tripped = False
         self._all_off_left = 0
+        self._pending_bad_state: str | None = None  # a state refused between two cycles: safe at the next one
         self._log = None
         self._set_embedding(self.runner.embedding)  # the runner has entered phase 0
         if self.cfg.arm_on_start:
@@ -240,16 +241,31 @@ class Daemon:
             self.transport.send_command(command)
             self.counters["commands_sent"] += 1
 
-    def cycle(self, now: float | None = None) -> np.ndarray | None:
-        """One loop iteration; returns the command sent (None when disarmed)."""
-        now = time.monotonic() if now is None else now
-        bad_state = None
+    def _take_events(self) -> str | None:
+        """Act on everything the link received: commands first (a DISARM is never queued behind states), then
+        states (the newest valid one is kept). Returns why a state was refused, if one was."""
         try:
             events = self.transport.poll()
         except Exception as exc:  # noqa: BLE001 - a broken link must not kill the loop
             self.counters["link_errors"] += 1
             self.transport.last_error = str(exc)
             events = []
+        bad_state = None
+        for ev in [e for e in events if not isinstance(e, StateSample)]:
+            if isinstance(ev, ArmRequest):
+                if ev.arm and ev.refused:
+                    self.counters["arms_refused"] += 1
+                    self._note(f"ARM refused: {ev.refused}")
+                    self.transport.reply(ev.token, False, ev.refused)
+                    continue
+                self._arm(ev.arm)
+                self.transport.reply(ev.token, True, "armed" if ev.arm else "disarmed")
+            elif isinstance(ev, MissionRequest):
+                ok, reason = self._handle_mission(ev)
+                if not ok:
+                    self.counters["requests_rejected"] += 1
+                    self._note(f"mission request rejected: {reason}")
+                self.transport.reply(ev.token, ok, reason)
         for ev in events:
             if isinstance(ev, StateSample):
                 problem = self._state_problem(ev)
@@ -259,15 +275,15 @@ class Daemon:
                 else:
                     self.state = ev
                     self.counters["states"] += 1
-            elif isinstance(ev, ArmRequest):
-                self._arm(ev.arm)
-                self.transport.reply(ev.token, True, "armed" if ev.arm else "disarmed")
-            elif isinstance(ev, MissionRequest):
-                ok, reason = self._handle_mission(ev)
-                if not ok:
-                    self.counters["requests_rejected"] += 1
-                    self._note(f"mission request rejected: {reason}")
-                self.transport.reply(ev.token, ok, reason)
+        if bad_state:
+            self._pending_bad_state = bad_state
+        return bad_state
+
+    def cycle(self, now: float | None = None) -> np.ndarray | None:
+        """One loop iteration; returns the command sent (None when disarmed)."""
+        now = time.monotonic() if now is None else now
+        self._take_events()
+        bad_state, self._pending_bad_state = self._pending_bad_state, None
         cmd = None
         latency = None
         reason = None
@@ -364,11 +380,19 @@ class Daemon:
             while not self._stop.is_set():
                 deadline = t0 + k * self.wall_period_s
                 now = time.monotonic()
-                if now < deadline:
-                    self._stop.wait(deadline - now)
-                    if self._stop.is_set():
-                        break
+                while now < deadline and not self._stop.is_set():
+                    # Idle time keeps the link drained (a flood cannot fill the socket's buffer between two cycles
+                    # and push the operator's DISARM out), and a command that arrives acts at once.
+                    try:
+                        if self.transport.wait(deadline - now, self._stop):
+                            self._take_events()
+                    except Exception as exc:  # noqa: BLE001 - a broken link must not kill the loop
+                        self.counters["link_errors"] += 1
+                        self.transport.last_error = str(exc)
+                        self._stop.wait(max(0.0, deadline - time.monotonic()))
                     now = time.monotonic()
+                if self._stop.is_set():
+                    break
                 late = now - deadline
                 if late > self.wall_period_s:  # whole periods missed: skip them, do not burst
                     missed = int(late // self.wall_period_s)

@@ -53,10 +53,10 @@ def link(policy, tmp_path):
     """A daemon on udpin loopback (system 1/1), its sent commands captured, and an attacker socket."""
     made = []
 
-    def make(key=None, arm=False, allowed=None, state_path=None, **cfg):
+    def make(key=None, arm=False, allowed=None, state_path=None, new_key=False, **cfg):
         port = free_udp_port()
         tr = MavlinkTransport(f"udpin:127.0.0.1:{port}", 3, 8, key=key, allowed_senders=allowed,
-                              signing_state_path=state_path)
+                              signing_state_path=state_path, new_key=new_key)
         d = Daemon(policy, tr, DOCK, DaemonCfg(arm_on_start=arm, **cfg))
         sent: list[np.ndarray] = []
         real_send = tr.send_command
@@ -204,8 +204,8 @@ def test_a_captured_arm_is_a_replay_after_a_restart(link, tmp_path):
     """Item 8: the replay table lived in memory only: a signed ARM captured earlier armed a restarted daemon."""
     key = os.urandom(32)
     state_path = tmp_path / "link.state"
+    d, tr, sent, send = link(key=key, state_path=state_path, new_key=True)  # the key's first use
     captured = arm_packet(key=key)
-    d, tr, sent, send = link(key=key, state_path=state_path)
     send(captured)
     d.cycle()
     assert d.armed
@@ -220,7 +220,7 @@ def test_a_captured_arm_is_a_replay_after_a_restart(link, tmp_path):
 
 
 def test_signing_state_by_hand():
-    s = SigningState()
+    s = SigningState(start=0)
     now = signing_now()
     assert s.accept(0, 255, 190, now)[0]
     assert not s.accept(0, 255, 190, now)[0]  # the same timestamp again
@@ -255,10 +255,14 @@ def test_unknown_commands_are_answered_unsupported(link):
 
 
 def test_a_command_flood_is_throttled(link):
+    """At most 8 commands a poll act; a DISARM is never throttled (a stop is safe and must not wait)."""
     d, tr, sent, send = link()
-    send(b"".join(arm_packet(arm=False) for _ in range(50)))
+    send(b"".join(arm_packet(arm=True) for _ in range(50)))
     d.cycle()
-    assert tr.counters["commands_throttled"] == 50 - 8
+    assert tr.counters["commands_throttled"] == 50 - 8 and d.armed
+    send(b"".join(arm_packet(arm=True) for _ in range(20)) + arm_packet(arm=False))
+    d.cycle()
+    assert tr.counters["commands_throttled"] == 42 + 12 and not d.armed, "the DISARM after the flood acts"
 
 
 class _BadPolicy:

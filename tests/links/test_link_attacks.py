@@ -1,0 +1,319 @@
+"""Flight safety, round 3: each attack that used to succeed, tried again over the real link (UDP loopback, the
+virtual CAN bus, real files) from outside the daemon, with a control that shows the attack could have worked.
+Real-time claims are judged from timestamps (when the stop was sent, when the daemon acted), never from counts a
+stall can shave."""
+
+from __future__ import annotations
+
+import os
+import socket
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+from conftest import DOCK
+
+from hypergnc.hil.fuzz import encode
+from hypergnc.hil.rig import free_udp_port
+from hypergnc.links.mavlink import CMD_ARM_DISARM, MAV_FRAME_LOCAL_FRD, MavlinkTransport
+from hypergnc.rotation import yaw_quat
+from hypergnc.runtime.daemon import Daemon, DaemonCfg
+
+ACTUATOR_TARGET = 139  # SET_ACTUATOR_CONTROL_TARGET
+
+
+def arm_packet(arm=True, key=None, **kw) -> bytes:
+    return encode(lambda m: m.command_long_send(1, 1, CMD_ARM_DISARM, 0, 1.0 if arm else 0.0, 0, 0, 0, 0, 0, 0),
+                  key=key, **kw)
+
+
+def state_packet(time_usec, key=None, sysid=2, compid=1) -> bytes:
+    q = yaw_quat(2.0)
+    return encode(lambda m: m.odometry_send(int(time_usec), MAV_FRAME_LOCAL_FRD, MAV_FRAME_LOCAL_FRD, 1.4, -0.6, 0.0,
+                                            q, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, [float("nan")] * 21,
+                                            [float("nan")] * 21), sysid=sysid, compid=compid, key=key)
+
+
+def heartbeat_packet() -> bytes:
+    return encode(lambda m: m.heartbeat_send(6, 8, 0, 0, 0), sysid=66, compid=1)
+
+
+class Peer:
+    """A UDP socket on loopback that sends to the daemon and reads what comes back."""
+
+    def __init__(self, port: int) -> None:
+        self.port = port
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.setblocking(False)
+
+    @property
+    def addr(self):
+        return self.sock.getsockname()
+
+    def send(self, *datagrams) -> None:
+        for data in datagrams:
+            self.sock.sendto(data, ("127.0.0.1", self.port))
+
+    def received(self) -> list:
+        """Every MAVLink message that reached this socket since the last call."""
+        from pymavlink.dialects.v20 import common as mavlink
+
+        parser = mavlink.MAVLink(None)
+        parser.robust_parsing = True
+        out = []
+        while True:
+            try:
+                data = self.sock.recv(65535)
+            except BlockingIOError:
+                return out
+            out += parser.parse_buffer(data) or []
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+@pytest.fixture
+def udp(policy, tmp_path):
+    """make(**transport kw) -> (daemon, transport, port); closes what it made."""
+    made = []
+
+    def make(arm=False, rate_hz=None, **kw):
+        port = free_udp_port()
+        tr = MavlinkTransport(f"udpin:127.0.0.1:{port}", 3, 8, **kw)
+        d = Daemon(policy, tr, DOCK, DaemonCfg(arm_on_start=arm, rate_hz=rate_hz))
+        made.append(tr)
+        return d, tr, port
+
+    yield make
+    for tr in made:
+        tr.close()
+
+
+def _thrust(msgs) -> list:
+    return [m for m in msgs if m.get_msgId() == ACTUATOR_TARGET]
+
+
+# ---------------------------------------------------------------------------------------------- 1: output hijack
+@pytest.mark.parametrize("keyed", [True, False])
+def test_unsigned_heartbeats_and_states_from_a_stranger_never_take_the_thruster_stream(udp, keyed):
+    """Attack 1: with udpin, replies and thruster commands went to the last peer of an accepted message, and an
+    unsigned HEARTBEAT counted even with --key --sign-state --ground-system: a host without the key received the
+    thruster commands and, after the operator's DISARM, the all-off frames. Now only a valid signed message (with a
+    key) or the first accepted sender (without one) is the peer: the stranger receives nothing, ever."""
+    key = os.urandom(32) if keyed else None
+    d, tr, port = udp(key=key, sign_state=keyed, allowed_senders={255})
+    plant, ground, stranger = Peer(port), Peer(port), Peer(port)
+    try:
+        if keyed:
+            ground.send(arm_packet(key=key))
+        else:
+            d._arm(True)
+        for k in range(20):
+            plant.send(state_packet(1000 + k, key=key))
+            time.sleep(0.002)
+            # the stranger: a burst of unsigned heartbeats and unsigned states after every genuine state
+            stranger.send(*[heartbeat_packet()] * 25, state_packet(10 ** 9 + k, sysid=2))
+            time.sleep(0.005)
+            d.cycle()
+        ground.send(arm_packet(arm=False, key=key))  # without a key the stranger could not be told apart anyway
+        time.sleep(0.01)
+        for _ in range(3):
+            stranger.send(*[heartbeat_packet()] * 25)
+            time.sleep(0.005)
+            d.cycle()
+        assert not d.armed
+        to_stranger = stranger.received()
+        assert to_stranger == [], f"the stranger received {len(to_stranger)} messages"
+        to_plant = _thrust(plant.received()) + _thrust(ground.received())
+        assert any(any(c != 0 for c in m.controls) for m in to_plant), "control: the policy did fire, at the plant"
+        assert tr.counters["unsigned_rejected" if keyed else "frames_rejected"] >= 0
+    finally:
+        for p in (plant, ground, stranger):
+            p.close()
+
+
+def test_an_operator_chosen_peer_gets_every_command_and_reply(udp):
+    """--peer HOST:PORT: thruster commands and replies go there, whoever sends valid signed messages."""
+    key = os.urandom(32)
+    board = Peer(0)
+    d, tr, port = udp(key=key, arm=True, peer=f"127.0.0.1:{board.addr[1]}")
+    ground = Peer(port)
+    try:
+        ground.send(state_packet(1000))
+        ground.send(arm_packet(key=key))
+        time.sleep(0.01)
+        d.cycle()
+        assert _thrust(board.received()) and not ground.received()
+    finally:
+        board.close()
+        ground.close()
+
+
+# ---------------------------------------------------------------------------------------------- 3: UDP flood
+FLOOD = r"""
+import socket, sys, time
+port, rate, seconds = int(sys.argv[1]), float(sys.argv[2]), float(sys.argv[3])
+s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+t0 = time.monotonic(); n = 0
+while True:
+    t = time.monotonic() - t0
+    if t > seconds:
+        break
+    while n < rate * t:
+        try:
+            s.sendto(b"", ("127.0.0.1", port))
+        except OSError:
+            pass
+        n += 1
+print(n / max(time.monotonic() - t0, 1e-9))
+"""
+
+
+def flood(port: int, rate: float, seconds: float) -> subprocess.Popen:
+    """Empty datagrams at ``rate`` per second for ``seconds`` (a bounded loop in another process)."""
+    return subprocess.Popen([sys.executable, "-c", FLOOD, str(port), str(rate), str(seconds)],
+                            stdout=subprocess.PIPE, text=True)
+
+
+def _disarm_latencies(d, ground, key, tries: int, timeout_s: float) -> list[float]:
+    """Send ``tries`` signed DISARMs (re-arming in between); for each, seconds until the daemon had disarmed
+    (inf if it never did within ``timeout_s``)."""
+    out = []
+    for _ in range(tries):
+        t_end = time.monotonic() + 2.0
+        while not d.armed and time.monotonic() < t_end:  # re-arm (not what is measured): retried
+            ground.send(arm_packet(key=key))
+            time.sleep(0.05)
+        assert d.armed, "could not re-arm"
+        time.sleep(0.05)
+        t_sent = time.monotonic()
+        ground.send(arm_packet(arm=False, key=key))
+        while d.armed and time.monotonic() - t_sent < timeout_s:
+            time.sleep(0.001)
+        out.append(time.monotonic() - t_sent if not d.armed else float("inf"))
+    return out
+
+
+def test_a_signed_disarm_acts_within_one_period_under_an_empty_datagram_flood(udp):
+    """Attack 3: ~100 k empty datagrams/s filled the socket buffer (~270 datagrams) between two 5 Hz polls and the
+    kernel dropped the operator's signed DISARM: 0 of 10 acted. The loop now reads the socket while it waits for
+    its deadline (and has a large buffer), and acts on a command at once. Here 20 k/s (the bench goes to 100 k/s)."""
+    key = os.urandom(32)
+    d, tr, port = udp(key=key)
+    ground = Peer(port)
+    thread = threading.Thread(target=d.run, kwargs={"duration_s": 8.0}, daemon=True)
+    thread.start()
+    proc = flood(port, 20_000, 4.0)
+    try:
+        time.sleep(0.5)
+        lat = _disarm_latencies(d, ground, key, 3, timeout_s=1.0)
+        assert max(lat) <= d.wall_period_s, f"DISARM latencies {lat} s (period {d.wall_period_s} s)"
+    finally:
+        out, _ = proc.communicate(timeout=10)
+        d.stop()
+        thread.join(timeout=5)
+        ground.close()
+    assert float(out) > 10_000, "control: the flood ran"
+    assert tr.counters["empty_datagrams"] > 0
+
+
+# ---------------------------------------------------------------------------------------------- 4: write failure
+def test_a_replay_state_that_cannot_be_written_refuses_arm_but_never_the_disarm(udp, tmp_path):
+    """Attack 4: with KEY.state unwritable (here: a folder at its temporary path) the save raised before the
+    command acted and the whole poll was discarded: thrust went on after three signed DISARMs. Now a DISARM is
+    never held by a save, and an ARM is refused, loudly, while saving fails."""
+    key = os.urandom(32)
+    state = tmp_path / "k.state"
+    d, tr, port = udp(key=key, signing_state_path=state, new_key=True)
+    ground = Peer(port)
+    try:
+        ground.send(state_packet(1000), arm_packet(key=key))
+        time.sleep(0.01)
+        d.cycle()
+        assert d.armed and state.is_file()
+        (tmp_path / "k.state.tmp").mkdir()  # every save fails from now on
+        ground.send(state_packet(1001))
+        time.sleep(0.01)
+        assert np.any(d.cycle() != 0), "control: armed and firing"
+        ground.send(arm_packet(arm=False, key=key))
+        time.sleep(0.01)
+        d.cycle()
+        assert not d.armed, "the signed DISARM acts although the replay state cannot be saved"
+        ground.send(arm_packet(key=key), state_packet(1002))
+        time.sleep(0.01)
+        d.cycle()
+        assert not d.armed and d.counters["arms_refused"] == 1
+        assert any("ARM refused" in e and "cannot be saved" in e for _, e in d.events)
+    finally:
+        ground.close()
+
+
+# ---------------------------------------------------------------------------------------------- 6, 9: lost state
+@pytest.mark.parametrize("damage", ["deleted", "{}", '{"tx_timestamp": 0, "streams": {}}', "1e999",
+                                    '{"tx_timestamp": 1e999}', "folder"])
+def test_a_lost_replay_state_refuses_arm_and_says_why(udp, tmp_path, damage):
+    """Attacks 6 and 9: deleting or resetting KEY.state reopened replay of a captured signed ARM (< 1 min old),
+    and 1e999 or a folder there crashed the start with a traceback. Now the daemon starts, warns why, and refuses
+    every ARM until restarted with --new-key; a captured ARM is refused in any case (signed before the start)."""
+    key = os.urandom(32)
+    state = tmp_path / "k.state"
+    d, tr, port = udp(key=key, signing_state_path=state, new_key=True)
+    ground = Peer(port)
+    captured = arm_packet(key=key)
+    ground.send(captured)
+    time.sleep(0.01)
+    d.cycle()
+    assert d.armed and state.is_file()
+    tr.close()
+    state.unlink()
+    if damage == "folder":
+        state.mkdir()
+    elif damage != "deleted":
+        state.write_text(damage)
+    d2, tr2, port2 = udp(key=key, signing_state_path=state)
+    ground2 = Peer(port2)
+    try:
+        ground2.send(captured)
+        time.sleep(0.01)
+        d2.cycle()
+        assert not d2.armed, "the captured ARM replayed"
+        assert any("ARM refused" in w for w in tr2.warnings)
+        ground2.send(arm_packet(key=key))  # even a fresh genuine one: the state cannot be trusted
+        time.sleep(0.01)
+        d2.cycle()
+        assert not d2.armed and d2.counters["arms_refused"] == 1
+    finally:
+        ground.close()
+        ground2.close()
+
+
+def test_new_key_starts_a_fresh_replay_state_and_the_capture_is_still_refused(udp, tmp_path):
+    key = os.urandom(32)
+    state = tmp_path / "k.state"
+    d, tr, port = udp(key=key, signing_state_path=state, new_key=True)
+    ground = Peer(port)
+    captured = arm_packet(key=key)
+    ground.send(captured)
+    time.sleep(0.01)
+    d.cycle()
+    assert d.armed
+    tr.close()
+    state.unlink()
+    d2, tr2, port2 = udp(key=key, signing_state_path=state, new_key=True)
+    ground2 = Peer(port2)
+    try:
+        ground2.send(captured)
+        time.sleep(0.01)
+        d2.cycle()
+        assert not d2.armed and "before this daemon started" in tr2.last_error
+        ground2.send(arm_packet(key=key))
+        time.sleep(0.01)
+        d2.cycle()
+        assert d2.armed
+    finally:
+        ground.close()
+        ground2.close()
