@@ -141,7 +141,7 @@ def _parse_embedding(text: str | None):
 
 
 @main.command("export")
-@click.argument("checkpoint", type=click.Path(exists=True, dir_okay=False))
+@click.argument("checkpoint", type=click.Path(exists=True))
 @click.option("--out", "--output", "out_dir", type=click.Path(file_okay=False), required=True,
               help="Bundle directory to write.")
 @click.option("--embedding", help="Also write policy_fixed.onnx with this embedding baked in: e1,e2,e3,e4,e5.")
@@ -151,11 +151,64 @@ def _parse_embedding(text: str | None):
                    "(criteria: each task's TaskInfo.validation); the flight side refuses unvalidated tasks.")
 @click.option("--sign-key", type=click.Path(exists=True, dir_okay=False),
               help="Sign the manifest with this key (HMAC-SHA256, manifest.sig); `run --bundle-key` then requires it.")
-def export_cmd(checkpoint, out_dir, embedding, force, eval_json, sign_key) -> None:
+@click.option("--embeddings", "compact_tasks",
+              help="Write a compact bundle instead: only these tasks' embeddings, no generators on the device "
+                   "(`validated`, `all`, or task names a,b,c). CHECKPOINT may then be a full bundle folder.")
+def export_cmd(checkpoint, out_dir, embedding, force, eval_json, sign_key, compact_tasks) -> None:
     """Bake a checkpoint into a verified bundle: spec.json, weights.npz, modulate.onnx, policy.onnx,
     [policy_fixed.onnx], policy.h, golden.npz and manifest.json (SHA-256 of every file)."""
-    from hypergnc.export.bake import ExportError, export_bundle
+    from pathlib import Path
+
     from hypergnc.export.verify import verify_bundle
+
+    if compact_tasks:
+        _export_compact(checkpoint, out_dir, compact_tasks, force, embedding, eval_json)
+    elif Path(checkpoint).is_dir():
+        raise click.UsageError(f"{checkpoint} is a folder: a bundle is re-exported only with --embeddings")
+    else:
+        _export_full(checkpoint, out_dir, embedding, force, eval_json)
+    if sign_key:
+        from hypergnc.bundle import BundleError, read_key_file, sign_manifest
+
+        try:
+            click.echo(f"signed: {sign_manifest(out_dir, read_key_file(sign_key))}")
+        except BundleError as exc:
+            raise click.ClickException(str(exc)) from None
+    report = verify_bundle(out_dir)
+    for engine, r in report["engines"].items():
+        click.echo(f"  {engine:18s} max |delta| {r['max_abs_diff']:.2e} (tolerance {r['tolerance']:.0e})  "
+                   f"{'ok' if r['ok'] else 'FAILED'}")
+    if not report["ok"]:
+        raise click.ClickException("the exported bundle does not reproduce the checkpoint's actions")
+
+
+def _export_compact(source, out_dir, tasks, force, embedding, eval_json) -> None:
+    """A compact bundle from a full bundle folder, or from a checkpoint (exported in full first, then compacted)."""
+    import tempfile
+    from pathlib import Path
+
+    from hypergnc.bundle import BundleError
+    from hypergnc.export.compact import CompactError, compact_bundle
+
+    if embedding:
+        raise click.UsageError("--embedding (policy_fixed.onnx) is for full bundles; a compact one bakes --embeddings")
+    selected = tasks if tasks in ("validated", "all") else [t.strip() for t in tasks.split(",") if t.strip()]
+    with tempfile.TemporaryDirectory() as tmp:
+        if not Path(source).is_dir():
+            _export_full(source, tmp, None, True, eval_json)
+            source = tmp
+        elif eval_json:
+            raise click.UsageError("--eval marks tasks when a checkpoint is exported; a bundle has its marks")
+        try:
+            manifest = compact_bundle(source, out_dir, selected, overwrite=force)
+        except (CompactError, BundleError, ValueError) as exc:
+            raise click.ClickException(str(exc)) from None
+    size = sum(f["bytes"] for f in manifest["files"].values())
+    click.echo(f"wrote {out_dir} (compact): {len(manifest['files'])} files, {size / 1024:.0f} KiB")
+
+
+def _export_full(checkpoint, out_dir, embedding, force, eval_json) -> None:
+    from hypergnc.export.bake import ExportError, export_bundle
     from hypergnc.train.runner import TrainError
 
     validated = None
@@ -176,19 +229,6 @@ def export_cmd(checkpoint, out_dir, embedding, force, eval_json, sign_key) -> No
         raise click.ClickException(str(exc)) from None
     size = sum(f["bytes"] for f in manifest["files"].values())
     click.echo(f"wrote {out_dir}: {len(manifest['files'])} files, {size / 1024:.0f} KiB")
-    if sign_key:
-        from hypergnc.bundle import BundleError, read_key_file, sign_manifest
-
-        try:
-            click.echo(f"signed: {sign_manifest(out_dir, read_key_file(sign_key))}")
-        except BundleError as exc:
-            raise click.ClickException(str(exc)) from None
-    report = verify_bundle(out_dir)
-    for engine, r in report["engines"].items():
-        click.echo(f"  {engine:18s} max |delta| {r['max_abs_diff']:.2e} (tolerance {r['tolerance']:.0e})  "
-                   f"{'ok' if r['ok'] else 'FAILED'}")
-    if not report["ok"]:
-        raise click.ClickException("the exported bundle does not reproduce the checkpoint's actions")
 
 
 def _bundle_arg(positional, option):
@@ -214,7 +254,7 @@ def verify_cmd(bundle, model, json_path) -> None:
         report = verify_bundle(bundle)
     except (BundleError, ValueError) as exc:
         raise click.ClickException(str(exc)) from None
-    click.echo(f"{bundle}: manifest ok ({report['files']} files)")
+    click.echo(f"{bundle}: manifest ok ({report['files']} files, {report['variant']} bundle)")
     for engine, r in report["engines"].items():
         click.echo(f"  {engine:18s} max |delta| {r['max_abs_diff']:.2e} (tolerance {r['tolerance']:.0e})  "
                    f"mismatched commands {r['command_mismatches']}  {'ok' if r['ok'] else 'FAILED'}")
@@ -593,8 +633,7 @@ def run_cmd(bundle, mavlink_url, can_channel, can_interface, ros2, domain, names
             from hypergnc.links.can import CanTransport
 
             transport = CanTransport(spec.dof, spec.action.kind == "binary", channel=can_channel,
-                                     interface=can_interface, key=read_key(key_file) if key_file else None,
-                                     counter_path=(signing_state or f"{key_file}.can-counter") if key_file else None)
+                                     interface=can_interface, key=read_key(key_file) if key_file else None)
         for warning in getattr(transport, "warnings", []):
             click.echo(f"warning: {warning}", err=True)
         daemon = Daemon(policy, transport, phases, DaemonCfg(rate_hz=rate_hz, stale_periods=stale_periods,

@@ -14,14 +14,15 @@ from hypergnc.links.can import (
     BOARD_SAFE,
     CMD_ARM,
     ID_BOARD_STATUS,
+    ID_CHALLENGE,
     ID_COMMAND,
     ID_THRUSTER_CMD,
     MODE_DUTY_HI,
     BoardStatus,
     CommandCounter,
     FrameError,
+    GroundStation,
     _send,
-    authenticated_command,
     decode_thruster_cmd,
     encode_command,
     encode_state,
@@ -102,6 +103,8 @@ class CanPlantLink:
         self.board = BoardEmulator()
         self._seq = 0
         self.commands_rx = 0
+        self._ground: GroundStation | None = None
+        self._challenges: list = []  # the loop's HGNC_CHALLENGE frames heard (the newest few)
 
     def send_state(self, pos, quat, lin_vel_w, ang_vel_b, corrupt: bool = False) -> None:
         self._seq = (self._seq + 1) & 0xFF
@@ -115,11 +118,16 @@ class CanPlantLink:
 
     def send_ground_command(self, command: int, embedding=(0, 0, 0, 0, 0), task: int = 255,
                             key: bytes | None = None, counter: CommandCounter | None = None) -> None:
-        """A ground command, followed by its authenticator when a key is given."""
+        """A ground command, followed by its authenticator (under the loop's newest challenge heard by ``poll``)
+        when a key is given."""
         if key is None:
             self.send_ground(encode_command(command, embedding, task))
             return
-        for can_id, data in authenticated_command(key, counter or CommandCounter(None), command, embedding, task):
+        if self._ground is None or self._ground.key != key:
+            self._ground = GroundStation(key, counter or CommandCounter(None), self.bus)
+        for msg in self._challenges:
+            self._ground.hear(msg)
+        for can_id, data in self._ground.frames(command, embedding, task):
             self.send_ground(data, can_id)
 
     def poll(self, now_ms: float) -> None:
@@ -127,6 +135,8 @@ class CanPlantLink:
             msg = self.bus.recv(timeout=0.0)
             if msg is None:
                 break
+            if msg.arbitration_id == ID_CHALLENGE and not msg.is_extended_id:
+                self._challenges = [*self._challenges[-3:], msg]
             if msg.arbitration_id == ID_THRUSTER_CMD and not msg.is_extended_id:
                 self.commands_rx += 1
                 self.board.receive(bytes(msg.data), now_ms)

@@ -8,9 +8,14 @@ Frames (classic CAN, 8 bytes, little-endian; the DBC is the reference, ``cantool
 - ``HGNC_STATE_POS/ATT/VEL/RATE`` 0x120-0x123 (state source → loop): one state = four frames with the same ``seq``.
 - ``HGNC_COMMAND`` 0x130 (ground → loop): arm, disarm, set mission (5-number embedding in steps of 0.004, task).
 - ``HGNC_COMMAND_AUTH`` 0x131 (ground → loop, right after its 0x130): a 24-bit counter and a 32-bit truncated
-  HMAC-SHA256 of that command (the AUTOSAR SecOC pattern: freshness value + truncated MAC). With a key the loop acts
-  on a command only when its authenticator verifies and the counter is newer than every counter accepted before
-  (kept in a state file across restarts), so a forged, altered or replayed command moves nothing.
+  HMAC-SHA256 of that command, the counter and the loop's current challenge (the AUTOSAR SecOC pattern: freshness
+  value + truncated MAC, the loop being the freshness master).
+- ``HGNC_CHALLENGE`` 0x132 (loop → ground, with a key): a 32-bit random nonce, new every ``CHALLENGE_PERIOD_S``,
+  and a 24-bit tag (HMAC of the nonce) so a ground station takes no forged challenge. The loop accepts an
+  authenticator made with the current or the previous nonce only: a command the attacker captured (suppressed,
+  reordered, held back) never acts later than ``2 * CHALLENGE_PERIOD_S`` after the operator issued it, and never
+  after a restart (a new run draws new nonces, so no replay state needs to survive one). Within that window the
+  counter must beat every counter accepted in this run.
 
 Every frame ends in CRC-8/SAE-J1850 (poly 0x1D, init 0xFF, xorout 0xFF) over the 11-bit id as two little-endian
 bytes followed by bytes 0-6, so a frame cannot be taken for another id. ``CanTransport`` is the control loop's end
@@ -29,7 +34,14 @@ from pathlib import Path
 
 import numpy as np
 
-from hypergnc.runtime.transport import ArmRequest, MissionRequest, StateSample, Transport
+from hypergnc.runtime.transport import (
+    ArmRequest,
+    MissionRequest,
+    StampOrder,
+    StateSample,
+    Transport,
+    arrival_monotonic,
+)
 
 DBC_PATH = Path(__file__).with_name("hypergnc.dbc")
 
@@ -38,8 +50,16 @@ ID_BOARD_STATUS = 0x101
 ID_STATE_POS, ID_STATE_ATT, ID_STATE_VEL, ID_STATE_RATE = 0x120, 0x121, 0x122, 0x123
 ID_COMMAND = 0x130
 ID_COMMAND_AUTH = 0x131
-AUTH_WINDOW_S = 0.1  # the authenticator must follow its command within this time
-AUTH_MAX_PER_S = 20  # verifications per second beyond which authenticators are dropped unverified
+ID_CHALLENGE = 0x132
+AUTH_WINDOW_S = 0.1  # the authenticator must follow its command within this time (bus time)
+AUTH_MAX_PER_S = 20  # ARM / mission verifications per second beyond which they are dropped (a DISARM never is)
+PENDING_COMMANDS = 4  # commands kept waiting for their authenticator (an attacker's frame in between cannot
+#                       steal the operator's authenticator)
+CHALLENGE_PERIOD_S = 0.5  # a new nonce this often; an authenticator is good for the current and the previous one
+CHALLENGE_RESEND_S = 0.1  # the current challenge is repeated this often (a ground station that joins hears it)
+MAX_FRAMES_PER_POLL = 4096  # a poll reads at most this many frames ...
+POLL_BUDGET_S = 0.005  # ... or for this long; the rest waits (with its bus arrival time)
+RESYNC_S = 1.0  # [s] after this long without an accepted state any seq is taken (a restarted source)
 STATE_IDS = (ID_STATE_POS, ID_STATE_ATT, ID_STATE_VEL, ID_STATE_RATE)
 MODE_VALVES, MODE_DUTY_LO, MODE_DUTY_HI = 0, 1, 2
 BOARD_SAFE, BOARD_ACTIVE, BOARD_EXPIRED, BOARD_REJECTED = 0, 1, 2, 3
@@ -219,24 +239,47 @@ def decode_command(data: bytes) -> tuple[int, tuple[float, ...], int]:
     return p[0], emb, p[6]
 
 
-def command_mac(key: bytes, command_frame: bytes, counter: int) -> bytes:
-    """The 32-bit authenticator of a ground command frame (its 7 payload bytes) at ``counter``."""
+def command_mac(key: bytes, command_frame: bytes, counter: int, challenge: bytes) -> bytes:
+    """The 32-bit authenticator of a ground command frame (its 7 payload bytes) at ``counter`` under the loop's
+    ``challenge`` (the 4-byte nonce of its HGNC_CHALLENGE)."""
     import hashlib
     import hmac
 
-    msg = b"HGNC-CMD" + bytes(command_frame[:7]) + (counter & 0xFFFFFF).to_bytes(3, "little")
-    return hmac.new(key, msg, hashlib.sha256).digest()[:4]
+    msg = (b"HGNC-CMD2" + bytes(command_frame[:7]) + (counter & 0xFFFFFF).to_bytes(3, "little")
+           + bytes(challenge[:4]))
+    return hmac.digest(key, msg, hashlib.sha256)[:4]
 
 
-def encode_command_auth(key: bytes, command_frame: bytes, counter: int) -> bytes:
+def encode_command_auth(key: bytes, command_frame: bytes, counter: int, challenge: bytes) -> bytes:
     if not 0 < counter <= 0xFFFFFF:
         raise ValueError(f"command counter {counter} outside 1..{0xFFFFFF} (rekey when it runs out)")
-    return seal(ID_COMMAND_AUTH, counter.to_bytes(3, "little") + command_mac(key, command_frame, counter))
+    return seal(ID_COMMAND_AUTH, counter.to_bytes(3, "little") + command_mac(key, command_frame, counter, challenge))
 
 
 def decode_command_auth(data: bytes) -> tuple[int, bytes]:
     p = check(ID_COMMAND_AUTH, data)
     return int.from_bytes(p[:3], "little"), bytes(p[3:7])
+
+
+def _challenge_tag(key: bytes, nonce: bytes) -> bytes:
+    import hashlib
+    import hmac
+
+    return hmac.digest(key, b"HGNC-CHAL" + bytes(nonce[:4]), hashlib.sha256)[:3]
+
+
+def encode_challenge(key: bytes, nonce: bytes) -> bytes:
+    return seal(ID_CHALLENGE, bytes(nonce[:4]) + _challenge_tag(key, nonce))
+
+
+def decode_challenge(key: bytes, data: bytes) -> bytes:
+    """The nonce of a genuine HGNC_CHALLENGE (FrameError for a bad CRC or a tag that is not the key's)."""
+    import hmac
+
+    p = check(ID_CHALLENGE, data)
+    if not hmac.compare_digest(p[4:7], _challenge_tag(key, p[:4])):
+        raise FrameError("challenge: tag does not match the key (forged)")
+    return p[:4]
 
 
 class CommandCounter:
@@ -246,14 +289,19 @@ class CommandCounter:
     def __init__(self, path: str | Path | None) -> None:
         import json
 
+        from hypergnc.links.mavlink import read_small_file
+
         self.path = Path(path) if path else None
         self.value = 0
-        if self.path is not None and self.path.exists():
+        if self.path is not None and (self.path.exists() or self.path.is_symlink()):
+            raw = read_small_file(self.path, "command counter file", 4096)
             try:
-                self.value = int(json.loads(self.path.read_text())["counter"])
-            except (ValueError, KeyError, TypeError) as exc:
-                raise ValueError(f"command counter file {self.path} is unreadable ({exc}); remove it only if no "
-                                 "captured command can be replayed") from None
+                value = json.loads(raw.decode())["counter"]
+                if type(value) is not int or not 0 <= value <= 0xFFFFFF:  # 1e999, true, "3" ...
+                    raise ValueError(f"counter must be an integer in 0..{0xFFFFFF}, got {value!r}"[:80])
+            except (ValueError, KeyError, TypeError, UnicodeDecodeError) as exc:
+                raise ValueError(f"command counter file {self.path} is unreadable ({exc})") from None
+            self.value = value
 
     def set(self, value: int) -> None:
         import json
@@ -271,11 +319,56 @@ class CommandCounter:
 
 
 def authenticated_command(key: bytes, counter: CommandCounter, command: int, embedding=(0, 0, 0, 0, 0),
-                          task: int = 255) -> list[tuple[int, bytes]]:
-    """The two frames (id, data) a ground station sends for one command; advances and saves ``counter`` first."""
+                          task: int = 255, challenge: bytes = b"") -> list[tuple[int, bytes]]:
+    """The two frames (id, data) a ground station sends for one command under the loop's latest ``challenge``
+    (``decode_challenge`` of the newest HGNC_CHALLENGE heard); advances and saves ``counter`` first."""
+    if len(challenge) != 4:
+        raise ValueError("an authenticated CAN command needs the loop's challenge (4 bytes of HGNC_CHALLENGE)")
     frame = encode_command(command, embedding, task)
     counter.set(counter.value + 1)
-    return [(ID_COMMAND, frame), (ID_COMMAND_AUTH, encode_command_auth(key, frame, counter.value))]
+    return [(ID_COMMAND, frame), (ID_COMMAND_AUTH, encode_command_auth(key, frame, counter.value, challenge))]
+
+
+class GroundStation:
+    """The ground's end of authenticated commands: it hears the loop's HGNC_CHALLENGE (``hear`` each received
+    frame, or ``listen``) and sends a command with its authenticator under the newest genuine challenge."""
+
+    def __init__(self, key: bytes, counter: CommandCounter, bus=None) -> None:
+        self.key = key
+        self.counter = counter
+        self.bus = bus
+        self.nonce: bytes | None = None
+        self.nonce_t = -1e9
+
+    def hear(self, msg) -> None:
+        if msg.arbitration_id == ID_CHALLENGE and not msg.is_extended_id:
+            try:
+                self.nonce = decode_challenge(self.key, bytes(msg.data))
+                self.nonce_t = time.monotonic()
+            except FrameError:
+                pass  # a forged challenge: ignored
+
+    def listen(self, timeout: float = 1.0) -> bytes:
+        """Read the bus until a challenge newer than the last one is heard (or ``timeout``); the newest nonce."""
+        end, seen = time.monotonic() + timeout, self.nonce_t
+        while self.nonce_t == seen and time.monotonic() < end:
+            msg = self.bus.recv(timeout=max(0.0, end - time.monotonic()))
+            if msg is not None:
+                self.hear(msg)
+        if self.nonce is None:
+            raise RuntimeError("no challenge from the loop heard: is it running with the same key?")
+        return self.nonce
+
+    def frames(self, command: int, embedding=(0, 0, 0, 0, 0), task: int = 255) -> list[tuple[int, bytes]]:
+        if self.nonce is None:
+            raise RuntimeError("no challenge from the loop heard yet")
+        return authenticated_command(self.key, self.counter, command, embedding, task, challenge=self.nonce)
+
+    def send(self, command: int, embedding=(0, 0, 0, 0, 0), task: int = 255) -> list[tuple[int, bytes]]:
+        frames = self.frames(command, embedding, task)
+        for can_id, data in frames:
+            _send(self.bus, can_id, data)
+        return frames
 
 
 # ---------------------------------------------------------------------------------------------- DBC (cantools)
@@ -315,30 +408,38 @@ def _send(bus, can_id: int, data: bytes) -> None:
 
 
 class _StateAssembler:
-    """Four frames with one seq → one state; a frame from a newer seq drops an incomplete older one."""
+    """Four frames with one seq → one state; a frame from a newer seq drops an incomplete older one. A state's
+    arrival is its oldest frame's."""
 
     def __init__(self) -> None:
         self.seq: int | None = None
         self.parts: dict[int, np.ndarray] = {}
+        self.t_first = 0.0
 
-    def add(self, can_id: int, seq: int, vec: np.ndarray) -> dict[int, np.ndarray] | None:
+    def add(self, can_id: int, seq: int, vec: np.ndarray, t_rx: float) -> tuple[dict[int, np.ndarray], float] | None:
         if seq != self.seq:
-            self.seq, self.parts = seq, {}
+            self.seq, self.parts, self.t_first = seq, {}, t_rx
         self.parts[can_id] = vec
+        self.t_first = min(self.t_first, t_rx)
         if len(self.parts) == 4:
             parts, self.parts, self.seq = self.parts, {}, None
-            return parts
+            return parts, self.t_first
         return None
 
 
 class CanTransport(Transport):
-    """The control loop's end of the CAN link."""
+    """The control loop's end of the CAN link.
+
+    States are aged from their bus arrival (python-can's ``timestamp``: the kernel's receive time on SocketCAN) and
+    dropped when their seq is not ahead of the newest accepted (``StampOrder``). With a key, ground commands act
+    only with an authenticator under the current challenge (see the module docstring); a DISARM is verified
+    whatever the verification budget, and commands are handed over before states.
+    """
 
     name = "can"
 
     def __init__(self, dof: int, binary: bool, channel: str = "hypergnc", interface: str = "virtual",
-                 bus=None, ttl_ms: int = 500, key: bytes | None = None,
-                 counter_path: str | Path | None = None) -> None:
+                 bus=None, ttl_ms: int = 500, key: bytes | None = None) -> None:
         super().__init__()
         self.dof = dof
         self.binary = binary
@@ -346,28 +447,78 @@ class CanTransport(Transport):
         if key is not None and len(key) < 16:
             raise ValueError(f"CAN command key: {len(key)} bytes is too short (use 32)")
         self.key = key
-        self.counter = CommandCounter(counter_path) if key is not None else None
+        self.counter_floor = 0  # newest counter accepted in this run (the challenge bounds it in time)
         self.warnings: list[str] = []
         if key is None:
             self.warnings.append("no --key: ground commands (arm, mission) on CAN are not authenticated; anyone on "
                                  "the bus can arm")
-        elif counter_path is None:
-            self.warnings.append("no command counter file: a command captured before a restart could be replayed")
-        self._pending: tuple[bytes, float] | None = None
+        self._pending: list[tuple[bytes, float]] = []  # (command frame, bus time), oldest first
         self._verifications: list[float] = []
         self.bus = bus if bus is not None else open_bus(channel, interface)
         self._asm = _StateAssembler()
+        self.states = StampOrder(RESYNC_S, modulo=256)
         self._seq = 0
         self._lock = threading.Lock()
         self.board_status: BoardStatus | None = None
+        self._queued: list = []
+        self._queued_commands = 0
+        import os
 
+        self._urandom = os.urandom
+        self.nonce, self.prev_nonce = self._urandom(4), b""
+        self._nonce_t = self._prev_t = time.monotonic()
+        self._challenge_sent_t = -1e9
+
+    # ------------------------------------------------------------------ challenge
+    def _challenge_tick(self, now: float) -> None:
+        """Rotate the nonce every CHALLENGE_PERIOD_S and (re)send the current one every CHALLENGE_RESEND_S."""
+        if self.key is None:
+            return
+        if now - self._nonce_t >= CHALLENGE_PERIOD_S:
+            self.prev_nonce, self._prev_t = self.nonce, self._nonce_t
+            self.nonce, self._nonce_t = self._urandom(4), now
+            self._challenge_sent_t = -1e9
+        if now - self._challenge_sent_t >= CHALLENGE_RESEND_S:
+            self._challenge_sent_t = now
+            with self._lock:
+                try:
+                    _send(self.bus, ID_CHALLENGE, encode_challenge(self.key, self.nonce))
+                except Exception as exc:  # noqa: BLE001 - a full queue: the next resend tries again
+                    self.count("link_errors", f"challenge send failed: {exc}")
+
+    # ------------------------------------------------------------------ in
     def poll(self) -> list:
+        """Commands first, then states: what ``wait`` queued, then at most MAX_FRAMES_PER_POLL frames or
+        POLL_BUDGET_S more."""
+        self._challenge_tick(time.monotonic())
+        self._drain(0.0, MAX_FRAMES_PER_POLL, POLL_BUDGET_S)
+        events, self._queued, self._queued_commands = self._queued, [], 0
+        return [e for e in events if not isinstance(e, StateSample)] + [e for e in events if isinstance(e, StateSample)]
+
+    def wait(self, timeout: float, stop) -> bool:
+        """Read the bus until ``timeout`` passes (sending the challenge on time); True once a command is queued."""
+        end = time.monotonic() + timeout
+        while not stop.is_set():
+            now = time.monotonic()
+            left = end - now
+            if left <= 0:
+                break
+            self._challenge_tick(now)
+            next_tick = CHALLENGE_RESEND_S - (now - self._challenge_sent_t) if self.key is not None else left
+            self._drain(max(0.0, min(left, next_tick, 0.05)), MAX_FRAMES_PER_POLL, POLL_BUDGET_S)
+            if self._queued_commands:
+                return True
+        return self._queued_commands > 0
+
+    def _drain(self, first_timeout: float, max_frames: int, budget_s: float) -> None:
         import can
 
-        events = []
-        while True:
+        t_end = time.monotonic() + budget_s
+        for k in range(max_frames):
+            if k and time.monotonic() > t_end:
+                break
             try:
-                msg = self.bus.recv(timeout=0.0)
+                msg = self.bus.recv(timeout=first_timeout if k == 0 else 0.0)
             except can.CanError as exc:
                 self.count("link_errors", f"bus error: {exc}")
                 break
@@ -381,48 +532,60 @@ class CanTransport(Transport):
                 self.count("frames_rejected", f"{'extended' if msg.is_extended_id else 'remote'} frame "
                                               f"0x{msg.arbitration_id:x} ignored")
                 continue
+            t_bus = msg.timestamp if msg.timestamp else None
             try:
-                ev = self._decode(msg.arbitration_id, bytes(msg.data), msg.timestamp)
+                ev = self._decode(msg.arbitration_id, bytes(msg.data), t_bus)
             except (FrameError, ValueError) as exc:
                 self.count("frames_rejected", str(exc))
                 continue
-            if ev is not None:
-                events.append(ev)
-        return events
+            if ev is None:
+                continue
+            if isinstance(ev, StateSample):
+                states = [e for e in self._queued if isinstance(e, StateSample)]
+                if len(states) >= 64:  # only the newest is flown
+                    self._queued.remove(states[0])
+            else:
+                self._queued_commands += 1
+            self._queued.append(ev)
 
     def _decode(self, can_id: int, data: bytes, t_bus: float | None = None):
-        """One frame; ``t_bus`` is its bus timestamp (kernel receive time on SocketCAN), used to pair a ground
-        command with its authenticator by when they were on the bus, not when this loop read them."""
+        """One frame; ``t_bus`` is its bus timestamp (wall clock; kernel receive time on SocketCAN): a state's age
+        and the pairing of a ground command with its authenticator go by when they were on the bus, not by when
+        this loop read them."""
         if can_id in STATE_IDS:
             seq, vec = decode_state_frame(can_id, data)
-            parts = self._asm.add(can_id, seq, vec)
-            if parts is None:
+            done = self._asm.add(can_id, seq, vec, arrival_monotonic(t_bus))
+            if done is None:
                 return None
+            parts, t_rx = done
             qv = parts[ID_STATE_ATT]
             w2 = 1.0 - float(qv @ qv)
             if w2 < -1e-3:
                 raise FrameError("state attitude: quaternion vector part longer than 1")
+            if not self.states.newer(seq, t_rx):
+                self.count("old_states_dropped", f"state seq {seq} not after {self.states.last}")
+                return None
             quat = np.concatenate(([math.sqrt(max(w2, 0.0))], qv))
             pos, vel, rate = parts[ID_STATE_POS], parts[ID_STATE_VEL], parts[ID_STATE_RATE]
             if self.dof == 3:
                 yaw = 2.0 * math.atan2(quat[3], quat[0])
-                return StateSample(pos[:2], yaw, vel[:2], rate[2:3], stamp=seq, t_rx=time.monotonic())
-            return StateSample(pos, quat, vel, rate, stamp=seq, t_rx=time.monotonic())
+                return StateSample(pos[:2], yaw, vel[:2], rate[2:3], stamp=seq, t_rx=t_rx)
+            return StateSample(pos, quat, vel, rate, stamp=seq, t_rx=t_rx)
         if can_id == ID_COMMAND:
             decode_command(data)  # a malformed command is rejected here, authenticated or not
             if self.key is None:
                 return self._command_event(data)
-            if self._pending is not None:
-                self.count("commands_rejected", "ground command without its authenticator (replaced by a newer one)")
-            self._pending = (data, t_bus if t_bus else time.time())
+            t = t_bus if t_bus else time.time()
+            self._pending = [(f, tc) for f, tc in self._pending if t - tc <= AUTH_WINDOW_S][-(PENDING_COMMANDS - 1):]
+            self._pending.append((data, t))
             return None
         if can_id == ID_COMMAND_AUTH:
             return self._authenticate(data, t_bus if t_bus else time.time())
         if can_id == ID_BOARD_STATUS:
             self.board_status = decode_status(data)
             return None
-        if can_id == ID_THRUSTER_CMD:
-            return None  # our own commands seen on a shared bus
+        if can_id in (ID_THRUSTER_CMD, ID_CHALLENGE):
+            return None  # our own frames seen on a shared bus
         self.count("frames_ignored")
         return None
 
@@ -433,34 +596,48 @@ class CanTransport(Transport):
         return MissionRequest(embedding=emb, task_index=None if task == 255 else task)
 
     def _authenticate(self, data: bytes, t_bus: float):
+        """Pair the authenticator with the newest waiting command it verifies for (under the current or previous
+        nonce). ARM and mission verifications are budgeted (guessing a MAC takes years); a DISARM's never are (a
+        forged stop is only a stop, and a flood must not spend the operator's)."""
         import hmac
 
         if self.key is None:
             self.count("frames_ignored", "command authenticator without --key")
             return None
         counter, mac = decode_command_auth(data)
-        pending, self._pending = self._pending, None
+        candidates = [(f, tc) for f, tc in self._pending if 0.0 <= t_bus - tc <= AUTH_WINDOW_S]
+        if not candidates:
+            self.count("commands_rejected", "command authenticator without a command (or too late for it)")
+            return None
         now = time.monotonic()
-        if pending is None:
-            self.count("commands_rejected", "command authenticator without a command")
-            return None
-        frame, t_cmd = pending
-        if not 0.0 <= t_bus - t_cmd <= AUTH_WINDOW_S:
-            self.count("commands_rejected", "command authenticator too late for its command")
-            return None
+        self._challenge_tick(now)
         self._verifications = [t for t in self._verifications if now - t < 1.0]
-        if len(self._verifications) >= AUTH_MAX_PER_S:
-            self.count("commands_rejected", "command authenticator flood: dropped unverified")
-            return None
-        self._verifications.append(now)
-        if not hmac.compare_digest(mac, command_mac(self.key, frame, counter)):
-            self.count("commands_rejected", "ground command with a bad authenticator")
-            return None
-        if counter <= self.counter.value:
-            self.count("commands_rejected", f"replayed ground command (counter {counter} <= {self.counter.value})")
-            return None
-        self.counter.set(counter)  # saved before the command can act
-        return self._command_event(frame)
+        # a nonce is good for 2 * CHALLENGE_PERIOD_S after it was issued, whether or not the loop was polling
+        nonces = [n for n, t in ((self.nonce, self._nonce_t), (self.prev_nonce, self._prev_t))
+                  if n and now - t < 2 * CHALLENGE_PERIOD_S]
+        budget_hit = False
+        tried: set[bytes] = set()
+        for frame, tc in reversed(candidates):
+            if frame in tried:  # the same bytes verify the same: one verification each
+                continue
+            tried.add(frame)
+            if frame[0] != CMD_DISARM:
+                if len(self._verifications) >= AUTH_MAX_PER_S:
+                    budget_hit = True
+                    continue
+                self._verifications.append(now)
+            if not any(hmac.compare_digest(mac, command_mac(self.key, frame, counter, n)) for n in nonces):
+                continue
+            self._pending.remove((frame, tc))
+            if counter <= self.counter_floor:
+                self.count("commands_rejected", f"replayed ground command (counter {counter} <= "
+                                                f"{self.counter_floor})")
+                return None
+            self.counter_floor = counter
+            return self._command_event(frame)
+        self.count("commands_rejected", "command authenticator flood: dropped unverified" if budget_hit else
+                   "ground command with a bad or expired authenticator")
+        return None
 
     def send_command(self, command: np.ndarray) -> None:
         with self._lock:

@@ -39,6 +39,16 @@ def test_can_codec_round_trips_and_agrees_with_the_dbc():
     assert routes[hcan.ID_BOARD_STATUS][:2] == (("board",), {"hgnc"})
     assert routes[hcan.ID_COMMAND][:2] == routes[hcan.ID_COMMAND_AUTH][:2] == (("ground",), {"hgnc"})
     assert all(routes[i] == (("mocap",), {"hgnc"}, 50) for i in hcan.STATE_IDS)
+    assert routes[hcan.ID_CHALLENGE] == (("hgnc",), {"ground"}, 100)
+    nonce = bytes.fromhex("a1b2c3d4")
+    ch = hcan.encode_challenge(b"k" * 32, nonce)
+    dch = db.decode_message(hcan.ID_CHALLENGE, ch)
+    assert dch["nonce"] == int.from_bytes(nonce, "little") and dch["crc"] == ch[7]
+    assert hcan.decode_challenge(b"k" * 32, ch) == nonce
+    with pytest.raises(hcan.FrameError, match="forged"):
+        hcan.decode_challenge(b"j" * 32, ch)
+    auth = hcan.encode_command_auth(b"k" * 32, hcan.encode_command(hcan.CMD_ARM), 77, nonce)
+    assert db.decode_message(hcan.ID_COMMAND_AUTH, auth)["counter"] == 77
     cmd = [0.0, 0.2, 0.4, 0.6, 0.8, 1.0, 0.1, 0.9]
     lo, hi = hcan.encode_thruster_cmd(cmd, 200, 300, binary=False)
     f_lo, f_hi = hcan.decode_thruster_cmd(lo), hcan.decode_thruster_cmd(hi)

@@ -317,3 +317,173 @@ def test_new_key_starts_a_fresh_replay_state_and_the_capture_is_still_refused(ud
     finally:
         ground.close()
         ground2.close()
+
+
+# ---------------------------------------------------------------------------------------------- CAN
+class CanBus:
+    """A keyed daemon on a fresh virtual CAN channel, and the other nodes: the operator's ground station, an
+    attacker and a state source, all sending from one bus handle."""
+
+    def __init__(self, policy, tmp_path, key=b"k" * 32, rate_hz=None) -> None:
+        import can
+
+        from hypergnc.links import can as hcan
+
+        self.hcan = hcan
+        self.channel = f"round3-{os.getpid()}-{id(self)}"
+        self.node = can.Bus(channel=self.channel, interface="virtual")
+        self.key = key
+        self.tr = hcan.CanTransport(3, True, channel=self.channel, key=key)
+        self.daemon = Daemon(policy, self.tr, DOCK, DaemonCfg(rate_hz=rate_hz))
+        self.ground = hcan.GroundStation(key, hcan.CommandCounter(tmp_path / "ground.counter"), self.node)
+        self.seq = 0
+        self.daemon.cycle()  # the loop's first challenge goes out
+
+    def send(self, frames, cycle=True) -> None:
+        import can
+
+        for can_id, data in frames:
+            self.node.send(can.Message(arbitration_id=can_id, data=data, is_extended_id=False))
+        if cycle:
+            time.sleep(0.01)
+            self.daemon.cycle()
+
+    def signed(self, command):
+        while (msg := self.node.recv(timeout=0.0)) is not None:
+            self.ground.hear(msg)
+        return self.ground.frames(command)
+
+    def state_frames(self, seq=None):
+        if seq is None:
+            self.seq = (self.seq + 1) & 0xFF
+            seq = self.seq
+        return self.hcan.encode_state([1.4, -0.6, 0.0], [np.cos(1.0), 0, 0, np.sin(1.0)], [0, 0, 0], [0, 0, 0], seq)
+
+    def close(self) -> None:
+        self.tr.close()
+        self.node.shutdown()
+
+
+@pytest.fixture
+def canbus(policy, tmp_path):
+    pytest.importorskip("can")
+    made = []
+
+    def make(**kw):
+        made.append(CanBus(policy, tmp_path, **kw))
+        return made[-1]
+
+    yield make
+    for b in made:
+        b.close()
+
+
+@pytest.mark.parametrize("variant", ["interleaved", "suppressed"])
+def test_a_captured_can_command_does_not_act_later(canbus, variant):
+    """Attack 2: on seeing the operator's ARM 0x130 a node sent its own 0x130 before the operator's 0x131; the daemon
+    paired the genuine authenticator with the wrong command, the genuine pair was never consumed, and replayed
+    later it armed the robot (counter-only freshness: the attacker chose *when*). Now the authenticator pairs with
+    the newest waiting command it verifies for (the operator's command acts at once), and it is made under the
+    loop's challenge, good for 2 * CHALLENGE_PERIOD_S at most: a capture replayed later is refused."""
+    b = canbus()
+    h = b.hcan
+    arm = b.signed(h.CMD_ARM)
+    if variant == "interleaved":
+        b.send([arm[0], (h.ID_COMMAND, h.encode_command(h.CMD_DISARM)), arm[1]])
+        assert b.daemon.armed, "the operator's ARM was paired with the attacker's frame and lost"
+        b.send(b.signed(h.CMD_DISARM))
+    # "suppressed": the attacker destroyed the 0x131 on the bus (error frames) and kept a copy: nothing arrived
+    assert not b.daemon.armed
+    time.sleep(2 * h.CHALLENGE_PERIOD_S + 0.1)
+    for _ in range(2):
+        b.daemon.cycle()
+    b.send(arm)  # the replay, at a moment of the attacker's choosing
+    assert not b.daemon.armed, "a captured ARM acted after its window"
+    b.send(b.signed(h.CMD_ARM))
+    assert b.daemon.armed, "control: the operator's fresh ARM acts"
+
+
+def test_forged_challenges_do_not_mislead_the_ground_station(canbus):
+    b = canbus()
+    h = b.hcan
+    b.send([(h.ID_CHALLENGE, h.seal(h.ID_CHALLENGE, b"\x01\x02\x03\x04" + b"\x00\x00\x00"))], cycle=False)
+    b.send(b.signed(h.CMD_ARM))
+    assert b.daemon.armed
+
+
+def _flooder(b, pairs_per_s: float, stop: threading.Event) -> threading.Thread:
+    """Bogus command + authenticator pairs (valid CRC, random MAC: ARMs and DISARMs) at ``pairs_per_s``."""
+    import can
+
+    h = b.hcan
+    bus = can.Bus(channel=b.channel, interface="virtual")
+
+    def run():
+        k = 0
+        t0 = time.monotonic()
+        try:
+            while not stop.is_set() and time.monotonic() - t0 < 20:
+                k += 1
+                cmd = h.CMD_ARM if k % 2 else h.CMD_DISARM
+                for cid, data in ((h.ID_COMMAND, h.encode_command(cmd)),
+                                  (h.ID_COMMAND_AUTH, h.seal(h.ID_COMMAND_AUTH, (k & 0xFFFFFF).to_bytes(3, "little")
+                                                             + os.urandom(4)))):
+                    bus.send(can.Message(arbitration_id=cid, data=data, is_extended_id=False))
+                wait = t0 + k / pairs_per_s - time.monotonic()
+                if wait > 0:
+                    time.sleep(wait)
+        finally:
+            bus.shutdown()
+
+    thread = threading.Thread(target=run, daemon=True)
+    thread.start()
+    return thread
+
+
+def test_an_authenticated_can_disarm_acts_within_one_period_under_an_authenticator_flood(canbus):
+    """Attack 3 (CAN): bogus 0x130 + 0x131 pairs used up the global 20/s verification budget and 5 authenticated
+    DISARMs were ignored. A DISARM's authenticator is now always verified (the budget bounds ARM guessing only),
+    and the loop reads the bus while it waits. Flood: 400 pairs/s, 10 % of a 1 Mbit/s bus."""
+    b = canbus()
+    h = b.hcan
+    stop = threading.Event()
+    thread = threading.Thread(target=b.daemon.run, kwargs={"duration_s": 10.0}, daemon=True)
+    thread.start()
+    flood = _flooder(b, 400, stop)
+    lat = []
+    try:
+        time.sleep(0.5)
+        for _ in range(3):
+            b.daemon._arm(True)  # arming is not what is measured (the flood may well block an ARM)
+            time.sleep(0.1)
+            frames = b.signed(h.CMD_DISARM)
+            t_sent = time.monotonic()
+            b.send(frames, cycle=False)
+            while b.daemon.armed and time.monotonic() - t_sent < 1.0:
+                time.sleep(0.001)
+            lat.append(time.monotonic() - t_sent if not b.daemon.armed else float("inf"))
+    finally:
+        stop.set()
+        flood.join(timeout=5)
+        b.daemon.stop()
+        thread.join(timeout=5)
+    assert max(lat) <= b.daemon.wall_period_s, f"DISARM latencies {lat} s"
+    assert b.tr.counters["commands_rejected"] > 100, "control: the flood reached the loop"
+
+
+def test_a_can_state_backlog_is_aged_by_bus_arrival_and_old_seqs_are_dropped(canbus):
+    """Attack 5 (CAN): states were stamped when the loop read them: after a stall a backlog 1.7-2.3 s old was flown
+    for cycles. Now a state is as old as its first frame's bus time, and a seq not ahead of the newest is dropped."""
+    b = canbus()
+    b.daemon._arm(True)
+    b.send(b.state_frames())
+    assert np.any(b.daemon.cycle() != 0), "control: a fresh state fires"
+    b.send(b.state_frames(), cycle=False)
+    time.sleep(b.daemon.cfg.stale_periods * b.daemon.wall_period_s + 0.2)  # the loop stalls
+    cmd = b.daemon.cycle()
+    assert b.daemon.state.stamp == b.seq, "the backlog was read"
+    assert not np.any(cmd != 0) and b.daemon.safe_reason == "no fresh state"
+    b.send(b.state_frames())
+    newest = b.seq
+    b.send(b.state_frames(seq=(newest - 1) & 0xFF))
+    assert b.daemon.state.stamp == newest and b.tr.counters["old_states_dropped"] == 1

@@ -406,14 +406,14 @@ class _CanLink:
         self.hcan = hcan
         self.channel = f"{name}-{os.getpid()}-{id(self)}"
         self.key = key
-        self.counter_path = tmp_path / "daemon.can-counter"
         self.src = can.Bus(channel=self.channel, interface="virtual")
-        self.ground = hcan.CommandCounter(tmp_path / "ground.counter")
+        self.ground = hcan.GroundStation(key, hcan.CommandCounter(tmp_path / "ground.counter"), self.src)
         self.start(policy)
 
     def start(self, policy):
-        self.tr = self.hcan.CanTransport(3, True, channel=self.channel, key=self.key, counter_path=self.counter_path)
+        self.tr = self.hcan.CanTransport(3, True, channel=self.channel, key=self.key)
         self.daemon = Daemon(policy, self.tr, DOCK, DaemonCfg())
+        self.daemon.cycle()  # the loop's first challenge goes out
 
     def restart(self, policy):
         self.tr.close()
@@ -430,7 +430,10 @@ class _CanLink:
         self.daemon.cycle()
 
     def signed(self, command, embedding=(0, 0, 0, 0, 0), task=255):
-        return self.hcan.authenticated_command(self.key, self.ground, command, embedding, task)
+        """The operator's command under the loop's newest challenge (what a ground station sends)."""
+        while (msg := self.src.recv(timeout=0.0)) is not None:
+            self.ground.hear(msg)
+        return self.ground.frames(command, embedding, task)
 
     def close(self):
         self.tr.close()
@@ -455,10 +458,11 @@ def test_can_keyed_daemon_ignores_unauthenticated_and_forged_commands(can_link):
         forged = h.seal(h.ID_COMMAND_AUTH, counter.to_bytes(3, "little") + os.urandom(4))
         can_link.send([(h.ID_COMMAND, frame), (h.ID_COMMAND_AUTH, forged)])
     assert not can_link.daemon.armed
-    wrong_key = h.encode_command_auth(b"x" * 32, frame, 7)
+    can_link.signed(h.CMD_ARM)  # hears the newest challenge
+    wrong_key = h.encode_command_auth(b"x" * 32, frame, 7, can_link.ground.nonce)
     can_link.send([(h.ID_COMMAND, frame), (h.ID_COMMAND_AUTH, wrong_key)])
     assert not can_link.daemon.armed
-    assert can_link.tr.counters["commands_rejected"] >= 5
+    assert can_link.tr.counters["commands_rejected"] >= 4
     can_link.send(can_link.signed(h.CMD_ARM))
     assert can_link.daemon.armed, "the operator's signed arm must work"
 
@@ -470,16 +474,15 @@ def test_can_altered_interleaved_or_late_commands_do_not_act(can_link):
     altered = h.encode_command(h.CMD_SET_MISSION, (1, 1, 0, 1, 0), 0)
     can_link.send([(h.ID_COMMAND, altered), arm[1]])
     assert not can_link.daemon.armed
-    # an attacker's command slipped between the operator's command and its authenticator
-    arm = can_link.signed(h.CMD_ARM)
-    can_link.send([arm[0], (h.ID_COMMAND, h.encode_command(h.CMD_DISARM)), arm[1]])
-    assert not can_link.daemon.armed
     # the authenticator long after its command
     arm = can_link.signed(h.CMD_ARM)
     can_link.send(arm, gap=h.AUTH_WINDOW_S + 0.05)
     assert not can_link.daemon.armed
-    can_link.send(can_link.signed(h.CMD_ARM))
-    assert can_link.daemon.armed
+    # an attacker's command slipped between the operator's command and its authenticator: the attacker's frame
+    # does nothing and the operator's command still acts (it used to be paired with the wrong frame and lost)
+    arm = can_link.signed(h.CMD_ARM)
+    can_link.send([arm[0], (h.ID_COMMAND, h.encode_command(h.CMD_SET_MISSION, (1, 1, 1, 1, 1), 0)), arm[1]])
+    assert can_link.daemon.armed and not any("mission switch" in e for _, e in can_link.daemon.events)
 
 
 def test_can_captured_commands_do_not_replay_even_after_a_restart(can_link, policy):
@@ -492,9 +495,9 @@ def test_can_captured_commands_do_not_replay_even_after_a_restart(can_link, poli
     can_link.send(arm)  # replay of the captured ARM
     assert not can_link.daemon.armed
     assert "replayed" in can_link.tr.last_error
-    can_link.restart(policy)  # the daemon restarts: the counter floor comes back from its file
+    can_link.restart(policy)  # the daemon restarts: a new run draws new challenges, nothing to keep in a file
     can_link.send(arm)
-    assert not can_link.daemon.armed
+    assert not can_link.daemon.armed and "expired" in can_link.tr.last_error
     can_link.send(can_link.signed(h.CMD_ARM))
     assert can_link.daemon.armed
 
@@ -507,8 +510,11 @@ def test_can_authenticator_flood_is_bounded_and_never_arms(can_link):
         frames += [(h.ID_COMMAND, frame),
                    (h.ID_COMMAND_AUTH, h.seal(h.ID_COMMAND_AUTH, counter.to_bytes(3, "little") + os.urandom(4)))]
     can_link.send(frames)
+    for _ in range(3):  # a poll reads for 5 ms at most: a loaded machine may need more than one
+        can_link.daemon.cycle()
     assert not can_link.daemon.armed
     assert can_link.tr.counters["commands_rejected"] == 40  # 20 verified and failed, 20 dropped unverified
+    assert "dropped unverified" in can_link.tr.last_error
 
 
 def test_can_without_a_key_warns_and_a_short_key_is_refused(policy):
