@@ -13,10 +13,47 @@ from pathlib import Path
 
 BUNDLE_FORMAT_VERSION = 1
 MANIFEST = "manifest.json"
+MAX_MANIFEST_BYTES = 1 << 20  # a manifest or key larger than this is not ours: refused before it is read
+MAX_FILE_BYTES = 64 << 20  # any one bundle file (a policy is kilobytes to a few megabytes)
+MAX_BUNDLE_BYTES = 256 << 20  # all files together
 
 
 class BundleError(ValueError):
     """A bundle that is incomplete, altered or of an unknown format; the message names the file."""
+
+
+def read_bounded(path: str | Path, max_bytes: int, what: str = "file", error: type = ValueError,
+                 size: int | None = None) -> bytes:
+    """The bytes of a regular file of at most ``max_bytes`` (exactly ``size`` when given), read with that bound:
+    a FIFO is never waited on, a device (/dev/zero), a symlink or a huge (sparse) file is refused before a byte
+    is read. ``error(message naming the file)`` otherwise."""
+    try:
+        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_NOFOLLOW", 0))
+    except FileNotFoundError:
+        raise error(f"{path}: missing") from None
+    except OSError as exc:
+        raise error(f"{path}: {what} cannot be opened ({exc.strerror or exc}; a symlink is refused)") from None
+    try:
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode):  # a directory, FIFO or device would crash, block or never end
+            raise error(f"{path}: {what} is not a regular file")
+        if st.st_size > max_bytes:
+            raise error(f"{path}: {what} is {st.st_size} bytes, more than the {max_bytes} allowed")
+        if size is not None and st.st_size != size:
+            raise error(f"{path}: {what} is {st.st_size} bytes, the manifest says {size}")
+        chunks, left = [], max_bytes + 1
+        while left > 0:
+            chunk = os.read(fd, min(left, 1 << 20))
+            if not chunk:
+                break
+            chunks.append(chunk)
+            left -= len(chunk)
+    finally:
+        os.close(fd)
+    data = b"".join(chunks)
+    if len(data) > max_bytes:
+        raise error(f"{path}: {what} grew past {max_bytes} bytes while read")
+    return data
 
 
 def sha256_bytes(data: bytes) -> str:
@@ -51,7 +88,7 @@ SIGNATURE = "manifest.sig"  # HMAC-SHA256 of manifest.json's bytes with a lab ke
 
 def read_key_file(path: str | Path) -> bytes:
     """A bundle signing key: at least 32 bytes, raw or as hex text."""
-    data = Path(path).read_bytes()
+    data = read_bounded(path, 4096, "bundle key", BundleError)
     try:
         text = data.decode().strip()
         key = bytes.fromhex(text) if len(text) >= 64 else b""
@@ -92,17 +129,17 @@ def read_verified(bundle: str | Path, required: tuple[str, ...] = (),
     if not bundle.is_dir():
         raise BundleError(f"{bundle}: not a bundle directory")
     mpath = bundle / MANIFEST
-    if not mpath.exists():
+    if not mpath.exists() and not mpath.is_symlink():
         raise BundleError(f"{mpath}: missing (not an exported bundle?)")
-    raw = mpath.read_bytes()
+    raw = read_bounded(mpath, MAX_MANIFEST_BYTES, "manifest", BundleError)
     if key is not None:
         import hmac
 
         spath = bundle / SIGNATURE
-        if not spath.is_file():
+        if not spath.exists() and not spath.is_symlink():
             raise BundleError(f"{spath}: missing (a key was given: the bundle must be signed, hypergnc export "
                               "--sign-key)")
-        tag = spath.read_text(errors="replace").strip()
+        tag = read_bounded(spath, 1024, "signature", BundleError).decode(errors="replace").strip()
         if not hmac.compare_digest(tag, hmac.new(key, raw, "sha256").hexdigest()):
             raise BundleError(f"{spath}: the manifest's signature does not match this key (altered or re-signed)")
     try:
@@ -119,6 +156,7 @@ def read_verified(bundle: str | Path, required: tuple[str, ...] = (),
         if name not in manifest["files"]:
             raise BundleError(f"{bundle / name}: not listed in {MANIFEST}")
     contents: dict[str, bytes] = {}
+    total = 0
     for name, entry in manifest["files"].items():
         if not name or "/" in name or "\\" in name or name.startswith(".") or name == MANIFEST:
             raise BundleError(f"{mpath}: file name {name!r} is not allowed")
@@ -131,7 +169,13 @@ def read_verified(bundle: str | Path, required: tuple[str, ...] = (),
             raise BundleError(f"{path}: missing (listed in {MANIFEST})") from None
         if not stat.S_ISREG(st.st_mode):  # a directory, FIFO, device or symlink would crash or block the read
             raise BundleError(f"{path}: not a regular file")
-        data = path.read_bytes()
+        size = entry.get("bytes")
+        if size is not None and (type(size) is not int or size < 0):
+            raise BundleError(f"{mpath}: entry for {name!r} has a bad 'bytes' {size!r}")
+        total += st.st_size
+        if total > MAX_BUNDLE_BYTES:
+            raise BundleError(f"{path}: the bundle's files pass {MAX_BUNDLE_BYTES} bytes together")
+        data = read_bounded(path, MAX_FILE_BYTES, "bundle file", BundleError, size=size)
         if sha256_bytes(data) != entry["sha256"]:
             raise BundleError(f"{path}: SHA-256 does not match {MANIFEST} (file altered or corrupted)")
         contents[name] = data

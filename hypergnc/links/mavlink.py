@@ -144,26 +144,10 @@ STATE_FILE_MAX_BYTES = 1 << 20  # a replay-state file larger than this is not ou
 
 
 def read_small_file(path: Path, what: str, max_bytes: int = STATE_FILE_MAX_BYTES) -> bytes:
-    """The bytes of a small regular file, read with a bound (a FIFO, a device or a huge file is refused, not read);
-    ValueError naming the file otherwise."""
-    import stat
+    """A small state file, read with a bound (``hypergnc.bundle.read_bounded``); ValueError naming it otherwise."""
+    from hypergnc.bundle import read_bounded
 
-    try:
-        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_NOFOLLOW", 0))
-    except OSError as exc:
-        raise ValueError(f"{what} {path} cannot be opened ({exc.strerror or exc})") from None
-    try:
-        st = os.fstat(fd)
-        if not stat.S_ISREG(st.st_mode):
-            raise ValueError(f"{what} {path} is not a regular file")
-        if st.st_size > max_bytes:
-            raise ValueError(f"{what} {path} is {st.st_size} bytes (at most {max_bytes}): not a state file")
-        data = os.read(fd, max_bytes + 1)
-    finally:
-        os.close(fd)
-    if len(data) > max_bytes:
-        raise ValueError(f"{what} {path} grew past {max_bytes} bytes while read")
-    return data
+    return read_bounded(path, max_bytes, what)
 
 
 def _stamp48(value, what: str) -> int:
