@@ -579,9 +579,15 @@ def plot_cmd(log, out_dir) -> None:
               help="Accept MAVLink commands only from this system id (repeatable; default: any, with a warning).")
 @click.option("--sign-state", is_flag=True,
               help="With --key: also drop unsigned or badly signed state messages (default: state may be unsigned).")
-@click.option("--signing-state", type=click.Path(dir_okay=False),
-              help="Replay state of the keyed link, kept across restarts (default: the key file + '.state' for "
-                   "MAVLink, + '.can-counter' for CAN).")
+@click.option("--signing-state", type=click.Path(),
+              help="MAVLink with --key: the replay state kept across restarts (default: the key file + '.state'). "
+                   "CAN needs none (its challenge is new every run).")
+@click.option("--new-key", is_flag=True,
+              help="With --key: this key was never used, start its replay state afresh. Without it a missing, empty "
+                   "or unsealed replay state refuses every ARM (a captured command could be replayed).")
+@click.option("--peer", metavar="HOST:PORT",
+              help="MAVLink UDP: send thruster commands and replies to this address only (default for udpin: the "
+                   "sender of the last valid signed message with --key, the first accepted sender without).")
 @click.option("--bundle-key", type=click.Path(exists=True, dir_okay=False),
               help="Refuse the bundle unless its manifest is signed with this key (export --sign-key).")
 @click.option("--arm", is_flag=True, help="Arm at start (default: wait for an arm command).")
@@ -593,8 +599,8 @@ def plot_cmd(log, out_dir) -> None:
                    "and PlotJuggler open it, `hypergnc plot` draws it; never overwritten) or a CSV (appended).")
 @click.option("--json", "json_path", type=click.Path(dir_okay=False), help="Write the final report as JSON.")
 def run_cmd(bundle, mavlink_url, can_channel, can_interface, ros2, domain, namespace, mission_file, rate_hz,
-            stale_periods, key_file, system_id, component_id, ground_systems, sign_state, signing_state,
-            bundle_key, arm, allow_unvalidated, duration, log_path, json_path) -> None:
+            stale_periods, key_file, system_id, component_id, ground_systems, sign_state, signing_state, new_key,
+            peer, bundle_key, arm, allow_unvalidated, duration, log_path, json_path) -> None:
     """The flight daemon: fixed-rate loop, state in, thruster commands out, mission switch by command, failsafes.
     Stops on SIGTERM/SIGINT with all thrusters off. Under systemd use Type=notify and WatchdogSec
     (docs/hypergnc.service is an example)."""
@@ -621,7 +627,8 @@ def run_cmd(bundle, mavlink_url, can_channel, can_interface, ros2, domain, names
             transport = MavlinkTransport(
                 mavlink_url, spec.dof, spec.action.num_thrusters, key=key, sign_state=sign_state, system_id=system_id,
                 component_id=component_id, allowed_senders=ground_systems or None,
-                signing_state_path=(signing_state or f"{key_file}.state") if key_file else None)
+                signing_state_path=(signing_state or f"{key_file}.state") if key_file else None, peer=peer,
+                new_key=new_key)
         elif ros2:
             from hypergnc.links.ros2 import Ros2Transport
 

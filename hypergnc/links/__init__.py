@@ -31,10 +31,12 @@ LINKS: dict[str, LinkInfo] = {
 
 def read_key(path: str | Path) -> bytes:
     """A signing key file: 32 raw bytes, or 64 hex characters (whitespace ignored)."""
+    from hypergnc.bundle import read_bounded
+
     path = Path(path)
     if not path.exists():
         raise ValueError(f"signing key file {path} does not exist")
-    data = path.read_bytes()
+    data = read_bounded(path, 4096, "signing key file")
     if len(data) == 32:
         return data
     text = data.decode(errors="replace").strip()

@@ -157,6 +157,8 @@ def check_log_path(path: str | Path) -> Path:
         raise LogError(f"log {path}: folder {path.parent} does not exist")
     if path.is_dir():
         raise LogError(f"log {path} is a folder; give a file name (FILE.mcap or FILE.csv)")
+    if path.exists() and not path.is_file():  # a FIFO would block the daemon's start until someone reads it
+        raise LogError(f"log {path} is not a regular file")
     if path.suffix == ".mcap":
         try:
             import mcap.writer  # noqa: F401

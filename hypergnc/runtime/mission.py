@@ -54,11 +54,19 @@ def default_mission(spec: PolicySpec, validated_only: bool = False) -> list[dict
     return phases
 
 
+MAX_MISSION_FILE_BYTES = 1 << 20  # a mission file is a few phases: a bigger one (or a FIFO, a device) is refused
+
+
 def load_mission_file(path: str | Path) -> list[dict]:
+    from hypergnc.bundle import read_bounded
+
     path = Path(path)
     if not path.exists():
         raise MissionError(f"mission file {path} does not exist")
-    text = path.read_text()
+    try:
+        text = read_bounded(path, MAX_MISSION_FILE_BYTES, "mission file", MissionError).decode()
+    except UnicodeDecodeError:
+        raise MissionError(f"{path}: mission file is not UTF-8 text") from None
     try:
         if path.suffix in (".yaml", ".yml"):
             import yaml
