@@ -48,6 +48,7 @@ def main(log_level) -> None:
 METHOD_NAMES = ("hypergnc", "mtrl", "mtrl_taskid", "mtrl_sememb", "pcgrad", "multicritic", "single", "hypergnc_mtcr",
                 "hypergnc_pcgrad", "hypergnc_mtcr_pcgrad")
 TASK_NAMES = tuple(TASKS)  # the registry in hypergnc/tasks/ (torch-free)
+RECIPE_NAMES = ROBOT_NAMES  # one recipe per robot (hypergnc/train/recipes.py; a test keeps the two lists equal)
 
 
 @main.command()
@@ -70,11 +71,14 @@ TASK_NAMES = tuple(TASKS)  # the registry in hypergnc/tasks/ (torch-free)
 @click.option("--no-compile", is_flag=True, help="Do not torch.compile the simulator and models.")
 @click.option("--config", "config_file", type=click.Path(exists=True, dir_okay=False),
               help="Start from this config (a run's config.yaml) instead of the method's preset; -o applies on top.")
+@click.option("--recipe", "recipe_name", type=click.Choice(RECIPE_NAMES),
+              help="Train this named recipe (hypergnc/train/recipes.py): the shipped model's settings, budget and "
+                   "options for its robot. Default for --method hypergnc without --task: the --robot's recipe.")
 @click.option("-o", "--set", "overrides", multiple=True, metavar="KEY=VALUE",
               help="Override a config field, e.g. -o ppo.learning_rate=1e-3 -o env.embedding_sampling=episode.")
 @click.pass_context
 def train(ctx, robot, method, task, num_envs, iterations, seed, device, run_dir, resume, init_ckpt, save_interval,
-          no_compile, config_file, overrides) -> None:
+          no_compile, config_file, recipe_name, overrides) -> None:
     """Train a policy with PPO (rsl-rl-lib) on the multitask env.
 
     Shows iteration, env steps/s, mean return per task and ETA; logs to TensorBoard; writes atomic checkpoints
@@ -89,10 +93,12 @@ def train(ctx, robot, method, task, num_envs, iterations, seed, device, run_dir,
 
     from hypergnc.train.cli_train import run_train
 
-    given = {name for name in ("robot", "method", "task", "num_envs", "seed", "config_file", "overrides")
+    given = {name for name in ("robot", "method", "task", "num_envs", "seed", "config_file", "overrides",
+                               "recipe_name")
              if ctx.get_parameter_source(name) not in (ParameterSource.DEFAULT, None)}
     run_train(robot, method, task, num_envs, iterations, seed, device, run_dir, resume, overrides,
-              not no_compile, save_interval, config_file=config_file, given=given, init=init_ckpt)
+              not no_compile, save_interval, config_file=config_file, given=given, init=init_ckpt,
+              recipe_name=recipe_name)
 
 
 @main.command("eval")
@@ -358,15 +364,21 @@ def bench_train_cmd(robot, methods, num_envs, iterations, precisions, reference,
         for precision in precisions:
             p = profile_train(robot, methods[0], num_envs, not no_compile, precision, device)
             click.echo(f"{p['method']} on {robot}, {p['num_envs']} envs, {p['precision']}, "
-                       f"{'compiled' if p['compiled'] else 'eager'}: iteration {p['iteration_s']:.2f} s")
+                       f"{'compiled' if p['compiled'] else 'eager'}: iteration {p['iteration_s']:.2f} s  "
+                       f"(CPU: {p['cpu']} [{p['cpu_family']}], {p['torch_threads']} threads)")
             for part, key in (("rollout", "rollout_s"), ("update", "update_s")):
-                click.echo(f"  {part:40s} {p[key]:6.2f} s  ({100 * p[key] / p['iteration_s']:4.1f} %)")
+                click.echo(f"  {part:52s} {p[key]:6.2f} s  ({100 * p[key] / p['iteration_s']:4.1f} %)")
                 for name, sec in p[part].items():
-                    click.echo(f"    {name:38s} {sec:6.2f} s  ({100 * sec / p['iteration_s']:4.1f} %)")
+                    click.echo(f"    {name:50s} {sec:6.2f} s  ({100 * sec / p['iteration_s']:4.1f} %)")
             payload.append(p)
         _write_json(json_path, payload[0] if len(payload) == 1 else payload)
         return
     results = []
+    from hypergnc.bench import cpu_info
+
+    cpu = cpu_info()
+    click.echo(f"CPU: {cpu['cpu']}  [{cpu['cpu_family']}: {' '.join(cpu['cpu_flags']) or 'no AVX2'}]  "
+               f"{cpu['torch_threads']} torch threads")
     for precision in precisions:
         results += bench_train(robot, methods, num_envs, iterations, not no_compile, embedding_sampling, device,
                                precision)
@@ -570,7 +582,8 @@ def plot_cmd(log, out_dir) -> None:
               help="All thrusters off after this many periods without fresh state.")
 @click.option("--key", "key_file", type=click.Path(dir_okay=False),
               help="Link key (32 bytes raw or 64 hex). MAVLink: sign out, drop unsigned commands. CAN: act only on "
-                   "ground commands with a valid HGNC_COMMAND_AUTH (counter + HMAC).")
+                   "ground commands with a valid HGNC_COMMAND_AUTH (counter + HMAC under the loop's challenge). "
+                   "ROS 2: commands only on /NS/command, authenticated (docs: hypergnc.links.ros2).")
 @click.option("--system-id", type=click.IntRange(1, 255), default=1, show_default=True,
               help="This daemon's MAVLink system id: COMMAND_LONG must target it.")
 @click.option("--component-id", type=click.IntRange(1, 255), default=1, show_default=True,
@@ -630,11 +643,11 @@ def run_cmd(bundle, mavlink_url, can_channel, can_interface, ros2, domain, names
                 signing_state_path=(signing_state or f"{key_file}.state") if key_file else None, peer=peer,
                 new_key=new_key)
         elif ros2:
+            from hypergnc.links import read_key
             from hypergnc.links.ros2 import Ros2Transport
 
-            if key_file:
-                raise click.UsageError("--key: the ROS 2 link has no signing (use DDS Security / SROS2)")
-            transport = Ros2Transport(spec.dof, spec.action.num_thrusters, domain, namespace)
+            transport = Ros2Transport(spec.dof, spec.action.num_thrusters, domain, namespace,
+                                      key=read_key(key_file) if key_file else None)
         else:
             from hypergnc.links import read_key
             from hypergnc.links.can import CanTransport

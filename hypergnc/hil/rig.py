@@ -69,9 +69,9 @@ def ros2_pair(spec, key: bytes | None = None, clock_synced: bool = True):
 
     domain = 100 + uuid.uuid4().int % 100  # a fresh domain: parallel rigs do not hear each other
     namespace = f"hgnc_{uuid.uuid4().hex[:8]}"
-    plant = Ros2PlantLink(spec.action.num_thrusters, domain, namespace)
+    plant = Ros2PlantLink(spec.action.num_thrusters, domain, namespace, key=key)
     transport = Ros2Transport(spec.dof, spec.action.num_thrusters, domain, namespace, clock_synced=clock_synced,
-                              localhost=True)
+                              localhost=True, key=key)
     return transport, plant
 
 

@@ -7,23 +7,27 @@ import time
 
 import numpy as np
 
-from hypergnc.links.ros2 import Endpoints, participant, stamp_of
+from hypergnc.links.ros2 import Endpoints, command_text, decode_challenge, participant, stamp_of
 from hypergnc.rotation import quat_rotate_inverse
 
 
 class Ros2PlantLink:
     def __init__(self, num_thrusters: int, domain: int = 0, namespace: str = "hypergnc", ttl_s: float = 0.5,
-                 localhost: bool = True) -> None:
+                 localhost: bool = True, key: bytes | None = None) -> None:
         from hypergnc.links import ros2_msgs as m
 
         self.m = m
         self.n = num_thrusters
         self.ttl_s = ttl_s
+        self.key = key
+        self.counter = 0
+        self.nonce: bytes | None = None
         self.dp = participant(domain, localhost)
         self.io = Endpoints(self.dp, namespace.strip("/") or "hypergnc",
-                            reads={"thrusters": m.Float32MultiArray, "status": m.DiagnosticArray, "events": m.String},
+                            reads={"thrusters": m.Float32MultiArray, "status": m.DiagnosticArray, "events": m.String,
+                                   "challenge": m.String},
                             writes={"odom": m.Odometry, "arm": m.Bool, "mission": m.Float32MultiArray,
-                                    "phase": m.Int32})
+                                    "phase": m.Int32, "command": m.String})
         self._outputs = np.zeros(num_thrusters)
         self._last_cmd_t: float | None = None
         self.ttl_expired = True
@@ -54,6 +58,11 @@ class Ros2PlantLink:
                 self.ttl_expired = False
                 self.commands_rx += 1
         self.texts += [msg.data for msg in self.io.take("events")]
+        for msg in self.io.take("challenge") if self.key is not None else ():
+            try:
+                self.nonce = decode_challenge(self.key, msg.data)
+            except ValueError:
+                pass  # a forged challenge: ignored
         self.statuses += self.io.take("status")
         if self._last_cmd_t is not None and now_s - self._last_cmd_t > self.ttl_s and not self.ttl_expired:
             self.ttl_expired = True
@@ -67,7 +76,20 @@ class Ros2PlantLink:
         self.dp = None
 
     # ------------------------------------------------------------ PlantLink (hypergnc.hil.rig)
+    def command(self, command: str, *args) -> str | None:
+        """An authenticated command (with a key: under the newest challenge heard; None before one was)."""
+        if self.nonce is None:
+            return None
+        self.counter += 1
+        text = command_text(self.key, self.counter, self.nonce, command, *args)
+        self.io.writers["command"].write(self.m.String(text))
+        return text
+
     def arm(self) -> None:
+        if self.key is not None:
+            self.poll(time.monotonic())
+            self.command("arm")
+            return
         self.io.writers["arm"].write(self.m.Bool(True))
 
     def send_plant_state(self, state, quat, corrupt: bool = False) -> None:

@@ -19,28 +19,53 @@ rmw_fastrtps publish them; ``NS`` is ``hypergnc`` unless ``--namespace`` says ot
 
 State: reliability best-effort on our side (it matches a reliable or best-effort publisher), the newest 32 kept per
 poll; outputs are reliable, keep-last 1 (a stock subscriber's default QoS matches). Each odometry message is
-checked on its own (finite, unit quaternion, planar limits for the platform) and counted when refused. With
-``clock_synced`` the header stamp (the source's wall clock) gives the state's age.
+checked on its own (finite, unit quaternion, planar limits for the platform) and counted when refused. A state is as
+old as its *reception* (stamped by a DDS listener when it arrived, not when the loop took it) and, with
+``clock_synced`` (the default: ROS time is the wall clock), as its header stamp says; a stamp not newer than the
+newest accepted is dropped (``runtime.transport.StampOrder``). Samples over ``MAX_SAMPLE_BYTES`` are dropped by
+Cyclone DDS before they are decoded (``Internal/MaxSampleSize`` in the domain's configuration).
 
-DDS as used here has no authentication: any participant on the domain can arm. Fly it on a private domain id or with
-DDS Security (SROS2); the daemon's failsafes (stale state, range checks, watchdog) apply as on every link.
+With a key (``hypergnc run --ros2 --key K``) the plain ``/NS/arm``, ``/NS/mission`` and ``/NS/phase`` topics are not
+read; commands come on ``/NS/command`` (``std_msgs/msg/String``) authenticated like CAN's, under the daemon's
+challenge on ``/NS/challenge`` (``std_msgs/msg/String``, ``"NONCE TAG"`` in hex, a new nonce every 0.5 s, the tag
+an HMAC of it with the key so a ground station takes no forged challenge)::
+
+    hgnc1 COUNTER NONCE arm | disarm | mission E1 E2 E3 E4 E5 [TASK] | phase K  MAC
+
+``MAC`` = first 16 bytes (hex) of HMAC-SHA256(key, ``"HGNC-ROS2|"`` + everything before it); ``COUNTER`` must beat
+every counter accepted in this run, and ``NONCE`` must be the current or the previous challenge: a captured command
+never acts more than 1 s after it was made, nor after a restart. ``command_text`` builds one. Without a key DDS as
+used here has no authentication: any participant on the domain can arm (a warning says so at start). Odometry is
+never authenticated (as unsigned MAVLink state): fly on a private domain id or with DDS Security (SROS2).
 """
 
 from __future__ import annotations
 
+import collections
+import hashlib
+import hmac
 import math
+import os
+import threading
 import time
 
 import numpy as np
 
 from hypergnc.rotation import quat_rotate, quat_yaw
-from hypergnc.runtime.transport import ArmRequest, MissionRequest, StateSample, Transport
+from hypergnc.runtime.transport import ArmRequest, MissionRequest, StampOrder, StateSample, Transport
 
 PLANAR_LIMITS = {"z": 10.0, "tilt": 0.2}  # [m, rad] the platform's state must be planar
+MAX_SAMPLE_BYTES = 65536  # any sample on the domain larger than this is dropped by DDS before it is decoded
+MAX_COMMAND_CHARS = 256  # an authenticated command line longer than this is refused unparsed
+CHALLENGE_PERIOD_S = 0.5
+CHALLENGE_RESEND_S = 0.1
+RESYNC_S = 1.0
+_LIMITS = f"<Internal><MaxSampleSize>{MAX_SAMPLE_BYTES}B</MaxSampleSize></Internal>"
 LOCALHOST_CONFIG = ("<CycloneDDS><Domain id=\"any\"><General><Interfaces><NetworkInterface name=\"lo\"/>"
-                    "</Interfaces><AllowMulticast>false</AllowMulticast></General><Discovery>"
+                    "</Interfaces><AllowMulticast>false</AllowMulticast></General>" + _LIMITS + "<Discovery>"
                     "<ParticipantIndex>auto</ParticipantIndex><Peers><Peer address=\"127.0.0.1\"/></Peers>"
                     "</Discovery></Domain></CycloneDDS>")
+LIMITS_CONFIG = "<CycloneDDS><Domain id=\"any\">" + _LIMITS + "</Domain></CycloneDDS>"
 _DOMAINS: dict = {}
 
 
@@ -57,10 +82,18 @@ def _dds():
 
 
 def participant(domain: int, localhost: bool = False):
-    """A DDS participant on ``domain``; ``localhost``: discovery on the loopback interface only (tests, the rig)."""
+    """A DDS participant on ``domain`` with the sample size limit; ``localhost``: discovery on the loopback
+    interface only (tests, the rig). The operator's CYCLONEDDS_URI is kept, the limit added to it."""
+    import os
+
     _, _, Domain, DomainParticipant, *_ = _dds()
-    if localhost and domain not in _DOMAINS:
-        _DOMAINS[domain] = Domain(domain, config=LOCALHOST_CONFIG)  # kept: the domain's config lives with it
+    if domain not in _DOMAINS:
+        config = LOCALHOST_CONFIG if localhost else ",".join(
+            c for c in (os.environ.get("CYCLONEDDS_URI", ""), LIMITS_CONFIG) if c)
+        try:
+            _DOMAINS[domain] = Domain(domain, config=config)  # kept: the domain's config lives with it
+        except Exception as exc:  # noqa: BLE001 - DDS errors come in several kinds
+            raise RuntimeError(f"cannot configure DDS domain {domain} ({exc})") from None
     try:
         return DomainParticipant(domain)
     except Exception as exc:  # noqa: BLE001 - DDS errors come in several kinds
@@ -70,23 +103,55 @@ def participant(domain: int, localhost: bool = False):
 class Endpoints:
     """The topics of one side of the link (``inbound``: what it reads) on a participant."""
 
-    def __init__(self, dp, namespace: str, reads: dict[str, type], writes: dict[str, type]) -> None:
+    def __init__(self, dp, namespace: str, reads: dict[str, type], writes: dict[str, type],
+                 stamped: tuple[str, ...] = ()) -> None:
         Policy, Qos, _, _, DataWriter, DataReader, Topic = _dds()
         self.readers, self.writers = {}, {}
+        self.arrived: dict[str, collections.deque] = {}  # (time.monotonic() at reception, sample) per stamped topic
+        self._lock = threading.Lock()
         for name, kind in reads.items():
             topic = Topic(dp, f"rt/{namespace}/{name}", kind)
+            listener = None
+            if name in stamped:  # a listener takes each sample as it arrives: its reception time, not the loop's
+                from cyclonedds.core import Listener
+
+                self.arrived[name] = collections.deque(maxlen=32)
+                listener = Listener(on_data_available=self._on_data(name))
             self.readers[name] = DataReader(dp, topic, qos=Qos(Policy.Reliability.BestEffort,
-                                                              Policy.History.KeepLast(32)))
+                                                              Policy.History.KeepLast(32)), listener=listener)
         for name, kind in writes.items():
             topic = Topic(dp, f"rt/{namespace}/{name}", kind)
             self.writers[name] = DataWriter(dp, topic, qos=Qos(Policy.Reliability.Reliable(0),
                                                               Policy.History.KeepLast(1)))
+
+    def _on_data(self, name: str):
+        def on_data(reader) -> None:
+            t = time.monotonic()
+            try:
+                samples = list(reader.take(N=32))
+            except Exception:  # noqa: BLE001 - an undecodable sample: nothing to fly
+                return
+            with self._lock:
+                self.arrived[name].extend((t, s) for s in samples)
+
+        return on_data
 
     def take(self, name: str, n: int = 32) -> list:
         try:
             return list(self.readers[name].take(N=n))
         except Exception:  # noqa: BLE001 - an undecodable sample: nothing to fly
             return []
+
+    def take_stamped(self, name: str) -> list[tuple[float, object]]:
+        """(reception time, sample) of every sample of a stamped topic since the last call, oldest first."""
+        with self._lock:
+            out = list(self.arrived[name])
+            self.arrived[name].clear()
+        return out
+
+
+class _OldState(ValueError):
+    """A state whose header stamp is not newer than the newest accepted."""
 
 
 def stamp_of(t_wall: float):
@@ -96,11 +161,36 @@ def stamp_of(t_wall: float):
     return Time(int(sec), int((t_wall - sec) * 1e9))
 
 
+def _mac(key: bytes, text: str) -> str:
+    return hmac.digest(key, b"HGNC-ROS2|" + text.encode(), hashlib.sha256)[:16].hex()
+
+
+def challenge_text(key: bytes, nonce: bytes) -> str:
+    return f"{nonce.hex()} {hmac.digest(key, b'HGNC-ROS2-CHAL' + nonce, hashlib.sha256)[:8].hex()}"
+
+
+def decode_challenge(key: bytes, text: str) -> bytes:
+    """The nonce of a genuine /NS/challenge (ValueError for a forged or malformed one)."""
+    nonce_hex, _, tag = str(text)[:64].partition(" ")
+    nonce = bytes.fromhex(nonce_hex)
+    if len(nonce) != 8 or not hmac.compare_digest(challenge_text(key, nonce), str(text)[:64]):
+        raise ValueError("challenge: tag does not match the key (forged)")
+    return nonce
+
+
+def command_text(key: bytes, counter: int, nonce: bytes, command: str, *args) -> str:
+    """One authenticated command for /NS/command: ``command`` arm, disarm, mission (5 numbers, optional task) or
+    phase (index), under the daemon's ``nonce`` (``decode_challenge``)."""
+    body = " ".join(["hgnc1", str(int(counter)), nonce.hex(), command, *(f"{float(a):.6g}" if command == "mission"
+                                                                         else str(int(a)) for a in args)])
+    return f"{body} {_mac(key, body)}"
+
+
 class Ros2Transport(Transport):
     name = "ros2"
 
     def __init__(self, dof: int, num_thrusters: int, domain: int = 0, namespace: str = "hypergnc",
-                 clock_synced: bool = False, localhost: bool = False) -> None:
+                 clock_synced: bool = True, localhost: bool = False, key: bytes | None = None) -> None:
         from hypergnc.links import ros2_msgs as m
 
         super().__init__()
@@ -110,14 +200,29 @@ class Ros2Transport(Transport):
         self.clock_synced = clock_synced
         self.namespace = namespace.strip("/") or "hypergnc"
         self.name = f"ros2 (domain {domain}, /{self.namespace})"
+        if key is not None and len(key) < 16:
+            raise ValueError(f"ROS 2 command key: {len(key)} bytes is too short (use 32)")
+        self.key = key
         self.dp = participant(domain, localhost)
-        self.io = Endpoints(self.dp, self.namespace,
-                            reads={"odom": m.Odometry, "arm": m.Bool, "mission": m.Float32MultiArray,
-                                   "phase": m.Int32},
-                            writes={"thrusters": m.Float32MultiArray, "status": m.DiagnosticArray,
-                                    "events": m.String})
-        self.warnings = [f"the ROS 2 link is unauthenticated: any participant on DDS domain {domain} can arm and "
-                         "switch missions (use a private domain id or DDS Security)"]
+        reads = {"odom": m.Odometry}
+        reads |= {"command": m.String} if key is not None else {"arm": m.Bool, "mission": m.Float32MultiArray,
+                                                                "phase": m.Int32}
+        writes = {"thrusters": m.Float32MultiArray, "status": m.DiagnosticArray, "events": m.String}
+        writes |= {"challenge": m.String} if key is not None else {}
+        self.io = Endpoints(self.dp, self.namespace, reads=reads, writes=writes, stamped=("odom",))
+        if key is None:
+            self.warnings = [f"the ROS 2 link is unauthenticated: any participant on DDS domain {domain} can arm and "
+                             "switch missions (use --key, a private domain id or DDS Security)"]
+        else:
+            self.warnings = [f"ROS 2 commands only on /{self.namespace}/command, authenticated; odometry is not "
+                             "(fly on a private domain id)"]
+        if not clock_synced:
+            self.warnings.append("ROS 2 header stamps ignored: a state's age is its reception time only")
+        self.states = StampOrder(RESYNC_S, restart_jump=10.0)
+        self.counter_floor = 0
+        self.nonce, self.prev_nonce = os.urandom(8), b""
+        self._nonce_t = self._prev_t = time.monotonic()
+        self._challenge_sent_t = -1e9
         self._layout = m.MultiArrayLayout([m.MultiArrayDimension("thrusters", num_thrusters, num_thrusters)], 0)
 
     # ------------------------------------------------------------------ in
@@ -136,8 +241,11 @@ class Ros2Transport(Transport):
         lin_w = quat_rotate(quat, lin_b)  # REP 105: the twist is in the child (body) frame
         stamp = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
         t_src = None
-        if self.clock_synced and stamp > 0:
-            t_src = t_rx - max(time.time() - stamp, 0.0)
+        if stamp > 0:
+            if not self.states.newer(stamp, t_rx):
+                raise _OldState(f"header stamp {stamp:.3f} not after {self.states.last:.3f}")
+            if self.clock_synced:  # on the monotonic clock: reception minus how much older the stamp is
+                t_src = t_rx - max((time.time() - (time.monotonic() - t_rx)) - stamp, 0.0)
         if self.dof == 3:
             tilt = 2.0 * math.asin(min(1.0, math.hypot(quat[1], quat[2]) / float(np.linalg.norm(quat))))
             if abs(pos[2]) > PLANAR_LIMITS["z"] or tilt > PLANAR_LIMITS["tilt"]:
@@ -146,20 +254,27 @@ class Ros2Transport(Transport):
         return StateSample(pos, quat / np.linalg.norm(quat), lin_w, rate, stamp, t_rx, t_src)
 
     def poll(self) -> list:
-        events = []
-        t_rx = time.monotonic()
-        for msg in self.io.take("odom"):
+        """Commands first, then states (each with its reception time)."""
+        self._challenge_tick(time.monotonic())
+        events = self._commands() if self.key is not None else self._plain_commands()
+        for t_rx, msg in self.io.take_stamped("odom"):
             try:
                 events.append(self._state(msg, t_rx))
                 self.counters["states"] += 1
+            except _OldState as exc:
+                self.count("old_states_dropped", str(exc))
             except (ValueError, AttributeError) as exc:
                 self.count("frames_rejected", str(exc))
+        return events
+
+    def _plain_commands(self) -> list:
+        events = []
         for msg in self.io.take("arm", 8):
             events.append(ArmRequest(bool(msg.data), token=("arm", bool(msg.data))))
         for msg in self.io.take("mission", 8):
             data = list(msg.data)
             if len(data) not in (5, 6) or not all(math.isfinite(x) for x in data):
-                self.count("requests_malformed", f"mission: expected 5 or 6 finite numbers, got {data!r}")
+                self.count("requests_malformed", f"mission: expected 5 or 6 finite numbers, got {len(data)}")
                 self._event(f"mission request refused: expected [e1..e5] or [e1..e5, task], got {len(data)} numbers")
                 continue
             task = None if len(data) == 5 or data[5] < 0 else int(data[5])
@@ -167,6 +282,68 @@ class Ros2Transport(Transport):
         for msg in self.io.take("phase", 8):
             events.append(MissionRequest(phase_index=int(msg.data), token=("phase", int(msg.data))))
         return events
+
+    # ------------------------------------------------------------------ authenticated commands
+    def _challenge_tick(self, now: float) -> None:
+        if self.key is None:
+            return
+        if now - self._nonce_t >= CHALLENGE_PERIOD_S:
+            self.prev_nonce, self._prev_t = self.nonce, self._nonce_t
+            self.nonce, self._nonce_t = os.urandom(8), now
+            self._challenge_sent_t = -1e9
+        if now - self._challenge_sent_t >= CHALLENGE_RESEND_S:
+            self._challenge_sent_t = now
+            try:
+                self.io.writers["challenge"].write(self.m.String(challenge_text(self.key, self.nonce)))
+            except Exception as exc:  # noqa: BLE001 - DDS errors: the next resend tries again
+                self.count("link_errors", f"challenge send failed: {exc}")
+
+    def wait(self, timeout: float, stop) -> bool:
+        """Sleep in short steps, publishing the challenge on time."""
+        end = time.monotonic() + timeout
+        while not stop.is_set() and time.monotonic() < end:
+            self._challenge_tick(time.monotonic())
+            stop.wait(max(0.0, min(end - time.monotonic(), CHALLENGE_RESEND_S / 2)))
+        return False
+
+    def _commands(self) -> list:
+        events = []
+        now = time.monotonic()
+        nonces = [n for n, t in ((self.nonce, self._nonce_t), (self.prev_nonce, self._prev_t))
+                  if n and now - t < 2 * CHALLENGE_PERIOD_S]
+        for msg in self.io.take("command", 32):
+            try:
+                events.append(self._command(str(msg.data), nonces))
+            except ValueError as exc:
+                self.count("commands_rejected", str(exc)[:120])
+        return [e for e in events if e is not None]
+
+    def _command(self, text: str, nonces: list[bytes]):
+        if len(text) > MAX_COMMAND_CHARS:
+            raise ValueError(f"command of {len(text)} characters refused unparsed")
+        body, _, mac = text.rpartition(" ")
+        if not hmac.compare_digest(mac.encode(errors="replace"), _mac(self.key, body).encode()):
+            raise ValueError("command with a bad authenticator")
+        parts = body.split(" ")
+        if len(parts) < 4 or parts[0] != "hgnc1":
+            raise ValueError("command: expected 'hgnc1 COUNTER NONCE COMMAND ...'")
+        counter, nonce, command, args = int(parts[1]), bytes.fromhex(parts[2]), parts[3], parts[4:]
+        if nonce not in nonces:
+            raise ValueError("command under an expired challenge (captured and held back, or from before a restart)")
+        if counter <= self.counter_floor:
+            raise ValueError(f"replayed command (counter {counter} <= {self.counter_floor})")
+        self.counter_floor = counter
+        if command in ("arm", "disarm") and not args:
+            return ArmRequest(command == "arm", token=(command, None))
+        if command == "mission" and len(args) in (5, 6):
+            data = [float(a) for a in args]
+            if not all(math.isfinite(x) for x in data):
+                raise ValueError("mission: non-finite number")
+            task = None if len(data) == 5 or data[5] < 0 else int(data[5])
+            return MissionRequest(tuple(data[:5]), task, token=("mission", None))
+        if command == "phase" and len(args) == 1:
+            return MissionRequest(phase_index=int(args[0]), token=("phase", int(args[0])))
+        raise ValueError(f"command {command!r} with {len(args)} arguments is not known")
 
     # ------------------------------------------------------------------ out
     def send_command(self, command: np.ndarray) -> None:

@@ -487,3 +487,118 @@ def test_a_can_state_backlog_is_aged_by_bus_arrival_and_old_seqs_are_dropped(can
     newest = b.seq
     b.send(b.state_frames(seq=(newest - 1) & 0xFF))
     assert b.daemon.state.stamp == newest and b.tr.counters["old_states_dropped"] == 1
+
+
+# ---------------------------------------------------------------------------------------------- ROS 2
+@pytest.fixture
+def ros2(policy):
+    """make(key=...) -> (daemon, transport, plant with the key, stranger without): one fresh loopback DDS domain."""
+    pytest.importorskip("cyclonedds")
+    import uuid
+
+    from hypergnc.hil.ros2_plant import Ros2PlantLink
+    from hypergnc.links.ros2 import Ros2Transport
+
+    made = []
+
+    def make(key=None, rate_hz=None):
+        domain = 100 + uuid.uuid4().int % 100
+        ns = f"r3_{uuid.uuid4().hex[:8]}"
+        tr = Ros2Transport(3, 8, domain, ns, localhost=True, key=key)
+        plant = Ros2PlantLink(8, domain, ns, key=key)
+        stranger = Ros2PlantLink(8, domain, ns)
+        made.extend((tr, plant, stranger))
+        d = Daemon(policy, tr, DOCK, DaemonCfg(rate_hz=rate_hz))
+        # discovery: until the daemon hears the plant's odometry
+        t0 = time.monotonic()
+        while d.state is None and time.monotonic() - t0 < 5:
+            plant.send_odometry([1.4, -0.6], yaw_quat(2.0), [0, 0], [0])
+            time.sleep(0.05)
+            d.cycle()
+        assert d.state is not None, "DDS discovery"
+        return d, tr, plant, stranger
+
+    yield make
+    for x in made:
+        x.close()
+
+
+def _cycles(d, plant, n, odom=True):
+    for _ in range(n):
+        if odom:
+            plant.send_odometry([1.4, -0.6], yaw_quat(2.0), [0, 0], [0])
+        time.sleep(0.03)
+        plant.poll(time.monotonic())
+        d.cycle()
+
+
+def test_ros2_with_a_key_only_authenticated_commands_act_and_a_capture_dies(ros2):
+    """Attack 8: any DDS participant on the domain armed and steered the robot. With --key only /NS/command lines
+    authenticated under the daemon's challenge act; the plain topics are not read, and a captured command is
+    refused after its window (and after a restart: new challenges)."""
+    key = os.urandom(32)
+    d, tr, plant, stranger = ros2(key=key)
+    stranger.arm()  # the plain /NS/arm topic
+    stranger.io.writers["mission"].write(stranger.m.Float32MultiArray(data=[0.9, 0.9, 0.0, 0.9, 0.0, 1.0]))
+    _cycles(d, plant, 10)
+    assert not d.armed and not any("mission switch" in e for _, e in d.events)
+    stranger.io.writers["command"].write(stranger.m.String("hgnc1 1 00 arm " + "0" * 32))  # a guessed MAC
+    _cycles(d, plant, 5)
+    assert not d.armed and "bad authenticator" in tr.last_error
+    captured = None
+    for _ in range(20):
+        plant.poll(time.monotonic())
+        captured = plant.command("arm")
+        if captured:
+            break
+        _cycles(d, plant, 1)
+    _cycles(d, plant, 10)
+    assert d.armed, "control: the operator's authenticated ARM acts"
+    plant.command("disarm")
+    _cycles(d, plant, 10)
+    assert not d.armed
+    time.sleep(1.1)
+    stranger.io.writers["command"].write(stranger.m.String(captured))  # the replay, later
+    _cycles(d, plant, 10)
+    assert not d.armed and "expired" in tr.last_error
+
+
+def test_ros2_odometry_is_aged_by_reception_and_header_stamp_and_kept_in_order(ros2):
+    """Attack 5 (ROS 2): odometry stamped an hour ago was flown; a state was as old as when the loop took it, not
+    when it arrived; and there was no order check."""
+    d, tr, plant, stranger = ros2()
+    d._arm(True)
+    _cycles(d, plant, 3)
+    assert np.any(d.cycle() != 0), "control: fresh odometry fires"
+    stranger.send_odometry([1.4, -0.6], yaw_quat(2.0), [0, 0], [0], t_wall=time.time() - 3600)
+    time.sleep(0.2)
+    assert not np.any(d.cycle() != 0) and "old" in (d.safe_reason or ""), d.safe_reason
+    _cycles(d, plant, 3)
+    now = time.time()
+    plant.send_odometry([1.4, -0.6], yaw_quat(2.0), [0, 0], [0], t_wall=now)
+    plant.send_odometry([0.0, 0.0], yaw_quat(0.0), [0, 0], [0], t_wall=now - 0.05)  # older: dropped
+    time.sleep(0.2)
+    d.cycle()
+    assert tr.counters["old_states_dropped"] >= 1 and d.state.pos_w[0] == pytest.approx(1.4)
+    # a backlog: taken from DDS only after the loop stalled; its reception time makes it stale
+    plant.send_odometry([1.4, -0.6], yaw_quat(2.0), [0, 0], [0])
+    time.sleep(d.cfg.stale_periods * d.wall_period_s + 0.2)
+    assert not np.any(d.cycle() != 0) and d.safe_reason is not None
+
+
+def test_ros2_huge_mission_messages_do_not_stall_the_loop(ros2):
+    """Attack 8: eight 1 M-float /mission messages stalled the loop 1-1.9 s and tripped the watchdog. Samples over
+    MAX_SAMPLE_BYTES are dropped by DDS before anything decodes them."""
+    d, tr, plant, stranger = ros2()
+    thread = threading.Thread(target=d.run, kwargs={"duration_s": 3.0}, daemon=True)
+    thread.start()
+    time.sleep(0.5)
+    big = stranger.m.Float32MultiArray(data=[0.5] * 1_000_000)
+    for _ in range(8):
+        try:
+            stranger.io.writers["mission"].write(big)
+        except Exception:  # noqa: BLE001 - refused by the domain's size limit on this side too
+            pass
+    thread.join(timeout=10)
+    assert d.counters["watchdog_trips"] == 0 and d.counters["cycle_slips"] == 0
+    assert max(d.work_us) < 0.5 * d.wall_period_s * 1e6, f"a cycle worked {max(d.work_us) / 1e3:.0f} ms"
