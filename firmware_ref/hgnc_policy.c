@@ -25,16 +25,16 @@ typedef char hgnc_check_width[(HGNC_L0_IN <= HGNC_MAX_WIDTH && HGNC_L0_OUT <= HG
                                HGNC_L1_OUT <= HGNC_MAX_WIDTH) ? 1 : -1];
 
 #if HGNC_COMPACT
-/* A compact bundle: no generators, the rank-1 vectors of each baked embedding (HGNC_NUM_EMBEDDINGS of them). */
+/* A compact bundle: no generators; per baked embedding (HGNC_NUM_EMBEDDINGS of them) the weight heads' rank-1
+ * vectors q_ws, k_ws, q_wa, k_wa and the dynamic bias itself (hout = 3 out + 2 in). */
 typedef struct {
     int in, out;
-    const float *w, *b;
+    const float *w;
     const float *vectors; /* HGNC_NUM_EMBEDDINGS x hout */
     int hout;
 } layer_t;
 
-#define LAYER(L) {HGNC_L##L##_IN, HGNC_L##L##_OUT, hgnc_l##L##_weight, hgnc_l##L##_bias, hgnc_l##L##_vectors, \
-                  HGNC_L##L##_HEADS_OUT}
+#define LAYER(L) {HGNC_L##L##_IN, HGNC_L##L##_OUT, hgnc_l##L##_weight, hgnc_l##L##_vectors, HGNC_L##L##_HEADS_OUT}
 #else
 typedef struct {
     int in, out, ngen;
@@ -172,7 +172,12 @@ int hgnc_set_embedding(hgnc_ctx_t *ctx, const float *e) {
             const layer_t *L = &LAYERS[l];
             const int O = L->out, I = L->in;
             const float *q_ws = head_vectors(L, HGNC_HEADS_ARG, heads), *k_ws = q_ws + O, *q_wa = k_ws + I;
-            const float *k_wa = q_wa + O, *q_bs = k_wa + I, *k_bs = q_bs + O, *q_ba = k_bs + 1, *k_ba = q_ba + O;
+            const float *k_wa = q_wa + O;
+#if HGNC_COMPACT
+            const float *b_dyn = k_wa + I;
+#else
+            const float *q_bs = k_wa + I, *k_bs = q_bs + O, *q_ba = k_bs + 1, *k_ba = q_ba + O;
+#endif
             if (pass == 0) {
                 for (i = 0; i < L->hout; ++i) {
                     if (!isfinite(q_ws[i])) return HGNC_ERR_NUMERIC;
@@ -200,8 +205,12 @@ int hgnc_set_embedding(hgnc_ctx_t *ctx, const float *e) {
                     }
                     ctx->weight[woff + i * O + o] = w;
                 }
+#if HGNC_COMPACT
+                ctx->bias[boff + o] = b_dyn[o] - folded - folded_err;
+#else
                 ctx->bias[boff + o] = fmaf(s * q_ba[o], k_ba[0], fmaf(L->b[o], s * q_bs[o] * k_bs[0], L->b[o]))
                                       - folded - folded_err;
+#endif
             }
             woff += I * O;
             boff += O;

@@ -12,7 +12,7 @@
 #include "semihost.h"
 
 #ifndef HGNC_BENCH_EMBEDDING
-#define HGNC_BENCH_EMBEDDING {1.0f, 1.0f, 0.0f, 1.0f, 0.0f}
+#define HGNC_BENCH_EMBEDDING 1.0f, 1.0f, 0.0f, 1.0f, 0.0f /* a list: -DHGNC_BENCH_EMBEDDING=a,b,c,d,e */
 #endif
 #define ACT_CALLS 64
 #define CALIB_LOOPS 100000u
@@ -67,12 +67,7 @@ static __attribute__((noinline)) uint32_t calib_ticks(void) {
 }
 
 int main(void) {
-#if HGNC_COMPACT
-    const float *e = hgnc_embeddings;
-#else
-    static const float e_bench[HGNC_EMBEDDING_DIM] = HGNC_BENCH_EMBEDDING;
-    const float *e = e_bench;
-#endif
+    static const float e[HGNC_EMBEDDING_DIM] = {HGNC_BENCH_EMBEDDING}; /* a compact bundle: one it baked */
     uint32_t s = 12345u, t0, set_ticks, act_ticks, *top;
     int i, k, rc;
     for (i = 0; i < HGNC_OBS_DIM; ++i) {

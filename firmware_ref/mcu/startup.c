@@ -15,8 +15,18 @@ extern void initialise_monitor_handles(void);
 void Reset_Handler(void);
 void Fault_Handler(void);
 
+#ifdef HGNC_BARE
+/* libm reports range errors through errno: one int here, not newlib's 1 KB reentrancy structure in flash and RAM */
+int *__errno(void);
+int *__errno(void) {
+    static int err;
+    return &err;
+}
+#endif
+
 void Reset_Handler(void) {
-    uint32_t *src = &__etext, *dst = &__data_start__;
+    /* volatile: the compiler would otherwise turn these loops into memcpy/memset calls (300 bytes of flash) */
+    volatile uint32_t *src = &__etext, *dst = &__data_start__;
     while (dst < &__data_end__) *dst++ = *src++;
     for (dst = &__bss_start__; dst < &__bss_end__;) *dst++ = 0u;
 #if defined(__ARM_FP)

@@ -42,6 +42,9 @@ def header(net: Network, kind: str, threshold: float, embedding_dim: int, title:
         f"#define HGNC_BINARY {1 if kind == 'binary' else 0}",
         f"#define HGNC_THRESHOLD {threshold!r}f",
         f"#define HGNC_HYPER {1 if net.kind == 'hyper' else 0}",
+        *([f"#define HGNC_COMPACT 1 /* only the {len(net.embeddings)} baked embeddings; no generators */",
+           f"#define HGNC_NUM_EMBEDDINGS {len(net.embeddings)}",
+           f"#define HGNC_EMBEDDING_MATCH {net.EMBEDDING_MATCH!r}f"] if net.compact else []),
         f"#define HGNC_ACTIVATION {ACT_IDS[net.activation]} /* 0 identity, 1 tanh, 2 elu, 3 relu */",
         f"#define HGNC_GEN_ACTIVATION {ACT_IDS[net.generator_activation]}",
         f"#define HGNC_HEAD_SCALE {net.scale!r}f",
@@ -49,13 +52,18 @@ def header(net: Network, kind: str, threshold: float, embedding_dim: int, title:
         "",
         _array("hgnc_norm_mean", net.norm_mean),
         _array("hgnc_norm_std", net.norm_std),
+        *([_array("hgnc_embeddings", net.embeddings)] if net.compact else []),
     ]
     for i, layer in enumerate(net.layers):
         o, n_in = layer.shape
         lines.append(f"#define HGNC_L{i}_IN {n_in}\n#define HGNC_L{i}_OUT {o}")
         lines.append(_array(f"hgnc_l{i}_weight", layer.weight))
-        lines.append(_array(f"hgnc_l{i}_bias", layer.bias))
-        if net.kind == "hyper":
+        if not net.compact:  # a compact bundle's dynamic biases are in its vectors
+            lines.append(_array(f"hgnc_l{i}_bias", layer.bias))
+        if net.compact:  # per baked embedding: q_ws, k_ws, q_wa, k_wa, b_dyn (K, 3 out + 2 in)
+            lines.append(f"#define HGNC_L{i}_HEADS_OUT {net.vectors[i].shape[1]}")
+            lines.append(_array(f"hgnc_l{i}_vectors", net.vectors[i]))
+        elif net.kind == "hyper":
             lines.append(f"#define HGNC_L{i}_GEN_LAYERS {len(layer.gen)}")
             for j, (w, b) in enumerate(layer.gen):
                 lines.append(f"#define HGNC_L{i}_GEN{j}_IN {w.shape[1]}\n#define HGNC_L{i}_GEN{j}_OUT {w.shape[0]}")

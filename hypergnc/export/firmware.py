@@ -73,6 +73,11 @@ def build(bundle: str | Path, build_dir: str | Path, targets: tuple[str, ...] = 
     return build_dir
 
 
+def bench_embedding_cflag(embedding) -> str:
+    """EXTRA_CFLAGS for bench.c's embedding (a compact bundle's must be one it baked)."""
+    return "-DHGNC_BENCH_EMBEDDING=" + ",".join(f"{float(x)!r}f" for x in embedding)
+
+
 def qemu_command(target: str, elf: str | Path, icount: bool = False) -> list[str]:
     """The emulator command line: semihosting console on QEMU's stdin/stdout, no display, serial or monitor.
     ``icount``: one virtual nanosecond per instruction (``-icount shift=0``), so SysTick counts instructions."""
@@ -84,14 +89,17 @@ def qemu_command(target: str, elf: str | Path, icount: bool = False) -> list[str
     return cmd
 
 
-def run(target: str, elf: str | Path, stdin: str = "", icount: bool = False, timeout: float = 120.0) -> str:
-    """Run an image to its exit; its stdout. A non-zero exit (main's status, or a fault) is an error."""
+def run(target: str, elf: str | Path, stdin: str = "", icount: bool = False, timeout: float = 120.0,
+        console: bool = False) -> str:
+    """Run an image to its exit; its stdout (newlib's semihosted stdout), or with ``console`` the semihosting
+    console's output (SYS_WRITE0, which QEMU writes to its stderr: the benchmark image). A non-zero exit (main's
+    status, or a fault) is an error."""
     proc = subprocess.run(qemu_command(target, elf, icount), input=stdin, capture_output=True, text=True,
                           timeout=timeout)
     if proc.returncode != 0:
         raise FirmwareError(f"{elf} on {target} exited {proc.returncode}: {proc.stderr.strip()}"
                             f"{proc.stdout[-500:]}")
-    return proc.stdout
+    return proc.stderr if console else proc.stdout
 
 
 def double_precision_symbols(elf: str | Path) -> list[str]:
@@ -117,7 +125,7 @@ def measure(target: str, build_dir: str | Path, clock_hz: float = 168e6) -> dict
     ``clock_hz`` is an estimate from the instruction count (one instruction per cycle), not a cycle count."""
     elf = Path(build_dir) / target / "bench.elf"
     values = {}
-    for line in run(target, elf, icount=True).splitlines():
+    for line in run(target, elf, icount=True, console=True).splitlines():
         key, _, value = line.partition(" ")
         if value.strip().isdigit():
             values[key] = int(value)

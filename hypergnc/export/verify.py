@@ -36,7 +36,8 @@ def verify_bundle(bundle: str | Path) -> dict:
     bundle = bundle_dir(bundle)  # a model folder (models/floating_platform) is its bundle/
     manifest, files = read_verified(bundle, required=("golden.npz",))
     golden = load_golden(bundle)
-    report = {"bundle": str(bundle), "manifest": "ok", "files": len(manifest["files"]), "engines": {}}
+    report = {"bundle": str(bundle), "manifest": "ok", "files": len(manifest["files"]),
+              "variant": manifest.get("variant", "full"), "engines": {}}
     engines = ["numpy"]
     try:
         import onnxruntime  # noqa: F401

@@ -4,6 +4,11 @@
 generator ``l{i}.gen{j}.weight/bias`` and rank-1 heads ``l{i}.heads.weight/bias``; plus the observation normalizer
 ``norm_mean``, ``norm_std``, ``norm_eps`` (rsl_rl: (x − mean) / (std + eps)). ``spec.network`` says how to
 read them. The formulas are those of ``hypergnc.train.hypernet`` (W_dyn = W ∘ (1 + s q kᵀ) + s q' k'ᵀ, ...).
+
+A *compact* hypernet bundle (``hypergnc export --embeddings validated``) has no generators: ``embeddings`` (K, 5)
+and per layer ``l{i}.vectors`` (K, 3 out + 2 in): for each of its K baked embeddings the weight heads' four rank-1
+vectors (q_ws, k_ws, q_wa, k_wa) and the dynamic bias b_dyn itself (out numbers instead of 2 out + 2 head values);
+it flies those embeddings only.
 """
 
 from __future__ import annotations
@@ -67,6 +72,9 @@ class Network:
                 raise BundleFormatError(f"weights.npz: array {key!r} missing")
             return np.asarray(arrays[key], dtype=np.float64)
 
+        self.compact = self.kind == "hyper" and "embeddings" in arrays
+        self.embeddings: np.ndarray | None = get("embeddings") if self.compact else None
+        self.vectors: list[np.ndarray] = []
         self.layers: list[Layer] = []
         for i in range(num_layers):
             gen = []
@@ -74,7 +82,9 @@ class Network:
             while f"l{i}.gen{j}.weight" in arrays:
                 gen.append((get(f"l{i}.gen{j}.weight"), get(f"l{i}.gen{j}.bias")))
                 j += 1
-            hyper = self.kind == "hyper"
+            hyper = self.kind == "hyper" and not self.compact
+            if self.compact:
+                self.vectors.append(get(f"l{i}.vectors"))
             self.layers.append(Layer(get(f"l{i}.weight"), get(f"l{i}.bias"), gen,
                                      get(f"l{i}.heads.weight") if hyper else None,
                                      get(f"l{i}.heads.bias") if hyper else None))
@@ -85,8 +95,34 @@ class Network:
         self.out_dim = self.layers[-1].shape[0]
         if self.norm_mean.shape != (self.obs_dim,) or self.norm_std.shape != (self.obs_dim,):
             raise BundleFormatError(f"weights.npz: normalizer size does not match the first layer ({self.obs_dim})")
-        if self.kind == "hyper":
+        if self.compact:
+            self._check_compact()
+        elif self.kind == "hyper":
             self._stack_generators()
+
+    def _check_compact(self) -> None:
+        k = self.embeddings.shape[0] if self.embeddings.ndim == 2 else 0
+        if k == 0 or self.embeddings.shape[1] != 5:
+            raise BundleFormatError(f"weights.npz: embeddings must be (K >= 1, 5), got {self.embeddings.shape}")
+        self._head_slices = []
+        for i, (layer, vec) in enumerate(zip(self.layers, self.vectors)):
+            o, n = layer.shape
+            if vec.shape != (k, 3 * o + 2 * n):
+                raise BundleFormatError(f"weights.npz: l{i}.vectors must be ({k}, {3 * o + 2 * n}), got {vec.shape}")
+            cuts = np.cumsum([0, o, n, o, n, o])
+            self._head_slices.append([slice(int(a), int(b)) for a, b in zip(cuts[:-1], cuts[1:])])
+
+    EMBEDDING_MATCH = 1e-6  # a compact bundle's embedding matches a baked one within this per number (float32 input)
+
+    def embedding_index(self, e: np.ndarray) -> int:
+        """The row of a compact bundle's baked embedding equal to ``e``; ValueError for any other embedding."""
+        d = np.abs(self.embeddings - np.asarray(e, dtype=np.float64)).max(axis=1)
+        k = int(np.argmin(d))
+        if d[k] > self.EMBEDDING_MATCH:
+            baked = "; ".join(", ".join(f"{x:g}" for x in row) for row in self.embeddings)
+            raise ValueError(f"embedding {tuple(float(x) for x in e)} is not baked into this compact bundle; it "
+                             f"flies only [{baked}]")
+        return k
 
     def _stack_generators(self) -> None:
         """Every layer's first generator layer reads the same embedding: stack them into one matrix (one matmul
@@ -145,6 +181,14 @@ class Network:
         e = np.asarray(embedding, dtype=np.float64)
         if self.kind == "mlp":
             return [(layer.weight, layer.bias) for layer in self.layers]
+        if self.compact:
+            k = self.embedding_index(e)
+            out = []
+            for layer, vec, cuts in zip(self.layers, self.vectors, self._head_slices):
+                q_ws, k_ws, q_wa, k_wa, b_dyn = (vec[k, c] for c in cuts)
+                s = self.scale
+                out.append((layer.weight * (1.0 + s * np.outer(q_ws, k_ws)) + s * np.outer(q_wa, k_wa), b_dyn))
+            return out
         out = []
         for layer, vectors in zip(self.layers, self.all_head_vectors(e)):
             q_ws, k_ws, q_wa, k_wa, q_bs, k_bs, q_ba, k_ba = vectors

@@ -52,6 +52,8 @@ class Policy:
         if engine == "onnxruntime":
             self._init_ort(files)
         default = spec.tasks[0].embedding_mean() if spec.tasks else (1.0,) * len(EMBEDDING_DIMS)
+        if network.compact:  # it flies its baked embeddings only
+            default = tuple(network.embeddings[0])
         self.set_embedding(default)
 
     # ------------------------------------------------------------------ loading
@@ -83,6 +85,9 @@ class Policy:
         if blend_steps < 0:
             raise ValueError(f"blend_steps must be >= 0, got {blend_steps}")
         if blend_steps and self.embedding is not None and not np.array_equal(e, self.embedding):
+            if self.network.compact:
+                raise ValueError("a compact bundle flies its baked embeddings only: it cannot blend between them "
+                                 "(blend_steps=0)")
             self._blend = (self.embedding.copy(), e, 0, int(blend_steps))
             return False
         self._blend = None

@@ -327,3 +327,83 @@ def test_c_board_per_output_ttl_restart_and_extended_ids(board):
     assert ref[-2][1] == [1.0] * 8 and ref[-1][2] == 0  # restart obeyed; extended ignored, outputs unchanged
     half = ref[3]  # after the first tick with only the low half renewed
     assert half[1][:4] == [1.0] * 4
+
+
+# ---- compact bundles (hypergnc export --embeddings validated): no generators on the device ----
+
+
+@pytest.fixture(scope="module")
+def compact(tmp_path_factory):
+    from hypergnc.export.compact import compact_bundle
+
+    out = {}
+    for name, bundle in BUNDLES.items():
+        out[name] = tmp_path_factory.mktemp("compact") / name
+        compact_bundle(bundle, out[name])
+    return out
+
+
+def test_compact_bundle_verifies_and_flies_like_the_full_one(compact):
+    from hypergnc.export.verify import verify_bundle
+
+    for name, path in compact.items():
+        report = verify_bundle(path)
+        assert report["ok"] and report["variant"] == "compact", report
+        full, small = Policy.load(BUNDLES[name]), Policy.load(path)
+        assert [t.name for t in small.spec.tasks] == [t.name for t in full.spec.tasks if t.validated]
+        assert not small.network.layers[0].gen and "gen0" not in (path / "policy.h").read_text()
+        obs = load_golden(BUNDLES[name])["observations"]
+        for t in small.spec.tasks:
+            full.set_embedding(t.embedding_mean())
+            small.set_embedding(t.embedding_mean())
+            assert max(np.abs(full.act_raw(o) - small.act_raw(o)).max() for o in obs) <= 1e-9
+
+
+def test_compact_bundle_refuses_an_embedding_it_did_not_bake(compact):
+    from hypergnc.export.compact import CompactError, compact_bundle
+
+    policy = Policy.load(compact["intball2"])
+    before = policy.act_raw(load_golden(BUNDLES["intball2"])["observations"][0])
+    unvalidated = next(t for t in Policy.load(BUNDLES["intball2"]).spec.tasks if not t.validated)
+    with pytest.raises(ValueError, match="not baked into this compact bundle"):
+        policy.set_embedding(unvalidated.embedding_mean())
+    with pytest.raises(ValueError, match="cannot blend"):
+        policy.set_embedding(policy.spec.tasks[1].embedding_mean(), blend_steps=10)
+    assert np.array_equal(policy.act_raw(load_golden(BUNDLES["intball2"])["observations"][0]), before)
+    with pytest.raises(CompactError, match="unknown task"):
+        compact_bundle(BUNDLES["intball2"], compact["intball2"].parent / "x", ["docking", "orbiting"])
+    with pytest.raises(CompactError, match="full hypernet bundle"):
+        compact_bundle(compact["intball2"], compact["intball2"].parent / "y")
+
+
+@pytest.mark.parametrize("target", TARGETS)
+def test_compact_c_policy_matches_the_numpy_runtime(compact, target, tmp_path):
+    """The compact policy.h in C: the golden vectors of its baked embeddings; any other embedding refused (-1)."""
+    bundle = compact["intball2"]
+    golden = load_golden(bundle)
+    program = _programs(tmp_path, bundle, target)[0]
+    policy = Policy.load(bundle)
+    other = "E " + _hex([0.5, 0.5, 0.5, 0.5, 0.5])
+    sets, acts, raws = _parse(program(_parity_script(golden) + other + "\n"))
+    n_e, n_o = len(golden["embeddings"]), len(golden["observations"])
+    assert sets == [0] * n_e + [-1]
+    c_raw = np.array([r for _, r in raws]).reshape(n_e, n_o, -1)
+    for i, e in enumerate(golden["embeddings"]):
+        policy.set_embedding(e)
+        assert np.abs(c_raw[i] - [policy.act_raw(o) for o in golden["observations"]]).max() <= FLOAT32_TOLERANCE
+    assert np.abs(c_raw - golden["raw"]).max() <= FLOAT32_TOLERANCE
+
+
+@needs_mcu
+def test_m4f_budgets_set_embedding_instructions_and_compact_flash(compact, tmp_path):
+    """Deterministic figures (instruction counts under qemu -icount, linked sizes), not times: the full
+    Int-Ball2 set_embedding on the Cortex-M4F stays under 1 M instructions (it was ~17 M in double precision) and
+    the compact Int-Ball2 image (policy, libm, startup, driver) fits 32 KB of flash."""
+    full = mcu.measure("m4f", mcu.build(BUNDLES["intball2"], tmp_path / "full", ("m4f",), programs=("bench",)))
+    assert 1e5 < full["instructions_set_embedding"] <= 1_000_000, full
+    assert full["instructions_per_tick"] == 40  # 25 MHz SysTick, 1 ns an instruction: the calibration holds
+    flag = mcu.bench_embedding_cflag(load_golden(compact["intball2"])["embeddings"][0])
+    small = mcu.measure("m4f", mcu.build(compact["intball2"], tmp_path / "compact", ("m4f",), programs=("bench",),
+                                         extra_cflags=flag))
+    assert small["compact"] and small["flash_bytes"] <= 32 * 1024, small
+    assert small["instructions_set_embedding"] < full["instructions_set_embedding"] / 4
