@@ -30,7 +30,7 @@ import sys
 import time
 from pathlib import Path
 
-PRIORITY = ["-o", "env.priority_rewards=true", "-o", "env.embedding_active_low=0.3"]
+PRIORITY = ["-o", "env.augment.priority_rewards=true", "-o", "env.augment.embedding_active_low=0.3"]
 # row name -> (--method, extra overrides, description)
 METHODS = {
     "hypergnc": ("hypergnc", PRIORITY, "hypernetwork actor, embedding-conditioned; priority rewards"),

@@ -21,8 +21,6 @@ from pathlib import Path
 VARIANTS = {
     "A0_batch": ("batch advantage normalization (rsl_rl's)", ["-o", "ppo.advantage_normalization=batch"]),
     "A1_task": ("per-task advantage normalization", []),
-    "A2_noise": ("A1 + embedding noise U(0, 0.2) on inactive dims", ["-o", "env.embedding_noise=0.2"]),
-    "A3_pen": ("A1 + modulation penalty 1e-4", ["-o", "model.modulation_penalty=1e-4"]),
     # precision parity (the training-speed work): the same run in fp32 and bf16, and a second fp32 seed for the noise
     "P0_fp32": ("fp32, seed 0", ["-o", "precision=fp32"]),
     "P1_bf16": ("bf16, seed 0", ["-o", "precision=bf16"]),
@@ -31,17 +29,19 @@ VARIANTS = {
     #   python benchmarks/learning_ablations.py run --robot floating_platform --out runs/zeroshot --iterations 200 \
     #       --variants Z0_base Z1_prio Z2_prio_wide Z3_prio_mid Z0_base_s1 Z1_prio_s1 Z2_prio_wide_s1 Z3_prio_mid_s1
     "Z0_base": ("A1 (today's defaults), seed 0", []),
-    "Z1_prio": ("A1 + priority rewards, seed 0", ["-o", "env.priority_rewards=true"]),
+    "Z1_prio": ("A1 + priority rewards, seed 0", ["-o", "env.augment.priority_rewards=true"]),
     "Z2_prio_wide": ("A1 + priority rewards + active dims U(0.3, high), seed 0",
-                     ["-o", "env.priority_rewards=true", "-o", "env.embedding_active_low=0.3"]),
+                     ["-o", "env.augment.priority_rewards=true", "-o", "env.augment.embedding_active_low=0.3"]),
     "Z3_prio_mid": ("A1 + priority rewards + active dims U(0.6, high), seed 0",
-                    ["-o", "env.priority_rewards=true", "-o", "env.embedding_active_low=0.6"]),
+                    ["-o", "env.augment.priority_rewards=true", "-o", "env.augment.embedding_active_low=0.6"]),
     "Z0_base_s1": ("A1 (today's defaults), seed 1", ["--seed", "1"]),
-    "Z1_prio_s1": ("A1 + priority rewards, seed 1", ["-o", "env.priority_rewards=true", "--seed", "1"]),
+    "Z1_prio_s1": ("A1 + priority rewards, seed 1", ["-o", "env.augment.priority_rewards=true", "--seed", "1"]),
     "Z2_prio_wide_s1": ("A1 + priority rewards + active dims U(0.3, high), seed 1",
-                        ["-o", "env.priority_rewards=true", "-o", "env.embedding_active_low=0.3", "--seed", "1"]),
+                        ["-o", "env.augment.priority_rewards=true", "-o", "env.augment.embedding_active_low=0.3",
+                         "--seed", "1"]),
     "Z3_prio_mid_s1": ("A1 + priority rewards + active dims U(0.6, high), seed 1",
-                       ["-o", "env.priority_rewards=true", "-o", "env.embedding_active_low=0.6", "--seed", "1"]),
+                       ["-o", "env.augment.priority_rewards=true", "-o", "env.augment.embedding_active_low=0.6",
+                        "--seed", "1"]),
 }
 METRICS = [("docking", "e_p"), ("docking", "e_o"), ("track_velocities", "e_v"), ("track_velocities", "e_w"),
            ("inspection", "sr"), ("navigation_obstacles", "e_p"), ("navigation_obstacles", "collided"),

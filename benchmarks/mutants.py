@@ -234,17 +234,11 @@ MUTANTS = {
         ["tests/train/test_train.py::test_resume_with_a_changed_config_trains_with_the_new_config"],
         "a fine-tune that widens the embedding draws resumes on the checkpoint's old ranges and silently ignores it"),
     "decoy_not_redrawn": (
-        "hypergnc/envs/multitask.py",
-        "                self._draw_decoys(i, local)",
-        "                pass",
+        "hypergnc/envs/augment.py",
+        "            self._draw_decoys(i, local)",
+        "            pass",
         ["tests/tasks/test_tasks.py::test_observation_decoy_shows_a_random_attitude_goal_the_reward_ignores"],
         "the decoy attitude goal is drawn once and never per episode: the policy can learn the constant"),
-    "padded_energy_averaged": (
-        "hypergnc/train/hypernet.py",
-        "rows[: self.valid_rows] if index is not None and self.valid_rows else rows",
-        "rows",
-        ["tests/train/test_train.py::test_held_embeddings_are_padded_to_few_shapes_without_changing_numbers"],
-        "the modulation penalty averages over the zero rows that pad the distinct embeddings"),
     "init_ignores_checkpoint": (
         "hypergnc/train/cli_train.py",
         "            runner.load(init, fine_tune=True, ckpt=init_ckpt)\n"
@@ -272,14 +266,14 @@ MUTANTS = {
         "docking with obstacles is validated (and flown) when it reaches the position but not the attitude"),
     "obstacle_free_in_evaluation": (
         "hypergnc/envs/multitask.py",
-        "observation_decoys=(), obstacle_free_episodes=(), curriculum_steps=0,",
-        "observation_decoys=(), curriculum_steps=0,",
+        'embedding_override=None, augment=AugmentCfg(), curriculum_steps=0,',
+        'embedding_override=None, curriculum_steps=0,',
         ["tests/tasks/test_tasks.py::test_obstacle_free_episodes_show_the_empty_obstacle_slot_in_a_share_of_episodes"],
         "evaluation keeps the training-only obstacle-free episodes (navigation is scored partly without obstacles)"),
     "obstacle_free_every_episode": (
-        "hypergnc/envs/multitask.py",
-        "task.field.clear(local[draw < self._free_share[i]])",
-        "task.field.clear(local)",
+        "hypergnc/envs/augment.py",
+        "self.env.tasks[i].field.clear(local[draw < self.free_share[i]])",
+        "self.env.tasks[i].field.clear(local)",
         ["tests/tasks/test_tasks.py::test_obstacle_free_episodes_show_the_empty_obstacle_slot_in_a_share_of_episodes"],
         "the obstacle-free share is ignored: every episode of the task loses its obstacles"),
     "inspection_ten_goals": (
@@ -306,12 +300,6 @@ MUTANTS = {
         "self.cfg.probe_episodes, seed=PROBE_SEED + self.iteration)",
         ["tests/train/test_train.py::test_zero_shot_probe_logs_the_compositions_without_changing_the_training"],
         "each probe draws new starts: its curve mixes the policy's change with the episodes' change"),
-    "held_share_resamples": (
-        "hypergnc/envs/multitask.py",
-        "sample = torch.where((self._embedding_held & ~reset_mask).unsqueeze(-1), self.embedding, sample)",
-        "sample = torch.where((self._embedding_held & reset_mask).unsqueeze(-1), self.embedding, sample)",
-        ["tests/tasks/test_tasks.py::test_held_share_keeps_a_block_share_of_embeddings_for_the_episode"],
-        "the held share keeps the old embedding at a reset and resamples it every step in between"),
     "resume_takes_todays_task_defaults": (
         "hypergnc/train/cli_train.py",
         "            cfg.env.task_cfgs = checkpoint_task_cfgs(source)",

@@ -117,7 +117,7 @@ def bench_train(robot: str, methods: tuple[str, ...], num_envs: int = 4096, iter
                     "env_steps_per_s": steps / (rollout + update), "rollout_s": rollout, "update_s": update,
                     "parameters": runner.parameter_counts()["total"], "compiled": compile,
                     "precision": runner.precision,
-                    "embedding_sampling": embedding_sampling, "device": str(runner.device)})
+                    "embedding_sampling": embedding_sampling, "device": str(runner.device), **cpu_info()})
     return out
 
 
@@ -196,17 +196,24 @@ def bench_bare_ppo(robot: str, num_envs: int = 4096, iterations: int = 5, compil
     return {"robot": robot, "method": "bare_ppo_fp32", "num_envs": n, "iterations": iterations,
             "env_steps_per_s": n * steps / (rollout + update), "rollout_s": rollout, "update_s": update,
             "parameters": sum(p.numel() for p in params), "compiled": False, "precision": "fp32",
-            "device": device}
+            "device": device, **cpu_info()}
 
 
 def profile_train(robot: str, method: str = "hypergnc", num_envs: int = 4096, compile: bool = True,
-                  precision: str = "auto", device: str = "cpu", repeats: int = 5) -> dict:
-    """Where one PPO iteration's time goes. The rollout is split by timing the simulator, the env step and the
-    models' calls inside a real iteration; the update by timing, on a real minibatch from that iteration, each
-    piece as the update runs it (same precision, same compiled networks): actor network (with its generators),
-    the generators' share (actor network minus the same layers without modulation), distribution (log-prob and
-    entropy with their backward), critic, optimizer (gradient clipping and Adam), minibatch gather. "other" is the
-    measured update minus those pieces times the number of minibatches (losses, KL schedule, normalizer update)."""
+                  precision: str = "auto", device: str = "cpu", repeats: int = 5) -> dict:  # noqa: ARG001
+    """Where one PPO iteration's time goes, timed inside a real iteration (after the warm-up iterations).
+
+    Rollout: the simulator, the env step, the models' calls and the rest (storage, GAE). Update: rsl_rl's own
+    update runs with timers around each piece it calls — minibatch gather, the actor's network (with its
+    generators), the actor model's rest (observation concat and normalizer), the distribution's update,
+    log-probability, entropy and KL, the critic, the backward pass split by network, gradient clipping, Adam, the
+    normalizer updates. The backward is split exactly: the loss's gradients with respect to the actor network's and
+    the critic's outputs first (the losses' and the distribution's backward), then each network's own backward from
+    those (the same gradients as one ``loss.backward()``: the networks share no parameters). "other" is what is
+    left of the measured update (loss arithmetic, the KL schedule's comparisons, Python): the buckets add up to the
+    iteration by construction, so a large "other" is a finding, not a rounding."""
+    import collections
+
     import torch
 
     from hypergnc.train.config import preset
@@ -220,109 +227,194 @@ def profile_train(robot: str, method: str = "hypergnc", num_envs: int = 4096, co
     runner = Runner(cfg, device=device, quiet=True)
     runner.learn(WARMUP_ITERATIONS)  # compile and warm up
     env, alg = runner.env, runner.alg
-    acc = {"sim": 0.0, "env": 0.0, "actor": 0.0, "critic": 0.0}
-    phase = {"rollout": True}
-
-    def timed(name, fn):
-        def wrapper(*a, **k):
-            t = time.perf_counter()
-            out = fn(*a, **k)
-            if phase["rollout"]:  # the update's forwards are timed below, piece by piece
-                acc[name] += time.perf_counter() - t
-            return out
-        return wrapper
-
-    def update_marked(fn):
-        def wrapper(*a, **k):
-            phase["rollout"] = False
-            try:
-                return fn(*a, **k)
-            finally:
-                phase["rollout"] = True
-        return wrapper
-
-    originals = (env.sim.step, env.step, alg.actor.forward, alg.critic.forward, alg.update)
-    env.sim.step, env.step = timed("sim", env.sim.step), timed("env", env.step)
-    alg.actor.forward, alg.critic.forward = timed("actor", alg.actor.forward), timed("critic", alg.critic.forward)
-    alg.update = update_marked(alg.update)
-    record = runner.learn(WARMUP_ITERATIONS + 1)[-1]
-    env.sim.step, env.step, alg.actor.forward, alg.critic.forward, alg.update = originals
-    del alg.actor.forward, alg.critic.forward, alg.update  # back to the class methods
-    rollout = {"sim": acc["sim"], "env (rewards, resets, observations)": acc["env"] - acc["sim"],
-               "actor (act)": acc["actor"], "critic (values)": acc["critic"]}
-    rollout["storage and bookkeeping"] = record["rollout_s"] - sum(rollout.values())
-
-    storage = alg.storage
-    batch = next(storage.mini_batch_generator(alg.num_mini_batches, 1))
-    obs = batch.observations
     actor, critic = alg.actor, alg.critic
-    net = actor.mlp
+    acc: dict[str, float] = collections.defaultdict(float)
+    phase = {"update": False}
+    captured: dict[str, torch.Tensor] = {}
+    restore: list = []
 
-    def clock(fn) -> float:
-        fn()
-        fn()
-        best = float("inf")
-        for _ in range(repeats):
+    def patch(obj, name, key, capture=None, phases=("rollout", "update")):
+        original = getattr(obj, name)
+        own = name in vars(obj) if not isinstance(obj, type) else True
+
+        def wrapper(*a, **k):
             t = time.perf_counter()
-            fn()
-            best = min(best, time.perf_counter() - t)
-        alg.optimizer.zero_grad()
-        return best
+            out = original(*a, **k)
+            current = "update" if phase["update"] else "rollout"
+            if current in phases:
+                acc[f"{current}:{key}"] += time.perf_counter() - t
+                if capture and phase["update"] and torch.is_grad_enabled():
+                    captured[capture] = out
+            return out
 
-    def actor_full():
-        actor(obs, stochastic_output=True)
-        (actor.get_output_log_prob(batch.actions).mean() - actor.output_entropy.mean()).backward()
+        setattr(obj, name, wrapper)
+        restore.append((obj, name, original if own else None))
 
-    def actor_net():
-        latent = actor.get_latent(obs)
-        out = net(latent, obs["embedding"]) if hasattr(net, "layers") else net(latent)
-        out.float().sum().backward()
+    def sync():
+        if torch.device(device).type == "cuda":
+            torch.cuda.synchronize()
 
-    def critic_fb():
-        critic(obs, masks=batch.masks).sum().backward()
+    patch(env.sim, "step", "sim", phases=("rollout",))
+    patch(env, "step", "env", phases=("rollout",))
+    patch(actor, "forward", "actor", phases=("rollout", "update"))
+    patch(critic, "forward", "critic", capture="critic_out")
+    patch(actor.mlp, "forward", "actor network", capture="actor_out", phases=("update",))
+    if actor.distribution is not None:
+        patch(actor.distribution, "update", "distribution update", phases=("update",))
+    patch(actor, "get_output_log_prob", "log-probability", phases=("update",))
+    patch(actor, "get_kl_divergence", "KL", phases=("update",))
+    patch(actor, "update_normalization", "normalizer updates", phases=("update",))
+    patch(critic, "update_normalization", "normalizer updates", phases=("update",))
+    patch(alg.optimizer, "step", "Adam", phases=("update",))
+    dist_cls = type(actor.distribution) if actor.distribution is not None else None
+    entropy_prop = getattr(dist_cls, "entropy", None) if dist_cls is not None else None
+    entropy_own = dist_cls is not None and "entropy" in vars(dist_cls)
+    if isinstance(entropy_prop, property):
+        def entropy(self):
+            t = time.perf_counter()
+            out = entropy_prop.fget(self)
+            if phase["update"]:
+                acc["update:entropy"] += time.perf_counter() - t
+            return out
+        dist_cls.entropy = property(entropy)
+    clip_original = torch.nn.utils.clip_grad_norm_
 
-    def optimizer():
-        torch.nn.utils.clip_grad_norm_(actor.parameters(), alg.max_grad_norm)
-        torch.nn.utils.clip_grad_norm_(critic.parameters(), alg.max_grad_norm)
-        alg.optimizer.step()
+    def clip(*a, **k):
+        t = time.perf_counter()
+        out = clip_original(*a, **k)
+        acc["update:gradient clipping"] += time.perf_counter() - t
+        return out
 
-    def gather():
-        next(storage.mini_batch_generator(alg.num_mini_batches, 1))
+    backward_original = torch.Tensor.backward
 
-    params_before = [p.detach().clone() for p in alg.optimizer.param_groups[0]["params"]]
-    per = {"actor network": clock(actor_net)}
-    if hasattr(net, "layers"):
-        from hypergnc.train.precision import autocast
+    def backward(loss, *a, **k):
+        if not (phase["update"] and "actor_out" in captured and "critic_out" in captured and loss.dim() == 0):
+            return backward_original(loss, *a, **k)
+        outs = [captured.pop("actor_out"), captured.pop("critic_out")]
+        t0 = time.perf_counter()
+        grads = torch.autograd.grad(loss, outs, retain_graph=True, allow_unused=True)
+        sync()
+        t1 = time.perf_counter()
+        if grads[1] is not None:
+            backward_original(outs[1], grads[1], retain_graph=True)
+        sync()
+        t2 = time.perf_counter()
+        if grads[0] is not None:
+            backward_original(outs[0], grads[0])
+        sync()
+        t3 = time.perf_counter()
+        acc["update:backward: losses and distribution"] += t1 - t0
+        acc["update:backward: critic"] += t2 - t1
+        acc["update:backward: actor network"] += t3 - t2
+        return None
 
-        bf16 = runner.precision == "bf16"
+    generator_original = alg.storage.mini_batch_generator
 
-        def base_fb():
-            latent = actor.get_latent(obs)
-            with autocast(torch.device(device).type, bf16):
-                x = latent
-                for layer in net.layers[:-1]:
-                    x = net.act(x @ layer.weight.T + layer.bias)
-            (x.float() @ net.layers[-1].weight.T).sum().backward()
+    def generator(*a, **k):
+        it = generator_original(*a, **k)
+        while True:
+            t = time.perf_counter()
+            try:
+                batch = next(it)
+            except StopIteration:
+                return
+            acc["update:minibatch gather"] += time.perf_counter() - t
+            yield batch
 
-        base = clock(base_fb)
-        per["  of which generators and modulation"] = max(per["actor network"] - base, 0.0)
-    per["distribution (log-prob, entropy)"] = max(clock(actor_full) - per["actor network"], 0.0)
-    per["critic"] = clock(critic_fb)
-    actor_full()  # gradients for the optimizer to step on (kept until clock() clears them)
-    critic_fb()
-    per["optimizer (clip + Adam)"] = clock(optimizer)
-    per["minibatch gather"] = clock(gather)
-    with torch.no_grad():  # the optimizer steps above must not change the run's models
-        for p, p0 in zip(alg.optimizer.param_groups[0]["params"], params_before):
-            p.copy_(p0)
+    alg.storage.mini_batch_generator = generator
+    update_original = alg.update
+
+    def update(*a, **k):
+        phase["update"] = True
+        torch.nn.utils.clip_grad_norm_ = clip
+        torch.Tensor.backward = backward
+        try:
+            return update_original(*a, **k)
+        finally:
+            phase["update"] = False
+            torch.nn.utils.clip_grad_norm_ = clip_original
+            torch.Tensor.backward = backward_original
+
+    alg.update = update
+    try:
+        record = runner.learn(WARMUP_ITERATIONS + 1)[-1]
+    finally:
+        for obj, name, original in reversed(restore):
+            if original is None:
+                delattr(obj, name)
+            else:
+                setattr(obj, name, original)
+        del alg.update, alg.storage.mini_batch_generator
+        if isinstance(entropy_prop, property):
+            if entropy_own:
+                dist_cls.entropy = entropy_prop
+            else:
+                del dist_cls.entropy
+    r = {k.split(":", 1)[1]: v for k, v in acc.items() if k.startswith("rollout:")}
+    rollout = {"simulator": r.get("sim", 0.0),
+               "env (rewards, resets, observations)": r.get("env", 0.0) - r.get("sim", 0.0),
+               "actor (act)": r.get("actor", 0.0), "critic (values)": r.get("critic", 0.0)}
+    rollout["storage, GAE and bookkeeping"] = record["rollout_s"] - sum(rollout.values())
+    u = {k.split(":", 1)[1]: v for k, v in acc.items() if k.startswith("update:")}
+    dist_parts = ("distribution update", "log-probability", "entropy", "KL")
+    update = {
+        "minibatch gather": u.get("minibatch gather", 0.0),
+        "forward: actor network (with generators)": u.get("actor network", 0.0),
+        "forward: actor model rest (concat, normalizer)": (u.get("actor", 0.0) - u.get("actor network", 0.0)
+                                                           - u.get("distribution update", 0.0)),
+        "forward: distribution (update, log-prob, entropy)": sum(u.get(k, 0.0) for k in dist_parts[:3]),
+        "KL (adaptive schedule)": u.get("KL", 0.0),
+        "forward: critic": u.get("critic", 0.0),
+        "backward: losses and distribution": u.get("backward: losses and distribution", 0.0),
+        "backward: actor network": u.get("backward: actor network", 0.0),
+        "backward: critic": u.get("backward: critic", 0.0),
+        "gradient clipping": u.get("gradient clipping", 0.0),
+        "Adam": u.get("Adam", 0.0),
+        "normalizer updates": u.get("normalizer updates", 0.0),
+    }
+    update["other (loss arithmetic, KL comparisons, Python)"] = record["update_s"] - sum(update.values())
     minibatches = alg.num_mini_batches * alg.num_learning_epochs
-    top = [v for k, v in per.items() if not k.startswith("  ")]
-    update = {k: v * minibatches for k, v in per.items()}
-    update["other (losses, KL schedule, normalizers)"] = record["update_s"] - sum(top) * minibatches
     return {"robot": robot, "method": method, "num_envs": env.num_envs, "precision": runner.precision,
             "compiled": compile, "iteration_s": record["rollout_s"] + record["update_s"],
             "rollout_s": record["rollout_s"], "update_s": record["update_s"], "rollout": rollout,
-            "update": update, "minibatches": minibatches}
+            "update": update, "minibatches": minibatches, **cpu_info()}
+
+
+def cpu_info() -> dict:
+    """The CPU a figure came from: model name and the flags that decide the training precision."""
+    import platform
+
+    import torch
+
+    fields: dict[str, str] = {}
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                key, _, value = line.partition(":")
+                fields.setdefault(key.strip(), value.strip())
+                if key.strip() == "flags":
+                    break
+    except OSError:
+        pass
+    flags = set(fields.get("flags", "").split())
+    model = fields.get("model name") or platform.processor() or "unknown"
+    if "cpu family" in fields:  # a virtual machine may show only the vendor's name: the family tells the generation
+        model += f" (family {fields['cpu family']}, model {fields.get('model', '?')})"
+    wanted = ("avx2", "avx512f", "avx512_bf16", "amx_bf16", "amx_tile")
+    return {"cpu": model, "cpu_flags": [f for f in wanted if f in flags], "cpu_family": cpu_family(flags),
+            "torch_threads": torch.get_num_threads()}
+
+
+def cpu_family(flags) -> str:
+    """'amx' (bf16 matrix tiles), 'avx512_bf16' (e.g. AMD Zen 4), 'avx512', 'avx2' or 'other'."""
+    flags = set(flags)
+    if "amx_bf16" in flags:
+        return "amx"
+    if "avx512_bf16" in flags:
+        return "avx512_bf16"
+    if "avx512f" in flags:
+        return "avx512"
+    return "avx2" if "avx2" in flags else "other"
 
 
 def _percentiles(samples) -> tuple[float, float, float]:

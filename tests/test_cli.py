@@ -69,13 +69,16 @@ def test_bench_train_times_methods_against_the_bare_reference_and_profiles(tmp_p
     result = CliRunner().invoke(main, [*args, "--profile", "--json", str(prof)])
     assert result.exit_code == 0, result.output
     p = json.loads(prof.read_text())
-    assert {"sim", "actor (act)", "critic (values)"} <= set(p["rollout"])
-    assert {"actor network", "  of which generators and modulation", "critic", "optimizer (clip + Adam)"} <= set(
-        p["update"])
+    assert {"simulator", "actor (act)", "critic (values)"} <= set(p["rollout"])
+    named = {"forward: actor network (with generators)", "forward: critic", "backward: actor network",
+             "backward: critic", "backward: losses and distribution", "Adam", "gradient clipping",
+             "KL (adaptive schedule)", "minibatch gather", "normalizer updates"}
+    assert named <= set(p["update"])
     assert math.isclose(sum(p["rollout"].values()), p["rollout_s"], rel_tol=1e-9)
-    top = sum(v for k, v in p["update"].items() if not k.startswith("  "))
-    assert math.isclose(top, p["update_s"], rel_tol=1e-9)
-    assert p["rollout"]["sim"] > 0 and p["update"]["critic"] > 0
+    assert math.isclose(sum(p["update"].values()), p["update_s"], rel_tol=1e-9)
+    assert all(p["update"][k] > 0 for k in named), p["update"]  # each piece was timed inside the real update
+    assert p["rollout"]["simulator"] > 0 and p["cpu"] and "cpu_family" in p
+    assert all(r["cpu"] == p["cpu"] for r in rows), "every speed figure names its CPU"
 
 
 def test_resume_refuses_flags_that_would_change_the_run(tmp_path):

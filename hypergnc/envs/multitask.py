@@ -21,6 +21,8 @@ import torch
 from rsl_rl.env import VecEnv
 from tensordict import TensorDict
 
+from hypergnc.envs.augment import STATE as AUGMENT_STATE
+from hypergnc.envs.augment import Augmentations, AugmentCfg
 from hypergnc.robots import load_robot
 from hypergnc.sim import RandomizationCfg, RigidBodySim, SimCfg
 from hypergnc.spec import EMBEDDING_DIMS, PolicySpec
@@ -60,55 +62,8 @@ class EnvCfg:
     """Episode length [s] (300 control steps at 5 Hz); reaching it truncates (bootstrapped)."""
     embedding_sampling: str = "step"
     """'step': resample each env's embedding every step (reference code); 'episode': once per episode."""
-    embedding_held_share: float = 0.0
-    """Training only, with 'step' sampling: this share of each task's envs (the first of its block) holds one
-    embedding for the whole episode, drawn at its reset, while the rest resample every step. Measured reason: a
-    policy trained with per-step resampling fits the behaviour averaged over each task's embedding range, not the
-    behaviour at any one held embedding — the shipped Int-Ball2 policy flown in the obstacle-free env under
-    navigation's range stops 0.008 m from its goal with the embedding resampled every step and 0.019 m with it held,
-    each held embedding with its own steady offset (0.005-0.028 m across the range), and point navigation's
-    embedding, outside every range, with 0.035 m. The flight side holds the embedding. Measured: 0.25 for 200
-    iterations from the shipped checkpoint left those offsets and point navigation where they were and made
-    stabilization worse (docs/learning.md, "Point navigation: a steady offset per held embedding"); default off."""
-    embedding_noise: float = 0.0
-    """Training only: each inactive embedding dimension (the task's range is exactly 0) is drawn U(0, noise) instead
-    of 0, so the generators see a neighbourhood of each task's embedding, not four isolated points."""
     embedding_override: tuple[float, ...] | None = None
     """Use this embedding for every env instead of sampling (zero-shot evaluation)."""
-    priority_rewards: bool = False
-    """Make the embedding's values mean something inside each task: every reward term tied to a dimension the task
-    uses is weighted by that dimension's value over the task's table mean (``Task.w``): pos scales the position and
-    progress terms, att the attitude error inside the pose term, vel the velocity-tracking reward, brake the
-    velocity penalties, safe the collision penalty. At the table mean the reward is unchanged; the generators get a
-    per-dimension signal instead of four isolated clusters."""
-    embedding_active_low: float | None = None
-    """Training only: draw each dimension a task uses from U(this, the table's high) instead of the table's range
-    (e.g. 0.3 instead of 0.8), so that with ``priority_rewards`` the generators see each priority over a wide span.
-    The spec keeps the paper's ranges; the embedding a task flies by default stays the table mean."""
-    embedding_train_ranges: tuple[str, ...] = ()
-    """Training only: set the draw range of named dimensions of named tasks, each entry 'task:dim:low:high'
-    (e.g. 'docking:safe:0:1' — docking episodes, which have no obstacles, see every `safe` value, so `safe` cannot
-    change how the policy docks when nothing is in the way). Applied after ``embedding_active_low`` and
-    ``embedding_noise``; the priority reference (and so the reward) stays the table's."""
-    observation_decoys: tuple[str, ...] = ()
-    """Training only: fill a slot a task does not use with a plausible value its reward ignores, each entry
-    'task:slot' or 'task:slot:p' (in a share p of the episodes, drawn per episode; default 1). Supported:
-    'TASK:goal_att' — the attitude-goal slot shows the error to a random attitude drawn per episode (e.g.
-    'navigation_obstacles:goal_att:0.5'; with p < 1 the task also keeps being seen with the slot empty, the input of
-    point navigation and stabilization). Measured reason (``benchmarks/composition_probe.py``): docking
-    with obstacles is the only task that observes an attitude goal *and* obstacles; navigation flown with a random
-    attitude goal in that slot misses its goal by 0.74 m instead of 0.013 m, and docking with obstacles flown with
-    the slot zeroed under navigation's embedding reaches 0.014 m. A decoy teaches the navigation behaviour to
-    ignore the slot where its embedding says attitude does not matter (att = 0); it does, and docking with obstacles
-    then fails on the embedding instead (docs/learning.md, "Docking with obstacles: an input no training task
-    shows")."""
-    obstacle_free_episodes: tuple[str, ...] = ()
-    """Training only: in a share of a task's episodes, no obstacles at all, each entry 'task:p' (e.g.
-    'navigation_obstacles:0.25'; drawn per episode). Measured reason: after the obstacle curriculum every navigation
-    episode has obstacles within the observed range at its goal, so the empty obstacle slot — the input of point
-    navigation (and of docking) — is never seen with navigation's embedding: the shipped Int-Ball2 policy flown with
-    navigation's own embedding in the obstacle-free point-navigation env stops 0.058 m short instead of 0.013 m in
-    its own env (docs/learning.md, "Point navigation: the empty obstacle slot")."""
     num_next_goals: int = 2
     """Subsequent inspection goals in the observation."""
     num_obstacles_observed: int = 4
@@ -127,86 +82,8 @@ class EnvCfg:
     zero-shot task gets an all-zero id."""
     task_cfgs: dict[str, Any] = field(default_factory=dict)
     """Per-task config objects (task name → its Cfg dataclass) replacing the defaults."""
-
-
-def _task_entry(entry, option: str, lengths: tuple[int, ...], form: str, tasks) -> tuple[str, list[str]]:
-    """A 'task:...' entry of a list option split into its stripped fields, its length and its task checked:
-    (where, fields) — ``where`` names the entry for the caller's own errors."""
-    parts = [p.strip() for p in str(entry).split(":")]
-    where = f"env.{option} entry {entry!r}"
-    if len(parts) not in lengths:
-        raise ValueError(f"{where}: expected {form}")
-    if parts[0] not in tasks:
-        raise ValueError(f"{where}: task {parts[0]!r} is not trained here (tasks: {', '.join(tasks)})")
-    return where, parts
-
-
-def parse_train_ranges(entries, tasks) -> list[tuple[str, str, float, float]]:
-    """``EnvCfg.embedding_train_ranges`` checked: (task, dim, low, high) each, or a ValueError naming the entry."""
-    out = []
-    for entry in entries:
-        where, parts = _task_entry(entry, "embedding_train_ranges", (4,),
-                                   "'task:dim:low:high', e.g. 'docking:safe:0:1'", tasks)
-        task, dim = parts[0], parts[1]
-        if dim not in EMBEDDING_DIMS:
-            raise ValueError(f"{where}: unknown dimension {dim!r} (dimensions: {', '.join(EMBEDDING_DIMS)})")
-        try:
-            low, high = float(parts[2]), float(parts[3])
-        except ValueError:
-            raise ValueError(f"{where}: low and high must be numbers") from None
-        if not 0.0 <= low <= high <= 1.0:
-            raise ValueError(f"{where}: need 0 <= low <= high <= 1, got {low}, {high}")
-        out.append((task, dim, low, high))
-    return out
-
-
-DECOY_SLOTS = ("goal_att",)
-
-
-def _episode_share(where: str, text: str) -> float:
-    """The share-of-episodes field of an option entry, a number in (0, 1], or a ValueError naming the entry."""
-    try:
-        share = float(text)
-    except ValueError:
-        raise ValueError(f"{where}: the share of episodes must be a number in (0, 1]") from None
-    if not 0.0 < share <= 1.0:
-        raise ValueError(f"{where}: the share of episodes must be in (0, 1], got {share}")
-    return share
-
-
-def parse_decoys(entries, tasks, uses_slot) -> list[tuple[str, str, float]]:
-    """``EnvCfg.observation_decoys`` checked: (task, slot, share of episodes) each, or a ValueError naming the entry.
-    ``uses_slot(task, slot)`` says whether the task fills the slot itself (a decoy would overwrite its observation)."""
-    out = []
-    for entry in entries:
-        where, parts = _task_entry(entry, "observation_decoys", (2, 3),
-                                   "'task:slot' or 'task:slot:p', e.g. 'navigation_obstacles:goal_att'", tasks)
-        share = _episode_share(where, parts[2]) if len(parts) == 3 else 1.0
-        task, slot = parts[0], parts[1]
-        if slot not in DECOY_SLOTS:
-            raise ValueError(f"{where}: no decoy for slot {slot!r} (supported: {', '.join(DECOY_SLOTS)})")
-        if uses_slot(task, slot):
-            raise ValueError(f"{where}: {task} observes {slot} itself")
-        if any(t == task and s == slot for t, s, _ in out):
-            raise ValueError(f"{where}: {task}:{slot} is given twice")
-        out.append((task, slot, share))
-    return out
-
-
-def parse_obstacle_free(entries, tasks, has_obstacles) -> dict[str, float]:
-    """``EnvCfg.obstacle_free_episodes`` checked: task → share of obstacle-free episodes, or a ValueError naming the
-    entry. ``has_obstacles(task)`` says whether the task places obstacles."""
-    out: dict[str, float] = {}
-    for entry in entries:
-        where, parts = _task_entry(entry, "obstacle_free_episodes", (2,),
-                                   "'task:p', e.g. 'navigation_obstacles:0.25'", tasks)
-        share = _episode_share(where, parts[1])
-        if not has_obstacles(parts[0]):
-            raise ValueError(f"{where}: {parts[0]} has no obstacles")
-        if parts[0] in out:
-            raise ValueError(f"{where}: {parts[0]} is given twice")
-        out[parts[0]] = share
-    return out
+    augment: AugmentCfg = field(default_factory=AugmentCfg)
+    """Training-only options (hypergnc/envs/augment.py); evaluation replaces the section with its defaults."""
 
 
 def protocol_task_cfgs(task_cfgs: dict[str, Any]) -> dict[str, Any]:
@@ -224,14 +101,11 @@ def protocol_task_cfgs(task_cfgs: dict[str, Any]) -> dict[str, Any]:
 def evaluation_cfg(train: EnvCfg, task: str, episodes: int, seed: int, **overrides) -> EnvCfg:
     """The env a trained policy is evaluated in: its training env (robot, observation layout, randomization, task
     configs, robot reward) with one task of ``episodes`` envs, embeddings drawn once per episode from the paper's
-    table, and every training-only option off (embedding noise, priority rewards, the widened active range, the
-    training draw ranges, the held share, observation decoys, obstacle-free episodes, the obstacle curriculum). The
-    one-hot task id refers to the training tasks (a zero-shot task gets all zeros). Protocol parameters are this
-    hypergnc's (``TaskInfo.protocol_params``)."""
+    table, the training-only section (``augment``) at its defaults and no obstacle curriculum. The one-hot task id
+    refers to the training tasks (a zero-shot task gets all zeros). Protocol parameters are this hypergnc's
+    (``TaskInfo.protocol_params``)."""
     fields = dict(tasks=(task,), task_cfgs=protocol_task_cfgs(train.task_cfgs), envs_per_task=episodes, seed=seed,
-                  embedding_sampling="episode", embedding_held_share=0.0,
-                  embedding_noise=0.0, embedding_override=None, priority_rewards=False, embedding_active_low=None,
-                  embedding_train_ranges=(), observation_decoys=(), obstacle_free_episodes=(), curriculum_steps=0,
+                  embedding_sampling="episode", embedding_override=None, augment=AugmentCfg(), curriculum_steps=0,
                   sim=SimCfg(control_dt=train.sim.control_dt, physics_dt=train.sim.physics_dt),
                   task_id_tasks=tuple(train.tasks))
     fields.update(overrides)
@@ -260,7 +134,7 @@ ENV_COUNTERS = ("common_step_counter", "_next_embedding_id")  # plain ints the e
 # never saved, and skipped in older checkpoints that hold them, so that a run resumed with a changed config (a
 # fine-tune switching on embedding_active_low or embedding_train_ranges) trains with the new config, not the old one.
 ENV_CONFIG_TENSORS = ("emb_low", "emb_high", "priority_ref", "task_index", "task_one_hot", "_reaction_axes",
-                      "_embedding_held")
+                      "_embedding_held", "priority")
 
 
 class MultiTaskEnv(VecEnv):
@@ -276,11 +150,6 @@ class MultiTaskEnv(VecEnv):
             raise ValueError(f"env.envs_per_task must be >= 1, got {cfg.envs_per_task}")
         if cfg.embedding_sampling not in ("step", "episode"):
             raise ValueError(f"env.embedding_sampling must be 'step' or 'episode', got {cfg.embedding_sampling!r}")
-        if not 0.0 <= cfg.embedding_held_share <= 1.0:
-            raise ValueError(f"env.embedding_held_share must be in [0, 1], got {cfg.embedding_held_share}")
-        if cfg.embedding_held_share and cfg.embedding_sampling != "step":
-            raise ValueError("env.embedding_held_share applies to embedding_sampling 'step' (with 'episode' every "
-                             f"embedding is held already), got embedding_sampling {cfg.embedding_sampling!r}")
         self.cfg = cfg
         self.device = torch.device(device)
         self.robot = load_robot(cfg.robot)
@@ -319,50 +188,6 @@ class MultiTaskEnv(VecEnv):
             ts = self.spec.task(name)
             emb_low[start:stop] = torch.tensor(ts.embedding_low, **kw)
             emb_high[start:stop] = torch.tensor(ts.embedding_high, **kw)
-        if not 0.0 <= cfg.embedding_noise <= 1.0:
-            raise ValueError(f"env.embedding_noise must be in [0, 1], got {cfg.embedding_noise}")
-        # Priority references: the table mean of each dimension a task uses, 0 where it does not.
-        self.priority_ref = torch.where(emb_high > 0.0, 0.5 * (emb_low + emb_high), torch.zeros_like(emb_low))
-        if cfg.embedding_active_low is not None:
-            if not 0.0 <= cfg.embedding_active_low <= 1.0:
-                raise ValueError(f"env.embedding_active_low must be in [0, 1], got {cfg.embedding_active_low}")
-            active = emb_high > 0.0
-            emb_low = torch.where(active, torch.minimum(emb_low, torch.full_like(emb_low, cfg.embedding_active_low)),
-                                  emb_low)
-        if cfg.embedding_noise > 0.0:
-            inactive = emb_high == 0.0
-            emb_high = torch.where(inactive, torch.full_like(emb_high, cfg.embedding_noise), emb_high)
-        for task_name, dim, low, high in parse_train_ranges(cfg.embedding_train_ranges, self.task_names):
-            block = self.blocks[self.task_names.index(task_name)]
-            emb_low[block, EMBEDDING_DIMS.index(dim)] = low
-            emb_high[block, EMBEDDING_DIMS.index(dim)] = high
-        self.emb_low, self.emb_high = emb_low, emb_high
-        held = torch.zeros(n, dtype=torch.bool, **kw)
-        k = round(cfg.embedding_held_share * cfg.envs_per_task)
-        for block in self.blocks:
-            held[block.start: block.start + k] = True
-        self._embedding_held = held if k else None
-        decoys = parse_decoys(cfg.observation_decoys, self.task_names, lambda t, slot: slot in TASKS[t].slots)
-        self._decoy_share = {self.task_names.index(t): share for t, _, share in decoys}  # task index → share
-        # The decoy attitude goals, drawn per episode in decoy blocks: state (an exact resume keeps them), always
-        # allocated so that checkpoints with and without decoys load into each other; no draws without decoys.
-        # Their own generator: the other draws (goals, starts, embeddings) stay those of the same run without decoys.
-        self.decoy_generator = torch.Generator(device=self.device)
-        self.decoy_generator.manual_seed(cfg.seed + 7919)
-        self._decoy_geo = Geometry(self.robot.dof, self.decoy_generator, self.device)
-        self.decoy_goal_att = torch.zeros(n, 4, **kw) if self.robot.dof == 6 else torch.zeros(n, **kw)
-        self.decoy_on = torch.ones(n, dtype=torch.bool, **kw)  # episodes that show their decoy (share < 1)
-        self._draw_missing_decoys()
-        free = parse_obstacle_free(cfg.obstacle_free_episodes, self.task_names,
-                                   lambda t: "obstacles" in TASKS[t].slots)
-        self._free_share = {self.task_names.index(t): share for t, share in free.items()}  # task index → share
-        # Own generator (state, like the decoys'): the other draws stay those of the same run without the option.
-        self.free_generator = torch.Generator(device=self.device)
-        self.free_generator.manual_seed(cfg.seed + 104729)
-        self.priority = torch.ones(n, len(EMBEDDING_DIMS), **kw)
-        if cfg.priority_rewards:
-            for task, block in zip(self.tasks, self.blocks):
-                task.priority = self.priority[block]  # a view: refreshed in place before every task.step()
         # Buffers.
         self.obs_buf = torch.zeros(n, self.obs_dim, **kw)
         self.reward_buf = torch.zeros(n, **kw)
@@ -371,6 +196,8 @@ class MultiTaskEnv(VecEnv):
         self.episode_length_buf = torch.zeros(n, dtype=torch.long, **kw)
         self.prev_actions = torch.zeros(n, self.num_actions, **kw)
         self.embedding = torch.zeros(n, len(EMBEDDING_DIMS), **kw)
+        self.augment = Augmentations(cfg.augment, self)
+        self.emb_low, self.emb_high = self.augment.draw_ranges(emb_low, emb_high)
         # A distinct integer per distinct embedding draw (only exposed when embeddings are held per episode, so a
         # hypernet can evaluate its generators once per distinct embedding in a minibatch).
         self.embedding_id = torch.zeros(n, 1, dtype=torch.long, **kw)
@@ -415,12 +242,16 @@ class MultiTaskEnv(VecEnv):
         commands = torch.where(finite, actions, torch.zeros_like(actions)).clamp(0.0, 1.0)
         self.sim.step(torch.where(finite, commands, actions))  # the sim counts and zeroes non-finite rows
         log: dict[str, torch.Tensor] = {}
-        if self.cfg.priority_rewards:
-            self._refresh_priority()  # the embedding the action was computed with (resampled after the rewards)
+        self.augment.before_rewards()
+        completed = None
         for task, block in zip(self.tasks, self.blocks):
             reward, terminated, terms = task.step()
             self.reward_buf[block] = reward
             self.terminated[block] = terminated
+            if task.completed is not None:
+                if completed is None:
+                    completed = torch.zeros_like(self.terminated)
+                completed[block] = task.completed
             for term, value in terms.items():
                 log[f"reward/{task.name}/{term}"] = value.mean()
             running = self._metric_running[task.name]
@@ -431,7 +262,8 @@ class MultiTaskEnv(VecEnv):
         self.prev_actions.copy_(commands)
         self.episode_length_buf += 1
         self.common_step_counter += 1
-        self.truncated.copy_((self.episode_length_buf >= self.max_episode_length) & ~self.terminated)
+        time_out = self.episode_length_buf >= self.max_episode_length
+        self.truncated.copy_((time_out if completed is None else time_out | completed) & ~self.terminated)
         done = self.terminated | self.truncated
         self.episode_return += self.reward_buf
         self._record_finished(done, log)
@@ -499,34 +331,12 @@ class MultiTaskEnv(VecEnv):
             if local.numel() == 0:
                 continue
             task.reset(local)
-            if i in self._decoy_share:
-                self._draw_decoys(i, local)
-            if i in self._free_share:
-                draw = torch.rand(local.numel(), generator=self.free_generator, device=self.device)
-                task.field.clear(local[draw < self._free_share[i]])
+            self.augment.on_reset(i, local)
             for running in self._metric_running[task.name].values():
                 running[local] = 0.0
         self.episode_length_buf[ids] = 0
         self.episode_return[ids] = 0.0
         self.prev_actions[ids] = 0.0
-
-    def _draw_decoys(self, i: int, local: torch.Tensor) -> None:
-        """New decoy goals (and, for a share < 1, whether they are shown) for the envs ``local`` of task ``i``."""
-        block, share = self.blocks[i], self._decoy_share[i]
-        self.decoy_goal_att[block][local] = self._decoy_geo.random_attitude(local.numel())
-        if share < 1.0:  # no draw at share 1: its random stream is that of a plain 'task:slot' entry
-            self.decoy_on[block][local] = self._decoy_geo.uniform(local.numel()) < share
-
-    def _draw_missing_decoys(self) -> None:
-        """Draw the decoy goals of decoy blocks that have none (a new env, or one loaded from a checkpoint saved
-        without decoys: all zeros)."""
-        for i in self._decoy_share:
-            if not self.decoy_goal_att[self.blocks[i]].any():
-                self._draw_decoys(i, torch.arange(self.tasks[i].n, device=self.device))
-
-    def _refresh_priority(self) -> None:
-        ref = self.priority_ref
-        self.priority.copy_(torch.where(ref > 0.0, self.embedding / ref.clamp_min(1e-6), torch.ones_like(ref)))
 
     def _sample_embedding(self, reset_mask: torch.Tensor) -> None:
         if self.cfg.embedding_override is not None:
@@ -536,8 +346,6 @@ class MultiTaskEnv(VecEnv):
         u = torch.rand(self.embedding.shape, generator=self.generator, device=self.device)
         sample = self.emb_low + u * (self.emb_high - self.emb_low)
         if self.cfg.embedding_sampling == "step":
-            if self._embedding_held is not None:  # held envs keep theirs until they reset
-                sample = torch.where((self._embedding_held & ~reset_mask).unsqueeze(-1), self.embedding, sample)
             self.embedding.copy_(sample)
         else:
             self.embedding.copy_(torch.where(reset_mask.unsqueeze(-1), sample, self.embedding))
@@ -583,14 +391,7 @@ class MultiTaskEnv(VecEnv):
         obs[:, pa.offset : pa.offset + pa.size] = self.prev_actions
         for task, block in zip(self.tasks, self.blocks):
             task.observe(obs[block])
-        if self._decoy_share:
-            ga = slots.slot("goal_att")
-            for i, share in self._decoy_share.items():
-                block = self.blocks[i]
-                seen = self.geo.att_obs(self.tasks[i].att, self.decoy_goal_att[block])
-                if share < 1.0:
-                    seen = seen * self.decoy_on[block].unsqueeze(-1)
-                obs[block, ga.offset : ga.offset + ga.size] = seen
+        self.augment.observe(obs)
 
     # ------------------------------------------------------------------ helpers for trainers and evaluation
     def reset(self) -> TensorDict:
@@ -610,6 +411,7 @@ class MultiTaskEnv(VecEnv):
     def state_dict(self) -> dict[str, Any]:
         """Every tensor, generator state and counter of the env, sim and tasks (resume gives identical runs)."""
         out = {f"env.{k}": v for k, v in tensor_state(self, ENV_COUNTERS, ENV_CONFIG_TENSORS).items()}
+        out.update({f"env.{k}": v for k, v in self.augment.state_dict().items()})
         out.update({f"sim.{k}": v for k, v in tensor_state(self.sim).items()})
         for task in self.tasks:
             for k, v in task.state_dict().items():  # "field.x": the task's obstacle field
@@ -626,7 +428,9 @@ class MultiTaskEnv(VecEnv):
         for prefix, values in groups.items():
             kind, _, task = prefix.partition(".")
             if prefix == "env":
-                load_tensor_state(self, values, "env", ENV_COUNTERS, ENV_CONFIG_TENSORS)
+                load_tensor_state(self, {k: v for k, v in values.items() if k not in AUGMENT_STATE}, "env",
+                                  ENV_COUNTERS, ENV_CONFIG_TENSORS)
+                self.augment.load_state_dict({k: v for k, v in values.items() if k in AUGMENT_STATE})
             elif prefix == "sim":
                 load_tensor_state(self.sim, values, "sim")
             elif kind in ("task", "field") and task in tasks:
@@ -636,7 +440,6 @@ class MultiTaskEnv(VecEnv):
                 raise ValueError(f"env state: {prefix!r} does not belong to this env (different tasks or robot?)")
         for task, values in per_task.items():
             tasks[task].load_state_dict(values)
-        self._draw_missing_decoys()
 
     def pop_episode_stats(self) -> dict[str, float]:
         """Mean return of the episodes finished per task since the last call (host sync; call at log time)."""

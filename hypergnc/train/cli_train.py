@@ -69,7 +69,7 @@ class Progress:
 def run_train(robot: str, method: str, task: str | None, num_envs: int | None, iterations: int | None,
               seed: int, device: str, run_dir: str | None, resume: bool, overrides: tuple[str, ...],
               compile: bool, save_interval: int | None, config_file: str | None = None,
-              given: set[str] | None = None, init: str | None = None) -> None:
+              given: set[str] | None = None, init: str | None = None, recipe_name: str | None = None) -> None:
     """``given``: the options the user set explicitly (a resumed run refuses those that would change it).
     ``init``: a checkpoint to fine-tune from (a new run with its config, or ``config_file``, and the overrides)."""
     from hypergnc.tasks import TASKS
@@ -83,7 +83,12 @@ def run_train(robot: str, method: str, task: str | None, num_envs: int | None, i
         raise click.ClickException("--init needs --run-dir: the fine-tune is a new run")
     init_ckpt = None
     flags = {"robot": "--robot", "method": "--method", "task": "--task", "num_envs": "--num-envs", "seed": "--seed",
-             "config_file": "--config", "overrides": "-o"}
+             "config_file": "--config", "overrides": "-o", "recipe_name": "--recipe"}
+    if recipe_name and (config_file or init):
+        raise click.ClickException("--recipe starts a run from the recipe; --config and --init from a file: pick one")
+    if recipe_name and given & {"method", "task"}:
+        raise click.ClickException(f"--recipe {recipe_name} trains its own method on all its tasks: drop "
+                                   + " and ".join(flags[g] for g in ("method", "task") if g in given))
     if resume and given & set(flags):
         raise click.ClickException(
             f"--resume continues the run exactly as it was configured (its config.yaml); "
@@ -125,6 +130,15 @@ def run_train(robot: str, method: str, task: str | None, num_envs: int | None, i
                     cfg.seed = seed
                 if not run_dir:
                     run_path = Path("runs") / f"{cfg.robot}_{cfg.method}_s{cfg.seed}"
+            elif recipe_name or (method == "hypergnc" and task is None):
+                from hypergnc.train.recipes import recipe
+
+                if recipe_name and "robot" in given and robot != recipe(recipe_name).robot:
+                    raise click.ClickException(f"--robot {robot} disagrees with --recipe {recipe_name} (robot "
+                                               f"{recipe(recipe_name).robot}): drop one of them")
+                cfg = recipe(recipe_name or robot).config(seed)
+                if not run_dir:
+                    run_path = Path("runs") / f"{cfg.recipe}_s{seed}"
             else:
                 cfg = preset(method, robot, task)
                 cfg.seed = seed

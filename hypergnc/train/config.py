@@ -50,12 +50,6 @@ class ModelCfg:
     generator_hidden: tuple[int, ...] = (64, 64)
     """Hidden sizes of each adaptive layer's own generator MLP."""
     generator_activation: str = "elu"
-    head_scaling: str = "none"
-    """'none' (reference code) or 'sqrt_out' (the paper's 1/√d_out)."""
-    modulation_penalty: float = 0.0
-    """Weight λ of a penalty λ·Σ_layers mean_e Σ |q|²|k|² on the actor's rank-1 modulation terms (their squared
-    Frobenius norms), added to the PPO loss: keeps the generated weights near the base network so that unseen
-    embeddings stay in a tame range (zero-shot composition). Export is unchanged."""
     obs_normalization: bool = True
     gaussian_init_std: float = 0.5
     """Initial std of the Gaussian head (Floating Platform)."""
@@ -63,6 +57,8 @@ class ModelCfg:
 
 @dataclass
 class TrainCfg:
+    recipe: str = ""
+    """The named recipe this config was built from (hypergnc/train/recipes.py); '' for a method preset."""
     method: str = "hypergnc"
     """One of METHODS."""
     robot: str = "intball2"
@@ -232,8 +228,43 @@ def from_dict(cls, data: dict):
     return cls(**kwargs)
 
 
+# Keys of configs written before the training-only options moved into ``env.augment`` (and before four options that
+# were never on in a shipped model were removed; their records are in docs/learning.md): old keys move, removed ones
+# are accepted at their old defaults (off) only.
+_MOVED_TO_AUGMENT = ("priority_rewards", "embedding_active_low", "embedding_train_ranges", "observation_decoys",
+                     "obstacle_free_episodes")
+_REMOVED = {"env": {"embedding_held_share": 0.0, "embedding_noise": 0.0},
+            "model": {"modulation_penalty": 0.0, "head_scaling": "none"}}
+
+
+def migrate(data: dict) -> dict:
+    """A config dict of an older hypergnc in today's layout, or a ConfigError naming an option that was on and no
+    longer exists."""
+    data = dict(data or {})
+    env = dict(data.get("env") or {})
+    augment = dict(env.get("augment") or {})
+    for key in _MOVED_TO_AUGMENT:
+        if key in env:
+            augment[key] = env.pop(key)
+    if augment:
+        env["augment"] = augment
+    for section, removed in _REMOVED.items():
+        values = env if section == "env" else dict(data.get(section) or {})
+        for key, off in removed.items():
+            if key in values:
+                value = values.pop(key)
+                if value != off:
+                    raise ConfigError(f"config: {section}.{key} = {value!r} was removed (it was only ever an "
+                                      "experiment; see docs/learning.md); this hypergnc cannot train or rebuild it")
+        if section == "model" and "model" in data:
+            data["model"] = values
+    if "env" in data:
+        data["env"] = env
+    return data
+
+
 def load_yaml(text: str) -> TrainCfg:
-    return from_dict(TrainCfg, yaml.safe_load(text))
+    return from_dict(TrainCfg, migrate(yaml.safe_load(text)))
 
 
 __all__ = ["METHODS", "PAPER_PARAMETERS", "ConfigError", "ModelCfg", "PPOCfg", "SimCfg", "TrainCfg",

@@ -8,7 +8,8 @@ semantic embedding e. Four rank-1 heads read the generator features h(e):
 with queries q ∈ R^{d_out}, keys k ∈ R^{d_in} for weights and scalar keys for biases.
 
 Choices where the paper and the reference code differ (FACTS §5):
-- Scaling: the reference's (no 1/√d_out); ``head_scaling="sqrt_out"`` gives the paper's.
+- Scaling: the reference's (no 1/√d_out). The paper's 1/√d_out was an option never on in a shipped model and is
+  gone (its record: docs/learning.md); the exported spec keeps ``head_scale`` = 1 for the format.
 - "+1 on the scale outputs" is the 1 in (1 + Ψ_scale): with key/query maps N(0, 1e-4) and zero biases every Ψ
   starts ≈ 0, so the layer starts as its base network (stable initialization).
 - Generator: (64, 64) ELU, the reference's final configs (the paper's text says 32 neurons; configurable).
@@ -54,12 +55,11 @@ class Generator(nn.Module):
 
 
 class AdaptiveLinear(nn.Module):
+    scale = 1.0  # the heads' output scale, as exported (``spec.network.head_scale``): the reference's, no 1/√d_out
+
     def __init__(self, in_features: int, out_features: int, embedding_dim: int = 5,
-                 generator_hidden: tuple[int, ...] = (64, 64), generator_activation: str = "elu",
-                 head_scaling: str = "none") -> None:
+                 generator_hidden: tuple[int, ...] = (64, 64), generator_activation: str = "elu") -> None:
         super().__init__()
-        if head_scaling not in ("none", "sqrt_out"):
-            raise ValueError(f"head_scaling must be 'none' or 'sqrt_out', got {head_scaling!r}")
         self.in_features = in_features
         self.out_features = out_features
         base = nn.Linear(in_features, out_features)  # PyTorch's default init for the base network
@@ -73,23 +73,10 @@ class AdaptiveLinear(nn.Module):
         self.heads = nn.Linear(self.generator.out_dim, sum(self._split))
         nn.init.normal_(self.heads.weight, std=HEAD_INIT_STD)
         nn.init.zeros_(self.heads.bias)
-        self.scale = 1.0 / math.sqrt(out_features) if head_scaling == "sqrt_out" else 1.0
-        self.track_energy = False
-        """When set, ``forward`` keeps ``energy``: the mean over the (distinct) embeddings of the squared Frobenius
-        norms of the four rank-1 modulation terms, Σ |q|²|k|² (the size of the modulation, for a penalty)."""
-        self.energy: torch.Tensor | None = None
-        self.valid_rows: int | None = None
-        """With ``index``, only the first ``valid_rows`` embeddings are real (the rest pad the count to a bucket
-        size, see ``bucket_size``): the energy is their mean."""
 
     def head_vectors(self, e: torch.Tensor, index: torch.Tensor | None = None) -> tuple[torch.Tensor, ...]:
         """The eight rank-1 vectors for embeddings e (B, embedding_dim) (optionally gathered by ``index``)."""
         out = self.heads(self.generator(e))
-        if self.track_energy:
-            v = torch.split(out, self._split, dim=-1)
-            sq = [x.pow(2).sum(-1) for x in v]
-            rows = (self.scale ** 2) * (sq[0] * sq[1] + sq[2] * sq[3] + sq[4] * sq[5] + sq[6] * sq[7])
-            self.energy = (rows[: self.valid_rows] if index is not None and self.valid_rows else rows).mean()
         if index is not None:
             out = torch.index_select(out, 0, index)  # one gather for all eight vectors
         return torch.split(out, self._split, dim=-1)
@@ -101,18 +88,16 @@ class AdaptiveLinear(nn.Module):
         the generator and heads then run U times instead of B times (same numbers, same gradients).
         """
         q_ws, k_ws, q_wa, k_wa, q_bs, k_bs, q_ba, k_ba = self.head_vectors(e, index)
-        s = self.scale
         wz = z @ self.weight.T
         mod = (k_ws * z) @ self.weight.T
-        out = wz + s * q_ws * mod + s * q_wa * (k_wa * z).sum(-1, keepdim=True)
-        return out + self.bias * (1.0 + s * q_bs * k_bs) + s * q_ba * k_ba
+        out = wz + q_ws * mod + q_wa * (k_wa * z).sum(-1, keepdim=True)
+        return out + self.bias * (1.0 + q_bs * k_bs) + q_ba * k_ba
 
     def materialize(self, e: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """W_dyn (out, in) and b_dyn (out,) for one embedding e (embedding_dim,) or (1, embedding_dim)."""
         q_ws, k_ws, q_wa, k_wa, q_bs, k_bs, q_ba, k_ba = (v.reshape(-1) for v in self.head_vectors(e.reshape(1, -1)))
-        s = self.scale
-        w = self.weight * (1.0 + s * torch.outer(q_ws, k_ws)) + s * torch.outer(q_wa, k_wa)
-        b = self.bias * (1.0 + s * q_bs * k_bs) + s * q_ba * k_ba
+        w = self.weight * (1.0 + torch.outer(q_ws, k_ws)) + torch.outer(q_wa, k_wa)
+        b = self.bias * (1.0 + q_bs * k_bs) + q_ba * k_ba
         return w, b
 
 
@@ -134,12 +119,12 @@ class HyperMLP(nn.Module):
 
     def __init__(self, in_dim: int, out_dim: int | list[int], hidden: tuple[int, ...], act: str = "tanh",
                  embedding_dim: int = 5, generator_hidden: tuple[int, ...] = (64, 64),
-                 generator_activation: str = "elu", head_scaling: str = "none") -> None:
+                 generator_activation: str = "elu") -> None:
         super().__init__()
         self.out_shape = list(out_dim) if isinstance(out_dim, (list, tuple)) else [out_dim]
         dims = [in_dim, *hidden, math.prod(self.out_shape)]
         self.layers = nn.ModuleList(
-            AdaptiveLinear(a, b, embedding_dim, generator_hidden, generator_activation, head_scaling)
+            AdaptiveLinear(a, b, embedding_dim, generator_hidden, generator_activation)
             for a, b in zip(dims[:-1], dims[1:])
         )
         self.act = activation(act)
@@ -166,17 +151,6 @@ class HyperMLP(nn.Module):
                 x = self.act(layer(x, e, index))
         x = self.layers[-1](x.float(), e, index)
         return x.reshape(*x.shape[:-1], *self.out_shape)
-
-    def set_track_energy(self, on: bool, valid_rows: int | None = None) -> None:
-        for layer in self.layers:
-            layer.track_energy = on
-            layer.energy = None
-            layer.valid_rows = valid_rows
-
-    def energy(self) -> torch.Tensor | None:
-        """Σ over layers of the modulation energy of the last forward (None unless tracking)."""
-        parts = [layer.energy for layer in self.layers if layer.energy is not None]
-        return sum(parts) if parts else None
 
     def forward_materialized(self, x: torch.Tensor, e: torch.Tensor) -> torch.Tensor:
         """Same as forward for one shared embedding, by building W_dyn, b_dyn (reference for tests and export)."""

@@ -30,19 +30,6 @@ def _init_inputs(model: MLPModel, obs: TensorDict, obs_groups: dict[str, list[st
     model.obs_normalizer = EmpiricalNormalization(model.obs_dim) if obs_normalization else nn.Identity()
 
 
-class _AddLoss(torch.autograd.Function):
-    """Identity on ``out``; its backward also sends a gradient of 1 into the scalar ``extra``, so ``extra`` is added
-    to whatever loss ``out`` flows into (once per backward pass) without touching rsl_rl's loss code."""
-
-    @staticmethod
-    def forward(ctx, out, extra):  # noqa: ARG004 - extra is used through its gradient only
-        return out.view_as(out)
-
-    @staticmethod
-    def backward(ctx, grad_out):
-        return grad_out, torch.ones((), dtype=grad_out.dtype, device=grad_out.device)
-
-
 class HyperModel(MLPModel):
     def __init__(
         self,
@@ -57,13 +44,8 @@ class HyperModel(MLPModel):
         embedding_group: str = "embedding",
         generator_hidden: tuple[int, ...] | list[int] = (64, 64),
         generator_activation: str = "elu",
-        head_scaling: str = "none",
-        modulation_penalty: float = 0.0,
     ) -> None:
         _init_inputs(self, obs, obs_groups, obs_set, obs_normalization)
-        if modulation_penalty < 0:
-            raise ValueError(f"model.modulation_penalty must be >= 0, got {modulation_penalty}")
-        self.modulation_penalty = float(modulation_penalty)
         if embedding_group not in obs.keys():
             raise ValueError(f"HyperModel needs the observation group {embedding_group!r}")
         self.embedding_group = embedding_group
@@ -76,7 +58,7 @@ class HyperModel(MLPModel):
             self.distribution = None
             mlp_output_dim = output_dim
         self.mlp = HyperMLP(self.obs_dim, mlp_output_dim, tuple(hidden_dims), activation, self.embedding_dim,
-                            tuple(generator_hidden), generator_activation, head_scaling)
+                            tuple(generator_hidden), generator_activation)
         if isinstance(mlp_output_dim, (list, tuple)) and len(mlp_output_dim) == 2:
             # Beta head: zero the β half of the last base layer, as rsl_rl does, for a near-uniform start.
             last = self.mlp.layers[-1]
@@ -87,24 +69,16 @@ class HyperModel(MLPModel):
     def forward(self, obs: TensorDict, masks=None, hidden_state=None, stochastic_output: bool = False):
         obs = unpad_trajectories(obs, masks) if masks is not None else obs
         latent = self.get_latent(obs, masks, hidden_state)
-        e, index, distinct = obs[self.embedding_group], None, None
+        e, index = obs[self.embedding_group], None
         if "embedding_id" in obs.keys():
             # Embeddings held per episode repeat across a minibatch: run the generators once per distinct one,
             # padded (zero rows, never indexed) to a bucket size so that a compiled network sees few shapes.
             ids = obs["embedding_id"].reshape(-1)
             uniq, inverse = torch.unique(ids, return_inverse=True)
             if uniq.numel() < 0.75 * ids.numel():
-                distinct = uniq.numel()
-                e = e.new_zeros(bucket_size(distinct), e.shape[-1]).index_copy_(0, inverse, e)
+                e = e.new_zeros(bucket_size(uniq.numel()), e.shape[-1]).index_copy_(0, inverse, e)
                 index = inverse
-        penalize = self.modulation_penalty > 0.0 and torch.is_grad_enabled()
-        if penalize:
-            self.mlp.set_track_energy(True, distinct)
         out = self.mlp(latent, e, index)
-        if penalize:
-            self.last_modulation_energy = self.mlp.energy().detach()
-            out = _AddLoss.apply(out, self.modulation_penalty * self.mlp.energy())
-            self.mlp.set_track_energy(False)
         if self.distribution is not None:
             if stochastic_output:
                 self.distribution.update(out)

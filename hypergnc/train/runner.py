@@ -40,11 +40,9 @@ def rsl_rl_cfg(cfg: TrainCfg, continuous: bool, multi_gpu: dict | None = None) -
         dist = {"class_name": "hypergnc.train.models:ClosedFormBeta", "action_range": (0.0, 1.0)}
     else:
         dist = {"class_name": "rsl_rl.modules.distribution:GaussianDistribution", "init_std": mc.gaussian_init_std}
-    hyper_kw = dict(generator_hidden=list(mc.generator_hidden), generator_activation=mc.generator_activation,
-                    head_scaling=mc.head_scaling)
+    hyper_kw = dict(generator_hidden=list(mc.generator_hidden), generator_activation=mc.generator_activation)
     if m["actor"] == "hyper":
-        actor = dict(class_name="hypergnc.train.models:HyperModel", **hyper_kw,
-                     modulation_penalty=mc.modulation_penalty)
+        actor = dict(class_name="hypergnc.train.models:HyperModel", **hyper_kw)
     else:
         actor = dict(class_name="rsl_rl.models:MLPModel")
     actor.update(hidden_dims=list(mc.actor_hidden), activation=mc.actor_activation,
@@ -387,8 +385,6 @@ class Runner:
             "reward_terms": {k: float(torch.cat(v).mean()) for k, v in logged.items()
                              if k.startswith("reward/")},
             "task_stats": dict(getattr(alg, "task_stats", {})),
-            "modulation_energy": (float(alg.actor.last_modulation_energy)
-                                  if getattr(alg.actor, "last_modulation_energy", None) is not None else None),
             "episode": {k: float(torch.cat(v).mean()) for k, v in logged.items()
                         if k.startswith("episode/") and sum(t.numel() for t in v) > 0},
         }
@@ -433,8 +429,6 @@ class Runner:
             w.add_scalar(k, v, it)
         for k, v in r.get("task_stats", {}).items():
             w.add_scalar(f"task/{k}", v, it)
-        if r.get("modulation_energy") is not None:
-            w.add_scalar("loss/modulation_energy", r["modulation_energy"], it)
         w.add_scalar("perf/env_steps_per_s", r["env_steps_per_s"], it)
         w.add_scalar("perf/rollout_s", r["rollout_s"], it)
         w.add_scalar("perf/update_s", r["update_s"], it)

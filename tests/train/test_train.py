@@ -84,18 +84,15 @@ def test_held_embeddings_are_padded_to_few_shapes_without_changing_numbers():
     ids = torch.randint(0, 37, (n, 1))
     obs = TensorDict({"policy": torch.randn(n, 6), "embedding": table[ids[:, 0]], "embedding_id": ids}, batch_size=[n])
     model = HyperModel(obs, {"actor": ["policy"]}, "actor", 4, hidden_dims=(8,), obs_normalization=False,
-                       generator_hidden=(8,), modulation_penalty=0.1)
+                       generator_hidden=(8,))
     for layer in model.mlp.layers:
         torch.nn.init.normal_(layer.heads.weight, std=0.3)
     rows, forward = [], model.mlp.forward
     model.mlp.forward = lambda x, e, index=None: rows.append(e.shape[0]) or forward(x, e, index)
-    out, energy = model(obs), model.last_modulation_energy
+    out = model(obs)
     used = torch.unique(ids)
     assert rows == [bucket_size(used.numel())] and rows[0] > used.numel()  # padded
     torch.testing.assert_close(out, model(obs.exclude("embedding_id")))
-    model.mlp.set_track_energy(True)
-    forward(torch.zeros(used.numel(), 6), table[used])
-    torch.testing.assert_close(energy, model.mlp.energy().detach())
 
 
 def test_pcgrad_projection_by_hand():
@@ -188,8 +185,8 @@ def test_resume_with_a_changed_config_trains_with_the_new_config(tmp_path):
     first.learn(1)
     assert "env.emb_low" not in first.env.state_dict()
     cfg = tiny(save_interval=1)
-    cfg.env.embedding_active_low = 0.3
-    cfg.env.embedding_train_ranges = ("docking:safe:0:1",)
+    cfg.env.augment.embedding_active_low = 0.3
+    cfg.env.augment.embedding_train_ranges = ("docking:safe:0:1",)
     tuned = Runner(cfg, tmp_path / "run")
     tuned.load(latest_checkpoint(tmp_path / "run"))
     dock = tuned.env.blocks[tuned.env.task_names.index("docking")]
@@ -197,7 +194,7 @@ def test_resume_with_a_changed_config_trains_with_the_new_config(tmp_path):
     assert tuned.env.emb_high[dock, 4].min().item() == pytest.approx(1.0)
     # priority rewards follow the new config too: a saved snapshot of the weights is not restored into a task
     cfg_off = tiny(save_interval=1)
-    cfg_off.env.priority_rewards = False
+    cfg_off.env.augment.priority_rewards = False
     off = Runner(cfg_off, tmp_path / "off")
     state = tuned.env.state_dict()
     state["task.docking.priority"] = torch.full((off.env.tasks[0].n, 5), 3.0)
@@ -241,12 +238,13 @@ def test_config_overrides_are_type_checked():
     apply_override(cfg, "ppo.learning_rate=1e-3")
     apply_override(cfg, "model.actor_hidden=64,64")
     apply_override(cfg, "env.embedding_sampling=episode")
-    apply_override(cfg, "env.embedding_train_ranges=docking:safe:0:1,navigation_obstacles:att:0:1")
+    apply_override(cfg, "env.augment.embedding_train_ranges=docking:safe:0:1,navigation_obstacles:att:0:1")
     assert cfg.ppo.learning_rate == 1e-3 and cfg.model.actor_hidden == (64, 64)
-    assert cfg.env.embedding_train_ranges == ("docking:safe:0:1", "navigation_obstacles:att:0:1")
-    apply_override(cfg, "env.embedding_train_ranges=['docking:safe:0:1', \"inspection:vel:0:1\"]")  # YAML quotes
-    assert cfg.env.embedding_train_ranges == ("docking:safe:0:1", "inspection:vel:0:1")
-    apply_override(cfg, "env.embedding_train_ranges=docking:safe:0:1,navigation_obstacles:att:0:1")
+    assert cfg.env.augment.embedding_train_ranges == ("docking:safe:0:1", "navigation_obstacles:att:0:1")
+    # YAML-quoted items
+    apply_override(cfg, "env.augment.embedding_train_ranges=['docking:safe:0:1', \"inspection:vel:0:1\"]")
+    assert cfg.env.augment.embedding_train_ranges == ("docking:safe:0:1", "inspection:vel:0:1")
+    apply_override(cfg, "env.augment.embedding_train_ranges=docking:safe:0:1,navigation_obstacles:att:0:1")
     with pytest.raises(ConfigError, match="unknown key 'learning_rat'"):
         apply_override(cfg, "ppo.learning_rat=1")
     with pytest.raises(ConfigError, match="cannot read 'abc' as float"):
@@ -393,51 +391,6 @@ def test_per_task_advantage_normalization():
             assert stds[2] > 5 * max(stds[i] for i in (0, 1, 3)), stds  # the scaled task dominates
         assert set(alg.task_stats) >= {f"{t}/advantage_std" for t in env.task_names}
         assert isinstance(alg, rsl_rl.algorithms.PPO)
-
-
-def test_modulation_penalty_adds_its_gradient():
-    """The penalty's gradient reaches the generators exactly as λ·∇energy, added to the PPO loss's."""
-    from hypergnc.train.models import _AddLoss
-
-    torch.manual_seed(0)
-    mlp = HyperMLP(6, 4, (8,), embedding_dim=5)
-    with torch.no_grad():
-        for layer in mlp.layers:
-            layer.heads.weight.normal_(std=0.3)  # a non-trivial modulation
-    x, e = torch.randn(10, 6), torch.rand(10, 5)
-
-    def flat_grad():
-        return torch.cat([(p.grad if p.grad is not None else torch.zeros_like(p)).reshape(-1)
-                          for p in mlp.parameters()])
-
-    def grads(lam):
-        mlp.zero_grad()
-        mlp.set_track_energy(True)
-        out = mlp(x, e)
-        energy = mlp.energy()
-        mlp.set_track_energy(False)
-        out = _AddLoss.apply(out, lam * energy) if lam else out
-        (out.pow(2).sum()).backward()
-        return flat_grad(), energy.detach()
-
-    g0, energy = grads(0.0)
-    g1, _ = grads(0.5)
-    mlp.zero_grad()
-    mlp.set_track_energy(True)
-    mlp(x, e)
-    (0.5 * mlp.energy()).backward()
-    mlp.set_track_energy(False)
-    g_pen = flat_grad()
-    torch.testing.assert_close(g1, g0 + g_pen)
-    assert energy.item() > 0 and g_pen.abs().max() > 0
-    # By hand for layer 0: Σ |q|²|k|² averaged over the batch.
-    v = mlp.layers[0].head_vectors(e)
-    sq = [t.pow(2).sum(-1) for t in v]
-    mlp.set_track_energy(True)
-    mlp(x, e)
-    expected = (sq[0] * sq[1] + sq[2] * sq[3] + sq[4] * sq[5] + sq[6] * sq[7]).mean()
-    torch.testing.assert_close(mlp.layers[0].energy, expected)
-    mlp.set_track_energy(False)
 
 
 def test_pcgrad_with_one_task_is_plain_ppo():
