@@ -51,7 +51,7 @@ def pose_terms(cfg, d_p: torch.Tensor, d_h: torch.Tensor, prev_dist: torch.Tenso
     """The terms docking and inspection share [paper reward tables (a), (c)]: pose, velocity penalties, boundary
     and progress, with the weights and scales of ``cfg`` (same field names in both configs). The progress term is
     α·Δd·(d_max − d) where ``cfg.progress_distance_factor`` (the paper's tables; docking) and α·Δd otherwise (the
-    authors' inspection code). ``w_*`` are the priority weights (``Task.w``; 1 unless ``env.priority_rewards``):
+    authors' inspection code). ``w_*`` are the priority weights (``Task.w``; 1 unless ``env.augment.priority_rewards``):
     the attitude error counts ``w_att`` times inside the pose term, progress is scaled by ``w_pos`` and the velocity
     penalties by ``w_brake``."""
     v = torch.linalg.vector_norm(lin_vel_w, dim=-1)
@@ -112,7 +112,7 @@ def load_tensor_state(obj, state: dict, where: str, counters: tuple[str, ...] = 
             raise ValueError(f"env state: {where}.{key} is not part of the saved state")
 
 
-# ``priority`` is a view into the env's priority weights when ``env.priority_rewards`` is on, None when off: the
+# ``priority`` is a view into the env's priority weights when ``env.augment.priority_rewards`` is on, None when off: the
 # config decides, so a resume never restores it (a saved snapshot would freeze the weights, or switch them back on).
 TASK_CONFIG_STATE = ("priority",)
 
@@ -126,6 +126,9 @@ class Task:
     slots: ClassVar[tuple[str, ...]] = ()
     metric_kinds: ClassVar[dict[str, str]] = {}
     uses_obstacles: ClassVar[bool] = False
+    completed: torch.Tensor | None = None
+    """Envs (n,) whose task was completed this step (set by ``step``; None: never): the episode ends as a
+    truncation, bootstrapped, as the authors' ``task_completed`` is (``rans`` multitask env ``_get_dones``)."""
 
     def __init__(self, cfg, ctx: TaskContext) -> None:
         self.cfg = cfg
@@ -141,7 +144,7 @@ class Task:
         self.ang_vel_b = sim.ang_vel_b[sl]
         self.att = sim.quat_w[sl] if sim.dof == 6 else sim.yaw[sl]
         # Priority weights (n, 5), one per embedding dimension: set by the multitask env when
-        # ``env.priority_rewards`` is on, None (every weight 1) otherwise.
+        # ``env.augment.priority_rewards`` is on, None (every weight 1) otherwise.
         self.priority: torch.Tensor | None = None
 
     def w(self, dim: str):

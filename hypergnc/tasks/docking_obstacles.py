@@ -1,6 +1,9 @@
 """Docking with Obstacles (zero-shot): docking's goal and reward plus navigation's obstacles and collision penalty;
-embedding (pos, att, brake, safe). Start 3.5–5 m from the goal so that obstacles fit on the path, all 8 obstacles
-present (no curriculum at evaluation). Metrics: final e_p, e_o and ``collided``.
+embedding (pos, att, brake, safe). Start 3.5–5 m from the goal so that obstacles fit on the path; navigation's
+obstacles (the authors' count and radius, obstacles.py). The authors' own composition (``GoToPose3DBox``) flies in an
+ISS module with walls, 3-10 obstacles and a fixed embedding [1, 1, 0, 1, 0.5]; ours keeps navigation's free field and
+the paper's table, so that its obstacles are those navigation saw (a departure listed in docs/results.md). Metrics:
+final e_p, e_o and ``collided``.
 """
 
 from __future__ import annotations
@@ -34,6 +37,7 @@ INFO = TaskInfo(
     # navigation's behaviour does) has not docked (paper Int-Ball2: 0.182 rad).
     validation=(("e_p", "max", 0.20), ("e_o", "max", 0.20), ("collided", "max", 0.10)),
     phase_tolerance={"e_p": 0.15},
+    protocol_params=("obstacles",),
     example_phase={3: {"task": "docking_obstacles", "goal": [1.5, 0.0], "goal_att": 0.0, "duration_s": 30,
                        "obstacles": [{"pos": [0.75, 0.1], "radius": 0.15}]},
                    6: {"task": "docking_obstacles", "goal": [1.5, 0.0, 0.0], "goal_att": [1, 0, 0, 0],

@@ -1,6 +1,7 @@
 """Point Navigation (zero-shot): reach a position with no obstacles; embedding (pos, brake) [paper Table
-"Semantic Embedding"]. Navigation's reward without the collision term; start 0.5–5 m from the goal, as docking.
-Metric: final distance e_p.
+"Semantic Embedding"]. Navigation's reward without the collision term; start 0.5–5 m from the goal at rest, no early
+end (the authors' ``GoToPosition3D``: spawn 0.5–5 m, velocities 0, its reset after N steps in tolerance commented
+out). Metric: final distance e_p.
 """
 
 from __future__ import annotations
@@ -17,6 +18,9 @@ class PointNavigationCfg(NavigationObstaclesCfg):
     start_distance: tuple[float, float] = (0.5, 5.0)
     obstacles: ObstacleCfg = field(default_factory=lambda: ObstacleCfg(max_obstacles=0, min_obstacles=0,
                                                                        curriculum=False))
+    success_steps: int | None = 0
+    init_lin_vel: float | None = 0.0
+    init_ang_vel: float | None = 0.0
 
 
 INFO = TaskInfo(

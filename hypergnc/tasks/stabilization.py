@@ -1,8 +1,16 @@
 """Stabilization (zero-shot): start with a random velocity, come to rest and hold the start position; embedding
 (pos, brake, vel) [paper]. The goal is the start position (goal_pos slot) and a zero velocity command (vel_error
-slot); the robot's attitude is free. Initial |v| U(0, 1) m/s, |ω| U(0, 1) rad/s (the paper gives no range; half the
-track-velocities ranges keep the start inside the workspace). Reward (for logging): the track-velocities terms with
-a zero target plus docking's position term. Metrics: final |v| e_v and |ω| e_w [paper].
+slot); the robot's attitude is free. Reward (for logging): the track-velocities terms with a zero target plus
+docking's position term.
+
+Starts follow the authors' velocity-stabilization task on Int-Ball2 (``rans/tasks_cfg/velo_stabilization_6DoF_cfg.py``
+spawn maxima, ``rans/tasks/velo_stabilization_6DoF.py`` ``set_initial_conditions``): |v| U(0, 5) m/s along a random
+direction, each angular axis ±U(0, 3) rad/s, identity attitude. The authors have no platform stabilization task; the
+platform starts as in their 3-DOF position task (``go_to_position_cfg.py``: |v| ≤ 0.75 m/s, |ω| ≤ 0.45 rad/s).
+Earlier versions started at ≤ 1 m/s and 1 rad/s (``init_lin_vel=1 init_ang_vel=1 identity_start=false``).
+
+Metrics: the paper's final |v| e_v and |ω| e_w, and the authors' trajectory figures e_v_traj and e_w_traj: the mean
+over the episode of the mean absolute velocity per axis (``velo_stabilization_6DoF_metrics.py``).
 """
 
 from __future__ import annotations
@@ -11,7 +19,11 @@ from dataclasses import dataclass
 
 from hypergnc._lazy import torch
 from hypergnc.tasks.base import Task, TaskContext
-from hypergnc.tasks.info import FINAL, HIGH, TaskInfo
+from hypergnc.tasks.info import FINAL, HIGH, MEAN, TaskInfo
+
+# The authors' starts per robot (None in the config: these) [ref, see the module docstring].
+AUTHORS = {6: dict(init_lin_vel=5.0, init_ang_vel=3.0, identity_start=True),
+           3: dict(init_lin_vel=0.75, init_ang_vel=0.45, identity_start=True)}
 
 
 @dataclass
@@ -20,8 +32,9 @@ class StabilizationCfg:
     axis_scale: float = 1.0
     position_weight: float = 1.0
     pos_scale: float = 1.0
-    init_lin_vel: float = 1.0  # [m/s]
-    init_ang_vel: float = 1.0  # [rad/s]
+    init_lin_vel: float | None = None  # [m/s] max |initial linear velocity| (None: the authors', 5 / 0.75)
+    init_ang_vel: float | None = None  # [rad/s] max initial angular velocity per axis (None: 3 / 0.45)
+    identity_start: bool | None = None  # start at the identity attitude (None: the authors', yes)
 
 
 INFO = TaskInfo(
@@ -30,7 +43,8 @@ INFO = TaskInfo(
     trained=False,
     embedding={"pos": HIGH, "brake": HIGH, "vel": HIGH},
     slots=("vel", "goal_pos", "vel_error", "prev_actions"),
-    metrics={"e_v": FINAL, "e_w": FINAL},
+    metrics={"e_v": FINAL, "e_w": FINAL, "e_v_traj": MEAN, "e_w_traj": MEAN},
+    protocol_params=("init_lin_vel", "init_ang_vel", "identity_start"),
     table=("e_v", "e_w"),
     paper={"e_v": 0.001, "e_w": 0.017},
     validation=(("e_v", "max", 0.05), ("e_w", "max", 0.10)),
@@ -44,16 +58,19 @@ INFO = TaskInfo(
 class Stabilization(Task):
     def __init__(self, cfg: StabilizationCfg, ctx: TaskContext) -> None:
         super().__init__(cfg, ctx)
+        authors = AUTHORS[self.geo.dof]
+        self.settings = {k: authors[k] if getattr(cfg, k) is None else getattr(cfg, k) for k in authors}
         self.goal_pos_w = self.zeros(self.geo.dim)
 
     def reset(self, ids: torch.Tensor) -> None:
-        g, cfg, k = self.geo, self.cfg, ids.numel()
+        g, k, s = self.geo, ids.numel(), self.settings
         start = g.uniform(k, g.dim, low=-2.0, high=2.0)
         self.goal_pos_w[ids] = start
+        ang = g.uniform(k, g.ang_dim, low=0.0, high=s["init_ang_vel"])
         self.write_state(
-            ids, pos_w=start, att=g.random_attitude(k),
-            lin_vel_w=g.random_vector(k, 0.0, cfg.init_lin_vel),
-            ang_vel_b=g.random_vector(k, 0.0, cfg.init_ang_vel, dim=g.ang_dim),
+            ids, pos_w=start, att=g.identity_attitude(k) if s["identity_start"] else g.random_attitude(k),
+            lin_vel_w=g.random_vector(k, 0.0, s["init_lin_vel"]),
+            ang_vel_b=ang * torch.where(g.uniform(k, g.ang_dim) < 0.5, -1.0, 1.0),  # per axis ±U(0, max) [ref]
         )
 
     def step(self):
@@ -73,4 +90,5 @@ class Stabilization(Task):
 
     def metric_values(self):
         return {"e_v": torch.linalg.vector_norm(self.lin_vel_w, dim=-1),
-                "e_w": torch.linalg.vector_norm(self.ang_vel_b, dim=-1)}
+                "e_w": torch.linalg.vector_norm(self.ang_vel_b, dim=-1),
+                "e_v_traj": self.lin_vel_b.abs().mean(-1), "e_w_traj": self.ang_vel_b.abs().mean(-1)}

@@ -1,10 +1,19 @@
 """Track Velocities (TrackVelocities3D): follow a body-frame velocity command [paper reward table (b)].
 
 Reward r = Σ over the 6 axes (3 for the platform) 0.2·exp(−|e_k|/1), e_k the target minus the current body-frame
-linear or angular velocity. The command is constant over an episode, as in the reference code; target |v| ≤ 1 m/s and
-|ω| ≤ 0.4 rad/s; initial |v| U(0, 2) m/s and |ω| U(0, 1.5) rad/s [paper appendix]. Never terminates. Metrics, as the
-authors compute them: e_v and e_w, the mean absolute error per axis (mean over axes and over the trajectory) [ref];
-e_v_norm and e_w_norm, the trajectory mean of the error vector's norm (what earlier versions reported as e_v/e_w).
+linear or angular velocity. Never terminates.
+
+The command follows the authors' task settings (``rans/tasks_cfg/track_velocities_6DoF_cfg.py`` and
+``track_velocities_cfg.py``, ``rans/tasks/track_velocities*.py`` ``set_goals``): each axis its own target U(0, max)
+with a random sign ("a random sign is added"), 1 m/s and 0.4 rad/s per axis on Int-Ball2, 0.45 m/s and 0.45 rad/s on
+the platform; constant over the episode — their configs name a 60-80-step resampling and a resample after 50 steps in
+tolerance, but their ``update_goals`` runs only at reset and neither field is read by any task. Start: Int-Ball2
+|v| U(0, 2) m/s along a random direction and each angular axis ±U(0, 1.5) rad/s, identity attitude; the platform
+starts at rest [ref ``set_initial_conditions``, the 3-DOF cfg's spawn maxima 0]. ``target_sampling = "vector"`` gives
+earlier versions' draw (|v| ≤ max along a random direction: per-axis targets about half as large).
+
+Metrics, as the authors compute them: e_v and e_w, the mean absolute error per axis (mean over axes and over the
+trajectory) [ref]; e_v_norm and e_w_norm, the trajectory mean of the error vector's norm.
 """
 
 from __future__ import annotations
@@ -15,15 +24,23 @@ from hypergnc._lazy import torch
 from hypergnc.tasks.base import Task, TaskContext
 from hypergnc.tasks.info import HIGH, MEAN, TaskInfo
 
+# The authors' settings per robot (None in the config: these) [ref, see the module docstring].
+AUTHORS = {6: dict(target_lin_vel=1.0, target_ang_vel=0.4, init_lin_vel=2.0, init_ang_vel=1.5, identity_start=True),
+           3: dict(target_lin_vel=0.45, target_ang_vel=0.45, init_lin_vel=0.0, init_ang_vel=0.0, identity_start=True)}
+
 
 @dataclass
 class TrackVelocitiesCfg:
     axis_weight: float = 0.2  # β per axis
     axis_scale: float = 1.0  # λ per axis
-    target_lin_vel: float = 1.0  # [m/s] max |target linear velocity|
-    target_ang_vel: float = 0.4  # [rad/s] max |target angular velocity|
-    init_lin_vel: float = 2.0  # [m/s] max |initial linear velocity|
-    init_ang_vel: float = 1.5  # [rad/s] max |initial angular velocity|
+    target_sampling: str = "per_axis"
+    """'per_axis': each axis U(0, max) with a random sign [ref]; 'vector': |v| U(0, max) along a random direction."""
+    target_lin_vel: float | None = None  # [m/s] max target per linear axis (None: the authors', 1.0 / 0.45)
+    target_ang_vel: float | None = None  # [rad/s] max target per angular axis (None: 0.4 / 0.45)
+    init_lin_vel: float | None = None  # [m/s] max |initial linear velocity| (None: 2.0 / 0, at rest)
+    init_ang_vel: float | None = None  # [rad/s] max initial angular velocity per axis (None: 1.5 / 0)
+    identity_start: bool | None = None
+    """Start at the identity attitude (None: the authors', yes); False: a random attitude."""
 
 
 INFO = TaskInfo(
@@ -33,6 +50,9 @@ INFO = TaskInfo(
     embedding={"vel": HIGH},
     slots=("vel", "vel_error", "prev_actions"),
     metrics={"e_v": MEAN, "e_w": MEAN, "e_v_norm": MEAN, "e_w_norm": MEAN},
+    # evaluation always draws the authors' commands and starts, whatever a spec of an older policy says
+    protocol_params=("target_sampling", "target_lin_vel", "target_ang_vel", "init_lin_vel", "init_ang_vel",
+                     "identity_start"),
     table=("e_v", "e_w"),
     paper={"e_v": 0.086, "e_w": 0.157},
     validation=(("e_v", "max", 0.15), ("e_w", "max", 0.20)),
@@ -47,18 +67,32 @@ INFO = TaskInfo(
 class TrackVelocities(Task):
     def __init__(self, cfg: TrackVelocitiesCfg, ctx: TaskContext) -> None:
         super().__init__(cfg, ctx)
+        if cfg.target_sampling not in ("per_axis", "vector"):
+            raise ValueError(f"track_velocities.target_sampling must be 'per_axis' or 'vector', "
+                             f"got {cfg.target_sampling!r}")
         g = self.geo
+        authors = AUTHORS[g.dof]
+        self.settings = {k: authors[k] if getattr(cfg, k) is None else getattr(cfg, k) for k in authors}
         self.target_lin_b = self.zeros(g.dim)
         self.target_ang_b = self.zeros(g.ang_dim)
 
+    def _targets(self, k: int, high: float, dim: int) -> torch.Tensor:
+        g = self.geo
+        if self.cfg.target_sampling == "vector":
+            return g.random_vector(k, 0.0, high, dim=dim)
+        magnitude = g.uniform(k, dim, low=0.0, high=high)
+        sign = torch.where(g.uniform(k, dim) < 0.5, -1.0, 1.0)
+        return magnitude * sign
+
     def reset(self, ids: torch.Tensor) -> None:
-        g, cfg, k = self.geo, self.cfg, ids.numel()
-        self.target_lin_b[ids] = g.random_vector(k, 0.0, cfg.target_lin_vel)
-        self.target_ang_b[ids] = g.random_vector(k, 0.0, cfg.target_ang_vel, dim=g.ang_dim)
+        g, k, s = self.geo, ids.numel(), self.settings
+        self.target_lin_b[ids] = self._targets(k, s["target_lin_vel"], g.dim)
+        self.target_ang_b[ids] = self._targets(k, s["target_ang_vel"], g.ang_dim)
         self.write_state(
-            ids, pos_w=self.zeros_k(k, g.dim), att=g.random_attitude(k),
-            lin_vel_w=g.random_vector(k, 0.0, cfg.init_lin_vel),
-            ang_vel_b=g.random_vector(k, 0.0, cfg.init_ang_vel, dim=g.ang_dim),
+            ids, pos_w=self.zeros_k(k, g.dim),
+            att=g.identity_attitude(k) if s["identity_start"] else g.random_attitude(k),
+            lin_vel_w=g.random_vector(k, 0.0, s["init_lin_vel"]),
+            ang_vel_b=self._targets(k, s["init_ang_vel"], g.ang_dim),  # per axis ±U(0, max) [ref]
         )
 
     def errors(self) -> tuple[torch.Tensor, torch.Tensor]:

@@ -6,6 +6,7 @@ import pytest
 import torch
 
 from hypergnc.envs import EnvCfg, MultiTaskEnv
+from hypergnc.envs.augment import AugmentCfg
 from hypergnc.sim.math import quat_from_euler_zyx
 from hypergnc.tasks import TASKS, TRAINING_TASKS, ZERO_SHOT_TASKS
 from hypergnc.tasks.obstacles import curriculum_count
@@ -16,6 +17,7 @@ ROBOTS = ("intball2", "floating_platform")
 
 def make_env(robot, task, n=8, seed=0, **kw):
     return MultiTaskEnv(EnvCfg(robot=robot, tasks=(task,), envs_per_task=n, seed=seed, **kw))
+
 
 
 @pytest.mark.parametrize("robot", ROBOTS)
@@ -67,10 +69,10 @@ def test_curriculum_formula():
     assert curriculum_count(0.0, 1, 8) == pytest.approx(7 / (1 + math.exp(3.5)) + 1)
     assert curriculum_count(1.0, 1, 8) == pytest.approx(7 / (1 + math.exp(-3.5)) + 1)
     env = make_env("intball2", "navigation_obstacles", n=4, curriculum_steps=100)
-    assert env.tasks[0].field.num_active == round(curriculum_count(0.0, 1, 8))
+    assert env.tasks[0].field.num_active == round(curriculum_count(0.0, 1, 7))  # the authors' 7 at most
     for _ in range(100):
         env.step(torch.zeros(4, 8))
-    assert env.tasks[0].field.num_active == round(curriculum_count(1.0, 1, 8))
+    assert env.tasks[0].field.num_active == round(curriculum_count(1.0, 1, 7))
 
 
 def _set_pose(task, pos, att, vel, ang):
@@ -309,35 +311,6 @@ def test_embedding_sampling_modes_and_override():
         env.set_embedding((1.0, 2.0, 0.0, 0.0, 0.0))
 
 
-def test_held_share_keeps_a_block_share_of_embeddings_for_the_episode():
-    from hypergnc.envs.multitask import evaluation_cfg
-
-    cfg = EnvCfg(robot="intball2", tasks=("docking", "navigation_obstacles"), envs_per_task=8, seed=2,
-                 embedding_sampling="step", embedding_held_share=0.25)
-    env = MultiTaskEnv(cfg)
-    held = torch.zeros(16, dtype=torch.bool)
-    held[[0, 1, 8, 9]] = True  # the first quarter of each task's block
-    before = env.embedding.clone()
-    for _ in range(3):
-        obs, _, done, _ = env.step(torch.zeros(16, 8))
-        assert not done.any()
-        assert torch.equal(env.embedding[held], before[held]), "held envs keep their embedding"
-        assert (env.embedding[~held] != before[~held]).any(dim=-1).all(), "the others resample every step"
-        assert torch.equal(obs["embedding"], env.embedding)
-    env.episode_length_buf[0] = env.max_episode_length - 1  # env 0 (held) reaches its time limit now
-    env.step(torch.zeros(16, 8))
-    assert not torch.equal(env.embedding[0], before[0]), "a held env draws a new embedding at its reset"
-    assert torch.equal(env.embedding[[1, 8, 9]], before[[1, 8, 9]])
-    lo, hi = env.emb_low[0], env.emb_high[0]
-    assert ((env.embedding[0] >= lo) & (env.embedding[0] <= hi)).all(), "drawn from the task's range"
-    assert evaluation_cfg(cfg, "docking", 4, 0).embedding_held_share == 0.0, "training only"
-    assert "_embedding_held" not in {k.split(".", 1)[1] for k in env.state_dict()}, "built from the config"
-    for bad, msg in ((dict(embedding_held_share=1.5), "in \\[0, 1\\]"),
-                     (dict(embedding_held_share=0.5, embedding_sampling="episode"), "applies to embedding_sampling")):
-        with pytest.raises(ValueError, match=msg):
-            make_env("intball2", "docking", n=4, **bad)
-
-
 def test_bad_env_config_is_named():
     with pytest.raises(ValueError, match="unknown task 'dock'"):
         MultiTaskEnv(EnvCfg(tasks=("dock",)))
@@ -382,13 +355,13 @@ def test_robot_level_reward_terms_by_hand():
 
 
 def test_priority_rewards_weight_each_term_by_its_dimension():
-    env = make_env("intball2", "docking", n=2, priority_rewards=True)
+    env = make_env("intball2", "docking", n=2, augment=AugmentCfg(priority_rewards=True))
     task = env.tasks[0]
     _set_docking_case(task)
     # Docking's table mean is 0.9 on pos, att and brake: pos 0.45 -> 0.5, att 0.3 -> 1/3, brake 1.8 -> 2; env 1
     # sits at the mean (the unweighted reward). vel and safe are not docking's: they weight nothing.
     env.embedding[:] = torch.tensor([[0.45, 0.3, 0.7, 1.8, 0.6], [0.9, 0.9, 0.0, 0.9, 0.0]])
-    env._refresh_priority()
+    env.augment.before_rewards()
     _, _, terms = task.step()
     expected = [
         {"pose": 2.0 * math.exp(-2.0) * math.exp(-0.5 / 3.0), "lin_vel": -0.08 * 0.5 * 2.0,
@@ -399,7 +372,7 @@ def test_priority_rewards_weight_each_term_by_its_dimension():
         for k, v in exp.items():
             assert terms[k][i].item() == pytest.approx(v, rel=1e-5, abs=1e-7), (i, k)
 
-    nav = make_env("floating_platform", "navigation_obstacles", n=1, priority_rewards=True)
+    nav = make_env("floating_platform", "navigation_obstacles", n=1, augment=AugmentCfg(priority_rewards=True))
     t = nav.tasks[0]
     f = t.field
     f.active[:] = False
@@ -407,56 +380,58 @@ def test_priority_rewards_weight_each_term_by_its_dimension():
     f.radius[0, 0] = 0.15
     f.pos_w[0, 0] = t.pos_w[0]  # a collision
     nav.embedding[:] = torch.tensor([[0.9, 0.0, 0.0, 0.9, 0.45]])  # safe at half its mean
-    nav._refresh_priority()
+    nav.augment.before_rewards()
     assert t.step()[2]["collision"].item() == pytest.approx(-25.0)
 
-    tv = make_env("floating_platform", "track_velocities", n=1, priority_rewards=True)
+    tv = make_env("floating_platform", "track_velocities", n=1, augment=AugmentCfg(priority_rewards=True))
     t = tv.tasks[0]
     t.target_lin_b[:] = 0.0
     t.target_ang_b[:] = 0.0
     _set_pose(t, torch.zeros(1, 2), torch.tensor([0.0]), torch.zeros(1, 2), torch.zeros(1, 1))
     tv.embedding[:] = torch.tensor([[0.0, 0.0, 0.6, 0.0, 0.0]])  # vel 0.6 / 0.9
-    tv._refresh_priority()
+    tv.augment.before_rewards()
     assert t.step()[0].item() == pytest.approx(3 * 0.2 * 0.6 / 0.9, rel=1e-5)
 
 
 def test_priority_rewards_use_the_embedding_the_action_saw():
-    env = make_env("floating_platform", "docking", n=64, priority_rewards=True)
+    env = make_env("floating_platform", "docking", n=64, augment=AugmentCfg(priority_rewards=True))
     before = env.embedding.clone()
     env.step(torch.zeros(64, env.num_actions))
     assert not torch.equal(env.embedding, before), "embeddings are resampled every step"
-    ref = env.priority_ref
-    torch.testing.assert_close(env.priority, torch.where(ref > 0, before / ref, torch.ones_like(ref)))
+    ref = env.augment.priority_ref
+    torch.testing.assert_close(env.augment.priority, torch.where(ref > 0, before / ref, torch.ones_like(ref)))
     off = make_env("floating_platform", "docking", n=4)
     assert off.tasks[0].priority is None and off.tasks[0].w("att") == 1.0
 
 
 def test_embedding_active_low_widens_training_draws_only():
-    env = make_env("floating_platform", "docking", n=4096, embedding_active_low=0.3)
+    env = make_env("floating_platform", "docking", n=4096, augment=AugmentCfg(embedding_active_low=0.3))
     e = env.embedding
     for d in (0, 1, 3):  # pos, att, brake
         assert e[:, d].min() < 0.35 and e[:, d].min() >= 0.3 and e[:, d].max() <= 1.0
     assert (e[:, 2] == 0).all() and (e[:, 4] == 0).all(), "inactive dimensions stay 0"
     assert env.spec.task("docking").embedding_low == (0.8, 0.8, 0.0, 0.8, 0.0), "the spec keeps the paper's table"
     with pytest.raises(ValueError, match="embedding_active_low"):
-        make_env("floating_platform", "docking", n=4, embedding_active_low=1.5)
+        make_env("floating_platform", "docking", n=4, augment=AugmentCfg(embedding_active_low=1.5))
 
 
 def test_embedding_train_ranges_set_one_dimension_of_one_task():
     env = MultiTaskEnv(EnvCfg(robot="floating_platform", tasks=("docking", "navigation_obstacles"),
-                              envs_per_task=2048, embedding_active_low=0.3,
-                              embedding_train_ranges=("docking:safe:0:1", "navigation_obstacles:pos:0.9:0.95")))
+                              envs_per_task=2048, augment=AugmentCfg(
+                                  embedding_active_low=0.3,
+                                  embedding_train_ranges=("docking:safe:0:1", "navigation_obstacles:pos:0.9:0.95"))))
     dock, nav = env.embedding[:2048], env.embedding[2048:]
     assert dock[:, 4].min() < 0.05 and dock[:, 4].max() > 0.95, "docking's safe drawn over [0, 1]"
     assert dock[:, 0].min() < 0.35, "the other dimensions keep embedding_active_low"
     assert nav[:, 0].min() >= 0.9 and nav[:, 0].max() <= 0.95, "the entry overrides embedding_active_low"
-    assert nav[:, 4].min() < 0.35 and (env.priority_ref[:2048, 4] == 0).all(), "the reward reference stays the table's"
+    assert nav[:, 4].min() < 0.35 and (env.augment.priority_ref[:2048, 4] == 0).all(), \
+        "the reward reference stays the table's"
     assert env.spec.task("docking").embedding_high[4] == 0.0, "the spec keeps the paper's table"
     for bad, msg in (("dock:safe:0:1", "not trained here"), ("docking:speed:0:1", "unknown dimension"),
                      ("docking:safe:0", "task:dim:low:high"), ("docking:safe:0.6:0.2", "low <= high"),
                      ("docking:safe:a:1", "numbers")):
         with pytest.raises(ValueError, match=msg):
-            make_env("floating_platform", "docking", n=4, embedding_train_ranges=(bad,))
+            make_env("floating_platform", "docking", n=4, augment=AugmentCfg(embedding_train_ranges=(bad,)))
 
 
 @pytest.mark.parametrize("robot", ROBOTS)
@@ -465,13 +440,13 @@ def test_observation_decoy_shows_a_random_attitude_goal_the_reward_ignores(robot
 
     kw = dict(robot=robot, tasks=("navigation_obstacles",), envs_per_task=64, seed=5)
     plain = MultiTaskEnv(EnvCfg(**kw))
-    decoy = MultiTaskEnv(EnvCfg(**kw, observation_decoys=("navigation_obstacles:goal_att",)))
+    decoy = MultiTaskEnv(EnvCfg(**kw, augment=AugmentCfg(observation_decoys=("navigation_obstacles:goal_att",))))
     ga = decoy.spec.slot("goal_att")
     obs_p, obs_d = plain.reset()["policy"], decoy.reset()["policy"]
     seen = obs_d[:, ga.offset: ga.offset + ga.size]
     assert (obs_p[:, ga.offset: ga.offset + ga.size] == 0).all(), "without a decoy the slot is empty"
     task = decoy.tasks[0]
-    torch.testing.assert_close(seen, decoy.geo.att_obs(task.att, decoy.decoy_goal_att))
+    torch.testing.assert_close(seen, decoy.geo.att_obs(task.att, decoy.augment.decoy_goal_att))
     if robot == "intball2":  # rotation-matrix columns of a real attitude error: unit columns
         torch.testing.assert_close(seen[:, :3].norm(dim=-1), torch.ones(64))
     assert seen.std(0).min() > 0.1, "a different goal per env"
@@ -479,33 +454,36 @@ def test_observation_decoy_shows_a_random_attitude_goal_the_reward_ignores(robot
     for s in others:  # everything else identical to the plain env (same seed)
         torch.testing.assert_close(obs_d[:, s.offset: s.offset + s.size], obs_p[:, s.offset: s.offset + s.size])
     actions = torch.rand(64, decoy.num_actions, generator=torch.Generator().manual_seed(1))
-    before = decoy.decoy_goal_att.clone()
+    before = decoy.augment.decoy_goal_att.clone()
     _, r_p, _, _ = plain.step(actions)
     _, r_d, _, _ = decoy.step(actions)
     torch.testing.assert_close(r_d, r_p)  # the reward does not see it
     done = torch.zeros(64, dtype=torch.bool)
     done[:5] = True
     decoy._reset_envs(done)
-    assert not torch.equal(decoy.decoy_goal_att[:5], before[:5]) and torch.equal(decoy.decoy_goal_att[5:], before[5:])
+    redrawn = decoy.augment.decoy_goal_att
+    assert not torch.equal(redrawn[:5], before[:5]) and torch.equal(redrawn[5:], before[5:])
     # a checkpoint saved without decoys loads and the decoys get goals; evaluation never shows decoys
     decoy.load_state_dict(plain.state_dict())
-    assert decoy.decoy_goal_att.abs().sum(-1).min() > 0 if robot == "intball2" else decoy.decoy_goal_att.any()
-    assert evaluation_cfg(decoy.cfg, "navigation_obstacles", 4, 0).observation_decoys == ()
+    goals = decoy.augment.decoy_goal_att
+    assert goals.abs().sum(-1).min() > 0 if robot == "intball2" else goals.any()
+    assert evaluation_cfg(decoy.cfg, "navigation_obstacles", 4, 0).augment.observation_decoys == ()
     # in a share of the episodes only: the others keep the slot empty (point navigation's and stabilization's input)
     half = MultiTaskEnv(EnvCfg(**{**kw, "envs_per_task": 512},
-                               observation_decoys=("navigation_obstacles:goal_att:0.5",)))
+                               augment=AugmentCfg(observation_decoys=("navigation_obstacles:goal_att:0.5",))))
     shown = half.reset()["policy"][:, ga.offset: ga.offset + ga.size].abs().sum(-1) > 0
-    assert 0.4 < shown.float().mean() < 0.6 and torch.equal(shown, half.decoy_on)
+    assert 0.4 < shown.float().mean() < 0.6 and torch.equal(shown, half.augment.decoy_on)
     for bad, msg in (("dock:goal_att", "not trained here"), ("navigation_obstacles:goal_pos", "no decoy"),
                      ("navigation_obstacles", "task:slot"), ("docking:goal_att", "observes goal_att itself"),
                      ("navigation_obstacles:goal_att:0", "in \\(0, 1\\]"),
                      ("navigation_obstacles:goal_att:x", "must be a number")):
         with pytest.raises(ValueError, match=msg):
             make_env(robot, "docking" if bad.startswith("docking") else "navigation_obstacles", n=4,
-                     observation_decoys=(bad,))
+                     augment=AugmentCfg(observation_decoys=(bad,)))
     with pytest.raises(ValueError, match="given twice"):
         make_env(robot, "navigation_obstacles", n=4,
-                 observation_decoys=("navigation_obstacles:goal_att", "navigation_obstacles:goal_att:0.5"))
+                 augment=AugmentCfg(observation_decoys=("navigation_obstacles:goal_att",
+                                                        "navigation_obstacles:goal_att:0.5")))
 
 
 @pytest.mark.parametrize("robot", ROBOTS)
@@ -513,7 +491,7 @@ def test_obstacle_free_episodes_show_the_empty_obstacle_slot_in_a_share_of_episo
     from hypergnc.envs.multitask import evaluation_cfg
 
     kw = dict(robot=robot, tasks=("navigation_obstacles",), envs_per_task=512, seed=4)
-    env = MultiTaskEnv(EnvCfg(**kw, obstacle_free_episodes=("navigation_obstacles:0.25",)))
+    env = MultiTaskEnv(EnvCfg(**kw, augment=AugmentCfg(obstacle_free_episodes=("navigation_obstacles:0.25",))))
     plain = MultiTaskEnv(EnvCfg(**kw))
     sl = env.spec.slot("obstacles")
     field = env.tasks[0].field
@@ -535,16 +513,16 @@ def test_obstacle_free_episodes_show_the_empty_obstacle_slot_in_a_share_of_episo
     env._reset_envs(done)
     after = ~field.active.any(-1)
     assert torch.equal(after[256:], before[256:]) and not torch.equal(after[:256], before[:256])
-    assert evaluation_cfg(env.cfg, "navigation_obstacles", 4, 0).obstacle_free_episodes == ()
+    assert evaluation_cfg(env.cfg, "navigation_obstacles", 4, 0).augment.obstacle_free_episodes == ()
     for bad, msg in (("docking:0.5", "has no obstacles"), ("navigation_obstacles", "task:p"),
                      ("navigation_obstacles:0", "in \\(0, 1\\]"), ("navigation_obstacles:x", "must be a number"),
                      ("dock:0.5", "not trained here")):
         with pytest.raises(ValueError, match=msg):
             make_env(robot, "docking" if bad.startswith("docking") else "navigation_obstacles", n=4,
-                     obstacle_free_episodes=(bad,))
+                     augment=AugmentCfg(obstacle_free_episodes=(bad,)))
     with pytest.raises(ValueError, match="given twice"):
         make_env(robot, "navigation_obstacles", n=4,
-                 obstacle_free_episodes=("navigation_obstacles:0.5", "navigation_obstacles:0.25"))
+                 augment=AugmentCfg(obstacle_free_episodes=("navigation_obstacles:0.5", "navigation_obstacles:0.25")))
 
 
 @pytest.mark.parametrize("robot", ROBOTS)
