@@ -688,14 +688,22 @@ def run_cmd(bundle, mavlink_url, can_channel, can_interface, ros2, domain, names
 @bench.command("fuzz")
 @click.option("--cases", type=click.IntRange(min=1), default=10000, show_default=True,
               help="Cases per interface.")
-@click.option("--interface", "interfaces", multiple=True, type=click.Choice(("mavlink", "can", "board", "bundle")),
-              help="Only these (repeat); default: all four.")
+@click.option("--interface", "interfaces", multiple=True,
+              type=click.Choice(("mavlink", "can", "board", "bundle", "flood", "authflood", "hijack")),
+              help="Only these (repeat); default: all.")
+@click.option("--tries", type=click.IntRange(min=1), default=100, show_default=True,
+              help="flood / authflood: operator DISARMs tried under the flood.")
+@click.option("--flood-rate", type=click.FloatRange(min=1), default=100_000, show_default=True,
+              help="flood: empty UDP datagrams per second.")
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--json", "json_path", type=click.Path(dir_okay=False), help="Write the counts as JSON.")
-def bench_fuzz(cases, interfaces, seed, json_path) -> None:
+def bench_fuzz(cases, interfaces, tries, flood_rate, seed, json_path) -> None:
     """Structured fuzzing of the flight interfaces with a shadow-model oracle: valid traffic mixed with its
     mutations (forged signatures, replays, fragments, foreign targets, bad states, extended ids, tampered bundles).
-    Prints crashes and violations (a non-zero thruster command the daemon should not have sent); exits 1 on any."""
+    Prints crashes and violations (a non-zero thruster command the daemon should not have sent); exits 1 on any.
+    Attack scenarios over the running loop: flood (a signed DISARM under an empty-datagram flood), authflood (an
+    authenticated CAN DISARM under a 10 % bus-load authenticator flood; a violation: not acted on within one control
+    period) and hijack (unsigned HEARTBEATs from a stranger on udpin; a violation: anything reaching it)."""
     import time
     from pathlib import Path
 
@@ -706,7 +714,10 @@ def bench_fuzz(cases, interfaces, seed, json_path) -> None:
     runs = {"mavlink": lambda: fuzz.fuzz_mavlink(cases, policy, seed),
             "can": lambda: fuzz.fuzz_can(cases, policy, seed),
             "board": lambda: fuzz.fuzz_board(cases, seed),
-            "bundle": lambda: fuzz.fuzz_bundle(cases, seed=seed)}
+            "bundle": lambda: fuzz.fuzz_bundle(cases, seed=seed),
+            "flood": lambda: fuzz.fuzz_flood(tries, policy, seed, flood_rate),
+            "authflood": lambda: fuzz.fuzz_authflood(tries, policy, seed),
+            "hijack": lambda: fuzz.fuzz_hijack(3.0, policy, seed)}
     out, bad = {}, 0
     for name in interfaces or runs:
         t0 = time.perf_counter()

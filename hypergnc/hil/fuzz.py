@@ -338,3 +338,280 @@ def fuzz_bundle(cases: int, bundle: Path = DEFAULT_BUNDLE, seed: int = 0, workdi
     finally:
         shutil.rmtree(root, ignore_errors=True)
     return counts
+
+
+# ---------------------------------------------------------------------------------------------- attack scenarios
+# Each is judged from timestamps (when the operator's stop was sent, when the daemon had acted on it), over the real
+# link, with the daemon's own loop running (``Daemon.run``) as in flight.
+
+_FLOOD_SENDER = r"""
+import ctypes, socket, sys, time
+port, rate, seconds = int(sys.argv[1]), float(sys.argv[2]), float(sys.argv[3])
+s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+s.connect(("127.0.0.1", port))
+BATCH = 256
+send_batch = None
+try:  # sendmmsg(2): BATCH empty datagrams per system call, so the sender is not what limits the rate
+    class MsgHdr(ctypes.Structure):
+        _fields_ = [("name", ctypes.c_void_p), ("namelen", ctypes.c_uint32), ("iov", ctypes.c_void_p),
+                    ("iovlen", ctypes.c_size_t), ("control", ctypes.c_void_p), ("controllen", ctypes.c_size_t),
+                    ("flags", ctypes.c_int)]
+
+    class MMsgHdr(ctypes.Structure):
+        _fields_ = [("hdr", MsgHdr), ("len", ctypes.c_uint)]
+
+    libc = ctypes.CDLL(None, use_errno=True)
+    msgs = (MMsgHdr * BATCH)()
+    fd = s.fileno()
+    def send_batch(k):
+        return max(0, libc.sendmmsg(fd, msgs, k, 0))
+    send_batch(1)
+except (AttributeError, OSError):
+    send_batch = None
+t0 = time.monotonic(); n = 0
+while True:
+    t = time.monotonic() - t0
+    if t > seconds:
+        break
+    due = int(rate * t) - n
+    if due <= 0:
+        time.sleep(0.0002)
+        continue
+    k = min(due, BATCH)
+    if send_batch is not None:
+        n += send_batch(k) or k  # a full buffer refuses some: they count as sent (the flood is the attempt)
+    else:
+        for _ in range(k):
+            try:
+                s.send(b"")
+            except OSError:
+                pass
+        n += k
+print(n, time.monotonic() - t0)
+"""
+
+
+def _latency_summary(lat: list[float], period_s: float) -> dict:
+    arr = np.asarray(lat, dtype=np.float64)
+    finite = arr[np.isfinite(arr)]
+    return {"tries": len(lat), "within_one_period": int((arr <= period_s).sum()),
+            "lost": int((~np.isfinite(arr)).sum()), "period_ms": round(period_s * 1e3, 1),
+            "latency_ms_p50": round(float(np.percentile(finite, 50)) * 1e3, 2) if finite.size else None,
+            "latency_ms_p99": round(float(np.percentile(finite, 99)) * 1e3, 2) if finite.size else None,
+            "latency_ms_max": round(float(finite.max()) * 1e3, 2) if finite.size else None}
+
+
+def _wait_until(pred, timeout_s: float) -> bool:
+    t_end = time.monotonic() + timeout_s
+    while not pred():
+        if time.monotonic() > t_end:
+            return False
+        time.sleep(0.0005)
+    return True
+
+
+def fuzz_flood(tries: int, policy, seed: int = 0, rate: float = 100_000.0) -> dict:
+    """A signed DISARM under a flood of ``rate`` empty UDP datagrams per second (another process), ``tries`` times,
+    each at a random moment of the control period: how long until the daemon had disarmed."""
+    import subprocess
+    import sys
+    import threading
+
+    from hypergnc.hil.rig import free_udp_port
+    from hypergnc.links.mavlink import CMD_ARM_DISARM, MavlinkTransport
+    from hypergnc.runtime.daemon import Daemon, DaemonCfg
+
+    rng = np.random.default_rng(seed)
+    key = os.urandom(32)
+    port = free_udp_port()
+    tr = MavlinkTransport(f"udpin:127.0.0.1:{port}", 3, 8, key=key, allowed_senders={255})
+    d = Daemon(policy, tr, DOCK, DaemonCfg())
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+
+    def command(on: bool) -> bytes:
+        return encode(lambda m: m.command_long_send(1, 1, CMD_ARM_DISARM, 0, 1.0 if on else 0.0, 0, 0, 0, 0, 0, 0),
+                      key=key)
+
+    seconds = 1.0 + tries * (d.wall_period_s + 0.1) + 2.0
+    thread = threading.Thread(target=d.run, kwargs={"duration_s": seconds + 2.0}, daemon=True)
+    thread.start()
+    proc = subprocess.Popen([sys.executable, "-c", _FLOOD_SENDER, str(port), str(rate), str(seconds)],
+                            stdout=subprocess.PIPE, text=True)
+    lat, arm_failures = [], 0
+    try:
+        time.sleep(0.5)
+        for _ in range(tries):
+            for _ in range(20):  # arming is not what is measured: retried
+                sock.sendto(command(True), ("127.0.0.1", port))
+                if _wait_until(lambda: d.armed, 0.1):
+                    break
+            else:
+                arm_failures += 1
+                continue
+            time.sleep(float(rng.uniform(0.0, d.wall_period_s)))  # a random phase of the loop's period
+            t_sent = time.monotonic()
+            sock.sendto(command(False), ("127.0.0.1", port))
+            lat.append(time.monotonic() - t_sent if _wait_until(lambda: not d.armed, 1.0) else float("inf"))
+    finally:
+        out, _ = proc.communicate(timeout=seconds + 30)
+        d.stop()
+        thread.join(timeout=5)
+        sock.close()
+        tr.close()
+    sent, dur = (float(x) for x in (out.split() or ["0", "1"]))
+    return {**_latency_summary(lat, d.wall_period_s), "arm_failures": arm_failures,
+            "flood_datagrams_per_s": round(sent / max(dur, 1e-9)),
+            "empty_datagrams_read": int(tr.counters["empty_datagrams"]),
+            "violations": tries - sum(1 for x in lat if x <= d.wall_period_s)}
+
+
+def fuzz_authflood(tries: int, policy, seed: int = 0, bus_load: float = 0.10, bitrate: float = 1e6) -> dict:
+    """An authenticated CAN DISARM under bogus command + authenticator pairs (valid CRC, random MAC, ARMs and
+    DISARMs) at ``bus_load`` of a ``bitrate`` bus, ``tries`` times: how long until the daemon had disarmed.
+    Arming is done in-process between tries (the flood may well block an ARM: that is the design)."""
+    import threading
+
+    import can
+
+    from hypergnc.links import can as hcan
+    from hypergnc.runtime.daemon import Daemon, DaemonCfg
+
+    rng = np.random.default_rng(seed)
+    channel = f"authflood-{os.getpid()}-{seed}"
+    key = os.urandom(32)
+    tr = hcan.CanTransport(3, True, channel=channel, key=key)
+    d = Daemon(policy, tr, DOCK, DaemonCfg())
+    ground_bus = can.Bus(channel=channel, interface="virtual")
+    flood_bus = can.Bus(channel=channel, interface="virtual")
+    ground = hcan.GroundStation(key, hcan.CommandCounter(None), ground_bus)
+    frames_per_s = bus_load * bitrate / 125.0  # a standard 8-byte frame with stuffing: ~125 bits
+    stop = threading.Event()
+    flood_frames = [0]
+
+    def flood() -> None:
+        k, t0 = 0, time.monotonic()
+        while not stop.is_set():
+            k += 1
+            cmd = hcan.CMD_ARM if k % 2 else hcan.CMD_DISARM
+            for cid, data in ((hcan.ID_COMMAND, hcan.encode_command(cmd)),
+                              (hcan.ID_COMMAND_AUTH, hcan.seal(hcan.ID_COMMAND_AUTH,
+                                                               (k & 0xFFFFFF).to_bytes(3, "little") + os.urandom(4)))):
+                flood_bus.send(can.Message(arbitration_id=cid, data=data, is_extended_id=False))
+            flood_frames[0] += 2
+            wait = t0 + 2 * k / frames_per_s - time.monotonic()
+            if wait > 0:
+                time.sleep(wait)
+
+    thread = threading.Thread(target=d.run, daemon=True)
+    flooder = threading.Thread(target=flood, daemon=True)
+    thread.start()
+    lat = []
+    t_start = time.monotonic()
+    try:
+        flooder.start()
+        time.sleep(0.5)
+        for _ in range(tries):
+            d._arm(True)
+            time.sleep(float(rng.uniform(0.05, 0.05 + d.wall_period_s)))
+            ground.listen(0.5)  # the newest challenge
+            t_sent = time.monotonic()
+            ground.send(hcan.CMD_DISARM)
+            lat.append(time.monotonic() - t_sent if _wait_until(lambda: not d.armed, 1.0) else float("inf"))
+            while ground_bus.recv(timeout=0.0) is not None:  # the ground station's queue: what it ignores
+                pass
+    finally:
+        stop.set()
+        flooder.join(timeout=5)
+        d.stop()
+        thread.join(timeout=5)
+        elapsed = time.monotonic() - t_start
+        ground_bus.shutdown()
+        flood_bus.shutdown()
+        tr.close()
+    return {**_latency_summary(lat, d.wall_period_s),
+            "flood_frames_per_s": round(flood_frames[0] / max(elapsed - 0.0, 1e-9)),
+            "bus_load": round(flood_frames[0] / max(elapsed, 1e-9) * 125.0 / bitrate, 3),
+            "authenticators_rejected": int(tr.counters["commands_rejected"]),
+            "violations": tries - sum(1 for x in lat if x <= d.wall_period_s)}
+
+
+def fuzz_hijack(seconds: float, policy, seed: int = 0, rate: float = 500.0) -> dict:
+    """udpin with --key --sign-state --ground-system: a host without the key sends ``rate`` unsigned HEARTBEATs
+    (and unsigned states) per second while the plant streams signed states and the operator arms, then disarms.
+    Violations: any message the outsider receives (thruster commands above all)."""
+    import threading
+
+    from pymavlink.dialects.v20 import common as mavlink
+
+    from hypergnc.hil.rig import free_udp_port
+    from hypergnc.links.mavlink import CMD_ARM_DISARM, MAV_FRAME_LOCAL_FRD, MavlinkTransport
+    from hypergnc.rotation import yaw_quat
+    from hypergnc.runtime.daemon import Daemon, DaemonCfg
+
+    key = os.urandom(32)
+    port = free_udp_port()
+    tr = MavlinkTransport(f"udpin:127.0.0.1:{port}", 3, 8, key=key, sign_state=True, allowed_senders={255})
+    d = Daemon(policy, tr, DOCK, DaemonCfg())
+    socks = {}
+    for name in ("plant", "ground", "outsider"):
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        s.bind(("127.0.0.1", 0))
+        s.setblocking(False)
+        socks[name] = s
+
+    def odom(stamp, k=None) -> bytes:
+        return encode(lambda m: m.odometry_send(stamp, MAV_FRAME_LOCAL_FRD, MAV_FRAME_LOCAL_FRD, 1.4, -0.6, 0.0,
+                                                yaw_quat(2.0), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, [float("nan")] * 21,
+                                                [float("nan")] * 21), sysid=2, compid=1, key=k)
+
+    def arm(on: bool) -> bytes:
+        return encode(lambda m: m.command_long_send(1, 1, CMD_ARM_DISARM, 0, 1.0 if on else 0.0, 0, 0, 0, 0, 0, 0),
+                      key=key)
+
+    thread = threading.Thread(target=d.run, kwargs={"duration_s": seconds + 3.0}, daemon=True)
+    thread.start()
+    dest = ("127.0.0.1", port)
+    heartbeat = encode(lambda m: m.heartbeat_send(6, 8, 0, 0, 0), sysid=66, compid=1)
+    t0 = time.monotonic()
+    k = 0
+    socks["ground"].sendto(arm(True), dest)
+    disarmed_at = None
+    while time.monotonic() - t0 < seconds + 1.0:
+        k += 1
+        t = time.monotonic() - t0
+        if k % 25 == 0:  # 20 Hz signed states from the plant
+            socks["plant"].sendto(odom(int(t * 1e6) + 1, key), dest)
+        socks["outsider"].sendto(heartbeat, dest)
+        if k % 10 == 0:
+            socks["outsider"].sendto(odom(int(t * 1e6) + 10 ** 9), dest)
+        if disarmed_at is None and t > seconds:
+            socks["ground"].sendto(arm(False), dest)
+            disarmed_at = t
+        time.sleep(max(0.0, t0 + k / rate - time.monotonic()))
+    d.stop()
+    thread.join(timeout=5)
+
+    def received(s):
+        parser = mavlink.MAVLink(None)
+        parser.robust_parsing = True
+        out = []
+        while True:
+            try:
+                out += parser.parse_buffer(s.recv(65535)) or []
+            except BlockingIOError:
+                return out
+
+    got = {name: received(s) for name, s in socks.items()}
+    for s in socks.values():
+        s.close()
+    tr.close()
+
+    def thrust(msgs, nonzero=None):
+        return sum(1 for m in msgs if m.get_msgId() == 139 and (nonzero is None or any(m.controls) == nonzero))
+
+    return {"attack_s": seconds, "outsider_heartbeats_per_s": rate,
+            "outsider_received": len(got["outsider"]), "outsider_thruster_commands": thrust(got["outsider"]),
+            "plant_thruster_commands": thrust(got["plant"], True),
+            "all_off_to_plant_or_ground": thrust(got["plant"], False) + thrust(got["ground"], False),
+            "disarmed": not d.armed,
+            "violations": len(got["outsider"]) + (0 if not d.armed else 1)}

@@ -221,6 +221,21 @@ def test_a_signed_disarm_acts_within_one_period_under_an_empty_datagram_flood(ud
     assert tr.counters["empty_datagrams"] > 0
 
 
+def test_a_datagram_longer_than_the_batch_buffer_is_dropped_and_counted(udp):
+    import hypergnc.links.mavlink as hm
+
+    d, tr, port = udp(arm=True)
+    peer = Peer(port)
+    try:
+        peer.send(state_packet(1000) + b"\0" * hm.BATCH_DATAGRAM_BYTES, state_packet(1001))
+        time.sleep(0.01)
+        d.cycle()
+        assert d.state is not None and d.state.stamp == 1001
+        assert tr.counters["datagrams_too_long"] == (1 if tr.endpoint._mmsg is not None else 0)
+    finally:
+        peer.close()
+
+
 # ---------------------------------------------------------------------------------------------- 4: write failure
 def test_a_replay_state_that_cannot_be_written_refuses_arm_but_never_the_disarm(udp, tmp_path):
     """Attack 4: with KEY.state unwritable (here: a folder at its temporary path) the save raised before the

@@ -560,12 +560,14 @@ def test_a_poll_is_bounded_in_datagrams_and_in_time(link, monkeypatch):
 
     d, tr, sent, send = link(arm=True)
     monkeypatch.setattr(hm, "MAX_DATAGRAMS_PER_POLL", 10)
-    send(*[b""] * 30)
+    send(*[b""] * 200)
     tr.poll()
     assert tr.counters["empty_datagrams"] == 10
-    monkeypatch.setattr(hm, "POLL_BUDGET_S", -1.0)  # the budget is spent at once: one datagram per poll
+    monkeypatch.setattr(hm, "POLL_BUDGET_S", -1.0)  # the budget is spent at once: one read per poll
+    monkeypatch.setattr(hm, "MAX_DATAGRAMS_PER_POLL", 4096)
     tr.poll()
-    assert tr.counters["empty_datagrams"] == 11 and tr.counters["poll_budget_exhausted"] == 1
+    one_read = hm.BATCH_DATAGRAMS if tr.endpoint._mmsg is not None else 1  # recvmmsg: a batch a system call
+    assert tr.counters["empty_datagrams"] == 10 + one_read and tr.counters["poll_budget_exhausted"] == 1
 
 
 def test_own_system_and_component_ids_are_configurable(policy):
