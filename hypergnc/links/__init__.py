@@ -29,6 +29,39 @@ LINKS: dict[str, LinkInfo] = {
 }
 
 
+class Challenge:
+    """The loop as freshness master (CAN, ROS 2 with a key): a random nonce, new every ``period_s``. An authenticator
+    is good under the current or the previous nonce while that nonce is younger than ``2 * period_s``, whether or not
+    the loop was polling: a captured command never acts later than that after it was made, nor after a restart."""
+
+    def __init__(self, nbytes: int, period_s: float = 0.5, resend_s: float = 0.1) -> None:
+        import os
+        import time
+
+        self._urandom, self.nbytes = os.urandom, nbytes
+        self.period_s, self.resend_s = period_s, resend_s
+        self.nonce, self.prev = os.urandom(nbytes), b""
+        self.t = self.prev_t = time.monotonic()
+        self.sent_t = -1e18
+
+    def tick(self, now: float) -> bool:
+        """Rotate when due; True when the current nonce should be (re)sent now."""
+        if now - self.t >= self.period_s:
+            self.prev, self.prev_t = self.nonce, self.t
+            self.nonce, self.t = self._urandom(self.nbytes), now
+            self.sent_t = -1e18
+        if now - self.sent_t >= self.resend_s:
+            self.sent_t = now
+            return True
+        return False
+
+    def next_send_in(self, now: float) -> float:
+        return max(0.0, self.resend_s - (now - self.sent_t))
+
+    def valid(self, now: float) -> list[bytes]:
+        return [n for n, t in ((self.nonce, self.t), (self.prev, self.prev_t)) if n and now - t < 2 * self.period_s]
+
+
 def read_key(path: str | Path) -> bytes:
     """A signing key file: 32 raw bytes, or 64 hex characters (whitespace ignored)."""
     from hypergnc.bundle import read_bounded

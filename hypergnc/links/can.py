@@ -34,6 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hypergnc.links import Challenge
 from hypergnc.runtime.transport import (
     ArmRequest,
     MissionRequest,
@@ -462,29 +463,18 @@ class CanTransport(Transport):
         self.board_status: BoardStatus | None = None
         self._queued: list = []
         self._queued_commands = 0
-        import os
-
-        self._urandom = os.urandom
-        self.nonce, self.prev_nonce = self._urandom(4), b""
-        self._nonce_t = self._prev_t = time.monotonic()
-        self._challenge_sent_t = -1e9
+        self.challenge = Challenge(4, CHALLENGE_PERIOD_S, CHALLENGE_RESEND_S)
 
     # ------------------------------------------------------------------ challenge
     def _challenge_tick(self, now: float) -> None:
         """Rotate the nonce every CHALLENGE_PERIOD_S and (re)send the current one every CHALLENGE_RESEND_S."""
-        if self.key is None:
+        if self.key is None or not self.challenge.tick(now):
             return
-        if now - self._nonce_t >= CHALLENGE_PERIOD_S:
-            self.prev_nonce, self._prev_t = self.nonce, self._nonce_t
-            self.nonce, self._nonce_t = self._urandom(4), now
-            self._challenge_sent_t = -1e9
-        if now - self._challenge_sent_t >= CHALLENGE_RESEND_S:
-            self._challenge_sent_t = now
-            with self._lock:
-                try:
-                    _send(self.bus, ID_CHALLENGE, encode_challenge(self.key, self.nonce))
-                except Exception as exc:  # noqa: BLE001 - a full queue: the next resend tries again
-                    self.count("link_errors", f"challenge send failed: {exc}")
+        with self._lock:
+            try:
+                _send(self.bus, ID_CHALLENGE, encode_challenge(self.key, self.challenge.nonce))
+            except Exception as exc:  # noqa: BLE001 - a full queue: the next resend tries again
+                self.count("link_errors", f"challenge send failed: {exc}")
 
     # ------------------------------------------------------------------ in
     def poll(self) -> list:
@@ -504,7 +494,7 @@ class CanTransport(Transport):
             if left <= 0:
                 break
             self._challenge_tick(now)
-            next_tick = CHALLENGE_RESEND_S - (now - self._challenge_sent_t) if self.key is not None else left
+            next_tick = self.challenge.next_send_in(now) if self.key is not None else left
             self._drain(max(0.0, min(left, next_tick, 0.05)), MAX_FRAMES_PER_POLL, POLL_BUDGET_S)
             if self._queued_commands:
                 return True
@@ -612,9 +602,7 @@ class CanTransport(Transport):
         now = time.monotonic()
         self._challenge_tick(now)
         self._verifications = [t for t in self._verifications if now - t < 1.0]
-        # a nonce is good for 2 * CHALLENGE_PERIOD_S after it was issued, whether or not the loop was polling
-        nonces = [n for n, t in ((self.nonce, self._nonce_t), (self.prev_nonce, self._prev_t))
-                  if n and now - t < 2 * CHALLENGE_PERIOD_S]
+        nonces = self.challenge.valid(now)
         budget_hit = False
         tried: set[bytes] = set()
         for frame, tc in reversed(candidates):

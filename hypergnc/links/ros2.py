@@ -51,6 +51,7 @@ import time
 
 import numpy as np
 
+from hypergnc.links import Challenge
 from hypergnc.rotation import quat_rotate, quat_yaw
 from hypergnc.runtime.transport import ArmRequest, MissionRequest, StampOrder, StateSample, Transport
 
@@ -84,7 +85,6 @@ def _dds():
 def participant(domain: int, localhost: bool = False):
     """A DDS participant on ``domain`` with the sample size limit; ``localhost``: discovery on the loopback
     interface only (tests, the rig). The operator's CYCLONEDDS_URI is kept, the limit added to it."""
-    import os
 
     _, _, Domain, DomainParticipant, *_ = _dds()
     if domain not in _DOMAINS:
@@ -220,9 +220,7 @@ class Ros2Transport(Transport):
             self.warnings.append("ROS 2 header stamps ignored: a state's age is its reception time only")
         self.states = StampOrder(RESYNC_S, restart_jump=10.0)
         self.counter_floor = 0
-        self.nonce, self.prev_nonce = os.urandom(8), b""
-        self._nonce_t = self._prev_t = time.monotonic()
-        self._challenge_sent_t = -1e9
+        self.challenge = Challenge(8, CHALLENGE_PERIOD_S, CHALLENGE_RESEND_S)
         self._layout = m.MultiArrayLayout([m.MultiArrayDimension("thrusters", num_thrusters, num_thrusters)], 0)
 
     # ------------------------------------------------------------------ in
@@ -285,18 +283,12 @@ class Ros2Transport(Transport):
 
     # ------------------------------------------------------------------ authenticated commands
     def _challenge_tick(self, now: float) -> None:
-        if self.key is None:
+        if self.key is None or not self.challenge.tick(now):
             return
-        if now - self._nonce_t >= CHALLENGE_PERIOD_S:
-            self.prev_nonce, self._prev_t = self.nonce, self._nonce_t
-            self.nonce, self._nonce_t = os.urandom(8), now
-            self._challenge_sent_t = -1e9
-        if now - self._challenge_sent_t >= CHALLENGE_RESEND_S:
-            self._challenge_sent_t = now
-            try:
-                self.io.writers["challenge"].write(self.m.String(challenge_text(self.key, self.nonce)))
-            except Exception as exc:  # noqa: BLE001 - DDS errors: the next resend tries again
-                self.count("link_errors", f"challenge send failed: {exc}")
+        try:
+            self.io.writers["challenge"].write(self.m.String(challenge_text(self.key, self.challenge.nonce)))
+        except Exception as exc:  # noqa: BLE001 - DDS errors: the next resend tries again
+            self.count("link_errors", f"challenge send failed: {exc}")
 
     def wait(self, timeout: float, stop) -> bool:
         """Sleep in short steps, publishing the challenge on time."""
@@ -308,9 +300,7 @@ class Ros2Transport(Transport):
 
     def _commands(self) -> list:
         events = []
-        now = time.monotonic()
-        nonces = [n for n, t in ((self.nonce, self._nonce_t), (self.prev_nonce, self._prev_t))
-                  if n and now - t < 2 * CHALLENGE_PERIOD_S]
+        nonces = self.challenge.valid(time.monotonic())
         for msg in self.io.take("command", 32):
             try:
                 events.append(self._command(str(msg.data), nonces))

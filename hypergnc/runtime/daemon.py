@@ -12,6 +12,10 @@ spec's limits and send. Safety, in order:
   systemd's watchdog (``WatchdogSec``, ``sd_notify WATCHDOG=1`` each cycle) restarts a stalled process;
 - on exit, all-off.
 
+Between cycles the loop keeps reading the link (``Transport.wait``): a flood cannot fill a socket's buffer between two
+polls and push the operator's DISARM out, and a command acts as soon as it arrives; commands are handled before
+states, and an ARM the link could not make replay-safe (``ArmRequest.refused``) is refused loudly.
+
 Timing is counted per cycle: lateness (wake − deadline), work time, overruns (work > period) and cycle slips
 (whole periods missed: the loop skips to the next deadline instead of bursting).
 """

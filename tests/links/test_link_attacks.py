@@ -268,12 +268,9 @@ def test_a_replay_state_that_cannot_be_written_refuses_arm_but_never_the_disarm(
 
 
 # ---------------------------------------------------------------------------------------------- 6, 9: lost state
-@pytest.mark.parametrize("damage", ["deleted", "{}", '{"tx_timestamp": 0, "streams": {}}', "1e999",
-                                    '{"tx_timestamp": 1e999}', "folder"])
-def test_a_lost_replay_state_refuses_arm_and_says_why(udp, tmp_path, damage):
-    """Attacks 6 and 9: deleting or resetting KEY.state reopened replay of a captured signed ARM (< 1 min old),
-    and 1e999 or a folder there crashed the start with a traceback. Now the daemon starts, warns why, and refuses
-    every ARM until restarted with --new-key; a captured ARM is refused in any case (signed before the start)."""
+def _an_arm_captured_then_the_state_deleted(udp, tmp_path):
+    """A keyed daemon's first run: the operator's ARM acts (and is captured); the daemon stops; KEY.state is
+    deleted. (key, state path, the captured ARM, the ground's socket)."""
     key = os.urandom(32)
     state = tmp_path / "k.state"
     d, tr, port = udp(key=key, signing_state_path=state, new_key=True)
@@ -285,6 +282,16 @@ def test_a_lost_replay_state_refuses_arm_and_says_why(udp, tmp_path, damage):
     assert d.armed and state.is_file()
     tr.close()
     state.unlink()
+    return key, state, captured, ground
+
+
+@pytest.mark.parametrize("damage", ["deleted", "{}", '{"tx_timestamp": 0, "streams": {}}', "1e999",
+                                    '{"tx_timestamp": 1e999}', "folder"])
+def test_a_lost_replay_state_refuses_arm_and_says_why(udp, tmp_path, damage):
+    """Attacks 6 and 9: deleting or resetting KEY.state reopened replay of a captured signed ARM (< 1 min old),
+    and 1e999 or a folder there crashed the start with a traceback. Now the daemon starts, warns why, and refuses
+    every ARM until restarted with --new-key; a captured ARM is refused in any case (signed before the start)."""
+    key, state, captured, ground = _an_arm_captured_then_the_state_deleted(udp, tmp_path)
     if damage == "folder":
         state.mkdir()
     elif damage != "deleted":
@@ -307,17 +314,7 @@ def test_a_lost_replay_state_refuses_arm_and_says_why(udp, tmp_path, damage):
 
 
 def test_new_key_starts_a_fresh_replay_state_and_the_capture_is_still_refused(udp, tmp_path):
-    key = os.urandom(32)
-    state = tmp_path / "k.state"
-    d, tr, port = udp(key=key, signing_state_path=state, new_key=True)
-    ground = Peer(port)
-    captured = arm_packet(key=key)
-    ground.send(captured)
-    time.sleep(0.01)
-    d.cycle()
-    assert d.armed
-    tr.close()
-    state.unlink()
+    key, state, captured, ground = _an_arm_captured_then_the_state_deleted(udp, tmp_path)
     d2, tr2, port2 = udp(key=key, signing_state_path=state, new_key=True)
     ground2 = Peer(port2)
     try:
