@@ -18,7 +18,7 @@ from hypergnc.bundle import BUNDLE_FORMAT_VERSION, sha256_bytes, sha256_file, wr
 from hypergnc.runtime.network import Network
 from hypergnc.spec import SPEC_VERSION, PolicySpec
 from hypergnc.tasks import TASKS
-from hypergnc.train.evaluate import LoadedPolicy
+from hypergnc.train.checkpoint import LoadedPolicy
 from hypergnc.train.models import to_network
 
 

@@ -125,6 +125,44 @@ def preset(method: str, robot: str = "intball2", task: str | None = None) -> Tra
     return TrainCfg(method=method, robot=robot, env=env)
 
 
+def rsl_rl_cfg(cfg: TrainCfg, continuous: bool, multi_gpu: dict | None = None) -> dict:
+    """The rsl_rl train config dict of a hypergnc TrainCfg."""
+    m, mc = METHODS[cfg.method], cfg.model
+    if continuous:
+        dist = {"class_name": "hypergnc.train.models:ClosedFormBeta", "action_range": (0.0, 1.0)}
+    else:
+        dist = {"class_name": "rsl_rl.modules.distribution:GaussianDistribution", "init_std": mc.gaussian_init_std}
+    hyper_kw = dict(generator_hidden=list(mc.generator_hidden), generator_activation=mc.generator_activation)
+    if m["actor"] == "hyper":
+        actor = dict(class_name="hypergnc.train.models:HyperModel", **hyper_kw)
+    else:
+        actor = dict(class_name="rsl_rl.models:MLPModel")
+    actor.update(hidden_dims=list(mc.actor_hidden), activation=mc.actor_activation,
+                 obs_normalization=mc.obs_normalization, distribution_cfg=dist)
+    critic_class = {"mlp": "rsl_rl.models:MLPModel", "multi": "hypergnc.train.models:MultiCriticModel",
+                    "hyper": "hypergnc.train.models:HyperModel"}[m["critic"]]
+    critic = dict(class_name=critic_class, hidden_dims=list(mc.critic_hidden), activation=mc.critic_activation,
+                  obs_normalization=mc.obs_normalization)
+    if m["critic"] == "hyper":
+        critic.update(hyper_kw)
+    alg_class = "hypergnc.train.pcgrad:PCGradPPO" if m["alg"] == "pcgrad" else "hypergnc.train.balance:BalancedPPO"
+    p = cfg.ppo
+    algorithm = dict(class_name=alg_class, learning_rate=p.learning_rate, schedule=p.schedule,
+                     desired_kl=p.desired_kl, num_learning_epochs=p.num_learning_epochs,
+                     num_mini_batches=p.num_mini_batches, clip_param=p.clip_param, gamma=p.gamma, lam=p.lam,
+                     value_loss_coef=p.value_loss_coef, use_clipped_value_loss=p.use_clipped_value_loss,
+                     entropy_coef=p.entropy_coef, max_grad_norm=p.max_grad_norm,
+                     advantage_normalization=p.advantage_normalization)
+    return {
+        "algorithm": algorithm,
+        "actor": actor,
+        "critic": critic,
+        "obs_groups": {"actor": ["policy", *m["actor_obs"]], "critic": ["policy", *m["critic_obs"]]},
+        "num_steps_per_env": cfg.num_steps_per_env,
+        "multi_gpu": multi_gpu,
+    }
+
+
 # ----------------------------------------------------------------------------- overrides
 class ConfigError(ValueError):
     pass
@@ -268,4 +306,4 @@ def load_yaml(text: str) -> TrainCfg:
 
 
 __all__ = ["METHODS", "PAPER_PARAMETERS", "ConfigError", "ModelCfg", "PPOCfg", "SimCfg", "TrainCfg",
-           "apply_override", "from_dict", "load_yaml", "preset", "to_yaml"]
+           "apply_override", "from_dict", "load_yaml", "preset", "rsl_rl_cfg", "to_yaml"]

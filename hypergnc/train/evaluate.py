@@ -9,87 +9,19 @@ velocities and inspection's attitude error, success rate in percent. Reported: m
 
 from __future__ import annotations
 
-import contextlib
-import dataclasses
-import io
 import math
 from pathlib import Path
 
 import torch
 
 from hypergnc.envs import MultiTaskEnv
-from hypergnc.envs.multitask import evaluation_cfg
-from hypergnc.spec import PolicySpec
-from hypergnc.tasks import POSE_TASK, TASKS, TRAINING_TASKS, ZERO_SHOT_TASKS
-from hypergnc.train.config import load_yaml
-from hypergnc.train.runner import TrainError, load_checkpoint, rsl_rl_cfg
+from hypergnc.tasks import TASKS, TRAINING_TASKS, ZERO_SHOT_TASKS
+from hypergnc.train.checkpoint import LoadedPolicy, TrainError, checkpoint_spec  # noqa: F401 - re-exported
 
 # The paper's two tables: each task's own columns (TaskInfo.table) and the Hyper-GNC row (TaskInfo.paper, FACTS §7)
 TABLE_TRAIN = tuple((t, TASKS[t].table) for t in TRAINING_TASKS)
 TABLE_ZERO_SHOT = tuple((t, TASKS[t].table) for t in ZERO_SHOT_TASKS)
 PAPER_HYPERGNC = {t: dict(info.paper) for t, info in TASKS.items()}
-
-
-CONTRACT_FIELDS = ("robot", "dof", "control_dt", "obs_slots", "action", "embedding_dims", "num_next_goals",
-                   "num_obstacles_observed", "obstacle_range", "robot_radius")
-
-
-def checkpoint_spec(ckpt: dict, built: PolicySpec, path) -> PolicySpec:
-    """The checkpoint's own spec (``spec_json``, written when it was trained): the contract export and eval work
-    to. Fields a spec of an older format lacks (randomization, task parameters) are taken from ``built`` (what this
-    hypergnc builds for the checkpoint's config); where both say something they must agree, else the checkpoint is
-    refused (today's code would feed its policy a different observation or action)."""
-    text = ckpt.get("spec_json")
-    if not text:
-        return built
-    stored = PolicySpec.from_json(text)
-    problems = [f for f in CONTRACT_FIELDS if getattr(stored, f) != getattr(built, f)]
-    ours = {t.name: t for t in built.tasks}
-    for t in stored.tasks:
-        b = ours.get(t.name)
-        if b is None:
-            problems.append(f"tasks.{t.name} (unknown to this hypergnc)")
-        elif (t.embedding_low, t.embedding_high, t.slots) != (b.embedding_low, b.embedding_high, b.slots):
-            problems.append(f"tasks.{t.name} (embedding range or slots)")
-    if problems:
-        raise TrainError(f"{path}: its spec differs from what this hypergnc builds for its config in "
-                         f"{', '.join(problems)}; evaluate or export it with the hypergnc version that trained it")
-    tasks = tuple(dataclasses.replace(t, params=t.params or ours[t.name].params) for t in stored.tasks)
-    extra_tasks = tuple(b for name, b in ours.items() if name not in {t.name for t in stored.tasks})
-    return dataclasses.replace(stored, tasks=tasks + extra_tasks,
-                               randomization=stored.randomization or built.randomization)
-
-
-class LoadedPolicy:
-    """The actor of a checkpoint, rebuilt as an rsl_rl model, with its configs."""
-
-    def __init__(self, path: str | Path, device: str = "cpu") -> None:
-        from rsl_rl.utils import resolve_class, resolve_obs_groups
-
-        self.path = Path(path)
-        self.ckpt = load_checkpoint(path, map_location=device)
-        self.cfg = load_yaml(self.ckpt["config_yaml"])
-        self.device = device
-        env = self.make_env(POSE_TASK, 1, seed=0)
-        obs = env.get_observations()
-        train_cfg = rsl_rl_cfg(self.cfg, env.robot.action_type == "continuous")
-        actor_cls, actor_kw = resolve_class(train_cfg["actor"])
-        with contextlib.redirect_stdout(io.StringIO()):  # rsl_rl prints the resolved groups and the model
-            groups = resolve_obs_groups(obs, train_cfg["obs_groups"], ["actor", "critic"])
-            self.actor = actor_cls(obs, groups, "actor", env.num_actions, **actor_kw).to(device)
-        self.actor.load_state_dict(self.ckpt["alg"]["actor_state_dict"])
-        self.actor.eval()
-        self.obs_groups = groups
-        self.spec = checkpoint_spec(self.ckpt, env.spec, self.path)
-
-    def make_env(self, task: str, episodes: int, seed: int, randomization=None, **kw) -> MultiTaskEnv:
-        if randomization is not None:
-            kw["randomization"] = randomization
-        return MultiTaskEnv(evaluation_cfg(self.cfg.env, task, episodes, seed, **kw), device=self.device)
-
-    @torch.inference_mode()
-    def act(self, obs) -> torch.Tensor:
-        return self.actor(obs)
 
 
 @torch.inference_mode()

@@ -22,53 +22,11 @@ from pathlib import Path
 import torch
 
 from hypergnc.envs import MultiTaskEnv
-from hypergnc.train.config import METHODS, PAPER_PARAMETERS, TrainCfg, load_yaml, to_yaml
+from hypergnc.train.checkpoint import CHECKPOINT_VERSION, TrainError, checkpoint_task_cfgs, load_checkpoint  # noqa: F401 - the checkpoint names, re-exported for callers of old
+from hypergnc.train.config import METHODS, PAPER_PARAMETERS, TrainCfg, load_yaml, rsl_rl_cfg, to_yaml
 from hypergnc.train.models import count_parameters
 
-CHECKPOINT_VERSION = 1
 PROBE_SEED = 20_000  # the probe's episodes (hypergnc eval flies seeds 10,000 + s)
-
-
-class TrainError(RuntimeError):
-    pass
-
-
-def rsl_rl_cfg(cfg: TrainCfg, continuous: bool, multi_gpu: dict | None = None) -> dict:
-    """The rsl_rl train config dict of a hypergnc TrainCfg."""
-    m, mc = METHODS[cfg.method], cfg.model
-    if continuous:
-        dist = {"class_name": "hypergnc.train.models:ClosedFormBeta", "action_range": (0.0, 1.0)}
-    else:
-        dist = {"class_name": "rsl_rl.modules.distribution:GaussianDistribution", "init_std": mc.gaussian_init_std}
-    hyper_kw = dict(generator_hidden=list(mc.generator_hidden), generator_activation=mc.generator_activation)
-    if m["actor"] == "hyper":
-        actor = dict(class_name="hypergnc.train.models:HyperModel", **hyper_kw)
-    else:
-        actor = dict(class_name="rsl_rl.models:MLPModel")
-    actor.update(hidden_dims=list(mc.actor_hidden), activation=mc.actor_activation,
-                 obs_normalization=mc.obs_normalization, distribution_cfg=dist)
-    critic_class = {"mlp": "rsl_rl.models:MLPModel", "multi": "hypergnc.train.models:MultiCriticModel",
-                    "hyper": "hypergnc.train.models:HyperModel"}[m["critic"]]
-    critic = dict(class_name=critic_class, hidden_dims=list(mc.critic_hidden), activation=mc.critic_activation,
-                  obs_normalization=mc.obs_normalization)
-    if m["critic"] == "hyper":
-        critic.update(hyper_kw)
-    alg_class = "hypergnc.train.pcgrad:PCGradPPO" if m["alg"] == "pcgrad" else "hypergnc.train.balance:BalancedPPO"
-    p = cfg.ppo
-    algorithm = dict(class_name=alg_class, learning_rate=p.learning_rate, schedule=p.schedule,
-                     desired_kl=p.desired_kl, num_learning_epochs=p.num_learning_epochs,
-                     num_mini_batches=p.num_mini_batches, clip_param=p.clip_param, gamma=p.gamma, lam=p.lam,
-                     value_loss_coef=p.value_loss_coef, use_clipped_value_loss=p.use_clipped_value_loss,
-                     entropy_coef=p.entropy_coef, max_grad_norm=p.max_grad_norm,
-                     advantage_normalization=p.advantage_normalization)
-    return {
-        "algorithm": algorithm,
-        "actor": actor,
-        "critic": critic,
-        "obs_groups": {"actor": ["policy", *m["actor_obs"]], "critic": ["policy", *m["critic_obs"]]},
-        "num_steps_per_env": cfg.num_steps_per_env,
-        "multi_gpu": multi_gpu,
-    }
 
 
 def distributed_setup(device: str) -> tuple[dict | None, str]:
@@ -107,20 +65,6 @@ def _atomic_write(text: str, path: Path) -> None:
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(text)
     os.replace(tmp, path)
-
-
-def checkpoint_task_cfgs(ckpt: dict) -> dict:
-    """The task parameters a checkpoint's run trained with (from its spec), as ``EnvCfg.task_cfgs``: a resumed or
-    fine-tuned run keeps them even where this hypergnc's defaults have changed since (the env state it restores has
-    their shapes, e.g. inspection's goal buffers). Empty for a checkpoint without a spec."""
-    from hypergnc.spec import PolicySpec
-    from hypergnc.tasks import TASKS
-
-    text = ckpt.get("spec_json")
-    if not text:
-        return {}
-    return {t.name: TASKS[t.name].cfg_from_params(t.params) for t in PolicySpec.from_json(text).tasks
-            if t.params and t.name in TASKS and TASKS[t.name].trained}
 
 
 def latest_checkpoint(run_dir: Path) -> Path | None:
@@ -446,17 +390,3 @@ def slim_checkpoint(src: str | Path, dst: str | Path) -> Path:
     dst = Path(dst)
     _atomic_save(ckpt, dst)
     return dst
-
-
-def load_checkpoint(path: str | Path, map_location="cpu") -> dict:
-    """Read a checkpoint file with a clear error for anything else."""
-    path = Path(path)
-    if not path.exists():
-        raise TrainError(f"checkpoint {path} does not exist")
-    try:
-        ckpt = torch.load(path, map_location=map_location, weights_only=False)
-    except Exception as exc:  # noqa: BLE001 - any unreadable file
-        raise TrainError(f"cannot read checkpoint {path}: {exc}") from None
-    if not isinstance(ckpt, dict) or ckpt.get("version") != CHECKPOINT_VERSION or "config_yaml" not in ckpt:
-        raise TrainError(f"{path}: not a hypergnc checkpoint of version {CHECKPOINT_VERSION}")
-    return ckpt

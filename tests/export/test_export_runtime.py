@@ -5,6 +5,7 @@ import os
 import shutil
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import onnx
@@ -338,3 +339,22 @@ def test_signed_manifest_is_required_and_checked_with_a_key(bundle, tmp_path):
     (copy / "manifest.json").write_text(json.dumps(m))
     with pytest.raises(BundleError, match="does not match this key"):
         Policy.load(copy, key=key)
+
+
+@pytest.mark.parametrize("robot", ["intball2", "floating_platform"])
+def test_the_actor_is_rebuilt_from_the_checkpoint_alone(robot, monkeypatch):
+    """LoadedPolicy (eval's and export's actor) reads the config, spec and state dict: no simulator or env is
+    built for it, and it acts as the shipped bundle does."""
+    from hypergnc.envs import MultiTaskEnv
+
+    def refuse(*a, **k):
+        raise AssertionError("an env was built to rebuild the actor")
+
+    monkeypatch.setattr(MultiTaskEnv, "__init__", refuse)
+    root = Path(__file__).resolve().parents[2] / "models" / robot
+    policy = LoadedPolicy(root / "checkpoint.pt")
+    golden = np.load(root / "bundle" / "golden.npz")
+    from hypergnc.export.bake import torch_actions
+
+    raw, _ = torch_actions(policy, golden["observations"], golden["embeddings"][0])
+    np.testing.assert_allclose(raw, golden["raw"][0], atol=1e-9)
