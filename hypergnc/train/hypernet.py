@@ -74,20 +74,23 @@ class AdaptiveLinear(nn.Module):
         nn.init.normal_(self.heads.weight, std=HEAD_INIT_STD)
         nn.init.zeros_(self.heads.bias)
 
-    def head_vectors(self, e: torch.Tensor, index: torch.Tensor | None = None) -> tuple[torch.Tensor, ...]:
-        """The eight rank-1 vectors for embeddings e (B, embedding_dim) (optionally gathered by ``index``)."""
-        out = self.heads(self.generator(e))
+    def head_vectors(self, e: torch.Tensor, index: torch.Tensor | None = None,
+                     features: torch.Tensor | None = None) -> tuple[torch.Tensor, ...]:
+        """The eight rank-1 vectors for embeddings e (B, embedding_dim) (optionally gathered by ``index``);
+        ``features``: the generator's output for e, when computed already (``HyperMLP.generator_features``)."""
+        out = self.heads(self.generator(e) if features is None else features)
         if index is not None:
             out = torch.index_select(out, 0, index)  # one gather for all eight vectors
         return torch.split(out, self._split, dim=-1)
 
-    def forward(self, z: torch.Tensor, e: torch.Tensor, index: torch.Tensor | None = None) -> torch.Tensor:
+    def forward(self, z: torch.Tensor, e: torch.Tensor, index: torch.Tensor | None = None,
+                features: torch.Tensor | None = None) -> torch.Tensor:
         """z (B, in), e (B, embedding_dim) → (B, out), via the rank-1 identity (no per-sample matrices).
 
         With ``index`` (B,), e holds only the distinct embeddings (U, embedding_dim) and sample i uses e[index[i]]:
         the generator and heads then run U times instead of B times (same numbers, same gradients).
         """
-        q_ws, k_ws, q_wa, k_wa, q_bs, k_bs, q_ba, k_ba = self.head_vectors(e, index)
+        q_ws, k_ws, q_wa, k_wa, q_bs, k_bs, q_ba, k_ba = self.head_vectors(e, index, features)
         wz = z @ self.weight.T
         mod = (k_ws * z) @ self.weight.T
         out = wz + q_ws * mod + q_wa * (k_wa * z).sum(-1, keepdim=True)
@@ -131,11 +134,33 @@ class HyperMLP(nn.Module):
         self.activation_name = act
 
     def forward(self, x: torch.Tensor, e: torch.Tensor, index: torch.Tensor | None = None) -> torch.Tensor:
+        features = self.generator_features(e)
         for i, layer in enumerate(self.layers):
-            x = layer(x, e, index)
+            x = layer(x, e, index, features[i])
             if i < len(self.layers) - 1:
                 x = self.act(x)
         return x.reshape(*x.shape[:-1], *self.out_shape)
+
+    def generator_features(self, e: torch.Tensor) -> list[torch.Tensor]:
+        """Every layer's generator output for e (U, embedding_dim), computed together: the generators' first linear
+        maps as one matrix product (their weights stacked) and each deeper one as one batched product over the
+        layers. The same sums as each layer's own generator (to float rounding), in two to four kernels instead of
+        four per layer: the generators run on every sample (the embedding is resampled every step) and their many
+        small products were a large share of the actor's cost on CPUs without bf16 units."""
+        nets = [layer.generator.net for layer in self.layers]
+        linears = [[m for m in net if isinstance(m, nn.Linear)] for net in nets]
+        if not linears[0]:
+            return [e] * len(self.layers)  # generators without hidden layers pass e through
+        act = nets[0][1]
+        n, u = len(self.layers), e.shape[0]
+        h = act(torch.nn.functional.linear(e, torch.cat([lin[0].weight for lin in linears]),
+                                           torch.cat([lin[0].bias for lin in linears])))
+        h = h.view(u, n, -1).transpose(0, 1)  # (layers, U, hidden)
+        for j in range(1, len(linears[0])):
+            w = torch.stack([lin[j].weight for lin in linears])  # (layers, out, in)
+            b = torch.stack([lin[j].bias for lin in linears]).unsqueeze(1)
+            h = act(torch.baddbmm(b, h, w.transpose(1, 2)))
+        return list(h.unbind(0))
 
     def set_precision(self, device_type: str, bf16: bool) -> None:
         """Where ``mixed_forward`` runs the hidden layers: under bf16 autocast or not (see train/precision.py)."""
@@ -146,7 +171,10 @@ class HyperMLP(nn.Module):
         layer, with its generator, in fp32."""
         from hypergnc.train.precision import autocast
 
-        with autocast(getattr(self, "_device_type", "cpu"), getattr(self, "_bf16", False)):
+        bf16 = getattr(self, "_bf16", False)
+        if not bf16:
+            return self.forward(x, e, index)
+        with autocast(getattr(self, "_device_type", "cpu"), bf16):
             for layer in self.layers[:-1]:
                 x = self.act(layer(x, e, index))
         x = self.layers[-1](x.float(), e, index)

@@ -39,6 +39,31 @@ def test_rank1_forward_equals_materialized():
         assert (fast - net.base_forward(x)).abs().max() > 1e-2, "modulation should matter here"
 
 
+@pytest.mark.parametrize("generator_hidden", [(64, 64), (8,), (6, 7, 8), ()])
+def test_fused_generators_equal_each_layers_own(generator_hidden):
+    """The generators of all layers run together (stacked first maps, batched deeper ones): the same features, the
+    same network output and the same gradients as each layer's own generator, per sample."""
+    torch.manual_seed(0)
+    net = HyperMLP(12, [2, 4], (16, 8), "tanh", 5, generator_hidden).double()
+    for layer in net.layers:
+        torch.nn.init.normal_(layer.heads.weight, std=0.3)
+    x, e = torch.randn(40, 12, dtype=torch.float64), torch.rand(40, 5, dtype=torch.float64)
+    for layer, fused in zip(net.layers, net.generator_features(e)):
+        torch.testing.assert_close(fused, layer.generator(e), rtol=0, atol=1e-12)
+    ref = x
+    for i, layer in enumerate(net.layers):  # each layer with its own generator
+        ref = layer(ref, e)
+        ref = net.act(ref) if i < len(net.layers) - 1 else ref
+    out = net(x, e).reshape(40, -1)
+    torch.testing.assert_close(out, ref, rtol=0, atol=1e-12)
+    out.pow(2).sum().backward()
+    fused_grads = [p.grad.clone() for p in net.parameters()]
+    net.zero_grad()
+    ref.pow(2).sum().backward()
+    for a, b in zip(fused_grads, [p.grad for p in net.parameters()]):
+        torch.testing.assert_close(a, b, rtol=0, atol=1e-11)
+
+
 def test_hypernet_starts_as_its_base_network():
     torch.manual_seed(1)
     net = HyperMLP(20, 8, (32, 32), "tanh")
