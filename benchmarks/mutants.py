@@ -45,10 +45,59 @@ MUTANTS = {
         "MAVLink signatures are computed but not enforced"),
     "can_replay_accepted": (
         "hypergnc/links/can.py",
-        "        if counter <= self.counter.value:",
-        "        if counter < 0:",
-        ["tests/links/test_link_security.py"],
-        "CAN ground commands: the counter no longer stops replays"),
+        "            if counter <= self.counter_floor:",
+        "            if counter < 0:",
+        ["tests/links/test_link_security.py::test_can_captured_commands_do_not_replay_even_after_a_restart"],
+        "CAN ground commands: the counter no longer stops replays within the challenge's window"),
+    "peer_moved_by_unsigned": (
+        "hypergnc/links/mavlink.py",
+        "            if authenticated:\n                self.endpoint.accept_peer(addr)",
+        "            if True:\n                self.endpoint.accept_peer(addr)",
+        ["tests/links/test_link_attacks.py::test_unsigned_heartbeats_and_states_from_a_stranger_never_take_the_thruster_stream"],
+        "with --key an unsigned state moves the MAVLink output peer: a stranger gets the thruster commands"),
+    "disarm_throttled": (
+        "hypergnc/links/mavlink.py",
+        "MAX_COMMANDS_PER_POLL and not stop:",
+        "MAX_COMMANDS_PER_POLL:",
+        ["tests/links/test_link_security.py::test_a_command_flood_is_throttled"],
+        "a DISARM behind a command flood is rate-limited away like any command"),
+    "can_disarm_budgeted": (
+        "hypergnc/links/can.py",
+        "            if frame[0] != CMD_DISARM:",
+        "            if True:",
+        ["tests/links/test_link_attacks.py::test_an_authenticated_can_disarm_acts_within_one_period_under_an_authenticator_flood"],
+        "an authenticator flood spends the verification budget the operator's CAN DISARM needs"),
+    "challenge_never_expires": (
+        "hypergnc/links/__init__.py",
+        "if n and now - t < 2 * self.period_s]",
+        "if n]",
+        ["tests/links/test_link_attacks.py::test_a_captured_can_command_does_not_act_later"],
+        "a captured CAN command acts whenever the attacker replays it, if the loop did not poll meanwhile"),
+    "lost_replay_state_ignored": (
+        "hypergnc/links/mavlink.py",
+        "        if self.lost:\n            return (",
+        "        if False:\n            return (",
+        ["tests/links/test_link_attacks.py::test_a_lost_replay_state_refuses_arm_and_says_why"],
+        "a deleted or reset MAVLink replay state arms as if nothing was lost"),
+    "idle_not_drained": (
+        "hypergnc/runtime/daemon.py",
+        "                        if self.transport.wait(deadline - now, self._stop):\n"
+        "                            self._take_events()",
+        "                        if self._stop.wait(deadline - now):\n                            pass",
+        ["tests/links/test_link_attacks.py::test_a_signed_disarm_acts_within_one_period_under_an_empty_datagram_flood"],
+        "the loop sleeps between cycles: an empty-datagram flood fills the socket and the DISARM is dropped"),
+    "manifest_read_unbounded": (
+        "hypergnc/bundle.py",
+        '    raw = read_bounded(mpath, MAX_MANIFEST_BYTES, "manifest", BundleError)',
+        "    raw = mpath.read_bytes()",
+        ["tests/runtime/test_bundle_limits.py::test_a_hostile_bundle_file_is_refused_at_once_not_read[manifest fifo]"],
+        "a FIFO as manifest.json hangs the load before the signature is checked"),
+    "can_state_aged_by_read_time": (
+        "hypergnc/links/can.py",
+        "            done = self._asm.add(can_id, seq, vec, arrival_monotonic(t_bus))",
+        "            done = self._asm.add(can_id, seq, vec, time.monotonic())",
+        ["tests/links/test_link_attacks.py::test_a_can_state_backlog_is_aged_by_bus_arrival_and_old_seqs_are_dropped"],
+        "CAN states stamped when the loop reads them: a backlog after a stall flies as fresh"),
     "board_ttl_all_outputs": (
         "hypergnc/hil/can_board.py",
         "            self.expiry_ms[base + i] = now_ms + f.ttl_ms",

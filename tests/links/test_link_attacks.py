@@ -98,14 +98,17 @@ def _thrust(msgs) -> list:
 
 
 # ---------------------------------------------------------------------------------------------- 1: output hijack
-@pytest.mark.parametrize("keyed", [True, False])
-def test_unsigned_heartbeats_and_states_from_a_stranger_never_take_the_thruster_stream(udp, keyed):
+@pytest.mark.parametrize("mode", ["key, signed states", "key, unsigned states", "no key"])
+def test_unsigned_heartbeats_and_states_from_a_stranger_never_take_the_thruster_stream(udp, mode):
     """Attack 1: with udpin, replies and thruster commands went to the last peer of an accepted message, and an
     unsigned HEARTBEAT counted even with --key --sign-state --ground-system: a host without the key received the
     thruster commands and, after the operator's DISARM, the all-off frames. Now only a valid signed message (with a
-    key) or the first accepted sender (without one) is the peer: the stranger receives nothing, ever."""
+    key) or the first accepted sender (without one) is the peer: the stranger receives nothing, ever (also where
+    its unsigned states are accepted and flown, the documented limit without --sign-state)."""
+    keyed = mode != "no key"
     key = os.urandom(32) if keyed else None
-    d, tr, port = udp(key=key, sign_state=keyed, allowed_senders={255})
+    sign_state = mode == "key, signed states"
+    d, tr, port = udp(key=key, sign_state=sign_state, allowed_senders={255})
     plant, ground, stranger = Peer(port), Peer(port), Peer(port)
     try:
         if keyed:
@@ -113,11 +116,11 @@ def test_unsigned_heartbeats_and_states_from_a_stranger_never_take_the_thruster_
         else:
             d._arm(True)
         for k in range(20):
-            plant.send(state_packet(1000 + k, key=key))
+            plant.send(state_packet(1000 + k, key=key if sign_state else None))
             time.sleep(0.002)
             # the stranger: a burst of unsigned heartbeats and unsigned states after every genuine state
             stranger.send(*[heartbeat_packet()] * 25, state_packet(10 ** 9 + k, sysid=2))
-            time.sleep(0.005)
+            tr.wait(0.03, threading.Event())  # everything read in arrival order (a poll alone stops after 5 ms)
             d.cycle()
         ground.send(arm_packet(arm=False, key=key))  # without a key the stranger could not be told apart anyway
         time.sleep(0.01)
@@ -130,7 +133,6 @@ def test_unsigned_heartbeats_and_states_from_a_stranger_never_take_the_thruster_
         assert to_stranger == [], f"the stranger received {len(to_stranger)} messages"
         to_plant = _thrust(plant.received()) + _thrust(ground.received())
         assert any(any(c != 0 for c in m.controls) for m in to_plant), "control: the policy did fire, at the plant"
-        assert tr.counters["unsigned_rejected" if keyed else "frames_rejected"] >= 0
     finally:
         for p in (plant, ground, stranger):
             p.close()
