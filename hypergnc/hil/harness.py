@@ -145,6 +145,7 @@ def run_hil(bundle: str | Path, link: str = "mavlink", plant: str = "sim", phase
     t_arm = None
     t0 = time.monotonic()
     k = 0
+    states_sent = 0  # by the plant: what the daemon's link should have read
     try:
         while True:
             t = k * dt  # plant (mission) time since start
@@ -176,8 +177,10 @@ def run_hil(bundle: str | Path, link: str = "mavlink", plant: str = "sim", phase
                     while delayed and delayed[0][0] <= t:
                         _, s_, q_, c_ = delayed.popleft()
                         lk.send_plant_state(s_, q_, c_)
+                        states_sent += 1
                 else:
                     lk.send_plant_state(state, quat, corrupt)
+                    states_sent += 1
             # Phase bookkeeping (the daemon runs the mission; we read what it is doing).
             if daemon.phase_index != seen_phase:
                 phase_results.append(phase_result(spec.dof, seen_mission, list(window) + [state])
@@ -227,6 +230,7 @@ def run_hil(bundle: str | Path, link: str = "mavlink", plant: str = "sim", phase
         "loop_work_us": report["work_us"],
         "faults": fault_reports,
         "frames_rejected": frames_rejected,
+        "states_sent": states_sent,
         "daemon": {k: v for k, v in report.items() if k not in ("latency_us", "lateness_us", "work_us")},
         "link_counters": lk_counters,
         "log": log_lines,

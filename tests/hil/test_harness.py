@@ -55,9 +55,10 @@ def test_harness_flies_intball2_over_the_link(link):
     (phase,) = r["metrics"]["phases"]
     assert phase["e_p"] < 0.03 and phase["e_o"] < 0.3, phase
     c = r["daemon"]["counters"]
-    # the plant sends 4 states a cycle; a stall of the shared machine can shave a few (599 of 600 seen, old code too):
-    # a decoder that lost states would lose many
-    assert c.get("bad_states", 0) == 0 and c.get("safe_cycles", 0) == 0 and c["states"] >= 3.5 * c["cycles"]
+    # every state the plant sent was read (not "4 per cycle": a loaded machine's plant thread sends fewer); the last
+    # few can still be in flight when the loop stops
+    assert c.get("bad_states", 0) == 0 and c.get("safe_cycles", 0) == 0
+    assert c["states"] >= 0.97 * r["states_sent"] - 16, (c["states"], r["states_sent"])
 
 
 def test_harness_delay_goes_safe_on_the_source_clock_and_a_stuck_valve_is_flown_against():
