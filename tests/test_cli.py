@@ -101,7 +101,8 @@ def test_resume_honours_no_compile(tmp_path):
     result = CliRunner().invoke(main, ["train", "--resume", "--run-dir", str(run), "--iterations", "2",
                                        "--no-compile"])
     assert result.exit_code == 0, result.output
-    assert "not compiled" in result.output and "bf16 eager" in result.output, result.output
+    # "<precision> eager" in the progress line: bf16 where the CPU has bf16 units, fp32 elsewhere
+    assert "not compiled" in result.output and " eager)" in result.output, result.output
 
 
 def test_init_fine_tunes_a_checkpoint_with_changed_options(tmp_path):

@@ -209,8 +209,22 @@ def apply_override(cfg: TrainCfg, assignment: str) -> None:
         raise ConfigError(f"-o {assignment!r}: expected key=value")
     key, value = assignment.split("=", 1)
     parts = key.strip().split(".")
+    if parts == ["env", "curriculum_steps"]:  # derived by the runner: an override would be silently replaced
+        raise ConfigError(f"-o {key.strip()}: the runner sets it from curriculum_iterations (per-env steps = "
+                          "num_steps_per_env x curriculum_iterations); set -o curriculum_iterations=N instead")
     obj = cfg
     for i, name in enumerate(parts):
+        if isinstance(obj, dict) and parts[i - 1] == "task_cfgs":  # env.task_cfgs.TASK.field: the task's config
+            from hypergnc.tasks import TASKS
+
+            if name not in TASKS:
+                raise ConfigError(f"-o {key}: unknown task {name!r} (tasks: {', '.join(TASKS)})")
+            if obj.get(name) is None:
+                obj[name] = TASKS[name].cfg_cls()
+            if i == len(parts) - 1:
+                raise ConfigError(f"-o {key}: is a section; set one of its fields")
+            obj = obj[name]
+            continue
         if not dataclasses.is_dataclass(obj):
             raise ConfigError(f"-o {key}: {'.'.join(parts[:i])} is not a config section")
         hints = _field_types(obj)
@@ -219,7 +233,7 @@ def apply_override(cfg: TrainCfg, assignment: str) -> None:
             where = ".".join(parts[:i]) or "top level"
             raise ConfigError(f"-o {key}: unknown key {name!r} in {where} (known: {known})")
         if i == len(parts) - 1:
-            if dataclasses.is_dataclass(getattr(obj, name)):
+            if dataclasses.is_dataclass(getattr(obj, name)) or name == "task_cfgs":
                 raise ConfigError(f"-o {key}: is a section; set one of its fields")
             setattr(obj, name, _convert(value.strip(), hints[name], key))
         else:
@@ -228,9 +242,11 @@ def apply_override(cfg: TrainCfg, assignment: str) -> None:
 
 # ----------------------------------------------------------------------------- YAML
 def to_dict(cfg) -> dict:
+    """The config as plain data; ``env.task_cfgs`` as each set task's full parameters (tasks not set: defaults)."""
     def clean(v):
         if dataclasses.is_dataclass(v):
-            return {f.name: clean(getattr(v, f.name)) for f in dataclasses.fields(v) if f.name != "task_cfgs"}
+            return {f.name: clean(getattr(v, f.name)) for f in dataclasses.fields(v)
+                    if not (f.name == "task_cfgs" and not getattr(v, f.name))}
         if isinstance(v, (tuple, list)):
             return [clean(x) for x in v]
         if isinstance(v, dict):
@@ -253,7 +269,17 @@ def from_dict(cls, data: dict):
         if k not in names:
             raise ConfigError(f"config: unknown key {k!r} in {cls.__name__}")
         kind = hints[k]
-        if dataclasses.is_dataclass(kind):
+        if k == "task_cfgs" and cls.__name__ == "EnvCfg":
+            from hypergnc.tasks import TASKS
+
+            unknown = set(v or {}) - set(TASKS)
+            if unknown:
+                raise ConfigError(f"config: env.task_cfgs names unknown task(s) {', '.join(sorted(unknown))}")
+            try:
+                kwargs[k] = {name: TASKS[name].cfg_from_params(params) for name, params in (v or {}).items()}
+            except ValueError as exc:
+                raise ConfigError(f"config: env.task_cfgs: {exc}") from None
+        elif dataclasses.is_dataclass(kind):
             kwargs[k] = from_dict(kind, v)
         elif typing.get_origin(kind) in (typing.Union, types.UnionType) and v is not None:
             inner = [a for a in typing.get_args(kind) if a is not type(None)][0]

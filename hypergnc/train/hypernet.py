@@ -172,8 +172,8 @@ class HyperMLP(nn.Module):
         from hypergnc.train.precision import autocast
 
         bf16 = getattr(self, "_bf16", False)
-        if not bf16:
-            return self.forward(x, e, index)
+        if not bf16:  # the class's forward: configure() may have replaced the instance's with this one, compiled
+            return HyperMLP.forward(self, x, e, index)
         with autocast(getattr(self, "_device_type", "cpu"), bf16):
             for layer in self.layers[:-1]:
                 x = self.act(layer(x, e, index))

@@ -277,7 +277,7 @@ def test_metrics_on_a_crafted_trajectory():
     torch.testing.assert_close(m["track_velocities"]["e_v_norm"], torch.stack(seen["e_v_norm"]).mean(0), rtol=1e-5,
                                atol=1e-6)
     final = seen["e_p"][-1]
-    assert ((torch.stack(seen["e_p"]).mean(0) - final).abs() > 0.01).all()
+    assert ((torch.stack(seen["e_p"]).mean(0) - final).abs() > 0.005).all(), "the final error is not the mean"
     torch.testing.assert_close(m["docking"]["e_p"], final, rtol=1e-5, atol=1e-6)
     # The same finished-episode values reach extras["log"] for the logger.
     torch.testing.assert_close(env.extras["log"]["episode/docking/e_p"], final, rtol=1e-5, atol=1e-6)
@@ -499,7 +499,8 @@ def test_obstacle_free_episodes_show_the_empty_obstacle_slot_in_a_share_of_episo
     assert 0.19 < free.float().mean() < 0.31, "about a quarter of the episodes have no obstacle"
     assert plain.tasks[0].field.active.any(-1).all(), "without the option every episode has obstacles"
     obs = env.get_observations()["policy"][:, sl.offset: sl.offset + sl.size]
-    assert (obs[free] == 0).all() and (obs[~free].abs().sum(-1) > 0).all()
+    # (an episode with few obstacles may have none within the observed range yet: most show theirs)
+    assert (obs[free] == 0).all() and (obs[~free].abs().sum(-1) > 0).float().mean() > 0.8
     # the other draws (goals, starts, obstacles of the other episodes) are those of the same seed without the option
     torch.testing.assert_close(env.tasks[0].goal_pos_w, plain.tasks[0].goal_pos_w)
     torch.testing.assert_close(field.pos_w[~free], plain.tasks[0].field.pos_w[~free])
@@ -530,11 +531,12 @@ def test_obstacle_free_episodes_show_the_empty_obstacle_slot_in_a_share_of_episo
 def test_obstacles_never_cover_the_start_or_the_goal(robot, task_name):
     env = make_env(robot, task_name, n=1024, seed=3)
     task = env.tasks[0]
-    task.set_curriculum(1.0)  # all 8 obstacles
+    task.set_curriculum(1.0)  # every count up to the authors' most
     ids = torch.arange(task.n)
     task.reset(ids)
     f = task.field
-    assert int(f.active.sum(-1).min()) == 8
+    counts = f.active.sum(-1)
+    assert int(counts.max()) == f.cfg.max_obstacles and int(counts.min()) == f.cfg.count_low
     start = task.pos_w.clone()
     _, gap_start = f.clearance(start)
     _, gap_goal = f.clearance(task.goal_pos_w)

@@ -1,5 +1,7 @@
 """Training precision (bf16 autocast where it is safe), compiled networks and the closed-form Beta head."""
 
+import math
+
 import pytest
 import torch
 from rsl_rl.modules.distribution import BetaDistribution
@@ -131,6 +133,24 @@ def test_hyper_mixed_forward_keeps_the_output_layer_fp32():
     torch.testing.assert_close(out, net(x, e), rtol=0, atol=0.05)
     net.set_precision("cpu", False)
     torch.testing.assert_close(net.mixed_forward(x, e), net(x, e), rtol=0, atol=0)
+
+
+def test_compiled_fp32_hypernet_trains():
+    """fp32 (the precision on CPUs without bf16 units) with compiled networks: the compiled forward replaces the
+    instance's and must not call itself (it once recursed into its own compiled frame)."""
+    cfg = tiny(precision="fp32")
+    cfg.compile_models = True
+    cfg.env.sim.compile = False
+    runner = Runner(cfg)
+    assert "fp32, compiled" in runner.describe() and "forward" in vars(runner.alg.actor.mlp)
+    obs = runner.env.get_observations()
+    actor = runner.alg.actor
+    with torch.no_grad():
+        latent = actor.get_latent(obs)
+        torch.testing.assert_close(actor.mlp(latent, obs["embedding"]),
+                                   type(actor.mlp).forward(actor.mlp, latent, obs["embedding"]), rtol=0, atol=1e-5)
+    history = runner.learn(1)
+    assert all(math.isfinite(v) for v in history[0]["losses"].values())
 
 
 def test_compiled_networks_match_eager_and_train():

@@ -270,6 +270,18 @@ def test_config_overrides_are_type_checked():
     apply_override(cfg, "env.augment.embedding_train_ranges=['docking:safe:0:1', \"inspection:vel:0:1\"]")
     assert cfg.env.augment.embedding_train_ranges == ("docking:safe:0:1", "inspection:vel:0:1")
     apply_override(cfg, "env.augment.embedding_train_ranges=docking:safe:0:1,navigation_obstacles:att:0:1")
+    # task parameters: typed, reachable by -o and kept in config.yaml
+    apply_override(cfg, "env.task_cfgs.track_velocities.target_sampling=vector")
+    apply_override(cfg, "env.task_cfgs.navigation_obstacles.obstacles.max_obstacles=5")
+    again = load_yaml(to_yaml(cfg))
+    assert again == cfg and again.env.task_cfgs["navigation_obstacles"].obstacles.max_obstacles == 5
+    for bad, msg in (("env.task_cfgs.nope.x=1", "unknown task 'nope'"),
+                     ("env.task_cfgs.docking.nope=1", "unknown key 'nope' in env.task_cfgs.docking"),
+                     ("env.curriculum_steps=100", "curriculum_iterations")):
+        with pytest.raises(ConfigError, match=msg):
+            apply_override(cfg, bad)
+    with pytest.raises(ConfigError, match="unknown task"):
+        load_yaml(to_yaml(preset("hypergnc")).replace("augment:", "task_cfgs:\n    nope: {}\n  augment:"))
     with pytest.raises(ConfigError, match="unknown key 'learning_rat'"):
         apply_override(cfg, "ppo.learning_rat=1")
     with pytest.raises(ConfigError, match="cannot read 'abc' as float"):
