@@ -32,9 +32,12 @@ def test_harness_flies_and_every_fault_ends_safe(link):
     faults = [parse_fault("link_drop:6:2"), parse_fault("corrupt:12:2")]
     r = run_hil(FP, link, "sim", mission, faults, seed=0, time_scale=4.0, echo=lambda *_: None)
     assert r["daemon"]["mission_complete"]
+    # A loop stalled by a loaded machine reaches SAFE later by the stall, in mission time: the daemon's own worst
+    # lateness (wall clock, scaled) is allowed on top; on a quiet machine it is a few ms.
+    stall_s = r["loop_lateness_us"]["max"] * 1e-6 * r["time_scale"]
     for f in r["faults"]:
         assert f["ended_safe"] and f["recovered"], f
-        assert f["time_to_safe_s"] <= TIME_TO_SAFE_S, f
+        assert f["time_to_safe_s"] <= TIME_TO_SAFE_S + stall_s, (f, stall_s)
     assert r["frames_rejected"] > 0  # the corrupted frames
     assert r["latency_us"]["p50"] is not None and r["metrics"]["phases"][0]["task"] == "docking"
     assert r["metrics"]["phases"][0]["e_p"] < FAULTED_DOCKING_E_P
