@@ -200,7 +200,7 @@ def bench_bare_ppo(robot: str, num_envs: int = 4096, iterations: int = 5, compil
 
 
 def profile_train(robot: str, method: str = "hypergnc", num_envs: int = 4096, compile: bool = True,
-                  precision: str = "auto", device: str = "cpu", repeats: int = 5) -> dict:  # noqa: ARG001
+                  precision: str = "auto", device: str = "cpu") -> dict:
     """Where one PPO iteration's time goes, timed inside a real iteration (after the warm-up iterations).
 
     Rollout: the simulator, the env step, the models' calls and the rest (storage, GAE). Update: rsl_rl's own

@@ -68,8 +68,7 @@ def resolve(cfg: ObstacleCfg, dof: int) -> ObstacleCfg:
     if not 0 <= low <= high or cfg.min_obstacles > high:
         raise ValueError(f"obstacles: need 0 <= count_low ({low}) <= max_obstacles ({high}) and min_obstacles "
                          f"({cfg.min_obstacles}) <= max_obstacles")
-    return dataclasses.replace(cfg, max_obstacles=high, count_low=low, radius_range=radius,
-                               min_obstacles=min(cfg.min_obstacles, high))
+    return dataclasses.replace(cfg, max_obstacles=high, count_low=low, radius_range=radius)
 
 
 class ObstacleField:

@@ -16,8 +16,7 @@ reported as history, not as zero-shot (docs/results.md).
 
 from __future__ import annotations
 
-import dataclasses
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 from hypergnc.envs.augment import AugmentCfg, training_ranges
 from hypergnc.spec import EMBEDDING_DIMS
@@ -43,7 +42,6 @@ class Recipe:
     checkpoint: str = "final"
     """Which checkpoint ships and is evaluated: the last of the budget (never one picked on an evaluation)."""
     method: str = "hypergnc"
-    notes: tuple[str, ...] = field(default_factory=tuple)
 
     def config(self, seed: int = 0):
         """The recipe's TrainCfg for one training seed."""
@@ -136,7 +134,3 @@ def hygiene_violations(tasks, augment: AugmentCfg, zero_shot=ZERO_SHOT_TASKS,
 def cfg_violations(cfg) -> list[str]:
     """``hygiene_violations`` of a TrainCfg (a recipe's or a run's config.yaml)."""
     return hygiene_violations(cfg.env.tasks, cfg.env.augment)
-
-
-def describe(r: Recipe) -> dict:
-    return {**dataclasses.asdict(r), "hygiene": cfg_violations(r.config()) or "clean"}
