@@ -57,23 +57,28 @@ class Recipe:
         return cfg
 
 
-# The authors' PPO and budget [paper appendix]: 4,000 iterations of 4 × 1,024 envs × 16 steps (262 M env steps); the
-# obstacle curriculum over the whole run [paper appendix: n(x) with x the normalized training step]; networks
-# compiled and precision chosen per CPU (train/precision.py). Priority rewards (docs/learning.md, "Priority
-# rewards") make the embedding's values mean something inside each task; they reproduce no zero-shot task.
+# The authors' PPO [paper appendix] (4 × 1,024 envs × 16 steps an iteration); the budget is ours, from measurements
+# (docs/learning.md, "Recipe budget"): the paper's 4,000 iterations (262 M env steps) take ~17 h a seed on a 2-core
+# AVX2 CPU (4.3 k steps/s) and ~2.2 h on a 2-core Xeon with AMX; the earlier runs of this project reached their
+# trained-task figures by 100 M steps on Int-Ball2 (1,526 iterations) and 49 M steps on the platform (750), the
+# budgets fixed here before any seed of these recipes ran. The obstacle curriculum runs over the whole budget
+# [paper appendix: n(x) with x the normalized training step]; networks compiled and precision chosen per CPU
+# (train/precision.py). Priority rewards (docs/learning.md, "Priority rewards") make the embedding's values mean
+# something inside each task; they reproduce no zero-shot task.
 _COMMON = ("compile_models=true", "precision=auto", "save_interval=50", "curriculum_iterations=0",
            "env.augment.priority_rewards=true")
 
 RECIPES: dict[str, Recipe] = {
     "intball2": Recipe(
-        name="intball2", robot="intball2", iterations=4000, overrides=_COMMON,
+        name="intball2", robot="intball2", iterations=1526, overrides=_COMMON,
         description="Int-Ball2 (6-DOF): the four training tasks under the authors' task settings, the paper's "
-                    "PPO, budget and embedding table; no training-only option that reproduces a zero-shot task."),
+                    "PPO and embedding table, 100 M env steps a seed; no training-only option that reproduces a "
+                    "zero-shot task."),
     "floating_platform": Recipe(
-        name="floating_platform", robot="floating_platform", iterations=4000, overrides=_COMMON,
+        name="floating_platform", robot="floating_platform", iterations=750, overrides=_COMMON,
         description="Floating Platform (3-DOF, binary thrusters, Gaussian head): the four training tasks under the "
                     "authors' task settings, the robot file's domain randomization (the deployed policy's), the "
-                    "paper's PPO, budget and embedding table."),
+                    "paper's PPO and embedding table, 49 M env steps a seed."),
 }
 
 
