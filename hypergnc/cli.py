@@ -21,7 +21,51 @@ def _write_json(path: str | None, payload) -> None:
         click.echo(f"wrote {path}")
 
 
-@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+# The optional packages the commands import, by top-level module: (distribution, the extra in pyproject.toml that
+# installs it). A command that needs a missing one says which extra to install instead of printing a traceback.
+EXTRAS = {
+    "torch": ("torch", "train"), "rsl_rl": ("rsl-rl-lib", "train"), "tensordict": ("rsl-rl-lib", "train"),
+    "tensorboard": ("tensorboard", "train"), "rich": ("rich", "train"),
+    "onnx": ("onnx", "export"), "onnxruntime": ("onnxruntime", "export"),
+    "mujoco": ("mujoco", "twin"), "gymnasium": ("gymnasium", "twin"), "imageio": ("imageio", "twin"),
+    "pymavlink": ("pymavlink", "flight"), "can": ("python-can", "flight"), "cantools": ("cantools", "flight"),
+    "mcap": ("mcap", "log"), "matplotlib": ("matplotlib", "log"), "cyclonedds": ("cyclonedds", "ros2"),
+}
+
+
+def missing_extra(module: str, command: str | None = None) -> click.ClickException:
+    """The error for a command run without the extra that installs ``module``."""
+    dist, extra = EXTRAS[module]
+    what = f"`hypergnc {command}`" if command else "this command"
+    return click.ClickException(f"{what} needs {dist}, which the '{extra}' extra installs: "
+                                f"pip install 'hypergnc[{extra}]'")
+
+
+def _require(*modules: str) -> None:
+    """Fail early, naming the extra, when one of ``modules`` is not installed."""
+    import importlib.util
+
+    for m in modules:
+        if importlib.util.find_spec(m) is None:
+            raise ModuleNotFoundError(f"No module named {m!r}", name=m)
+
+
+class _Main(click.Group):
+    def invoke(self, ctx):
+        try:
+            return super().invoke(ctx)
+        except ModuleNotFoundError as exc:
+            top = (exc.name or "").split(".")[0]
+            if top not in EXTRAS:
+                raise
+            raise missing_extra(top, ctx.invoked_subcommand) from None
+        except (ImportError, RuntimeError) as exc:  # a module's own "needs X (pip install hypergnc[extra])"
+            if "pip install hypergnc[" not in str(exc):
+                raise
+            raise click.ClickException(str(exc)) from None
+
+
+@click.group(cls=_Main, context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(__version__, prog_name="hypergnc")
 @click.option("--log-level", type=click.Choice(("debug", "info", "warning", "error")), default=None,
               help="Python logging of the hypergnc.* loggers to stderr (the daemon's events: info; failsafes: "
@@ -102,8 +146,9 @@ def train(ctx, robot, method, task, num_envs, iterations, seed, device, run_dir,
 
 
 @main.command("eval")
-@click.argument("checkpoint", type=click.Path(exists=True, dir_okay=False))
-@click.option("--seeds", type=click.IntRange(min=1), default=5, show_default=True, help="Seeds (paper: 5).")
+@click.argument("checkpoints", nargs=-1, required=True, type=click.Path(exists=True, dir_okay=False))
+@click.option("--seeds", type=click.IntRange(min=1), default=5, show_default=True,
+              help="Evaluation seeds per checkpoint (paper: 5), held out from training (10,000 + s).")
 @click.option("--episodes", type=click.IntRange(min=1), default=128, show_default=True,
               help="Episodes per seed and task (paper: 128).")
 @click.option("--tasks", "tasks", multiple=True, type=click.Choice(TASK_NAMES),
@@ -111,26 +156,45 @@ def train(ctx, robot, method, task, num_envs, iterations, seed, device, run_dir,
 @click.option("--device", default="cpu", show_default=True)
 @click.option("--json", "json_path", type=click.Path(dir_okay=False), help="Write the metrics as JSON.")
 @click.option("--plot", "plot_dir", type=click.Path(file_okay=False),
-              help="Write PNGs: return curves, example trajectories, thruster activations.")
-def eval_cmd(checkpoint, seeds, episodes, tasks, device, json_path, plot_dir) -> None:
-    """Evaluate a checkpoint with the paper's protocol and print the paper's tables (mean ± std)."""
-    from hypergnc.train.evaluate import evaluate, format_tables, to_json, write_plots
+              help="Write PNGs: return curves, example trajectories, thruster activations (first checkpoint).")
+def eval_cmd(checkpoints, seeds, episodes, tasks, device, json_path, plot_dir) -> None:
+    """Evaluate checkpoints with the paper's protocol and print the paper's tables (mean ± std).
+
+    One checkpoint: mean ± std over its episodes. Several (one per training seed, e.g. runs/intball2_s*/
+    checkpoints/model_001526.pt): a row per checkpoint and the mean ± std across them (the spread between training
+    seeds); the JSON keeps both."""
+    from hypergnc.train.evaluate import across_seeds, evaluate, format_seed_tables, format_tables, to_json, write_plots
     from hypergnc.train.runner import TrainError
 
-    def progress(task, seed):
-        click.echo(f"  {task}: seed {seed + 1}/{seeds} done", err=True)
+    reports = []
+    for k, checkpoint in enumerate(checkpoints):
+        def progress(task, seed, k=k):
+            where = f"checkpoint {k + 1}/{len(checkpoints)}, " if len(checkpoints) > 1 else ""
+            click.echo(f"  {where}{task}: seed {seed + 1}/{seeds} done", err=True)
 
-    try:
-        report = evaluate(checkpoint, seeds, episodes, tuple(tasks) or None, device, progress=progress,
-                          record=plot_dir is not None)
-    except (TrainError, ValueError) as exc:
-        raise click.ClickException(str(exc)) from None
-    m = report["meta"]
-    click.echo(f"{m['method']} on {m['robot']}, iteration {m['iteration']}: {seeds} seeds x {episodes} episodes")
-    click.echo(format_tables(report["results"], paper=m["robot"] == "intball2"))
-    _write_json(json_path, to_json(report))
+        try:
+            reports.append(evaluate(checkpoint, seeds, episodes, tuple(tasks) or None, device, progress=progress,
+                                    record=plot_dir is not None and k == 0))
+        except (TrainError, ValueError) as exc:
+            raise click.ClickException(f"{checkpoint}: {exc}") from None
+    m = reports[0]["meta"]
+    if len(reports) == 1:
+        click.echo(f"{m['method']} on {m['robot']}, iteration {m['iteration']}: {seeds} seeds x {episodes} episodes")
+        click.echo(format_tables(reports[0]["results"], paper=m["robot"] == "intball2"))
+        _write_json(json_path, to_json(reports[0]))
+    else:
+        try:
+            agg = across_seeds(reports)
+        except ValueError as exc:
+            raise click.ClickException(str(exc)) from None
+        for i, r in enumerate(reports):
+            click.echo(f"ckpt {i + 1}: {r['meta']['checkpoint']} (iteration {r['meta']['iteration']})")
+        click.echo(f"{m['method']} on {m['robot']}: {len(reports)} checkpoints, each {seeds} seeds x {episodes} "
+                   "episodes")
+        click.echo(format_seed_tables(reports, paper=m["robot"] == "intball2"))
+        _write_json(json_path, {"across_seeds": agg, "checkpoints": [to_json(r) for r in reports]})
     if plot_dir:
-        for path in write_plots(report, plot_dir, checkpoint):
+        for path in write_plots(reports[0], plot_dir, checkpoints[0]):
             click.echo(f"wrote {path}")
 
 
@@ -160,14 +224,26 @@ def _parse_embedding(text: str | None):
 @click.option("--embeddings", "compact_tasks",
               help="Write a compact bundle instead: only these tasks' embeddings, no generators on the device "
                    "(`validated`, `all`, or task names a,b,c). CHECKPOINT may then be a full bundle folder.")
-def export_cmd(checkpoint, out_dir, embedding, force, eval_json, sign_key, compact_tasks) -> None:
+@click.option("--quantize", type=click.Choice(["int8"]),
+              help="Write an int8 bundle: the tasks of --embeddings (default all) with int8 weights and activations, "
+                   "flown in closed loop against the float bundle; a task stays validated only if it passes there. "
+                   "CHECKPOINT may be a full bundle folder.")
+@click.option("--closed-loop-seeds", type=click.IntRange(min=0), default=2, show_default=True,
+              help="--quantize: seeds of the closed-loop check (0: none; every task's flag is then null).")
+@click.option("--closed-loop-episodes", type=click.IntRange(min=1), default=64, show_default=True,
+              help="--quantize: episodes per seed and task of the closed-loop check.")
+def export_cmd(checkpoint, out_dir, embedding, force, eval_json, sign_key, compact_tasks, quantize,
+               closed_loop_seeds, closed_loop_episodes) -> None:
     """Bake a checkpoint into a verified bundle: spec.json, weights.npz, modulate.onnx, policy.onnx,
     [policy_fixed.onnx], policy.h, golden.npz and manifest.json (SHA-256 of every file)."""
     from pathlib import Path
 
     from hypergnc.export.verify import verify_bundle
 
-    if compact_tasks:
+    if quantize:
+        _export_int8(checkpoint, out_dir, compact_tasks or "all", force, embedding, eval_json, closed_loop_seeds,
+                     closed_loop_episodes)
+    elif compact_tasks:
         _export_compact(checkpoint, out_dir, compact_tasks, force, embedding, eval_json)
     elif Path(checkpoint).is_dir():
         raise click.UsageError(f"{checkpoint} is a folder: a bundle is re-exported only with --embeddings")
@@ -213,6 +289,48 @@ def _export_compact(source, out_dir, tasks, force, embedding, eval_json) -> None
     click.echo(f"wrote {out_dir} (compact): {len(manifest['files'])} files, {size / 1024:.0f} KiB")
 
 
+def _export_int8(source, out_dir, tasks, force, embedding, eval_json, seeds, episodes) -> None:
+    """An int8 bundle from a full bundle folder, or from a checkpoint (exported in full first), with its
+    closed-loop check (``hypergnc.export.closed_loop``) unless ``seeds`` is 0."""
+    import functools
+    import tempfile
+    from pathlib import Path
+
+    from hypergnc.bundle import BundleError
+    from hypergnc.export.quantize import QuantizeError, int8_bundle
+
+    if embedding:
+        raise click.UsageError("--embedding (policy_fixed.onnx) is for full bundles; an int8 one bakes --embeddings")
+    selected = tasks if tasks in ("validated", "all") else [t.strip() for t in tasks.split(",") if t.strip()]
+    validate = None
+    if seeds:
+        from hypergnc.export.closed_loop import format_table, validate
+
+        def progress(task, seed):
+            click.echo(f"  closed loop: {task} seed {seed + 1}/{seeds} done", err=True)
+
+        validate = functools.partial(validate, seeds=seeds, episodes=episodes, progress=progress)
+    with tempfile.TemporaryDirectory() as tmp:
+        if not Path(source).is_dir():
+            _export_full(source, tmp, None, True, eval_json)
+            source = tmp
+        elif eval_json:
+            raise click.UsageError("--eval marks tasks when a checkpoint is exported; a bundle has its marks")
+        try:
+            manifest = int8_bundle(source, out_dir, selected, overwrite=force, validate=validate)
+        except (QuantizeError, BundleError, ValueError) as exc:
+            raise click.ClickException(str(exc)) from None
+    if seeds:
+        from hypergnc.spec import PolicySpec
+
+        click.echo(format_table(json.loads((Path(out_dir) / "closed_loop.json").read_text()),
+                                PolicySpec.from_json((Path(out_dir) / "spec.json").read_text()).robot))
+    else:
+        click.echo("no closed-loop check (--closed-loop-seeds 0): no task is marked validated")
+    size = sum(f["bytes"] for f in manifest["files"].values())
+    click.echo(f"wrote {out_dir} (int8): {len(manifest['files'])} files, {size / 1024:.0f} KiB")
+
+
 def _export_full(checkpoint, out_dir, embedding, force, eval_json) -> None:
     from hypergnc.export.bake import ExportError, export_bundle
     from hypergnc.train.runner import TrainError
@@ -228,6 +346,10 @@ def _export_full(checkpoint, out_dir, embedding, force, eval_json) -> None:
         except (ValueError, AttributeError) as exc:
             raise click.ClickException(f"--eval {eval_json}: not an eval result ({exc})") from None
         click.echo("validated: " + ", ".join(f"{t} {'yes' if ok else 'NO'}" for t, ok in validated.items()))
+    else:
+        click.echo("warning: no --eval: the bundle marks no task validated, so the flight side (`hypergnc run`, "
+                   "`hil`) refuses every task without --allow-unvalidated; evaluate first (`hypergnc eval CKPT "
+                   "--json E.json`) and export with --eval E.json", err=True)
     try:
         manifest = export_bundle(checkpoint, out_dir, _parse_embedding(embedding), overwrite=force,
                                  validated=validated)
@@ -264,6 +386,11 @@ def verify_cmd(bundle, model, json_path) -> None:
     for engine, r in report["engines"].items():
         click.echo(f"  {engine:18s} max |delta| {r['max_abs_diff']:.2e} (tolerance {r['tolerance']:.0e})  "
                    f"mismatched commands {r['command_mismatches']}  {'ok' if r['ok'] else 'FAILED'}")
+    if "float_parity" in report:
+        r = report["float_parity"]
+        flips = "" if r["valve_flips"] is None else f", valve decisions changed {r['valve_flips']}"
+        click.echo(f"  int8 vs float      command |delta| max {r['max_abs_diff']:.3f}, p99 {r['p99_abs_diff']:.3f}, "
+                   f"median {r['median_abs_diff']:.4f}{flips} (golden observations)")
     if "modulate_onnx" in report:
         r = report["modulate_onnx"]
         status = "ok" if r["ok"] else "FAILED"
@@ -429,7 +556,8 @@ def bench_runtime_cmd(bundle, model, calls, no_torch, json_path) -> None:
 @click.option("--model", "bundle", type=click.Path(file_okay=False),
               help="Bundle to fly (default: the shipped Floating Platform policy).")
 @click.option("--mission", "mission_file", type=click.Path(dir_okay=False),
-              help="Mission file (JSON/YAML list of phases; default docking -> inspection -> stabilization).")
+              help="Mission file (JSON/YAML list of phases; default docking -> inspection -> stabilization, "
+                   "without the tasks the bundle does not mark validated, named, unless --allow-unvalidated).")
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--nominal", is_flag=True,
               help="Fly the nominal robot (default: randomized as the policy was trained, from its spec).")
@@ -534,6 +662,11 @@ def hil_cmd(bundle, can_channel, can_interface, link, plant, mission_file, fault
 
             key = read_key(key_file)
         parsed = [parse_fault(f) for f in faults]
+        if phases is None:
+            from hypergnc.demo import default_phases
+            from hypergnc.runtime import Policy
+
+            phases = default_phases(Policy.load(bundle).spec, allow_unvalidated, click.echo)
         result = run_hil(bundle, link, plant, phases, parsed, seed, time_scale, key, randomize=not nominal,
                          allow_unvalidated=allow_unvalidated, rate_hz=rate_hz, echo=click.echo, log_path=log_path,
                          can_bus=(can_interface, can_channel) if link == "can" and
@@ -626,6 +759,7 @@ def run_cmd(bundle, mavlink_url, can_channel, can_interface, ros2, domain, names
 
     if (bool(mavlink_url) + bool(can_channel) + bool(ros2)) != 1:
         raise click.UsageError("give exactly one link: --mavlink URL, --can CHANNEL or --ros2")
+    _require(*(("pymavlink",) if mavlink_url else ("cyclonedds",) if ros2 else ("can", "cantools")))
     phases = _mission_arg(mission_file)
     try:
         from hypergnc.bundle import read_key_file
@@ -656,6 +790,10 @@ def run_cmd(bundle, mavlink_url, can_channel, can_interface, ros2, domain, names
                                      interface=can_interface, key=read_key(key_file) if key_file else None)
         for warning in getattr(transport, "warnings", []):
             click.echo(f"warning: {warning}", err=True)
+        if phases is None:
+            from hypergnc.demo import default_phases
+
+            phases = default_phases(spec, allow_unvalidated, click.echo)
         daemon = Daemon(policy, transport, phases, DaemonCfg(rate_hz=rate_hz, stale_periods=stale_periods,
                                                              arm_on_start=arm, log_path=log_path,
                                                              allow_unvalidated=allow_unvalidated),

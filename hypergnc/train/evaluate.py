@@ -5,6 +5,11 @@ initial conditions, deterministic actions (Beta mean; Gaussian mean clipped), em
 paper's table (a zero-shot task gets its new embedding, never trained on), all obstacles present, the training run's
 domain randomization. Metrics as FACTS §3: final-step errors for docking and navigation, trajectory means for track
 velocities and inspection's attitude error, success rate in percent. Reported: mean and std over all episodes.
+
+Several checkpoints (one per training seed of a recipe, ``hypergnc eval A B C``): each is evaluated as above on the
+same held-out evaluation seeds (10,000 + s; training uses the recipe's seeds 0, 1, 2), then ``across_seeds`` gives,
+per metric, the mean over the checkpoints' means and their sample standard deviation (ddof 1): the spread between
+training seeds, which is what a reader of the paper's tables compares against.
 """
 
 from __future__ import annotations
@@ -101,6 +106,56 @@ def evaluate(path: str | Path, seeds: int = 5, episodes: int = 128, tasks: tuple
     meta = {"checkpoint": _shown_path(path), "robot": policy.cfg.robot, "method": policy.cfg.method,
             "iteration": policy.ckpt["iteration"], "seeds": seeds, "episodes_per_seed": episodes}
     return {"results": results, "meta": meta, "examples": examples, "history": policy.ckpt.get("history", [])}
+
+
+def across_seeds(reports: list[dict]) -> dict:
+    """Per task and metric: mean over the checkpoints' means, sample std between them (ddof 1), and the values.
+
+    The checkpoints must be one robot's, trained with one method (else the spread means nothing)."""
+    if not reports:
+        raise ValueError("no checkpoint to aggregate")
+    kinds = {(r["meta"]["robot"], r["meta"]["method"]) for r in reports}
+    if len(kinds) > 1:
+        raise ValueError("checkpoints of different robots or methods cannot be aggregated: "
+                         + ", ".join(f"{r['meta']['checkpoint']} ({r['meta']['robot']}, {r['meta']['method']})"
+                                     for r in reports))
+    out: dict = {}
+    for task in reports[0]["results"]:
+        metrics = [k for k in reports[0]["results"][task] if not k.endswith("_std") and k != "episodes"]
+        entry = {}
+        for m in metrics:
+            vals = [float(r["results"][task][m]) for r in reports if m in r["results"].get(task, {})]
+            mean = sum(vals) / len(vals)
+            std = math.sqrt(sum((v - mean) ** 2 for v in vals) / (len(vals) - 1)) if len(vals) > 1 else 0.0
+            entry[m], entry[f"{m}_std"], entry[f"{m}_per_seed"] = mean, std, vals
+        out[task] = entry
+    return out
+
+
+def format_seed_tables(reports: list[dict], paper: bool = True) -> str:
+    """The paper's layouts with one row per checkpoint (its episodes' mean) and the mean ± std across them."""
+    agg = across_seeds(reports)
+    lines = []
+    for title, layout in (("Training tasks", TABLE_TRAIN), ("Zero-shot composition", TABLE_ZERO_SHOT)):
+        cols = [(t, m) for t, ms in layout for m in ms if t in agg]
+        if not cols:
+            continue
+        header = [f"{t}/{m}" for t, m in cols]
+        widths = [max(len(h), 17) for h in header]
+        lines.append(title)
+        lines.append(" " * 12 + "  ".join(h.rjust(w) for h, w in zip(header, widths)))
+        for i, r in enumerate(reports):
+            row = [f"{r['results'][t][m]:.1f}" if m == "sr" else f"{r['results'][t][m]:.3f}" for t, m in cols]
+            lines.append(f"{'ckpt ' + str(i + 1):12s}" + "  ".join(c.rjust(w) for c, w in zip(row, widths)))
+        row = [_cell(agg.get(t), m) for t, m in cols]
+        lines.append(f"{'mean ± std':12s}" + "  ".join(c.rjust(w) for c, w in zip(row, widths)))
+        if paper:
+            prow = [str(PAPER_HYPERGNC.get(t, {}).get(m, "-")) for t, m in cols]
+            lines.append(f"{'paper IB2':12s}" + "  ".join(c.rjust(w) for c, w in zip(prow, widths)))
+        lines.append("")
+    lines.append(f"mean ± std: across {len(reports)} checkpoints (training seeds), sample std; each checkpoint's "
+                 "value is the mean over its episodes")
+    return "\n".join(lines)
 
 
 def _cell(entry: dict | None, metric: str) -> str:

@@ -387,6 +387,45 @@ def test_eval_protocol_on_a_tiny_checkpoint(tmp_path, monkeypatch):
     assert _shown_path(ckpt.resolve()) == str(Path("run") / "checkpoints" / ckpt.name)
 
 
+def _report(robot, method, **metrics):
+    return {"meta": {"robot": robot, "method": method, "checkpoint": f"{robot}.pt"},
+            "results": {"docking": {**metrics, **{f"{k}_std": 9.9 for k in metrics}, "episodes": 4}}}
+
+
+def test_across_seeds_is_the_spread_between_checkpoints():
+    from hypergnc.train.evaluate import across_seeds, format_seed_tables
+
+    reports = [_report("intball2", "hypergnc", e_p=v, e_o=2 * v) for v in (0.01, 0.02, 0.06)]
+    agg = across_seeds(reports)["docking"]
+    assert agg["e_p"] == pytest.approx(0.03) and agg["e_o"] == pytest.approx(0.06)
+    assert agg["e_p_std"] == pytest.approx(0.026457513, rel=1e-6)  # sample std (ddof 1), not the episodes' 9.9
+    assert agg["e_p_per_seed"] == [0.01, 0.02, 0.06]
+    text = format_seed_tables(reports)
+    assert "ckpt 3" in text and "0.030 ± 0.026" in text and "across 3 checkpoints" in text
+    with pytest.raises(ValueError, match="different robots"):
+        across_seeds([reports[0], _report("floating_platform", "hypergnc", e_p=0.1, e_o=0.1)])
+
+
+def test_eval_command_over_several_checkpoints(tmp_path):
+    import json
+
+    from click.testing import CliRunner
+
+    from hypergnc.cli import main
+
+    runner = Runner(tiny(save_interval=1), tmp_path / "run")
+    runner.learn(1)
+    ckpt = str(latest_checkpoint(tmp_path / "run"))
+    out = tmp_path / "eval.json"
+    r = CliRunner().invoke(main, ["eval", ckpt, ckpt, "--seeds", "1", "--episodes", "2", "--tasks", "docking",
+                                  "--json", str(out)])
+    assert r.exit_code == 0, r.output
+    assert "mean ± std" in r.output and "ckpt 2" in r.output
+    data = json.loads(out.read_text())
+    assert len(data["checkpoints"]) == 2 and len(data["across_seeds"]["docking"]["e_p_per_seed"]) == 2
+    assert data["across_seeds"]["docking"]["e_p_std"] == 0.0  # one checkpoint twice: the same episodes
+
+
 def test_bad_checkpoint_is_refused(tmp_path):
     from hypergnc.train.runner import load_checkpoint
 
