@@ -11,8 +11,11 @@ instruction, so SysTick counts instructions; a calibration loop of known length 
   clock assuming one instruction per cycle: not a cycle-accurate figure (QEMU models no pipeline, caches or flash
   wait states).
 
-    python benchmarks/firmware_mcu.py                       # the shipped bundles, full and compact (validated)
+    python benchmarks/firmware_mcu.py                       # the shipped bundles: full, compact and int8
     python benchmarks/firmware_mcu.py --bundle DIR --targets m4f --json out.json
+
+Default rows: full and compact bundles on the FPU targets (M4F, M7), the compact one also on the soft-float M3 and
+M0+ (the float baseline there), and the int8 bundle of the validated tasks on all four.
 """
 
 from __future__ import annotations
@@ -26,23 +29,28 @@ from hypergnc.export import firmware as mcu
 from hypergnc.spec import PolicySpec
 
 ROOT = Path(__file__).resolve().parent.parent
-CLOCK_HZ = {"m4f": 168e6, "m7": 216e6}  # STM32F4- and STM32F7-class parts
+CLOCK_HZ = {"m4f": 168e6, "m7": 216e6, "m3": 72e6, "m0p": 48e6}  # STM32F4/F7/F1/L0-class parts
 
 
-def default_bundles(tmp: Path) -> list[tuple[Path, str]]:
-    """(bundle, label): each shipped bundle, and its compact bundle for the validated tasks (made in ``tmp``)."""
+def default_bundles(tmp: Path) -> list[tuple[Path, str, tuple[str, ...]]]:
+    """(bundle, label, targets): each shipped bundle, its compact and its int8 bundle for the validated tasks (made
+    in ``tmp``)."""
     from hypergnc.export.compact import compact_bundle
+    from hypergnc.export.quantize import int8_bundle
 
     out = []
     for robot in ("floating_platform", "intball2"):
         full = ROOT / "models" / robot / "bundle"
         compact_bundle(full, tmp / robot)
-        out += [(full, f"{robot} full"), (tmp / robot, f"{robot} compact (validated tasks)")]
+        int8_bundle(full, tmp / f"{robot}-int8", tasks="validated")
+        out += [(full, f"{robot} full", mcu.FPU_TARGETS),
+                (tmp / robot, f"{robot} compact (validated tasks)", tuple(mcu.TARGETS)),
+                (tmp / f"{robot}-int8", f"{robot} int8 (validated tasks)", tuple(mcu.TARGETS))]
     return out
 
 
 def bench_embedding(bundle: Path) -> tuple[float, ...]:
-    """The first validated task's embedding (one a compact bundle baked)."""
+    """The first validated task's embedding (one a compact or int8 bundle baked)."""
     spec = PolicySpec.from_json((bundle / "spec.json").read_text())
     return next((t for t in spec.tasks if t.validated), spec.tasks[0]).embedding_mean()
 
@@ -62,7 +70,8 @@ def measure_bundle(bundle: Path, label: str, targets: tuple[str, ...]) -> list[d
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--bundle", action="append", type=Path, help="bundle folder (repeatable; default: shipped)")
-    ap.add_argument("--targets", nargs="+", default=list(mcu.TARGETS), choices=list(mcu.TARGETS))
+    ap.add_argument("--targets", nargs="+", choices=list(mcu.TARGETS),
+                    help="default: per bundle kind (see above); with --bundle: the FPU targets")
     ap.add_argument("--json", type=Path, default=ROOT / "docs" / "bench" / "firmware_mcu.json")
     args = ap.parse_args()
     missing = mcu.toolchain_missing()
@@ -70,9 +79,11 @@ def main() -> None:
         raise SystemExit(f"needs {', '.join(missing)} (Debian: apt-get install {' '.join(mcu.DEBIAN_PACKAGES)})")
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
-        bundles = [(b.resolve(), str(b)) for b in args.bundle] if args.bundle else default_bundles(Path(tmp))
-        for bundle, label in bundles:
-            rows += measure_bundle(bundle, label, tuple(args.targets))
+        bundles = ([(b.resolve(), str(b), mcu.FPU_TARGETS) for b in args.bundle] if args.bundle
+                   else default_bundles(Path(tmp)))
+        for bundle, label, targets in bundles:
+            chosen = tuple(t for t in targets if t in args.targets) if args.targets else targets
+            rows += measure_bundle(bundle, label, chosen)
     print("| bundle | target | flash (policy object) | RAM = data+bss + stack | set_embedding | act |")
     print("|---|---|---|---|---|---|")
     for r in rows:

@@ -3,8 +3,9 @@
 #   make BUNDLE=../models/intball2/bundle BUILD=build/intball2
 #   make sanitize             the same with AddressSanitizer + UBSan (into $(BUILD)-san)
 #   make bench                hgnc_act / hgnc_set_embedding timing at -O2 and RAM/flash from `size`
-#   make mcu                  the same programs cross-compiled for each MCU_TARGETS (Cortex-M4F, Cortex-M7) into
-#                             $(BUILD)/<target>/*.elf, with mcu/startup.c and mcu/mps2.ld (QEMU's MPS2 boards)
+#   make mcu                  the same programs cross-compiled for each MCU_TARGETS (default Cortex-M4F, Cortex-M7;
+#                             also m0p, m3: Cortex-M0+ / M3 without FPU) into $(BUILD)/<target>/*.elf, with
+#                             mcu/startup.c and mcu/mps2.ld (QEMU's MPS2 boards)
 #   make mcu-bench            instructions, flash, RAM and stack per target: ../benchmarks/firmware_mcu.py
 CC ?= cc
 PYTHON ?= ../.venv/bin/python
@@ -49,6 +50,9 @@ ARM_CC ?= arm-none-eabi-gcc
 MCU_TARGETS ?= m4f m7
 MCU_CPU_m4f := -mcpu=cortex-m4 -mthumb -mfloat-abi=hard -mfpu=fpv4-sp-d16
 MCU_CPU_m7 := -mcpu=cortex-m7 -mthumb -mfloat-abi=hard -mfpu=fpv5-d16
+# No FPU: every float operation is a libgcc soft-float call (the int8 bundles' integer path is for these)
+MCU_CPU_m0p := -mcpu=cortex-m0plus -mthumb -mfloat-abi=soft
+MCU_CPU_m3 := -mcpu=cortex-m3 -mthumb -mfloat-abi=soft
 MCU_OPT ?= -O2
 MCU_CFLAGS = $(WARN) $(MCU_OPT) -ffunction-sections -fdata-sections $(EXTRA_CFLAGS) -I. -Imcu -I$(BUNDLE)
 MCU_LD := -T mcu/mps2.ld -nostartfiles -Wl,--gc-sections

@@ -8,6 +8,154 @@
 #error "hgnc_policy needs a hypernetwork bundle (HGNC_HYPER 1); a plain MLP needs no generators"
 #endif
 
+#if HGNC_INT8
+/* ---- int8 bundle: the arithmetic of hypergnc/runtime/policy_int8.py, step for step ----
+ * x_q = clamp(floor(obs * gain + offset + 0.5)) (int16 or int8), per layer acc = sum q_w x_q (int32, exact),
+ * y = (float)acc * m + b (two float32 roundings: -std=c99 does not contract them into an fma), a hidden output
+ * h_q = #{tanh thresholds < y} - 127 = round(127 tanh(y)) by binary search (no tanh on the device), the last
+ * layer's y through the float head. Every multiply-accumulate is an integer one; the float work is 2 operations
+ * an input, 2 an output and the head. */
+#if HGNC_INPUT_BITS == 16
+typedef int16_t hgnc_in_t;
+#define HGNC_IN_MAX 32767.0f
+#define HGNC_IN_MIN (-32768.0f)
+#else
+typedef int8_t hgnc_in_t;
+#define HGNC_IN_MAX 127.0f
+#define HGNC_IN_MIN (-128.0f)
+#endif
+#define HGNC_MAX_WIDTH 128
+typedef char hgnc_check_width[(HGNC_L0_OUT <= HGNC_MAX_WIDTH && HGNC_L1_OUT <= HGNC_MAX_WIDTH) ? 1 : -1];
+#if HGNC_NUM_LAYERS != 3
+#error "the int8 path is written for 3 layers (the shipped policies)"
+#endif
+
+void hgnc_init(hgnc_ctx_t *ctx) {
+    int i;
+    for (i = 0; i < HGNC_EMBEDDING_DIM; ++i) ctx->embedding[i] = 0.0f;
+    ctx->which = 0;
+    ctx->ready = 0;
+}
+
+int hgnc_set_embedding(hgnc_ctx_t *ctx, const float *e) {
+    int k, i;
+    for (i = 0; i < HGNC_EMBEDDING_DIM; ++i) {
+        if (!isfinite(e[i]) || e[i] < 0.0f || e[i] > 1.0f) return HGNC_ERR_EMBEDDING;
+    }
+    for (k = 0; k < HGNC_NUM_EMBEDDINGS; ++k) {
+        for (i = 0; i < HGNC_EMBEDDING_DIM; ++i) {
+            if (fabsf(e[i] - hgnc_embeddings[k * HGNC_EMBEDDING_DIM + i]) > HGNC_EMBEDDING_MATCH) break;
+        }
+        if (i == HGNC_EMBEDDING_DIM) break;
+    }
+    if (k == HGNC_NUM_EMBEDDINGS) return HGNC_ERR_EMBEDDING; /* not one of the baked embeddings */
+    ctx->which = k;
+    for (i = 0; i < HGNC_EMBEDDING_DIM; ++i) ctx->embedding[i] = e[i];
+    ctx->ready = 1;
+    return HGNC_OK;
+}
+
+#if defined(__arm__) && !defined(__ARM_FP)
+/* No FPU: a float compare is a libgcc call. IEEE floats order like their bit patterns mapped to sign-magnitude
+ * integers (no threshold is +-0 or NaN, and y is finite), so the search compares integers, exactly. */
+#include <string.h>
+static int32_t ordered(float x) {
+    int32_t i;
+    memcpy(&i, &x, sizeof i);
+    return i < 0 ? (int32_t)(INT32_MIN - i) : i; /* negative: -(magnitude), below every non-negative value */
+}
+#define HGNC_LESS(a, b) (ordered(a) < ordered(b))
+#else
+#define HGNC_LESS(a, b) ((a) < (b))
+#endif
+
+/* round(127 tanh(y)) as the number of thresholds below y, minus 127 (numpy.searchsorted, side "left") */
+static int8_t tanh_q(float y) {
+    int lo = 0, hi = HGNC_NUM_THRESHOLDS;
+    while (lo < hi) {
+        const int mid = (lo + hi) >> 1;
+        if (HGNC_LESS(hgnc_tanh_thresholds[mid], y)) {
+            lo = mid + 1;
+        } else {
+            hi = mid;
+        }
+    }
+    return (int8_t)(lo - 127);
+}
+
+/* One layer for baked embedding k: y = (float)(W_q x) * m + b, x int8 (or the int16 input, layer 0). */
+#define HGNC_QDENSE(NAME, XT)                                                                                    \
+    static void NAME(const int8_t *w, const float *m, const float *b, const XT *x, float *y, const int I,       \
+                     const int O) {                                                                            \
+        int i, o;                                                                                              \
+        for (o = 0; o < O; ++o) {                                                                              \
+            const int8_t *row = w + o * I;                                                                     \
+            int32_t acc = 0;                                                                                   \
+            float v;                                                                                           \
+            for (i = 0; i < I; ++i) acc += (int32_t)row[i] * (int32_t)x[i];                                    \
+            v = (float)acc * m[o];                                                                             \
+            y[o] = v + b[o];                                                                                   \
+        }                                                                                                      \
+    }
+HGNC_QDENSE(qdense_in, hgnc_in_t)
+HGNC_QDENSE(qdense_h, int8_t)
+
+#if HGNC_OUTPUT_BETA
+static float softplusf(float x) { return x > 0.0f ? x + log1pf(expf(-x)) : log1pf(expf(x)); }
+#endif
+
+static int forward(const hgnc_ctx_t *ctx, const float *obs, float *out, int threshold) {
+    hgnc_in_t x[HGNC_OBS_DIM];
+    int8_t h[HGNC_MAX_WIDTH];
+    float y[HGNC_MAX_WIDTH];
+    int i, o, k;
+    if (!ctx->ready) {
+        for (i = 0; i < HGNC_NUM_ACTIONS; ++i) out[i] = 0.0f;
+        return HGNC_ERR_NOT_READY;
+    }
+    k = ctx->which;
+    for (i = 0; i < HGNC_OBS_DIM; ++i) {
+        float t;
+        if (!isfinite(obs[i])) {
+            for (o = 0; o < HGNC_NUM_ACTIONS; ++o) out[o] = 0.0f;
+            return HGNC_ERR_OBSERVATION;
+        }
+        t = obs[i] * hgnc_input_gain[i];
+        t = t + hgnc_input_offset[i];
+        t = floorf(t + 0.5f);
+        x[i] = (hgnc_in_t)(t > HGNC_IN_MAX ? HGNC_IN_MAX : (t < HGNC_IN_MIN ? HGNC_IN_MIN : t));
+    }
+    qdense_in(hgnc_l0_qweight + k * HGNC_L0_OUT * HGNC_L0_IN, hgnc_l0_multiplier + k * HGNC_L0_OUT,
+              hgnc_l0_bias + k * HGNC_L0_OUT, x, y, HGNC_L0_IN, HGNC_L0_OUT);
+    for (o = 0; o < HGNC_L0_OUT; ++o) h[o] = tanh_q(y[o]);
+    {
+        int8_t h1[HGNC_MAX_WIDTH];
+        qdense_h(hgnc_l1_qweight + k * HGNC_L1_OUT * HGNC_L1_IN, hgnc_l1_multiplier + k * HGNC_L1_OUT,
+                 hgnc_l1_bias + k * HGNC_L1_OUT, h, y, HGNC_L1_IN, HGNC_L1_OUT);
+        for (o = 0; o < HGNC_L1_OUT; ++o) h1[o] = tanh_q(y[o]);
+        qdense_h(hgnc_l2_qweight + k * HGNC_L2_OUT * HGNC_L2_IN, hgnc_l2_multiplier + k * HGNC_L2_OUT,
+                 hgnc_l2_bias + k * HGNC_L2_OUT, h1, y, HGNC_L2_IN, HGNC_L2_OUT);
+    }
+#if HGNC_OUTPUT_BETA
+    for (i = 0; i < HGNC_NUM_ACTIONS; ++i) {
+        const float alpha = softplusf(y[i]) + 1.0f, beta = softplusf(y[HGNC_NUM_ACTIONS + i]) + 1.0f;
+        out[i] = alpha / (alpha + beta);
+    }
+#else
+    for (i = 0; i < HGNC_NUM_ACTIONS; ++i) out[i] = y[i] < 0.0f ? 0.0f : (y[i] > 1.0f ? 1.0f : y[i]);
+#endif
+#if HGNC_BINARY
+    if (threshold) {
+        for (i = 0; i < HGNC_NUM_ACTIONS; ++i) out[i] = out[i] > HGNC_THRESHOLD ? 1.0f : 0.0f;
+    }
+#else
+    (void)threshold;
+#endif
+    return HGNC_OK;
+}
+
+#else /* the float bundles: full (generators on the device) or compact */
+
 #define HGNC_MAX_GEN 3
 #define HGNC_MAX_WIDTH 128 /* widest layer or generator layer */
 #if HGNC_L1_HEADS_OUT > HGNC_L0_HEADS_OUT
@@ -306,6 +454,8 @@ static int forward(const hgnc_ctx_t *ctx, const float *obs, float *out, int thre
 #endif
     return HGNC_OK;
 }
+
+#endif /* HGNC_INT8 */
 
 int hgnc_act(const hgnc_ctx_t *ctx, const float *obs, float *out) { return forward(ctx, obs, out, 1); }
 

@@ -18,6 +18,9 @@
 #ifndef HGNC_COMPACT
 #define HGNC_COMPACT 0 /* 1: a compact bundle (only its baked embeddings, no generators on the device) */
 #endif
+#ifndef HGNC_INT8
+#define HGNC_INT8 0 /* 1: an int8 bundle (baked embeddings, int8 weights and activations; see README.md) */
+#endif
 
 #define HGNC_OK 0
 #define HGNC_ERR_EMBEDDING (-1)   /* not finite or outside [0, 1]: the previous weights are kept */
@@ -38,12 +41,21 @@
 #define HGNC_DYN_BIASES (HGNC_L0_OUT + HGNC_L1_OUT)
 #endif
 
+#if HGNC_INT8
+/* An int8 bundle's weights are all in flash: the context is which baked embedding flies. */
+typedef struct {
+    int which;
+    float embedding[HGNC_EMBEDDING_DIM];
+    int ready;
+} hgnc_ctx_t;
+#else
 typedef struct {
     float weight[HGNC_DYN_WEIGHTS]; /* per layer, transposed (in x out): the forward is axpy, vectorizable */
     float bias[HGNC_DYN_BIASES];
     float embedding[HGNC_EMBEDDING_DIM];
     int ready;
 } hgnc_ctx_t;
+#endif
 
 /* Clear the context (not ready until the first hgnc_set_embedding). */
 void hgnc_init(hgnc_ctx_t *ctx);

@@ -5,6 +5,7 @@
  *   act_ticks, act_calls             hgnc_act over act_calls calls
  *   set_embedding_stack, act_stack   bytes of stack each call used (painted stack, deepest overwritten word)
  *   ctx_bytes                        sizeof(hgnc_ctx_t)
+ *   compact, int8                    the bundle variant
  */
 #include <stdint.h>
 
@@ -62,7 +63,12 @@ static __attribute__((noinline)) uint32_t high_water(uint32_t *top) {
 
 static __attribute__((noinline)) uint32_t calib_ticks(void) {
     uint32_t n = CALIB_LOOPS, t0 = systick_now();
+#if defined(__ARM_ARCH_6M__)
+    /* ARMv6-M (M0+): GCC's inline assembly is in divided syntax there, where the 16-bit SUB sets the flags */
+    __asm__ volatile("1:\n\tsub %0, #1\n\tbne 1b" : "+r"(n) : : "cc");
+#else
     __asm__ volatile("1:\n\tsubs %0, %0, #1\n\tbne 1b" : "+r"(n) : : "cc");
+#endif
     return systick_elapsed(t0);
 }
 
@@ -104,5 +110,6 @@ int main(void) {
     put("act_calls", ACT_CALLS);
     put("ctx_bytes", (uint32_t)sizeof(hgnc_ctx_t));
     put("compact", HGNC_COMPACT);
+    put("int8", HGNC_INT8);
     return 0;
 }

@@ -2,7 +2,7 @@
  * tests/export/test_firmware.py). Floats are float32 bit patterns in hex (test/hexio.h).
  *   E e0 .. e4          -> "E rc"
  *   O o0 .. o(N-1)      -> "A rc a0 .. a7" and "R rc r0 .. r7" (before binary thresholding)
- *   I                   -> "I obs_dim actions binary beta ctx_bytes compact"
+ *   I                   -> "I obs_dim actions binary beta ctx_bytes compact int8"
  */
 #include <stdio.h>
 
@@ -44,6 +44,7 @@ int main(void) {
             hexio_put_int(HGNC_OUTPUT_BETA);
             hexio_put_int((long)sizeof(hgnc_ctx_t));
             hexio_put_int(HGNC_COMPACT);
+            hexio_put_int(HGNC_INT8);
             fputc('\n', stdout);
         }
     }

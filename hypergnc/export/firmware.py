@@ -5,7 +5,12 @@ tools only. Used by the firmware tests and ``benchmarks/firmware_mcu.py``.
 Targets are QEMU's MPS2 FPGA boards with the project's own startup and linker script (``firmware_ref/mcu/``):
 
 - ``m4f``: Cortex-M4 with a single-precision FPU (fpv4-sp-d16), ``mps2-an386``;
-- ``m7``: Cortex-M7 with a double-precision FPU (fpv5-d16), ``mps2-an500``.
+- ``m7``: Cortex-M7 with a double-precision FPU (fpv5-d16), ``mps2-an500``;
+- ``m3``: Cortex-M3, no FPU (soft-float), ``mps2-an385``;
+- ``m0p``: Cortex-M0+ (ARMv6-M), no FPU, built with ``-mcpu=cortex-m0plus`` and run on ``mps2-an385``'s Cortex-M3
+  model: QEMU 7.2 has no MPS2 board with an M0/M0+ (it refuses ``-cpu cortex-m0`` there), and ARMv6-M code is a
+  subset of ARMv7-M, so the image runs unchanged and its instruction count is the M0+ image's own; the flash and
+  RAM figures are exact. (An M0+ takes 1-2 cycles for most of them, so the time estimate is a lower bound there.)
 """
 
 from __future__ import annotations
@@ -33,7 +38,11 @@ class Target:
 TARGETS = {
     "m4f": Target("m4f", "mps2-an386", "cortex-m4", "fpv4-sp-d16 (single precision)"),
     "m7": Target("m7", "mps2-an500", "cortex-m7", "fpv5-d16 (double precision)"),
+    "m3": Target("m3", "mps2-an385", "cortex-m3", "none (soft-float)"),
+    "m0p": Target("m0p", "mps2-an385", "cortex-m3", "none (soft-float; ARMv6-M image on the M3 model)"),
 }
+FPU_TARGETS = ("m4f", "m7")
+SOFT_FLOAT_TARGETS = ("m3", "m0p")
 SYSCLK_HZ = 25_000_000  # the MPS2 boards' SysTick processor clock in QEMU (the calibration loop measures it)
 
 
@@ -49,7 +58,7 @@ def toolchain_missing() -> list[str]:
 PROGRAMS = ("policy_test", "board_test", "bench")
 
 
-def build(bundle: str | Path, build_dir: str | Path, targets: tuple[str, ...] = tuple(TARGETS),
+def build(bundle: str | Path, build_dir: str | Path, targets: tuple[str, ...] = FPU_TARGETS,
           extra_cflags: str = "", programs: tuple[str, ...] = PROGRAMS) -> Path:
     """``make mcu`` for ``bundle`` (its policy.h): ``build_dir/<target>/<program>.elf`` for each of ``programs``
     (policy_test, board_test, bench)."""
@@ -142,7 +151,7 @@ def measure(target: str, build_dir: str | Path, clock_hz: float = 168e6) -> dict
     act_instr = values["act_ticks"] * per_tick / values["act_calls"]
     return {
         "target": target, "machine": TARGETS[target].machine, "cpu": TARGETS[target].cpu,
-        "fpu": TARGETS[target].fpu, "compact": bool(values.get("compact", 0)),
+        "fpu": TARGETS[target].fpu, "compact": bool(values.get("compact", 0)), "int8": bool(values.get("int8", 0)),
         "flash_bytes": text + data,  # .text + .rodata (one output section here) + .data's initial values
         "flash_policy_object_bytes": sum(v for k, v in policy_o.items() if k.startswith((".text", ".rodata"))),
         "ram_bytes": data + bss + stack, "data_bss_bytes": data + bss, "ctx_bytes": values.get("ctx_bytes"),

@@ -34,6 +34,10 @@ class _Graph:
         self.inits.append(numpy_helper.from_array(np.asarray(value, dtype=np.float32), name))
         return name
 
+    def name_init(self, tensor) -> str:
+        self.inits.append(tensor)
+        return tensor.name
+
     def const_i64(self, name: str, value) -> str:
         self.inits.append(numpy_helper.from_array(np.asarray(value, dtype=np.int64), name))
         return name
@@ -163,3 +167,70 @@ def policy_model(net: Network, kind: str, threshold: float, metadata: dict[str, 
                                              doc_string="the command before binary thresholding")]
     return _model(g, inputs, outputs, "hypergnc_policy_fixed" if fixed else "hypergnc_policy", metadata,
                   docs.get("graph", ""))
+
+
+def int8_policy_model(qnet, kind: str, threshold: float, metadata: dict[str, str],
+                      docs: dict[str, str] | None = None) -> onnx.ModelProto:
+    """``policy.onnx`` of an int8 bundle in QDQ form: ``obs`` and one baked embedding's int8 weights ``Wq{i}``
+    (out, in) with their per-row scales ``Wscale{i}`` (out,) and biases ``b{i}`` → ``actions``, ``raw``.
+
+    The observation goes through the input map (normalizer and per-feature step in one Mul + Add), rounded and
+    saturated to the int16 / int8 range as the device does; every layer is DequantizeLinear(weights, per-row
+    scale, axis 0) into a Gemm; a hidden layer's tanh is quantized to int8 at 1/127 and dequantized again
+    (QuantizeLinear / DequantizeLinear pairs). ONNX Runtime rounds half to even and divides where the device
+    multiplies, so its hidden activations may differ from the bundle's by one step where a value sits on a
+    rounding edge (``hypergnc verify`` holds it at its own tolerance)."""
+    docs = docs or {}
+    g = _Graph()
+    inputs = [helper.make_tensor_value_info("obs", TensorProto.FLOAT, ["batch", qnet.obs_dim],
+                                            doc_string=docs.get("obs", ""))]
+    g.scope = "quantize_input"
+    # floor(t + 0.5) and a clip: the device's rounding exactly (QuantizeLinear to int16 needs opset 21)
+    t = g.op("Add", [g.op("Mul", ["obs", g.const("input_gain", qnet.input_gain)], name="gain"),
+                     g.const("input_offset", qnet.input_offset)], name="offset")
+    t = g.op("Floor", [g.op("Add", [t, g.const("half", 0.5)], name="plus_half")], name="round")
+    x = g.op("Clip", [t, g.const("input_min", -qnet.input_limit - 1.0),
+                      g.const("input_max", float(qnet.input_limit))], name="saturate")
+    zp8 = g.name_init(numpy_helper.from_array(np.zeros((), dtype=np.int8), "int8_zero_point"))
+    h_scale = g.const("hidden_scale", qnet.hidden_scale)
+    for i, (o, n_in) in enumerate(qnet.shapes):
+        g.scope = f"layer{i}"
+        inputs += [helper.make_tensor_value_info(f"Wq{i}", TensorProto.INT8, [o, n_in],
+                                                 doc_string=f"layer {i} int8 weights of the baked embedding"),
+                   helper.make_tensor_value_info(f"Wscale{i}", TensorProto.FLOAT, [o],
+                                                 doc_string=f"layer {i} per-output-channel weight scales"),
+                   helper.make_tensor_value_info(f"b{i}", TensorProto.FLOAT, [o],
+                                                 doc_string=f"layer {i} dynamic bias of the baked embedding")]
+        zp_w = g.name_init(numpy_helper.from_array(np.zeros(o, dtype=np.int8), f"l{i}_weight_zero_points"))
+        w = g.op("DequantizeLinear", [f"Wq{i}", f"Wscale{i}", zp_w], name="dequantize_weights", axis=0)
+        x = g.op("Gemm", [x, w, f"b{i}"], transB=1)
+        if i < len(qnet.shapes) - 1:
+            x = g.act("tanh", x)
+            q = g.op("QuantizeLinear", [x, h_scale, zp8], name="quantize")
+            x = g.op("DequantizeLinear", [q, h_scale, zp8], name="dequantize")
+    g.scope = f"head/{qnet.output}"
+    if qnet.output == "beta":
+        n = qnet.out_dim // 2
+        a, b = g.op("Split", [x, g.const_i64("beta_split", [n, n])], n_out=2, axis=1, name="split",
+                    outputs=[g._name("alpha_logit"), g._name("beta_logit")])
+        one = g.const("one", 1.0)
+        alpha = g.op("Add", [g.op("Softplus", [a]), one], name="alpha")
+        beta = g.op("Add", [g.op("Softplus", [b]), one], name="beta")
+        cmd = g.op("Div", [alpha, g.op("Add", [alpha, beta], name="alpha_plus_beta")], name="mean")
+        num = n
+    else:
+        cmd = g.op("Clip", [x, g.const("zero_c", 0.0), g.const("one_c", 1.0)], name="mean_clipped")
+        num = qnet.out_dim
+    g.scope = "command"
+    g.op("Identity", [cmd], name="raw", outputs=["raw"])
+    if kind == "binary":
+        on = g.op("Greater", ["raw", g.const("threshold", threshold)], name="valve_open")
+        g.op("Cast", [on], to=TensorProto.FLOAT, name="actions", outputs=["actions"])
+    else:
+        g.op("Identity", ["raw"], name="actions", outputs=["actions"])
+    outputs = [helper.make_tensor_value_info("actions", TensorProto.FLOAT, ["batch", num],
+                                             doc_string=docs.get("actions", "")),
+               helper.make_tensor_value_info("raw", TensorProto.FLOAT, ["batch", num],
+                                             doc_string="the command before binary thresholding")]
+    return _model(g, inputs, outputs, "hypergnc_policy_int8", metadata,
+                  docs.get("graph", "hypergnc int8 policy (QDQ): int8 weights per output channel, int8 activations"))

@@ -16,6 +16,18 @@ to 3.2e-5 (the platform bundle, one golden observation where the network is stee
 float32 inference), so 1e-5 would fail a correct export. A wrong weight, bias or activation moves them by far more."""
 
 
+INT8_TOLERANCE = 1e-5
+"""The NumPy runtime on an int8 bundle against its golden file (computed by the same integer arithmetic at export):
+only the Beta head's float64 transcendental functions are left, measured 0."""
+INT8_ONNX_TOLERANCE = 1e-2
+INT8_ONNX_MEDIAN = 1e-6
+"""ONNX Runtime's QDQ graph against the int8 golden file: it dequantizes the weights and multiplies in float32
+where the bundle sums integers and rounds once, so a hidden activation on a rounding edge could land one step
+(1/127) away and move that observation's command by ~1e-3 (measured on the shipped bundles' golden vectors: no such
+edge, 6.8e-7 at most); the median must stay at float32 rounding. A wrong scale, weight or rounding moves most
+commands by 1e-2 and more."""
+
+
 def _compare(raw: np.ndarray, cmd: np.ndarray, g_raw: np.ndarray, g_cmd: np.ndarray, threshold: float,
              binary: bool, tol: float = TOLERANCE) -> dict:
     d_raw = float(np.abs(raw - g_raw).max())
@@ -46,6 +58,7 @@ def verify_bundle(bundle: str | Path) -> dict:
     except ImportError:
         report["skipped"] = ["onnxruntime (not installed)"]
     policies = {}
+    int8 = report["variant"] == "int8"
     for engine in engines:
         policy = policies[engine] = Policy.load(bundle, engine=engine)
         thr = policy.threshold
@@ -57,7 +70,19 @@ def verify_bundle(bundle: str | Path) -> dict:
                 raw[k, j] = policy.act_raw(o)
                 cmd[k, j] = policy.act(o)
         tol = FLOAT32_TOLERANCE if engine == "onnxruntime" else TOLERANCE
-        report["engines"][engine] = _compare(raw, cmd, golden["raw"], golden["actions"], thr, policy.binary, tol)
+        if int8:
+            tol = INT8_ONNX_TOLERANCE if engine == "onnxruntime" else INT8_TOLERANCE
+        r = report["engines"][engine] = _compare(raw, cmd, golden["raw"], golden["actions"], thr, policy.binary, tol)
+        if int8 and engine == "onnxruntime":
+            # the tolerance is for a few rounding edges: the typical command must agree at float32 rounding
+            r["median_abs_diff"] = float(np.median(np.abs(raw - golden["raw"])))
+            r["ok"] = r["ok"] and r["median_abs_diff"] <= INT8_ONNX_MEDIAN
+    if int8 and "float_raw" in golden:
+        d = np.abs(golden["raw"] - golden["float_raw"])
+        report["float_parity"] = {"max_abs_diff": float(d.max()), "p99_abs_diff": float(np.percentile(d, 99)),
+                                  "median_abs_diff": float(np.median(d)), "mean_abs_diff": float(d.mean()),
+                                  "valve_flips": int((golden["actions"] != golden["float_actions"]).sum())
+                                  if policies["numpy"].binary else None}
     if "modulate.onnx" in files and "onnxruntime" in engines:
         policy = policies["onnxruntime"]
         worst = 0.0

@@ -49,6 +49,8 @@ class Policy:
         self._act_fn = ACTIVATIONS[network.activation]
         self._tanh = network.activation == "tanh"
         self._ort = None
+        self.quantized = getattr(network, "quantized", False)  # an int8 bundle (hypergnc.runtime.policy_int8)
+        self._k = 0
         if engine == "onnxruntime":
             self._init_ort(files)
         default = spec.tasks[0].embedding_mean() if spec.tasks else (1.0,) * len(EMBEDDING_DIMS)
@@ -69,7 +71,7 @@ class Policy:
             raise BundleError(f"{bundle_dir / 'spec.json'}: network missing (not an exported bundle)")
         info = dataclasses.asdict(spec.network)
         try:
-            network = Network.from_npz_bytes(files["weights.npz"], info)
+            network = _network(files["weights.npz"], info)
         except BundleFormatError as exc:
             raise BundleError(f"{bundle_dir}: {exc}") from None
         return cls(spec, network, manifest, files, engine, bundle_dir)
@@ -86,8 +88,8 @@ class Policy:
             raise ValueError(f"blend_steps must be >= 0, got {blend_steps}")
         if blend_steps and self.embedding is not None and not np.array_equal(e, self.embedding):
             if self.network.compact:
-                raise ValueError("a compact bundle flies its baked embeddings only: it cannot blend between them "
-                                 "(blend_steps=0)")
+                raise ValueError(f"a {'int8' if self.quantized else 'compact'} bundle flies its baked embeddings "
+                                 "only: it cannot blend between them (blend_steps=0)")
             self._blend = (self.embedding.copy(), e, 0, int(blend_steps))
             return False
         self._blend = None
@@ -97,6 +99,20 @@ class Policy:
         return True
 
     def _apply(self, e: np.ndarray) -> None:
+        if self.quantized:
+            self._k = self.network.embedding_index(e)  # ValueError (weights kept) for one it did not bake
+            if self.engine == "onnxruntime":
+                net, k = self.network, self._k
+                self._prepare_ort([(net.qweight[i][k], net.weight_scale[i][k], net.bias[i][k])
+                                   for i in range(net.num_layers)])
+            else:
+                self._out = np.empty(self.network.out_dim)
+                self._sp = np.empty(self.network.out_dim)
+                self._den = np.empty(self.num_actions)
+                self._cmd = np.empty(self.num_actions)
+            self.embedding = e.copy()
+            self.embedding_updates += 1
+            return
         dyn = self.network.modulate(e)
         if self.engine == "numpy":
             self._prepare_numpy(dyn)
@@ -164,7 +180,12 @@ class Policy:
             raise ValueError(f"observation must have shape ({self.obs_dim},), got {obs.shape}")
         if self.engine == "onnxruntime":
             return self._act_ort(obs)
-        if not self._forward(obs):
+        if self.quantized:
+            if not np.isfinite(obs).all():
+                bad = [s.name for s in self.spec.obs_slots if not np.isfinite(obs[s.offset : s.offset + s.size]).all()]
+                raise ValueError(f"observation is not finite (slots: {', '.join(bad)})")
+            self._out[:] = self.network.raw(self._k, obs[None])[0]
+        elif not self._forward(obs):
             bad = [s.name for s in self.spec.obs_slots if not np.isfinite(obs[s.offset : s.offset + s.size]).all()]
             raise ValueError(f"observation is not finite (slots: {', '.join(bad) or 'values beyond 1e154'})")
         raw = self._out
@@ -230,13 +251,16 @@ class Policy:
         # The dynamic weights come from the float64 NumPy modulation (once per embedding change): the float32
         # modulate.onnx graph adds ~1e-5 of rounding on a trained policy; policy.onnx then runs in float32.
         dyn = {}
-        for i, (w, b) in enumerate(layers):
-            dyn[f"W{i}"], dyn[f"b{i}"] = w, b
+        for i, layer in enumerate(layers):
+            if self.quantized:  # int8 weights, their per-row scales, the bias
+                dyn[f"Wq{i}"], dyn[f"Wscale{i}"], dyn[f"b{i}"] = layer
+            else:
+                dyn[f"W{i}"], dyn[f"b{i}"] = layer
         binding = self._ort.io_binding()
         self._ort_keep = {}
         binding.bind_ortvalue_input("obs", ort.OrtValue.ortvalue_from_numpy(self._ort_obs))
         for name, value in dyn.items():
-            arr = np.ascontiguousarray(value, dtype=np.float32)
+            arr = np.ascontiguousarray(value, dtype=np.int8 if name.startswith("Wq") else np.float32)
             self._ort_keep[name] = arr
             binding.bind_ortvalue_input(name, ort.OrtValue.ortvalue_from_numpy(arr))
         binding.bind_ortvalue_output("actions", ort.OrtValue.ortvalue_from_numpy(self._ort_actions))
@@ -260,6 +284,29 @@ class Policy:
         return (f"{s.robot} policy ({s.method or '?'}, iteration {'?' if s.iteration is None else s.iteration}), "
                 f"{s.obs_dim} observations -> {s.action.num_thrusters} {s.action.kind} thrusters at "
                 f"{1 / s.control_dt:.0f} Hz, engine {self.engine}")
+
+
+def _network(data: bytes, info: dict):
+    """``Network`` of a float bundle's weights.npz, ``Int8Network`` of an int8 bundle's."""
+    import io
+
+    from hypergnc.runtime.policy_int8 import Int8Network, is_int8
+
+    try:
+        with np.load(io.BytesIO(data), allow_pickle=False) as npz:
+            names = npz.files
+            if not is_int8(names):
+                return Network.from_npz_bytes(data, info)
+            arrays = {k: npz[k] for k in names}
+    except BundleFormatError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - any malformed archive
+        raise BundleFormatError(f"weights.npz: cannot read ({exc})") from None
+    for name, a in arrays.items():
+        if a.dtype.kind in "fc" and not np.isfinite(a).all():
+            raise BundleFormatError(f"weights.npz: {name} holds {int((~np.isfinite(a)).sum())} non-finite "
+                                    "value(s); a policy with them would command NaN")
+    return Int8Network(arrays, info)
 
 
 def load_golden(bundle_dir: str | Path) -> dict[str, np.ndarray]:
