@@ -223,7 +223,7 @@ C_TARGETS = ["host"] + [pytest.param(t, marks=needs_mcu) for t in ("m4f", "m7", 
 @pytest.mark.parametrize("target", C_TARGETS)
 def test_int8_c_policy_matches_the_numpy_runtime(int8, name, target, tmp_path):
     """Every baked embedding and golden observation: the C command equals the NumPy int8 runtime's to float32
-    rounding of the head (the hidden activations are bit-identical integers; measured max 1.2e-7, 0 for the
+    rounding of the head (the hidden activations are bit-identical integers; measured max 8e-8, 0 for the
     platform's clipped head); any other embedding is refused (-1) and keeps the previous one."""
     bundle = int8[name]
     golden = load_golden(bundle)
@@ -258,7 +258,7 @@ def test_soft_float_images_and_budgets(int8, tmp_path):
     """The M0+ image is ARMv6-M code with no FPU instruction and no double-precision routine; deterministic figures
     (instruction counts under -icount, linked sizes): set_embedding is a table look-up (< 2,000 instructions), the
     Int-Ball2 int8 image fits 48 KB of flash and 2 KB of RAM on the M0+, and its act costs fewer instructions than
-    the float compact bundle's on the same M0+ (measured 1.5x fewer)."""
+    the float compact bundle's soft-float one on the same M0+ (measured 6.9x fewer)."""
     from hypergnc.export.compact import compact_bundle
 
     flag = mcu.bench_embedding_cflag(load_golden(int8["intball2"])["embeddings"][0])
@@ -272,4 +272,4 @@ def test_soft_float_images_and_budgets(int8, tmp_path):
     compact_bundle(BUNDLES["intball2"], tmp_path / "c")
     c = mcu.measure("m0p", mcu.build(tmp_path / "c", tmp_path / "cb", ("m0p",), programs=("bench",),
                                      extra_cflags=flag))
-    assert q["instructions_act"] < c["instructions_act"] and q["ram_bytes"] < c["ram_bytes"] / 8, (q, c)
+    assert q["instructions_act"] < c["instructions_act"] / 4 and q["ram_bytes"] < c["ram_bytes"] / 8, (q, c)
