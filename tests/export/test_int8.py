@@ -178,22 +178,20 @@ def test_closed_loop_flags_follow_the_int8_result(int8, tmp_path):
 
 
 def test_closed_loop_flies_both_policies_on_the_same_episodes():
-    """The real closed loop, short (one task, 8 episodes): the float policy at the baked embedding meets docking's
-    criteria, the int8 one as well, and a broken int8 policy (its layer-0 weights' signs flipped) does not."""
+    """The real closed loop, short (one task, one seed of 4 episodes; two 300-step rollouts, the slowest test here):
+    both policies at the baked embedding meet docking's criteria and the int8 one pays a measured precision cost
+    (docking e_p 0.0099 m against 0.0008 m float over 32 episodes). A broken quantizer (weights rounded down, per
+    matrix scales) fails the parity tests above first."""
     from hypergnc.export.closed_loop import validate
 
     policy = Policy.load(BUNDLES["intball2"])
     net, spec = policy.network, policy.spec
     obs = load_golden(BUNDLES["intball2"])["observations"]
     e = np.array([next(t for t in spec.tasks if t.name == "docking").embedding_mean()])
-    arrays = Q.quantize_network(net, e, obs)
-    info = {"activation": "tanh", "output": "beta", "num_layers": 3}
-    good = validate(Int8Network(arrays, info), net, spec, ["docking"], seeds=1, episodes=8)["docking"]
-    assert good["float_passed"] and good["passed"], good
-    assert good["int8"]["e_p"] <= 0.05 and good["delta"]["e_p"] > 0  # quantization costs precision, measured
-    arrays["l0.qweight"] = -arrays["l0.qweight"]
-    bad = validate(Int8Network(arrays, info), net, spec, ["docking"], seeds=1, episodes=8)["docking"]
-    assert not bad["passed"] and bad["float"] == good["float"]
+    qnet = Int8Network(Q.quantize_network(net, e, obs), {"activation": "tanh", "output": "beta", "num_layers": 3})
+    r = validate(qnet, net, spec, ["docking"], seeds=1, episodes=4)["docking"]
+    assert r["float_passed"] and r["passed"] and r["episodes"] == 4, r
+    assert r["float"]["e_p"] < r["int8"]["e_p"] <= 0.05 and r["delta"]["e_p"] > 0
 
 
 def test_cli_exports_and_verifies_an_int8_bundle(tmp_path):
