@@ -30,24 +30,30 @@ LINKS: dict[str, LinkInfo] = {
 
 
 class Challenge:
-    """The loop as freshness master (CAN, ROS 2 with a key): a random nonce, new every ``period_s``. An authenticator
-    is good under the current or the previous nonce while that nonce is younger than ``2 * period_s``, whether or not
-    the loop was polling: a captured command never acts later than that after it was made, nor after a restart."""
+    """The loop as freshness master (CAN, ROS 2 with a key): a random nonce, new every ``period_s``.
+
+    An authenticator is judged by when it **arrived** (the bus or DDS reception time), not by when the loop got to
+    it. An ARM or mission command is good under the current or the previous nonce while that nonce was younger than
+    ``2 * period_s`` at the command's arrival, so a captured one never acts later than that after it was made, nor
+    after a restart (the nonces are random per run), even when the loop stalled and did not rotate. A stop is good
+    under any nonce of the last few (``history``), however old: a DISARM the operator sent during a loop stall acts
+    when the loop resumes (it used to be dropped as expired), and a replayed stop is only a stop."""
 
     def __init__(self, nbytes: int, period_s: float = 0.5, resend_s: float = 0.1) -> None:
+        import collections
         import os
         import time
 
         self._urandom, self.nbytes = os.urandom, nbytes
         self.period_s, self.resend_s = period_s, resend_s
-        self.nonce, self.prev = os.urandom(nbytes), b""
-        self.t = self.prev_t = time.monotonic()
+        self.nonce, self.t = os.urandom(nbytes), time.monotonic()
+        self.history: collections.deque = collections.deque(maxlen=8)  # (nonce, issued, superseded), oldest first
         self.sent_t = -1e18
 
     def tick(self, now: float) -> bool:
         """Rotate when due; True when the current nonce should be (re)sent now."""
         if now - self.t >= self.period_s:
-            self.prev, self.prev_t = self.nonce, self.t
+            self.history.append((self.nonce, self.t, now))
             self.nonce, self.t = self._urandom(self.nbytes), now
             self.sent_t = -1e18
         if now - self.sent_t >= self.resend_s:
@@ -58,8 +64,13 @@ class Challenge:
     def next_send_in(self, now: float) -> float:
         return max(0.0, self.resend_s - (now - self.sent_t))
 
-    def valid(self, now: float) -> list[bytes]:
-        return [n for n, t in ((self.nonce, self.t), (self.prev, self.prev_t)) if n and now - t < 2 * self.period_s]
+    def valid(self, arrived: float, stop: bool = False) -> list[bytes]:
+        """The nonces an authenticator that arrived at ``arrived`` (time.monotonic()) may be under, newest first:
+        for a stop, the current one and every one in ``history``."""
+        if stop:
+            return [self.nonce] + [n for n, _, _ in reversed(self.history)]
+        recent = [(self.nonce, self.t)] + [(n, t) for n, t, _ in reversed(self.history)][:1]
+        return [n for n, t in recent if arrived - t < 2 * self.period_s]
 
 
 def read_key(path: str | Path) -> bytes:

@@ -602,7 +602,8 @@ class CanTransport(Transport):
         now = time.monotonic()
         self._challenge_tick(now)
         self._verifications = [t for t in self._verifications if now - t < 1.0]
-        nonces = self.challenge.valid(now)
+        arrived = arrival_monotonic(t_bus)  # judged at its arrival on the bus, not when this loop got to it
+        nonces, stop_nonces = self.challenge.valid(arrived), self.challenge.valid(arrived, stop=True)
         budget_hit = False
         tried: set[bytes] = set()
         for frame, tc in reversed(candidates):
@@ -614,7 +615,8 @@ class CanTransport(Transport):
                     budget_hit = True
                     continue
                 self._verifications.append(now)
-            if not any(hmac.compare_digest(mac, command_mac(self.key, frame, counter, n)) for n in nonces):
+            if not any(hmac.compare_digest(mac, command_mac(self.key, frame, counter, n))
+                       for n in (stop_nonces if frame[0] == CMD_DISARM else nonces)):
                 continue
             self._pending.remove((frame, tc))
             if counter <= self.counter_floor:

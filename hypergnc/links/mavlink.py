@@ -118,6 +118,8 @@ RESYNC_S = 1.0  # [s] after this long without an accepted state, a backwards tim
 PLANAR_LIMITS = {"z": 10.0, "vz": 5.0, "tilt": 0.2, "roll_pitch_rate": 5.0}  # [m, m/s, rad, rad/s] 3-DOF sanity
 MAX_COMMANDS_PER_POLL = 8  # COMMAND_LONGs acted on per poll; more are dropped and counted (never a DISARM)
 MAX_QUEUED_STATES = 64  # states kept between two polls (the newest is flown); older ones are dropped
+MAX_FRAMES_PER_DATAGRAM = 64  # frames decoded from one datagram; the rest of it is dropped and counted
+MAX_CANDIDATES_PER_DATAGRAM = 256  # header checks per datagram (each O(1)); junk past that is dropped unread
 SIGNING_WINDOW = 6000 * 1000  # [10 µs] a new signing stream may be at most 1 minute behind our clock
 _SIGNING_EPOCH = 1420070400.0  # MAVLink 2 signing timestamps: 10 µs units since 2015-01-01 00:00 UTC
 
@@ -160,12 +162,12 @@ class SigningState:
     """Replay protection for signed MAVLink 2 that survives restarts.
 
     A stream is (link_id, system, component). A signed packet is accepted only after its signature checks out, and
-    only if its timestamp is newer than the newest accepted on that stream; a new stream may be at most a minute
-    behind our clock and never older than when this daemon started (a command captured before a restart is old,
-    whatever the file says). Nothing is recorded for a packet whose signature fails, so a forged packet cannot block
-    later genuine ones. With ``path`` the table and our outgoing timestamp are written atomically after every
-    accepted command and on close, sealed with an HMAC of ``key``, so a command captured before a restart is still a
-    replay after it even when our clock went back.
+    only if its timestamp is newer than the newest accepted on that stream and not older than when this daemon
+    started, on every stream (a command captured before a restart is old, whatever the file says: a rolled-back copy
+    of the file reopens nothing); a new stream may also be at most a minute behind our clock. Nothing is recorded
+    for a packet whose signature fails, so a forged packet cannot block later genuine ones. With ``path`` the table
+    and our outgoing timestamp are written atomically after every accepted command and on close, sealed with an HMAC
+    of ``key``, so a command captured before a restart is still a replay after it even when our clock went back.
 
     A missing, empty, unreadable or unsealed file (deleted, reset by hand, another key's) sets ``lost``: the link
     then refuses every ARM, and says why, unless ``new_key`` (the operator's word that this key was never used).
@@ -222,8 +224,8 @@ class SigningState:
             for k, v in table.get("streams", {}).items():
                 link, sysid, compid = (int(x) for x in str(k).split(":"))
                 streams[(link, sysid, compid)] = _stamp48(v, f"stream {k}")
-        except (ValueError, TypeError, AttributeError, UnicodeDecodeError) as exc:
-            raise ValueError(f"replay state {self.path} is unreadable ({exc})"[:300]) from None
+        except (ValueError, TypeError, AttributeError, UnicodeDecodeError, RecursionError) as exc:
+            raise ValueError(f"replay state {self.path} is unreadable ({type(exc).__name__}: {exc})"[:300]) from None
         if not streams and not tx:
             return f"replay state {self.path} is empty"
         self.streams, self.tx_timestamp = streams, tx
@@ -241,7 +243,7 @@ class SigningState:
             return False, "replayed or old signing timestamp"
         if last is None and timestamp + SIGNING_WINDOW < self.floor():
             return False, "signing timestamp more than a minute old"
-        if last is None and timestamp < self.start:
+        if timestamp < self.start:  # every stream, not only a new one: a rolled-back file reopens none
             return False, "signing timestamp from before this daemon started"
         self.streams[key] = timestamp
         return True, ""
@@ -265,7 +267,10 @@ class SigningState:
                            "streams": {f"{a}:{b}:{c}": v for (a, b, c), v in self.streams.items()}})
         tmp = self.path.with_name(self.path.name + ".tmp")
         try:
-            with open(tmp, "w") as f:
+            if tmp.is_symlink() or tmp.exists():
+                tmp.unlink()  # never written through: a link planted there would point our write elsewhere
+            fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_NOFOLLOW", 0), 0o600)
+            with os.fdopen(fd, "w") as f:
                 f.write(json.dumps({"body": body, "hmac": self._seal(body)}))
                 f.flush()
                 os.fsync(f.fileno())
@@ -581,6 +586,13 @@ class MavlinkTransport(Transport):
         self.endpoint = _UdpEndpoint(*udp, peer=fixed) if udp else _StreamEndpoint(url, system_id)
         self.datagrams = udp is not None
         self._stream_parser = None if udp else self._new_parser()
+        self._known_ids = frozenset(self.mavlink.mavlink_map)
+        signed = [self.mavlink.MAVLINK_MSG_ID_COMMAND_LONG]
+        if sign_state:
+            signed += [self.mavlink.MAVLINK_MSG_ID_ODOMETRY, self.mavlink.MAVLINK_MSG_ID_ATT_POS_MOCAP]
+        self._signed_ids = frozenset(signed)
+        self._wanted_ids = frozenset((self.mavlink.MAVLINK_MSG_ID_COMMAND_LONG, self.mavlink.MAVLINK_MSG_ID_ODOMETRY,
+                                      self.mavlink.MAVLINK_MSG_ID_ATT_POS_MOCAP))  # what _checked_event acts on
         self.mav = self.mavlink.MAVLink(self.endpoint, self.system_id, self.component_id)
         if key is not None:
             self.mav.signing.secret_key = key
@@ -640,9 +652,9 @@ class MavlinkTransport(Transport):
 
     def _drain(self, max_datagrams: int, budget_s: float, count_budget: bool = True) -> None:
         t_end = time.monotonic() + budget_s
-        k = 0
+        k = handled = 0  # datagrams read from the socket / datagrams parsed (a batch's leftovers are read already)
         while k < max_datagrams:
-            if k and time.monotonic() > t_end:
+            if handled and time.monotonic() > t_end:
                 if count_budget:
                     self.count("poll_budget_exhausted")
                 break
@@ -662,6 +674,7 @@ class MavlinkTransport(Transport):
                     self.count("poll_budget_exhausted")
                 break
             data, t_rx, addr = got
+            handled += 1
             msgs = self._parse_datagram(data) if self.datagrams else self._parse_stream(data)
             for msg in msgs:
                 ev = self._checked_event(msg, t_rx, addr)
@@ -683,29 +696,79 @@ class MavlinkTransport(Transport):
             self.count("frames_rejected", f"undecodable bytes: {exc}")
             return []
 
+    def _frame_at(self, data: bytes, i: int) -> tuple[int, int]:
+        """(length, message id) of the MAVLink frame a header at ``i`` declares, or (0, -1) when the bytes there
+        cannot start a frame of our dialect: wrong magic, undefined incompatibility flags, an unknown message id, or
+        a frame that would run past the datagram. O(1): random bytes are rejected here, never fed to the parser
+        byte by byte (a flood of 100 such 8 KB datagrams a second held the loop past its period)."""
+        n = len(data)
+        if data[i] == 0xFD and i + 10 <= n:
+            inc = data[i + 2]
+            size, msgid = 12 + data[i + 1] + (13 if inc & 0x01 else 0), int.from_bytes(data[i + 7:i + 10], "little")
+            ok = inc in (0, 1)
+        elif data[i] == 0xFE and i + 6 <= n:
+            size, msgid, ok = 8 + data[i + 1], data[i + 5], True
+        else:
+            return 0, -1
+        return (size, msgid) if ok and msgid in self._known_ids and i + size <= n else (0, -1)
+
     def _parse_datagram(self, data: bytes) -> list:
-        """Every message of one datagram, parsed on its own. A stray magic byte or a truncated frame in front of a
-        real one makes the parser wait for a body that never comes (the datagram ends first) and swallow the real
-        frame: then parse again from the next magic byte after the stuck one (at most 16 times a datagram)."""
+        """Every message of one datagram that the link acts on, each frame found by its header and parsed on its
+        own.
+
+        A datagram is normally whole frames back to back. Frames of messages the link does not act on (HEARTBEAT
+        and the rest) are passed over on their header alone, never decoded. Bytes that cannot start a frame (a
+        stray magic byte or a truncated frame in front of a real one, or junk) are skipped to the next magic byte,
+        so they never swallow a genuine DISARM behind them. With a key, a command (or, with sign_state, a state)
+        whose signature does not check out on its raw bytes is rejected before it is decoded. Work per datagram is
+        bounded: at most MAX_CANDIDATES_PER_DATAGRAM header checks and MAX_FRAMES_PER_DATAGRAM decoded frames."""
         out: list = []
-        start = 0
-        for _ in range(16):
-            parser = self._new_parser()
-            try:
-                out += parser.parse_buffer(data[start:]) or []
-            except Exception as exc:  # noqa: BLE001 - pymavlink raises many kinds on garbage
-                self.count("frames_rejected", f"undecodable datagram: {exc}")
-                return out
-            left = parser.buf_len()
-            if not left:
-                return out
-            self.count("frames_rejected", "datagram ends inside a message")
-            stuck = len(data) - left  # where the unfinished frame began
-            nxt = [i for i in (data.find(b"\xfd", stuck + 1), data.find(b"\xfe", stuck + 1)) if i >= 0]
+        i, n, frames, junk = 0, len(data), 0, False
+        for _ in range(MAX_CANDIDATES_PER_DATAGRAM):
+            if i >= n:
+                break
+            size, msgid = self._frame_at(data, i)
+            if size and msgid in self._wanted_ids:
+                msgs = self._decode_frame(data[i:i + size], msgid)
+                if msgs is not None:
+                    out += msgs
+                    frames += 1
+                    i += size
+                    if frames >= MAX_FRAMES_PER_DATAGRAM and i < n:
+                        self.count("frames_rejected", f"datagram holds more than {MAX_FRAMES_PER_DATAGRAM} frames")
+                        return out
+                    continue
+            if not size:
+                junk = True
+            nxt = [k for k in (data.find(b"\xfd", i + 1), data.find(b"\xfe", i + 1)) if k >= 0]
             if not nxt:
+                i = n
+                break
+            i = min(nxt)
+        else:
+            if i < n:
+                self.count("frames_rejected", "datagram: too much that is not a frame")
                 return out
-            start = min(nxt)
+        if junk:
+            self.count("frames_rejected", "datagram: bytes that are not a frame (skipped)")
         return out
+
+    def _decode_frame(self, frame: bytes, msgid: int):
+        """The messages of one structurally whole frame (a list, empty when the link rejects it on its raw
+        bytes), or None when the parser does not take it (bad CRC: not a frame after all)."""
+        if self.key is not None:
+            if msgid in self._signed_ids and not verify_signature(self.key, frame)[0]:
+                self.count("unsigned_rejected", f"message {msgid}: unsigned or bad signature")
+                self.count("frames_rejected", f"message {msgid}: unsigned or bad signature")
+                return []
+        parser = self._new_parser()
+        try:
+            msgs = parser.parse_buffer(frame) or []
+        except Exception:  # noqa: BLE001 - pymavlink raises many kinds on garbage
+            return None
+        if parser.buf_len() or any(m.get_type() == "BAD_DATA" for m in msgs) or not msgs:
+            return None
+        return msgs
 
     def _checked_event(self, msg, t_rx: float, addr=None):
         """The event (or None) after the link checks; counts every rejection. Only a sender that proved itself

@@ -100,14 +100,22 @@ def participant(domain: int, localhost: bool = False):
         raise RuntimeError(f"cannot join DDS domain {domain} ({exc})") from None
 
 
+STAMPED_DEPTH = 256  # DDS history of a listener-read topic, and the samples one listener call takes
+
+
 class Endpoints:
     """The topics of one side of the link (``inbound``: what it reads) on a participant."""
 
     def __init__(self, dp, namespace: str, reads: dict[str, type], writes: dict[str, type],
-                 stamped: tuple[str, ...] = ()) -> None:
+                 stamped: tuple[str, ...] = (), keep=None) -> None:
+        """``stamped`` topics are taken by a listener as each sample arrives, with its reception time; ``keep``
+        (topic -> predicate) drops a stamped topic's unwanted samples there, before they can take a place in the
+        bounded queue (``dropped`` counts them): a flood of junk cannot push a wanted sample out."""
         Policy, Qos, _, _, DataWriter, DataReader, Topic = _dds()
         self.readers, self.writers = {}, {}
         self.arrived: dict[str, collections.deque] = {}  # (time.monotonic() at reception, sample) per stamped topic
+        self.keep = dict(keep or {})
+        self.dropped: dict[str, int] = {}
         self._lock = threading.Lock()
         for name, kind in reads.items():
             topic = Topic(dp, f"rt/{namespace}/{name}", kind)
@@ -116,25 +124,41 @@ class Endpoints:
                 from cyclonedds.core import Listener
 
                 self.arrived[name] = collections.deque(maxlen=32)
+                self.dropped[name] = 0
                 listener = Listener(on_data_available=self._on_data(name))
+            depth = STAMPED_DEPTH if name in stamped else 32  # a burst between two listener calls is not lost
             self.readers[name] = DataReader(dp, topic, qos=Qos(Policy.Reliability.BestEffort,
-                                                              Policy.History.KeepLast(32)), listener=listener)
+                                                              Policy.History.KeepLast(depth)), listener=listener)
         for name, kind in writes.items():
             topic = Topic(dp, f"rt/{namespace}/{name}", kind)
             self.writers[name] = DataWriter(dp, topic, qos=Qos(Policy.Reliability.Reliable(0),
                                                               Policy.History.KeepLast(1)))
 
     def _on_data(self, name: str):
+        keep = self.keep.get(name)
+
         def on_data(reader) -> None:
             t = time.monotonic()
             try:
-                samples = list(reader.take(N=32))
+                samples = list(reader.take(N=STAMPED_DEPTH))
             except Exception:  # noqa: BLE001 - an undecodable sample: nothing to fly
                 return
+            if keep is not None:
+                kept = [s for s in samples if keep(s)]
+                dropped, samples = len(samples) - len(kept), kept
+            else:
+                dropped = 0
             with self._lock:
                 self.arrived[name].extend((t, s) for s in samples)
+                self.dropped[name] += dropped
 
         return on_data
+
+    def take_dropped(self, name: str) -> int:
+        """How many samples of ``name`` ``keep`` dropped since the last call."""
+        with self._lock:
+            n, self.dropped[name] = self.dropped[name], 0
+        return n
 
     def take(self, name: str, n: int = 32) -> list:
         try:
@@ -209,7 +233,11 @@ class Ros2Transport(Transport):
                                                                 "phase": m.Int32}
         writes = {"thrusters": m.Float32MultiArray, "status": m.DiagnosticArray, "events": m.String}
         writes |= {"challenge": m.String} if key is not None else {}
-        self.io = Endpoints(self.dp, self.namespace, reads=reads, writes=writes, stamped=("odom",))
+        stamped, keep = ("odom",), {}
+        self._heard_counter = 0  # the newest authentic counter the listener queued
+        if key is not None:  # commands taken as they arrive, authenticated there: a junk flood evicts none
+            stamped, keep = ("odom", "command"), {"command": self._authentic}
+        self.io = Endpoints(self.dp, self.namespace, reads=reads, writes=writes, stamped=stamped, keep=keep)
         if key is None:
             self.warnings = [f"the ROS 2 link is unauthenticated: any participant on DDS domain {domain} can arm and "
                              "switch missions (use --key, a private domain id or DDS Security)"]
@@ -298,17 +326,39 @@ class Ros2Transport(Transport):
             stop.wait(max(0.0, min(end - time.monotonic(), CHALLENGE_RESEND_S / 2)))
         return False
 
+    def _authentic(self, msg) -> bool:
+        """The listener's filter for /NS/command: only a sample whose authenticator checks out is queued (an HMAC
+        of at most MAX_COMMAND_CHARS characters: cheap at any flood rate)."""
+        try:
+            text = str(msg.data)
+            if len(text) > MAX_COMMAND_CHARS:
+                return False
+            body, _, mac = text.rpartition(" ")
+            if not hmac.compare_digest(mac.encode(errors="replace"), _mac(self.key, body).encode()):
+                return False
+            counter = int(body.split(" ", 2)[1])
+        except Exception:  # noqa: BLE001 - whatever a stranger sends: not a command
+            return False
+        if counter <= self._heard_counter:  # a replay of a command already heard: it cannot evict a newer one
+            return False
+        self._heard_counter = counter
+        return True
+
     def _commands(self) -> list:
         events = []
-        nonces = self.challenge.valid(time.monotonic())
-        for msg in self.io.take("command", 32):
+        dropped = self.io.take_dropped("command")
+        if dropped:
+            self.counters["commands_rejected"] += dropped
+            self.last_error = f"{dropped} command(s) with a bad authenticator, replayed or too long"
+        for t_rx, msg in self.io.take_stamped("command"):
             try:
-                events.append(self._command(str(msg.data), nonces))
+                events.append(self._command(str(msg.data), t_rx))
             except ValueError as exc:
                 self.count("commands_rejected", str(exc)[:120])
         return [e for e in events if e is not None]
 
-    def _command(self, text: str, nonces: list[bytes]):
+    def _command(self, text: str, arrived: float):
+        """One command, its nonce judged at its reception time ``arrived`` (``Challenge.valid``)."""
         if len(text) > MAX_COMMAND_CHARS:
             raise ValueError(f"command of {len(text)} characters refused unparsed")
         body, _, mac = text.rpartition(" ")
@@ -318,7 +368,7 @@ class Ros2Transport(Transport):
         if len(parts) < 4 or parts[0] != "hgnc1":
             raise ValueError("command: expected 'hgnc1 COUNTER NONCE COMMAND ...'")
         counter, nonce, command, args = int(parts[1]), bytes.fromhex(parts[2]), parts[3], parts[4:]
-        if nonce not in nonces:
+        if nonce not in self.challenge.valid(arrived, stop=command == "disarm" and not args):
             raise ValueError("command under an expired challenge (captured and held back, or from before a restart)")
         if counter <= self.counter_floor:
             raise ValueError(f"replayed command (counter {counter} <= {self.counter_floor})")

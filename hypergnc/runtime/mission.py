@@ -57,6 +57,20 @@ def default_mission(spec: PolicySpec, validated_only: bool = False) -> list[dict
 MAX_MISSION_FILE_BYTES = 1 << 20  # a mission file is a few phases: a bigger one (or a FIFO, a device) is refused
 
 
+def _load_yaml(text: str):
+    """YAML without anchors and aliases: a mission needs none, and a few hundred bytes of nested aliases stand for
+    ~10^9 shared elements that any walk over the phases (an error message's repr) would expand."""
+    import yaml
+
+    class NoAliasLoader(yaml.SafeLoader):
+        def compose_node(self, parent, index):
+            if self.check_event(yaml.AliasEvent):
+                raise yaml.YAMLError("aliases (*name) are not allowed in a mission file")
+            return super().compose_node(parent, index)
+
+    return yaml.load(text, Loader=NoAliasLoader)  # noqa: S506 - a SafeLoader subclass
+
+
 def load_mission_file(path: str | Path) -> list[dict]:
     from hypergnc.bundle import read_bounded
 
@@ -69,9 +83,7 @@ def load_mission_file(path: str | Path) -> list[dict]:
         raise MissionError(f"{path}: mission file is not UTF-8 text") from None
     try:
         if path.suffix in (".yaml", ".yml"):
-            import yaml
-
-            data = yaml.safe_load(text)
+            data = _load_yaml(text)
         else:
             data = json.loads(text)
     except Exception as exc:  # noqa: BLE001 - any parse error

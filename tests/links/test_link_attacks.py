@@ -93,6 +93,16 @@ def udp(policy, tmp_path):
         tr.close()
 
 
+def _cycle_until(d, cond, n=40, dt=0.01) -> bool:
+    """Cycle the daemon until ``cond()`` (at most ``n`` cycles): a loaded machine may deliver a datagram late."""
+    for _ in range(n):
+        time.sleep(dt)
+        d.cycle()
+        if cond():
+            return True
+    return False
+
+
 def _thrust(msgs) -> list:
     return [m for m in msgs if m.get_msgId() == ACTUATOR_TARGET]
 
@@ -571,8 +581,14 @@ def test_ros2_with_a_key_only_authenticated_commands_act_and_a_capture_dies(ros2
     plant.command("disarm")
     _cycles(d, plant, 10)
     assert not d.armed
+    from hypergnc.links.ros2 import command_text
+
+    held = command_text(key, plant.counter + 100, plant.nonce, "arm")  # made now, suppressed, never delivered
     time.sleep(1.1)
-    stranger.io.writers["command"].write(stranger.m.String(captured))  # the replay, later
+    stranger.io.writers["command"].write(stranger.m.String(captured))  # the replay of a heard command, later
+    _cycles(d, plant, 10)
+    assert not d.armed and "replayed" in tr.last_error
+    stranger.io.writers["command"].write(stranger.m.String(held))  # the held-back capture, later
     _cycles(d, plant, 10)
     assert not d.armed and "expired" in tr.last_error
 
@@ -616,3 +632,175 @@ def test_ros2_huge_mission_messages_do_not_stall_the_loop(ros2):
     thread.join(timeout=10)
     assert d.counters["watchdog_trips"] == 0 and d.counters["cycle_slips"] == 0
     assert max(d.work_us) < 0.5 * d.wall_period_s * 1e6, f"a cycle worked {max(d.work_us) / 1e3:.0f} ms"
+
+
+# ---------------------------------------------------------------------------------------------- the outside review
+# An independent attack on the round-3 daemon, from outside its process, found five more ways through; each test
+# below fails on the code it attacked.
+def _ros2_armed(d, plant):
+    for _ in range(20):
+        plant.poll(time.monotonic())
+        if plant.command("arm"):
+            break
+        _cycles(d, plant, 1)
+    _cycles(d, plant, 10)
+    assert d.armed, "control: the operator's authenticated ARM acts"
+
+
+def test_a_poll_parses_a_batchs_leftovers_within_its_budget(udp, monkeypatch):
+    """recvmmsg reads a batch of datagrams in one call; the ones left over from it were parsed by the next poll
+    without a look at the clock (8 KB random datagrams at 100/s: one poll took 265 ms against its 5 ms budget, the
+    watchdog tripped, the DISARM waited seconds). A poll now stops at its budget wherever its datagrams came from."""
+    import hypergnc.links.mavlink as hm
+
+    d, tr, port = udp(arm=True)
+    if tr.endpoint._mmsg is None:
+        pytest.skip("no recvmmsg here: no batches")
+    parsed = []
+    real = tr._parse_datagram
+    monkeypatch.setattr(tr, "_parse_datagram", lambda data: parsed.append(len(data)) or real(data))
+    rng = np.random.default_rng(7)
+    peer = Peer(port)
+    try:
+        peer.send(*[rng.integers(0, 256, 8000, dtype=np.uint8).tobytes() for _ in range(20)])
+        time.sleep(0.05)
+        monkeypatch.setattr(hm, "POLL_BUDGET_S", -1.0)  # spent at once: one datagram per poll
+        for k in range(1, 4):
+            tr.poll()
+            assert len(parsed) == k, f"after poll {k}: {len(parsed)} datagrams parsed"
+    finally:
+        peer.close()
+
+
+def test_random_datagrams_never_reach_the_parser_and_the_disarm_behind_them_acts(udp, monkeypatch):
+    """pymavlink's robust parser scanned each random 8 KB datagram byte by byte in Python (~10 ms each): 1,500 a
+    second and the signed DISARM never acted. Frames are now found by their headers (O(1) each) and only the
+    messages the link acts on are decoded; the operator's DISARM in the same flood acts at once."""
+    key = os.urandom(32)
+    d, tr, port = udp(key=key)
+    parsers = []
+    real = tr._new_parser
+    monkeypatch.setattr(tr, "_new_parser", lambda: parsers.append(1) or real())
+    ground = Peer(port)
+    rng = np.random.default_rng(11)
+    try:
+        ground.send(arm_packet(key=key))
+        assert _cycle_until(d, lambda: d.armed), "control: the signed ARM acts"
+        n0 = len(parsers)
+        junk = [rng.integers(0, 256, 8000, dtype=np.uint8).tobytes() for _ in range(50)]
+        ground.send(*junk[:25], arm_packet(arm=False, key=key), *junk[25:])
+        assert _cycle_until(d, lambda: not d.armed), "the signed DISARM behind the junk must act"
+        _cycle_until(d, lambda: tr.counters["frames_rejected"] >= 50)  # the junk after it: read, rejected
+        assert tr.counters["frames_rejected"] >= 50
+        # the old code ran the parser on every datagram, some several times (>= 51 here); now only a header that
+        # names a message the link acts on, with a frame that fits, is decoded (a few in 50 random 8 KB datagrams)
+        assert len(parsers) - n0 <= 15, f"{len(parsers) - n0} parser runs for 50 junk datagrams and one DISARM"
+    finally:
+        ground.close()
+
+
+def test_a_rolled_back_replay_state_does_not_reopen_replay(udp, tmp_path):
+    """The replay state file rolled back to an older sealed copy (no clock change): an ARM captured before two
+    restarts armed the daemon, because the 'not before this daemon started' floor applied to new streams only."""
+    import shutil
+
+    key = os.urandom(32)
+    state = tmp_path / "k.state"
+    d, tr, port = udp(key=key, signing_state_path=state, new_key=True)
+    ground = Peer(port)
+    try:
+        ground.send(arm_packet(key=key))
+        assert _cycle_until(d, lambda: d.armed)
+        shutil.copy(state, tmp_path / "old.state")  # the attacker's copy of the file
+        ground.send(arm_packet(arm=False, key=key))
+        assert _cycle_until(d, lambda: not d.armed)
+        captured = arm_packet(key=key)  # the operator's next ARM, captured
+        ground.send(captured)
+        assert _cycle_until(d, lambda: d.armed)
+        tr.close()
+        shutil.copy(tmp_path / "old.state", state)  # rolled back: the capture is newer than its stream's entry
+        d2, tr2, port2 = udp(key=key, signing_state_path=state)
+        ground2 = Peer(port2)
+        ground2.send(captured)
+        _cycle_until(d2, lambda: d2.armed, n=10)
+        assert not d2.armed and "before this daemon started" in tr2.last_error
+        ground2.send(arm_packet(key=key))
+        assert _cycle_until(d2, lambda: d2.armed), "control: a fresh signed ARM acts on the rolled-back file"
+        ground2.close()
+    finally:
+        ground.close()
+
+
+def test_ros2_a_junk_command_flood_does_not_evict_the_disarm(ros2):
+    """A keyless participant writing junk to /NS/command pushed the operator's DISARM out of the reader's 32-deep
+    history before the loop verified it (1,000 junk/s: 4 of 4 DISARMs lost). Commands are now taken as they arrive
+    and only authentic ones are queued."""
+    key = os.urandom(32)
+    d, tr, plant, stranger = ros2(key=key)
+    _ros2_armed(d, plant)
+    plant.command("disarm")
+    for i in range(200):
+        stranger.io.writers["command"].write(stranger.m.String(f"hgnc1 {i} 00 arm {'0' * 32}"))
+    _cycles(d, plant, 10)
+    assert not d.armed, "the DISARM was evicted by the flood"
+    assert tr.counters["commands_rejected"] >= 1
+
+
+def test_ros2_a_disarm_sent_during_a_loop_stall_acts(ros2):
+    """A DISARM sent while the loop stalled for 2 s was verified after the stall, found 'expired' and dropped. A
+    command is now judged by when it arrived, and a stop under any recent nonce."""
+    key = os.urandom(32)
+    d, tr, plant, stranger = ros2(key=key)
+    _ros2_armed(d, plant)
+    plant.command("disarm")
+    time.sleep(2.0)  # the loop stalls: no cycle, no new challenge
+    _cycles(d, plant, 5)
+    assert not d.armed
+
+
+def test_can_a_disarm_sent_during_a_loop_stall_acts(canbus):
+    b = canbus()
+    h = b.hcan
+    b.send(b.signed(h.CMD_ARM))
+    assert b.daemon.armed, "control"
+    b.send(b.signed(h.CMD_DISARM), cycle=False)
+    time.sleep(2 * h.CHALLENGE_PERIOD_S + 1.0)  # the loop stalls past the window an ARM would have
+    for _ in range(3):
+        b.daemon.cycle()
+    assert not b.daemon.armed
+
+
+def test_mission_file_with_yaml_aliases_is_refused(tmp_path):
+    """365 bytes of nested YAML aliases (~10^9 shared elements) hung the daemon's start: the phase parser's error
+    message expanded them."""
+    from hypergnc.runtime.mission import MissionError, load_mission_file
+
+    lines = ["a0: &a0 [x, x, x, x, x, x, x, x, x]"]
+    lines += [f"a{k}: &a{k} [{', '.join([f'*a{k - 1}'] * 9)}]" for k in range(1, 10)]
+    lines.append("phases: [*a9]")
+    path = tmp_path / "bomb.yaml"
+    path.write_text("\n".join(lines) + "\n")
+    with pytest.raises(MissionError, match="aliases"):
+        load_mission_file(path)
+
+
+def test_a_deeply_nested_replay_state_refuses_arm_instead_of_crashing(tmp_path):
+    from hypergnc.links.mavlink import SigningState
+
+    state = tmp_path / "k.state"
+    state.write_text("[" * 100_000)
+    s = SigningState(state, os.urandom(32))
+    assert "unreadable" in s.lost and s.arm_refusal()
+
+
+def test_the_replay_state_is_never_written_through_a_planted_link(tmp_path):
+    from hypergnc.links.mavlink import SigningState
+
+    victim = tmp_path / "victim"
+    victim.write_text("precious")
+    state = tmp_path / "k.state"
+    (tmp_path / "k.state.tmp").symlink_to(victim)
+    s = SigningState(state, os.urandom(32), new_key=True)
+    assert s.accept(0, 255, 1, s.start + 1)[0]
+    s.save()
+    assert victim.read_text() == "precious" and state.is_file() and not state.is_symlink()
