@@ -51,6 +51,19 @@ def _require(*modules: str) -> None:
 
 
 class _Main(click.Group):
+    def parse_args(self, ctx, args):
+        ctx.meta["hypergnc.argv"] = list(args)
+        return super().parse_args(ctx, args)
+
+    def _command_path(self, ctx) -> str:
+        """The command's words (``twin run``) from the arguments, for the message."""
+        words, cmd = [], self
+        for arg in ctx.meta.get("hypergnc.argv", []):
+            if isinstance(cmd, click.Group) and arg in cmd.commands:
+                words.append(arg)
+                cmd = cmd.commands[arg]
+        return " ".join(words) or None
+
     def invoke(self, ctx):
         try:
             return super().invoke(ctx)
@@ -58,7 +71,7 @@ class _Main(click.Group):
             top = (exc.name or "").split(".")[0]
             if top not in EXTRAS:
                 raise
-            raise missing_extra(top, ctx.invoked_subcommand) from None
+            raise missing_extra(top, self._command_path(ctx)) from None
         except (ImportError, RuntimeError) as exc:  # a module's own "needs X (pip install hypergnc[extra])"
             if "pip install hypergnc[" not in str(exc):
                 raise

@@ -18,6 +18,23 @@ def shipped_bundle(robot: str) -> Path | None:
     return path if (path / "manifest.json").exists() else None
 
 
+def default_phases(spec, allow_unvalidated: bool = False, echo=print) -> list[dict]:
+    """The default mission (docking -> inspection -> stabilization) for a bundle of ``spec``. Without
+    ``allow_unvalidated`` the phases whose task the bundle does not mark validated are left out, and ``echo`` names
+    them and how to fly them: a phase is never dropped silently."""
+    from hypergnc.runtime.mission import default_mission
+
+    full = default_mission(spec)
+    if allow_unvalidated:
+        return full
+    kept = default_mission(spec, validated_only=True)
+    left = [p["task"] for p in full if p not in kept]
+    if left:
+        echo(f"default mission: {' -> '.join(p['task'] for p in kept)}; left out: {', '.join(left)} (not "
+             "validated in this bundle; --allow-unvalidated flies the whole mission)")
+    return kept
+
+
 def fly_mission(bundle: str | Path, phases_raw: list[dict] | None = None, seed: int = 0, echo=print,
                 randomize: bool = True, allow_unvalidated: bool = False) -> dict:
     """Fly a mission with the runtime Policy on a torch-simulated robot; per-phase final errors."""
@@ -26,14 +43,14 @@ def fly_mission(bundle: str | Path, phases_raw: list[dict] | None = None, seed: 
     from hypergnc.randomization import bundle_randomization
     from hypergnc.robots import load_robot
     from hypergnc.runtime import Policy
-    from hypergnc.runtime.mission import MissionRunner, default_mission, parse_phases
+    from hypergnc.runtime.mission import MissionRunner, parse_phases
     from hypergnc.runtime.observation import RobotState
     from hypergnc.sim import RandomizationCfg, RigidBodySim, SimCfg
 
     policy = Policy.load(bundle)
     spec = policy.spec
-    runner = MissionRunner(spec, parse_phases(phases_raw or default_mission(spec, not allow_unvalidated), spec,
-                                              allow_unvalidated=allow_unvalidated))
+    phases_raw = phases_raw or default_phases(spec, allow_unvalidated, echo)
+    runner = MissionRunner(spec, parse_phases(phases_raw, spec, allow_unvalidated=allow_unvalidated))
     robot = load_robot(spec.robot)
     dr = bundle_randomization(bundle) if randomize else RandomizationCfg()  # as the policy was trained
     sim = RigidBodySim(robot, 1, SimCfg(control_dt=spec.control_dt), dr, seed=seed, dtype=torch.float64)

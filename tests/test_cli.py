@@ -221,3 +221,44 @@ def test_the_readme_command_table_matches_the_help():
             assert flag in opts, f"README: `hypergnc {' '.join(words)}` has no {flag}"
             checked += 1
     assert checked > 30
+
+
+
+def test_export_without_eval_warns_that_the_bundle_validates_nothing(tmp_path, monkeypatch):
+    """A bundle exported without --eval marks no task validated, so the flight side refuses every task: the export
+    says so (it once made such a bundle silently); with --eval it passes the marks on and does not warn. (The
+    export itself is tested in tests/export/; here it is stubbed.)"""
+    from pathlib import Path
+
+    import hypergnc.export.bake as bake
+    import hypergnc.export.verify as verify
+
+    calls = []
+    monkeypatch.setattr(bake, "export_bundle", lambda ckpt, out, emb, overwrite, validated: calls.append(validated)
+                        or {"files": {}})
+    monkeypatch.setattr(verify, "verify_bundle", lambda out: {"ok": True, "engines": {}})
+    model = Path(__file__).resolve().parent.parent / "models" / "floating_platform"
+    result = CliRunner().invoke(main, ["export", str(model / "checkpoint.pt"), "--out", str(tmp_path / "a")])
+    assert result.exit_code == 0, result.output
+    assert "warning: no --eval" in result.output and "refuses every task" in result.output
+    result = CliRunner().invoke(main, ["export", str(model / "checkpoint.pt"), "--out", str(tmp_path / "b"),
+                                       "--eval", str(model / "eval.json")])
+    assert result.exit_code == 0, result.output
+    assert "warning: no --eval" not in result.output
+    assert calls[0] is None and calls[1] and any(calls[1].values())
+
+
+def test_the_default_mission_names_the_phases_it_leaves_out():
+    """demo, hil and run fly the default mission without the tasks the bundle does not mark validated: they say
+    which phase is left out and how to fly it (stabilization was once dropped silently)."""
+    from hypergnc.demo import default_phases
+    from hypergnc.runtime import Policy
+
+    spec = Policy.load("models/floating_platform/bundle").spec
+    said = []
+    kept = default_phases(spec, False, said.append)
+    assert [p["task"] for p in kept] == ["docking", "inspection"]
+    assert len(said) == 1 and "left out: stabilization" in said[0] and "--allow-unvalidated" in said[0]
+    said.clear()
+    assert [p["task"] for p in default_phases(spec, True, said.append)] == ["docking", "inspection", "stabilization"]
+    assert said == []
