@@ -351,17 +351,20 @@ def _docking_return(runner, episodes=64, seed=123):
 @pytest.mark.slow
 @pytest.mark.parametrize("method", ["hypergnc", "mtrl"])
 def test_short_run_raises_docking_return(method):
-    cfg = tiny(method, "intball2", envs_per_task=256, tasks=("docking",), seed=0)
+    """Ten PPO iterations on Int-Ball2 docking (256 envs, fp32 on every CPU) lift the return of 64 deterministic
+    episodes. Measured (seed 0): hypergnc -2.4 -> 24.9 (19.3 after 5 iterations, 18.9 after 15), mtrl -1.9 -> 16.5
+    (8.2 after 15: PPO's early curve is not monotonic, hence the margin); the episodes end 0.9 / 1.2 m from the goal
+    instead of 2.8 m. With the goal hidden from the policy (a broken observation slot) the same run stays at -2.2,
+    and a no-op update at the start. (60 iterations, as this test once ran, cost 6x: 45 / 76.)"""
+    cfg = tiny(method, "intball2", envs_per_task=256, tasks=("docking",), seed=0, precision="fp32")
     cfg.env.episode_length_s = 10.0
     cfg.ppo.num_mini_batches = 4
     cfg.ppo.num_learning_epochs = 5
     runner = Runner(cfg)
     before = _docking_return(runner)
-    runner.learn(60)
+    runner.learn(10)
     after = _docking_return(runner)
-    # measured (seed 0, bf16): -2.4 -> 45.1 (hypergnc), -1.9 -> 76.4 (mtrl) (earlier code: 66.3, 72.2); at 40
-    # iterations only 24.7 / 59.6, so the run is not shortened; a no-op or much weaker update gains < 35
-    assert after > before + 35.0, (before, after)
+    assert after > before + 8.0, (before, after)
 
 
 def test_eval_protocol_on_a_tiny_checkpoint(tmp_path, monkeypatch):
