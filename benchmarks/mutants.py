@@ -69,10 +69,34 @@ MUTANTS = {
         "an authenticator flood spends the verification budget the operator's CAN DISARM needs"),
     "challenge_never_expires": (
         "hypergnc/links/__init__.py",
-        "if n and now - t < 2 * self.period_s]",
-        "if n]",
+        "return [n for n, t in recent if arrived - t < 2 * self.period_s]",
+        "return [n for n, t in recent]",
         ["tests/links/test_link_attacks.py::test_a_captured_can_command_does_not_act_later"],
         "a captured CAN command acts whenever the attacker replays it, if the loop did not poll meanwhile"),
+    "stop_judged_when_read": (
+        "hypergnc/links/ros2.py",
+        '        if nonce not in self.challenge.valid(arrived, stop=command == "disarm" and not args):',
+        "        if nonce not in self.challenge.valid(time.monotonic()):",
+        ["tests/links/test_link_attacks.py::test_ros2_a_disarm_sent_during_a_loop_stall_acts"],
+        "a ROS 2 DISARM sent during a loop stall is judged when the loop reads it, found expired and dropped"),
+    "ros2_junk_queued": (
+        "hypergnc/links/ros2.py",
+        '            stamped, keep = ("odom", "command"), {"command": self._authentic}',
+        '            stamped, keep = ("odom", "command"), {}',
+        ["tests/links/test_link_attacks.py::test_ros2_a_junk_command_flood_does_not_evict_the_disarm"],
+        "junk on /NS/command is queued beside the authentic commands and pushes the DISARM out"),
+    "leftovers_unbudgeted": (
+        "hypergnc/links/mavlink.py",
+        "            if handled and time.thread_time() > t_end:",
+        "            if k and time.thread_time() > t_end:",
+        ["tests/links/test_link_attacks.py::test_a_poll_parses_a_batchs_leftovers_within_its_budget"],
+        "a recvmmsg batch's leftovers are parsed without a look at the poll's budget"),
+    "start_floor_for_new_streams_only": (
+        "hypergnc/links/mavlink.py",
+        "        if timestamp < self.start:",
+        "        if last is None and timestamp < self.start:",
+        ["tests/links/test_link_attacks.py::test_a_rolled_back_replay_state_does_not_reopen_replay"],
+        "a MAVLink replay state rolled back to an older sealed copy reopens replay of a capture"),
     "lost_replay_state_ignored": (
         "hypergnc/links/mavlink.py",
         "        if self.lost:\n            return (",

@@ -840,7 +840,7 @@ def run_cmd(bundle, mavlink_url, can_channel, can_interface, ros2, domain, names
 @click.option("--cases", type=click.IntRange(min=1), default=10000, show_default=True,
               help="Cases per interface.")
 @click.option("--interface", "interfaces", multiple=True,
-              type=click.Choice(("mavlink", "can", "board", "bundle", "flood", "authflood", "hijack")),
+              type=click.Choice(("mavlink", "can", "board", "bundle", "flood", "junkflood", "authflood", "hijack")),
               help="Only these (repeat); default: all.")
 @click.option("--tries", type=click.IntRange(min=1), default=100, show_default=True,
               help="flood / authflood: operator DISARMs tried under the flood.")
@@ -852,7 +852,8 @@ def bench_fuzz(cases, interfaces, tries, flood_rate, seed, json_path) -> None:
     """Structured fuzzing of the flight interfaces with a shadow-model oracle: valid traffic mixed with its
     mutations (forged signatures, replays, fragments, foreign targets, bad states, extended ids, tampered bundles).
     Prints crashes and violations (a non-zero thruster command the daemon should not have sent); exits 1 on any.
-    Attack scenarios over the running loop: flood (a signed DISARM under an empty-datagram flood), authflood (an
+    Attack scenarios over the running loop: flood (a signed DISARM under an empty-datagram flood), junkflood (the
+    same under 1,500 random 8 KB datagrams/s, 12 MB/s), authflood (an
     authenticated CAN DISARM under a 10 % bus-load authenticator flood; a violation: not acted on within one control
     period) and hijack (unsigned HEARTBEATs from a stranger on udpin; a violation: anything reaching it)."""
     import time
@@ -867,6 +868,7 @@ def bench_fuzz(cases, interfaces, tries, flood_rate, seed, json_path) -> None:
             "board": lambda: fuzz.fuzz_board(cases, seed),
             "bundle": lambda: fuzz.fuzz_bundle(cases, seed=seed),
             "flood": lambda: fuzz.fuzz_flood(tries, policy, seed, flood_rate),
+            "junkflood": lambda: fuzz.fuzz_flood(tries, policy, seed, 1500.0, 8000),
             "authflood": lambda: fuzz.fuzz_authflood(tries, policy, seed),
             "hijack": lambda: fuzz.fuzz_hijack(3.0, policy, seed)}
     out, bad = {}, 0

@@ -345,8 +345,10 @@ def fuzz_bundle(cases: int, bundle: Path = DEFAULT_BUNDLE, seed: int = 0, workdi
 # link, with the daemon's own loop running (``Daemon.run``) as in flight.
 
 _FLOOD_SENDER = r"""
-import ctypes, socket, sys, time
+import ctypes, os, socket, sys, time
 port, rate, seconds = int(sys.argv[1]), float(sys.argv[2]), float(sys.argv[3])
+size = int(sys.argv[4]) if len(sys.argv) > 4 else 0
+pool = [os.urandom(size) for _ in range(64)] if size else [b""]
 s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
 s.connect(("127.0.0.1", port))
 BATCH = 256
@@ -368,6 +370,8 @@ try:  # sendmmsg(2): BATCH empty datagrams per system call, so the sender is not
     send_batch(1)
 except (AttributeError, OSError):
     send_batch = None
+if size:
+    send_batch = None  # random payloads: one send(2) each
 t0 = time.monotonic(); n = 0
 while True:
     t = time.monotonic() - t0
@@ -381,9 +385,9 @@ while True:
     if send_batch is not None:
         n += send_batch(k) or k  # a full buffer refuses some: they count as sent (the flood is the attempt)
     else:
-        for _ in range(k):
+        for j in range(k):
             try:
-                s.send(b"")
+                s.send(pool[(n + j) % len(pool)])
             except OSError:
                 pass
         n += k
@@ -410,9 +414,10 @@ def _wait_until(pred, timeout_s: float) -> bool:
     return True
 
 
-def fuzz_flood(tries: int, policy, seed: int = 0, rate: float = 100_000.0) -> dict:
-    """A signed DISARM under a flood of ``rate`` empty UDP datagrams per second (another process), ``tries`` times,
-    each at a random moment of the control period: how long until the daemon had disarmed."""
+def fuzz_flood(tries: int, policy, seed: int = 0, rate: float = 100_000.0, size: int = 0) -> dict:
+    """A signed DISARM under a flood of ``rate`` UDP datagrams per second (another process), empty or of ``size``
+    random bytes, ``tries`` times, each at a random moment of the control period: how long until the daemon had
+    disarmed."""
     import subprocess
     import sys
     import threading
@@ -435,7 +440,7 @@ def fuzz_flood(tries: int, policy, seed: int = 0, rate: float = 100_000.0) -> di
     seconds = 1.0 + tries * (d.wall_period_s + 0.1) + 2.0
     thread = threading.Thread(target=d.run, kwargs={"duration_s": seconds + 2.0}, daemon=True)
     thread.start()
-    proc = subprocess.Popen([sys.executable, "-c", _FLOOD_SENDER, str(port), str(rate), str(seconds)],
+    proc = subprocess.Popen([sys.executable, "-c", _FLOOD_SENDER, str(port), str(rate), str(seconds), str(size)],
                             stdout=subprocess.PIPE, text=True)
     lat, arm_failures = [], 0
     try:
@@ -461,7 +466,9 @@ def fuzz_flood(tries: int, policy, seed: int = 0, rate: float = 100_000.0) -> di
     sent, dur = (float(x) for x in (out.split() or ["0", "1"]))
     return {**_latency_summary(lat, d.wall_period_s), "arm_failures": arm_failures,
             "flood_datagrams_per_s": round(sent / max(dur, 1e-9)),
-            "empty_datagrams_read": int(tr.counters["empty_datagrams"]),
+            "datagram_bytes": size, "empty_datagrams_read": int(tr.counters["empty_datagrams"]),
+            "datagrams_rejected": int(tr.counters["frames_rejected"]), "poll_budget_exhausted":
+            int(tr.counters["poll_budget_exhausted"]), "watchdog_trips": int(d.counters["watchdog_trips"]),
             "violations": tries - sum(1 for x in lat if x <= d.wall_period_s)}
 
 

@@ -113,13 +113,15 @@ class _MocapDiff:
 
 
 MAX_DATAGRAMS_PER_POLL = 4096  # a flood cannot hold the loop: at most this many datagrams ...
-POLL_BUDGET_S = 0.005  # ... or this long per poll; the rest waits for the next cycle (their arrival time is kept)
+POLL_BUDGET_S = 0.005  # ... or this much of the loop thread's CPU time per poll; the rest waits for the next cycle
+# (their arrival time is kept). CPU time, not wall time: the budget bounds the work a flood costs, and a loop
+# thread preempted by another process must not leave the operator's DISARM behind one datagram it already read
 RESYNC_S = 1.0  # [s] after this long without an accepted state, a backwards time_usec is taken (source restart)
 PLANAR_LIMITS = {"z": 10.0, "vz": 5.0, "tilt": 0.2, "roll_pitch_rate": 5.0}  # [m, m/s, rad, rad/s] 3-DOF sanity
 MAX_COMMANDS_PER_POLL = 8  # COMMAND_LONGs acted on per poll; more are dropped and counted (never a DISARM)
 MAX_QUEUED_STATES = 64  # states kept between two polls (the newest is flown); older ones are dropped
 MAX_FRAMES_PER_DATAGRAM = 64  # frames decoded from one datagram; the rest of it is dropped and counted
-MAX_CANDIDATES_PER_DATAGRAM = 256  # header checks per datagram (each O(1)); junk past that is dropped unread
+MAX_SKIPS_PER_DATAGRAM = 8  # bytes-that-are-not-a-frame skipped per datagram; junk past that is dropped unread
 SIGNING_WINDOW = 6000 * 1000  # [10 µs] a new signing stream may be at most 1 minute behind our clock
 _SIGNING_EPOCH = 1420070400.0  # MAVLink 2 signing timestamps: 10 µs units since 2015-01-01 00:00 UTC
 
@@ -466,11 +468,11 @@ class _UdpEndpoint:
         datagrams cost one system call each and nothing else: a flood of them is drained at the kernel's pace."""
         if self._mmsg is not None:
             return self._recv_batch(max_n, t_end)
-        sock, buf, monotonic = self.sock, self._buf, time.monotonic
+        sock, buf = self.sock, self._buf
         anc_size = self.socket_mod.CMSG_SPACE(16) if self.kernel_stamps else 0
         n = 0
         while n < max_n:
-            if n and monotonic() > t_end:
+            if n and time.thread_time() > t_end:
                 return None, n, n, True
             try:
                 size, anc, _flags, addr = sock.recvmsg_into((buf,), anc_size)
@@ -491,7 +493,7 @@ class _UdpEndpoint:
                 self.too_long += 1
             if n >= max_n:
                 return None, empty, n, False
-            if n and time.monotonic() > t_end:
+            if n and time.thread_time() > t_end:
                 return None, empty, n, True
             count, full = self._mmsg.read(max_n - n, self.kernel_stamps)
             if not count:
@@ -651,10 +653,10 @@ class MavlinkTransport(Transport):
         return self._queued_commands > 0
 
     def _drain(self, max_datagrams: int, budget_s: float, count_budget: bool = True) -> None:
-        t_end = time.monotonic() + budget_s
+        t_end = time.thread_time() + budget_s  # the loop thread's CPU time (see POLL_BUDGET_S)
         k = handled = 0  # datagrams read from the socket / datagrams parsed (a batch's leftovers are read already)
         while k < max_datagrams:
-            if handled and time.monotonic() > t_end:
+            if handled and time.thread_time() > t_end:
                 if count_budget:
                     self.count("poll_budget_exhausted")
                 break
@@ -716,17 +718,20 @@ class MavlinkTransport(Transport):
         """Every message of one datagram that the link acts on, each frame found by its header and parsed on its
         own.
 
-        A datagram is normally whole frames back to back. Frames of messages the link does not act on (HEARTBEAT
-        and the rest) are passed over on their header alone, never decoded. Bytes that cannot start a frame (a
-        stray magic byte or a truncated frame in front of a real one, or junk) are skipped to the next magic byte,
-        so they never swallow a genuine DISARM behind them. With a key, a command (or, with sign_state, a state)
-        whose signature does not check out on its raw bytes is rejected before it is decoded. Work per datagram is
-        bounded: at most MAX_CANDIDATES_PER_DATAGRAM header checks and MAX_FRAMES_PER_DATAGRAM decoded frames."""
+        A MAVLink datagram is whole frames back to back from its first byte: one that does not start with a magic
+        byte is not MAVLink and is dropped unread (random datagrams, O(1) each). Frames of messages the link does
+        not act on (HEARTBEAT and the rest) are passed over on their header alone, never decoded. Bytes that cannot
+        start a frame (a stray magic byte or a truncated frame in front of a real one) are skipped to the next magic
+        byte, so they never swallow a genuine DISARM behind them, at most MAX_SKIPS_PER_DATAGRAM times. With a key,
+        a command (or, with sign_state, a state) whose signature does not check out on its raw bytes is rejected
+        before it is decoded. At most MAX_FRAMES_PER_DATAGRAM frames are decoded."""
         out: list = []
-        i, n, frames, junk = 0, len(data), 0, False
-        for _ in range(MAX_CANDIDATES_PER_DATAGRAM):
-            if i >= n:
-                break
+        n = len(data)
+        if not data or data[0] not in (0xFD, 0xFE):
+            self.count("frames_rejected", "datagram does not start with a MAVLink frame")
+            return out
+        i, frames, skips = 0, 0, 0
+        while i < n:
             size, msgid = self._frame_at(data, i)
             if size and msgid in self._wanted_ids:
                 msgs = self._decode_frame(data[i:i + size], msgid)
@@ -738,18 +743,16 @@ class MavlinkTransport(Transport):
                         self.count("frames_rejected", f"datagram holds more than {MAX_FRAMES_PER_DATAGRAM} frames")
                         return out
                     continue
-            if not size:
-                junk = True
+            elif size:  # a frame the link does not act on: passed over (to the next magic byte, as for junk)
+                pass
+            else:
+                skips += 1
+                if skips > MAX_SKIPS_PER_DATAGRAM:
+                    self.count("frames_rejected", "datagram: too much that is not a frame")
+                    return out
             nxt = [k for k in (data.find(b"\xfd", i + 1), data.find(b"\xfe", i + 1)) if k >= 0]
-            if not nxt:
-                i = n
-                break
-            i = min(nxt)
-        else:
-            if i < n:
-                self.count("frames_rejected", "datagram: too much that is not a frame")
-                return out
-        if junk:
+            i = min(nxt) if nxt else n
+        if skips:
             self.count("frames_rejected", "datagram: bytes that are not a frame (skipped)")
         return out
 
