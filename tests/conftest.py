@@ -25,7 +25,24 @@ def require(module: str):
     return pytest.importorskip(module)
 
 
+# Not in `make test-quick` (pytest -m "not slow"): whole files that train, compile, export, fly long real-time
+# missions or build firmware, and the named tests elsewhere that train. Everything else is the quick set.
+SLOW_FILES = ("train/", "export/", "twin/", "sim/", "tasks/", "hil/test_harness.py", "links/test_link_attacks.py",
+              "test_models.py", "test_mutants.py")
+SLOW_TESTS = ("test_cli.py::test_bench_train_times_methods_against_the_bare_reference_and_profiles",
+              "test_cli.py::test_resume_honours_no_compile", "test_cli.py::test_init_fine_tunes_a_checkpoint",
+              "test_cli.py::test_resume_and_init_keep_the_task_parameters", "test_cli.py::test_scripted_demo_runs",
+              "test_cli.py::test_bench_sim_writes_json", "test_cli.py::test_bench_env_writes_json",
+              "test_architecture.py::test_a_new_task_is_one_description")
+
+
 def pytest_collection_modifyitems(config, items):
+    slow = pytest.mark.slow
+    for item in items:
+        rel = Path(str(item.fspath)).resolve().relative_to(Path(__file__).resolve().parent).as_posix()
+        node = f"{rel}::{item.name}"
+        if rel.startswith(SLOW_FILES) or node.startswith(SLOW_TESTS):
+            item.add_marker(slow)
     if torch.cuda.is_available():
         return
     skip = pytest.mark.skip(reason="needs a CUDA device")

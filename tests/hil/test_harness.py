@@ -36,7 +36,7 @@ def test_harness_flies_and_every_fault_ends_safe(link):
     # lateness (wall clock, scaled) is allowed on top; on a quiet machine it is a few ms.
     stall_s = r["loop_lateness_us"]["max"] * 1e-6 * r["time_scale"]
     for f in r["faults"]:
-        assert f["ended_safe"] and f["recovered"], f
+        assert f["ended_safe"] and f["recovered"], json.dumps({"fault": f, "stall_s": stall_s, "log": r["log"]})
         assert f["time_to_safe_s"] <= TIME_TO_SAFE_S + stall_s, (f, stall_s)
     assert r["frames_rejected"] > 0  # the corrupted frames
     assert r["latency_us"]["p50"] is not None and r["metrics"]["phases"][0]["task"] == "docking"
@@ -71,13 +71,15 @@ def test_harness_delay_goes_safe_on_the_source_clock_and_a_stuck_valve_is_flown_
     faults = [parse_fault("delay:6:3:1.0"), parse_fault("stuck_thruster:16:2:2")]
     r = run_hil(FP, "mavlink", "sim", mission, faults, seed=0, time_scale=4.0, echo=lambda *_: None)
     delay, stuck = r["faults"]
-    # states 1 s late carry their source stamps: the daemon sees them age past 3 periods and goes all-off
+    # states 1 s late carry their source stamps: the daemon sees them age past 3 periods and goes all-off (later by
+    # the loop's own measured stall on a loaded machine, as above)
+    stall_s = r["loop_lateness_us"]["max"] * 1e-6 * r["time_scale"]
     assert delay["ended_safe"] and delay["recovered"], delay
-    assert delay["time_to_safe_s"] <= DELAY_TO_SAFE_S, delay
+    assert delay["time_to_safe_s"] <= DELAY_TO_SAFE_S + stall_s, (delay, stall_s)
     assert r["daemon"]["counters"].get("old_state_cycles", 0) + r["daemon"]["counters"].get("stale_cycles", 0) > 0
     # a valve stuck open cannot be switched off: the loop flies against it and docks again afterwards
-    assert stuck["ended_safe"] and stuck["max_speed_mps"] < 1.0, stuck
-    assert stuck["recovered"] and stuck["goal_error_after_m"] <= 0.15, stuck
+    assert stuck["ended_safe"] and stuck["max_speed_mps"] < 1.0, json.dumps(stuck)
+    assert stuck["recovered"] and stuck["goal_error_after_m"] <= 0.15, json.dumps({"fault": stuck, "log": r["log"]})
     assert r["daemon"]["mission_complete"]
 
 
