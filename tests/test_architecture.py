@@ -80,6 +80,55 @@ def test_imports_point_down_the_layers():
     assert not bad, "upward imports:\n" + "\n".join(bad)
 
 
+def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """The strongly connected components of more than one node (Tarjan), each sorted."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on: set[str] = set()
+    out: list[list[str]] = []
+
+    def visit(v: str) -> None:
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on.add(v)
+        for w in graph.get(v, ()):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = []
+            while True:
+                w = stack.pop()
+                on.discard(w)
+                comp.append(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                out.append(sorted(comp))
+
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    return out
+
+
+def test_no_import_cycle_between_modules_or_packages():
+    """No two modules import each other (also through others, also inside functions), and no two packages do
+    (hil and the twin leaned on each other through the twin's plant; train.precision and train.hypernet)."""
+    modules = _modules()
+    graph = {n: {i for _, i in _imports(p, n) if i in modules and i != n} for n, p in modules.items()}
+    assert not _cycles(graph), f"module import cycles: {_cycles(graph)}"
+    top = {n: ".".join(n.split(".")[:2]) for n in modules}
+    packages: dict[str, set[str]] = {}
+    for n, deps in graph.items():
+        packages.setdefault(top[n], set()).update(top[d] for d in deps if top[d] != top[n])
+    assert not _cycles(packages), f"package import cycles: {_cycles(packages)}"
+    assert _cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]  # the checker can fail
+
+
 def test_every_module_has_a_layer_and_the_checker_sees_imports():
     modules = _modules()
     assert all(isinstance(layer(m), int) for m in modules)

@@ -80,8 +80,6 @@ def networks(model: nn.Module) -> list[nn.Module]:
 
 def configure(model: nn.Module, precision: str, device: str | torch.device, compile: bool) -> None:
     """Set the precision of ``model``'s networks and compile them (in place; parameters untouched)."""
-    from hypergnc.train.hypernet import HyperMLP
-
     device_type = torch.device(device).type
     bf16 = precision == "bf16"
     if compile:
@@ -93,7 +91,7 @@ def configure(model: nn.Module, precision: str, device: str | torch.device, comp
             if hasattr(dynamo_config, name):
                 setattr(dynamo_config, name, max(getattr(dynamo_config, name), 64))
     for net in networks(model):
-        if isinstance(net, HyperMLP):
+        if hasattr(net, "mixed_forward"):  # a HyperMLP (train/hypernet.py, which imports this module's autocast)
             net.set_precision(device_type, bf16)
             forward = net.mixed_forward
         elif isinstance(net, nn.Sequential):

@@ -67,7 +67,7 @@ class TwinEnv(gym.Env):
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
-        from hypergnc.hil.plant import TwinPlant
+        from hypergnc.twin.plant import TwinPlant
 
         rng = self.np_random
         plant = TwinPlant(self.robot.name, int(rng.integers(1 << 31)), self.randomize, self.dt)

@@ -142,11 +142,11 @@ def run_task(bundle: str | Path, task: str, episodes: int = 4, seed: int = 0, re
 def run_mission(bundle: str | Path, phases_raw: list[dict] | None, seed: int = 0, randomize: bool = True,
                 record: bool = False, echo=print) -> dict:
     """A mission on one twin: per-phase final errors, as ``hypergnc demo`` reports them."""
-    from hypergnc.hil.plant import TwinPlant
     from hypergnc.randomization import bundle_randomization
     from hypergnc.runtime import Policy
     from hypergnc.runtime.mission import MissionRunner, default_mission, parse_phases
     from hypergnc.runtime.observation import RobotState
+    from hypergnc.twin.plant import TwinPlant
 
     policy = Policy.load(bundle)
     spec = policy.spec
