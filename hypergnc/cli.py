@@ -650,8 +650,8 @@ def _default_bundle(bundle):
               help="Nominal robot (default: randomized as the policy was trained, from its spec).")
 @click.option("--json", "json_path", type=click.Path(dir_okay=False), help="Write the report as JSON.")
 @click.option("--log", "log_path", type=click.Path(dir_okay=False),
-              help="Flight log of the daemon: FILE.mcap (state, command, mission, timing, events; `hypergnc plot` "
-                   "draws it) or a CSV.")
+              help="Flight log of the daemon: FILE.mcap (a ROS 2 bag: state, command, goal, cycle, timing, events; "
+                   "`hypergnc plot` draws it) or a CSV.")
 @click.option("--events/--no-events", "show_log", default=True, show_default=True,
               help="Print the daemon's event log.")
 @click.option("--allow-unvalidated", is_flag=True,
@@ -754,8 +754,9 @@ def plot_cmd(log, out_dir) -> None:
               help="Fly tasks that the bundle marks as not validated (they failed `hypergnc eval`).")
 @click.option("--duration", type=click.FloatRange(min=0), help="Stop after this many seconds (default: run on).")
 @click.option("--log", "log_path", type=click.Path(dir_okay=False),
-              help="Flight log, one record per cycle: FILE.mcap (state, command, mission, timing, events; Foxglove "
-                   "and PlotJuggler open it, `hypergnc plot` draws it; never overwritten) or a CSV (appended).")
+              help="Flight log, one record per cycle: FILE.mcap (a ROS 2 bag: state, command, goal, cycle, timing, "
+                   "events; rosbags, ros2 bag, Foxglove and PlotJuggler open it, `hypergnc plot` draws it; never "
+                   "overwritten) or a CSV (appended).")
 @click.option("--json", "json_path", type=click.Path(dir_okay=False), help="Write the final report as JSON.")
 def run_cmd(bundle, mavlink_url, can_channel, can_interface, ros2, domain, namespace, mission_file, rate_hz,
             stale_periods, key_file, system_id, component_id, ground_systems, sign_state, signing_state, new_key,

@@ -346,7 +346,7 @@ class Daemon:
                              "task": m.task, "armed": self.armed, "safe": reason, "latency_us": latency,
                              "command": cmd, "state": self.state, "fresh": reason is None and self.armed,
                              "embedding": self.embedding, "goal": self.runner.current_goal(),
-                             "obstacles": m.obstacles})
+                             "goal_att": self.runner.current_goal_att(), "obstacles": m.obstacles})
         return cmd
 
     # ------------------------------------------------------------------ loop
@@ -368,12 +368,7 @@ class Daemon:
 
     def run(self, duration_s: float | None = None, cycles: int | None = None) -> dict:
         """Run until stop(), ``duration_s`` of wall time, or ``cycles`` cycles; always ends with all-off."""
-        if self.cfg.log_path:
-            # Never truncated: a restart must not wipe the log of the run before it (often the one that needs
-            # reading): a CSV is appended to, an MCAP log goes to the next free name.
-            self._log = open_log(self.cfg.log_path, {"robot": self.spec.robot, "policy": self.policy.describe(),
-                                                     "rate_hz": f"{1.0 / self.period_s:g}"})
-            self.log_path = str(self._log.path)
+        self.open_log()
         sd_notify("READY=1")
         watchdog = threading.Thread(target=self._watchdog, name="hgnc-watchdog", daemon=True)
         t0 = time.monotonic()
@@ -429,10 +424,23 @@ class Daemon:
             except Exception as exc:  # noqa: BLE001 - report, the process is ending anyway
                 self._note(f"shutdown: could not send all-off ({exc})")
             watchdog.join(timeout=1.0)
-            if self._log is not None:
-                self._log.close()
-                self._log = None
+            self.close_log()
         return self.report()
+
+    def open_log(self) -> None:
+        """Start the flight log of ``cfg.log_path`` (``run`` does; a test driving ``cycle`` itself may)."""
+        if self.cfg.log_path and self._log is None:
+            # Never truncated: a restart must not wipe the log of the run before it (often the one that needs
+            # reading): a CSV is appended to, an MCAP log goes to the next free name.
+            self._log = open_log(self.cfg.log_path, {"robot": self.spec.robot, "policy": self.policy.describe(),
+                                                     "rate_hz": f"{1.0 / self.period_s:g}"},
+                                 dims=2 if self.spec.dof == 3 else 3)
+            self.log_path = str(self._log.path)
+
+    def close_log(self) -> None:
+        if self._log is not None:
+            self._log.close()
+            self._log = None
 
     def report(self) -> dict:
         return {

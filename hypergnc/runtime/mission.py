@@ -325,3 +325,10 @@ class MissionRunner:
         if self.info.goal_sequence and m.goals:
             return np.asarray(m.goals[min(m.goal_index, len(m.goals) - 1)][0])
         return None if m.goal_pos_w is None else np.asarray(m.goal_pos_w)
+
+    def current_goal_att(self):
+        """The attitude of the goal flown now (quaternion or yaw), or None where the goal has none."""
+        m = self.mission
+        if self.info.goal_sequence and m.goals:
+            return m.goals[min(m.goal_index, len(m.goals) - 1)][1]
+        return m.goal_att

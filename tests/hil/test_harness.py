@@ -137,34 +137,37 @@ def _mission_file(tmp_path):
     return path
 
 
-def test_hil_flight_log_is_mcap_with_state_command_and_events_and_plots(tmp_path):
-    """`hil --log F.mcap`: the mcap library reads state, command, mission, timing and event channels with their
-    JSON schemas; a second flight to the same name keeps the first; `hypergnc plot` draws the four PNGs."""
-    from mcap.reader import make_reader
+def test_hil_flight_log_is_a_ros2_bag_with_every_topic_and_plots(tmp_path):
+    """`hil --log F.mcap`: a ROS 2 bag (profile ros2, CDR) that rosbags reads on every topic, a cycle record per
+    daemon cycle and the daemon's events on /rosout; a second flight to the same name keeps the first; `hypergnc
+    plot` draws the four PNGs. (tests/runtime/test_flightlog.py checks the values against the flown ones.)"""
+    require("rosbags")
+    from rosbags.highlevel import AnyReader
 
     from hypergnc.hil.harness import run_hil
     from hypergnc.logplot import plot_log
+    from hypergnc.runtime.flightlog import TOPICS
 
     log = tmp_path / "flight.mcap"
     phases = [{"task": "docking", "goal": [0.3, 0.2], "goal_att": 0.0, "duration_s": 3.0},
               {"task": "point_navigation", "goal": [0.0, 0.0], "duration_s": 2.0}]
     r = run_hil(FP, "can", "sim", phases, [], time_scale=4.0, echo=lambda *_: None, log_path=str(log))
     assert r["daemon"]["log_path"] == str(log)
-    with open(log, "rb") as fh:
-        reader = make_reader(fh)
-        summary = reader.get_summary()
-        topics = {c.topic for c in summary.channels.values()}
-        counts = {summary.channels[k].topic: v for k, v in summary.statistics.channel_message_counts.items()}
-        schemas = {s.name: s.encoding for s in summary.schemas.values()}
-        msgs = [(c.topic, json.loads(m.data)) for _, c, m in reader.iter_messages()]
-    assert {"/hypergnc/state", "/hypergnc/command", "/hypergnc/mission", "/hypergnc/events",
-            "/hypergnc/timing"} <= topics and set(schemas.values()) == {"jsonschema"}
-    assert counts["/hypergnc/command"] >= 20 and counts["/hypergnc/state"] >= 20
-    events = [m["event"] for t, m in msgs if t == "/hypergnc/events"]
+    with AnyReader([log]) as reader:
+        types = {c.topic: c.msgtype for c in reader.connections}
+        msgs = [(c.topic, reader.deserialize(raw, c.msgtype)) for c, _, raw in reader.messages()]
+    counts = {t: sum(1 for tt, _ in msgs if tt == t) for t in types}
+    assert types == TOPICS and all(counts.values()), counts
+    cycles = [m for t, m in msgs if t == "/hypergnc/cycle"]
+    assert len(cycles) == counts["/hypergnc/command"] == r["daemon"]["cycles"] >= 20
+    assert counts["/hypergnc/state"] >= 20 and counts["/hypergnc/timing"] >= 20
+    events = [m.msg for t, m in msgs if t == "/rosout"]
+    assert events == [e["event"] for e in r["daemon"]["events"]]
     assert "armed" in events and any(e.startswith("phase 2/2: point_navigation") for e in events)
-    flown = [m for t, m in msgs if t == "/hypergnc/command" and m["safe"] is None and m["armed"]]
-    assert flown and all(len(m["command"]) == 8 for m in flown)
-    assert {m["task"] for t, m in msgs if t == "/hypergnc/mission"} == {"docking", "point_navigation"}
+    commands = [m.data for t, m in msgs if t == "/hypergnc/command"]  # one per cycle, in the cycles' order
+    flown = [cmd for c, cmd in zip(cycles, commands) if c.armed and not c.safe]
+    assert flown and all(len(cmd) == 8 for cmd in flown) and any(cmd.any() for cmd in flown)
+    assert {c.task for c in cycles} == {"docking", "point_navigation"}
     r2 = run_hil(FP, "can", "sim", phases[:1], [], time_scale=4.0, echo=lambda *_: None, log_path=str(log))
     assert r2["daemon"]["log_path"] == str(tmp_path / "flight.1.mcap") and log.stat().st_size > 0
     pngs = plot_log(log, tmp_path / "plots")
