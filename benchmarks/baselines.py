@@ -171,8 +171,11 @@ def report(args) -> None:
             w = rd / "wall_s.json"
             if w.exists():
                 walls.append(json.loads(w.read_text())["process_s"])
-            sc = _scalars(rd, ("perf/rollout_s", "perf/update_s"))
-            per_it = [a + b for (_, a), (_, b) in zip(sc.get("perf/rollout_s", []), sc.get("perf/update_s", []))]
+            # the rsl_rl tag names, or those runs of earlier versions wrote
+            sc = _scalars(rd, ("Perf/collection_time", "Perf/learning_time", "perf/rollout_s", "perf/update_s"))
+            rollout = sc.get("Perf/collection_time") or sc.get("perf/rollout_s", [])
+            update = sc.get("Perf/learning_time") or sc.get("perf/update_s", [])
+            per_it = [a + b for (_, a), (_, b) in zip(rollout, update)]
             # median iteration time x iterations: robust to other work on the machine during a few iterations
             train_s.append(statistics.median(per_it) * meta["iterations"] if per_it else float("nan"))
         row["wall_s"] = statistics.fmean(walls) if walls else None

@@ -105,7 +105,7 @@ def report(args) -> None:
                 ax.plot([x for x, _ in xs], [y for _, y in xs], label=n)
                 ax.set_title(f"return: {task}")
                 ax.set_xlabel("iteration")
-            lr = s.get("train/learning_rate", [])
+            lr = s.get("Loss/learning_rate") or s.get("train/learning_rate", [])  # rsl_rl's tag, or the earlier one
             axes[-1].plot([x for x, _ in lr], [y for _, y in lr], label=n)
             axes[-1].set_yscale("log")
             axes[-1].set_title("adaptive learning rate")

@@ -197,6 +197,10 @@ def run_train(robot: str, method: str, task: str | None, num_envs: int | None, i
             progress.close()
             click.echo(f"stopped at iteration {runner.iteration}; continue with --resume --run-dir {run_path}")
         sys.exit(130)
+    except TrainError as exc:  # e.g. -o logger=neptune without its credentials
+        raise click.ClickException(str(exc)) from None
+    finally:
+        runner.close_writer()
     if progress is None:
         return
     progress.close()

@@ -88,11 +88,19 @@ class TrainCfg:
     precision: str = "auto"
     """'fp32', 'bf16' (hidden layers and generators under bf16 autocast; output layers, distributions, losses,
     normalizers and optimizer in fp32) or 'auto' (bf16 where the CPU/GPU has native bf16 matrix units)."""
+    logger: str = "tensorboard"
+    """Where the training scalars go, through rsl_rl's writers: 'tensorboard' (the run's tensorboard/ folder),
+    'wandb' or 'neptune' (rsl_rl's WandbLogWriter / NeptuneLogWriter: the same TensorBoard folder and a W&B or
+    Neptune run named after the run folder, project ``logger_project``). Without a network: ``WANDB_MODE=offline``
+    writes the W&B run under the run folder (``wandb sync`` uploads it later). Tags follow rsl_rl's
+    (``Loss/*``, ``Perf/*``, ``Train/mean_reward``; the env's keys that hold a '/' as they are)."""
+    logger_project: str = "hypergnc"
     env: EnvCfg = field(default_factory=EnvCfg)
     ppo: PPOCfg = field(default_factory=PPOCfg)
     model: ModelCfg = field(default_factory=ModelCfg)
 
 
+LOGGERS = ("tensorboard", "wandb", "neptune")
 # method -> (actor kind, critic kind, actor extra obs groups, critic extra groups, algorithm)
 METHODS: dict[str, dict] = {
     "hypergnc": dict(actor="hyper", critic="mlp", actor_obs=[], critic_obs=["embedding"], alg="ppo"),

@@ -23,7 +23,7 @@ import torch
 
 from hypergnc.envs import MultiTaskEnv
 from hypergnc.train.checkpoint import CHECKPOINT_VERSION, TrainError, checkpoint_task_cfgs, load_checkpoint  # noqa: F401 - the checkpoint names, re-exported for callers of old
-from hypergnc.train.config import METHODS, PAPER_PARAMETERS, TrainCfg, load_yaml, rsl_rl_cfg, to_yaml
+from hypergnc.train.config import LOGGERS, METHODS, PAPER_PARAMETERS, TrainCfg, load_yaml, rsl_rl_cfg, to_yaml
 from hypergnc.train.models import count_parameters
 
 PROBE_SEED = 20_000  # the probe's episodes (hypergnc eval flies seeds 10,000 + s)
@@ -104,6 +104,19 @@ def _check_probe(cfg: TrainCfg) -> None:
         raise TrainError(f"probe_tasks: unknown task(s) {', '.join(unknown)}; known: {', '.join(TASKS)}")
 
 
+def _check_logger(cfg: TrainCfg) -> None:
+    """The logger named, and its package, checked before the env is built (not after minutes of setup)."""
+    if cfg.logger not in LOGGERS:
+        raise TrainError(f"logger must be one of {', '.join(LOGGERS)}; got {cfg.logger!r}")
+    module = _EXTRAS.get(cfg.logger, (None,))[0]
+    if module is not None:
+        try:
+            __import__(module)
+        except ImportError:
+            raise TrainError(f"-o logger={cfg.logger} needs the {module} package: "
+                             f"pip install 'hypergnc[{cfg.logger}]'") from None
+
+
 class Runner:
     def __init__(self, cfg: TrainCfg, run_dir: str | Path | None = None, device: str = "cpu",
                  quiet: bool = False) -> None:
@@ -123,6 +136,7 @@ class Runner:
         torch.manual_seed(seed)
         cfg.env.seed = seed
         _check_probe(cfg)
+        _check_logger(cfg)
         if cfg.env.robot != cfg.robot:  # both say which robot: they must agree (no silent override)
             raise TrainError(f"env.robot is {cfg.env.robot!r} but robot is {cfg.robot!r}: set the robot with --robot "
                              "(it sets both)")
@@ -241,13 +255,26 @@ class Runner:
     def _open_writer(self):
         if self.run_dir is None or self.rank != 0 or self.writer is not None:
             return
+        log_dir = self.run_dir / "tensorboard"
+        if self.cfg.logger != "tensorboard":
+            self.writer = open_service_writer(self.cfg.logger, log_dir, self.run_dir, self.cfg.logger_project)
+            self.writer.store_config(self.cfg.env, self.train_cfg)
+            return
         try:
             from torch.utils.tensorboard import SummaryWriter
         except ImportError:  # tensorboard not installed: train without logs
             return
-        log_dir = self.run_dir / "tensorboard"
         _wait_past_event_files(log_dir)
         self.writer = SummaryWriter(log_dir=str(log_dir), purge_step=self.iteration + 1)
+
+    def close_writer(self) -> None:
+        """Finish the run's log: the W&B or Neptune run ends (TensorBoard files are complete after each flush)."""
+        if self.writer is not None:
+            stop = getattr(self.writer, "stop", None)
+            if stop is not None:
+                stop()
+            self.writer.close()
+            self.writer = None
 
     def learn(self, iterations: int | None = None, progress=None) -> list[dict]:
         """Train until iteration ``iterations`` (default cfg.iterations). Returns the per-iteration history."""
@@ -362,8 +389,13 @@ class Runner:
         if w is None:
             return
         it = r["iteration"]
+        # rsl_rl's tags where rsl_rl has the quantity (its Logger: Loss/<loss>, Loss/learning_rate, Perf/*,
+        # Train/mean_reward); keys holding a '/' as they are, as rsl_rl logs the env's extras
         for k, v in r["losses"].items():
-            w.add_scalar(f"loss/{k}", v, it)
+            w.add_scalar(f"Loss/{k}", v, it)
+        finite = [v for v in r["returns"].values() if not math.isnan(v)]
+        if finite:
+            w.add_scalar("Train/mean_reward", sum(finite) / len(finite), it)  # the mean of the tasks' returns
         for task, v in r["returns"].items():
             if not math.isnan(v):
                 w.add_scalar(f"return/{task}", v, it)
@@ -373,13 +405,44 @@ class Runner:
             w.add_scalar(k, v, it)
         for k, v in r.get("task_stats", {}).items():
             w.add_scalar(f"task/{k}", v, it)
-        w.add_scalar("perf/env_steps_per_s", r["env_steps_per_s"], it)
-        w.add_scalar("perf/rollout_s", r["rollout_s"], it)
-        w.add_scalar("perf/update_s", r["update_s"], it)
-        w.add_scalar("train/learning_rate", r["learning_rate"], it)
+        w.add_scalar("Perf/total_fps", r["env_steps_per_s"], it)
+        w.add_scalar("Perf/collection_time", r["rollout_s"], it)
+        w.add_scalar("Perf/learning_time", r["update_s"], it)
+        w.add_scalar("Loss/learning_rate", r["learning_rate"], it)
         for task, metrics in r.get("probe", {}).items():
             for m, v in metrics.items():
                 w.add_scalar(f"probe/{task}/{m}", v, it)
+
+
+# the tags this version writes, by the ones earlier versions wrote (readers of older runs look for both)
+OLD_TAGS = {"Perf/total_fps": "perf/env_steps_per_s", "Perf/collection_time": "perf/rollout_s",
+            "Perf/learning_time": "perf/update_s", "Loss/learning_rate": "train/learning_rate"}
+_EXTRAS = {"wandb": ("wandb", "WandbLogWriter"), "neptune": ("neptune", "NeptuneLogWriter")}
+
+
+def open_service_writer(logger: str, log_dir: Path, run_dir: Path, project: str):
+    """rsl_rl's writer for ``logger`` ('wandb' or 'neptune'): a TensorBoard SummaryWriter on ``log_dir`` that also
+    logs every scalar to the service. W&B keeps its files under ``run_dir`` (``WANDB_DIR`` unless set)."""
+    if logger not in _EXTRAS:
+        raise TrainError(f"a service logger is one of {', '.join(_EXTRAS)}; got {logger!r}")
+    _check_logger(types.SimpleNamespace(logger=logger))
+    import rsl_rl.utils as rsl_utils
+
+    cls = _EXTRAS[logger][1]
+
+    if logger == "wandb":
+        os.environ.setdefault("WANDB_DIR", str(run_dir))
+    log_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        writer = getattr(rsl_utils, cls)(log_dir=str(log_dir), project_name=project)
+    except KeyError as exc:  # rsl_rl's Neptune writer: a credential variable not set
+        raise TrainError(f"-o logger={logger}: {exc.args[0]}") from None
+    if logger == "wandb":
+        import wandb
+
+        if wandb.run is not None:  # rsl_rl names the run after its log folder, here always 'tensorboard'
+            wandb.run.name = run_dir.name
+    return writer
 
 
 def slim_checkpoint(src: str | Path, dst: str | Path) -> Path:

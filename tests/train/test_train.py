@@ -200,7 +200,7 @@ def test_resume_gives_identical_parameters(tmp_path, monkeypatch):
     resumed.writer.flush()
     log = EventAccumulator(str(tmp_path / "b" / "tensorboard"), size_guidance={"scalars": 0})
     log.Reload()
-    assert [e.step for e in log.Scalars("loss/value")] == [1, 2, 3, 4]
+    assert [e.step for e in log.Scalars("Loss/value")] == [1, 2, 3, 4]
 
 
 def test_resume_with_a_changed_config_trains_with_the_new_config(tmp_path):
