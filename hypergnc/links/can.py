@@ -1,6 +1,9 @@
 """CAN link: the hypergnc DBC (``hypergnc/links/hypergnc.dbc``), its CRC-8, the frame codec, the control loop's end.
 
-Frames (classic CAN, 8 bytes, little-endian; the DBC is the reference, ``cantools`` reads it):
+Frames (classic CAN, 8 bytes, little-endian). The DBC is the codec: every field is packed and unpacked by
+``cantools`` from ``hypergnc.dbc`` (bit positions, widths, sign, factors); the rounding and range rules, the CRC and
+the authenticators stay here. ``firmware_ref/thruster_board.c`` is written by hand from the same DBC, and the tests
+hold the two to the same bytes, frame for frame:
 
 - ``HGNC_THRUSTER_CMD`` 0x100 (control loop → board): mode 0 = valve mask, 1 = duty 0-3, 2 = duty 4-7 (a duty
   command is both halves with the same sequence number), ``seq``, ``ttl`` (10 ms units), ``crc``.
@@ -26,7 +29,6 @@ in Python (``BoardEmulator``, the same as ``firmware_ref/thruster_board.c``) and
 from __future__ import annotations
 
 import math
-import struct
 import threading
 import time
 from dataclasses import dataclass
@@ -65,9 +67,9 @@ STATE_IDS = (ID_STATE_POS, ID_STATE_ATT, ID_STATE_VEL, ID_STATE_RATE)
 MODE_VALVES, MODE_DUTY_LO, MODE_DUTY_HI = 0, 1, 2
 BOARD_SAFE, BOARD_ACTIVE, BOARD_EXPIRED, BOARD_REJECTED = 0, 1, 2, 3
 CMD_ARM, CMD_DISARM, CMD_SET_MISSION = 1, 2, 3
-POS_SCALE, QUAT_SCALE, VEL_SCALE, RATE_SCALE = 0.0002, 1.0 / 32767.0, 0.0005, 0.001
-EMB_SCALE = 0.004
-TTL_UNIT_MS = 10
+TTL_UNIT_MS = 10  # the DBC's factor of ttl (tests/links/test_can.py checks they agree)
+_STATE_SIGNALS = {ID_STATE_POS: ("x", "y", "z"), ID_STATE_ATT: ("qx", "qy", "qz"), ID_STATE_VEL: ("vx", "vy", "vz"),
+                  ID_STATE_RATE: ("wx", "wy", "wz")}
 
 
 class FrameError(ValueError):
@@ -114,6 +116,49 @@ def check(can_id: int, data: bytes) -> bytes:
     return bytes(data[:7])
 
 
+# ---------------------------------------------------------------------------------------------- DBC (cantools)
+def load_dbc():
+    import cantools
+
+    return cantools.database.load_file(str(DBC_PATH))
+
+
+_MESSAGES: dict = {}
+
+
+def _message(can_id: int):
+    """The DBC's message for ``can_id`` (cantools), loaded once."""
+    if not _MESSAGES:
+        _MESSAGES.update({m.frame_id: m for m in load_dbc().messages})
+    return _MESSAGES[can_id]
+
+
+def _factor(can_id: int, signal: str) -> float:
+    """The DBC's factor (physical value per raw count) of a signal."""
+    return _message(can_id).get_signal_by_name(signal).scale
+
+
+def _pack(can_id: int, raw: dict) -> bytes:
+    """The 8-byte frame of the integer signal values ``raw``, laid out by the DBC (bit positions, widths, byte
+    order, sign), sealed with the CRC. The range and rounding rules stay in the encoders: a value is checked and
+    quantized before it gets here."""
+    data = _message(can_id).encode({**raw, "crc": 0}, scaling=False, strict=False)
+    return seal(can_id, bytes(data[:7]))
+
+
+def _unpack(can_id: int, data: bytes, scaling: bool = True) -> dict:
+    """The signals of a frame that passed ``check`` (length, CRC), decoded by the DBC: physical values (the raw
+    integer times the DBC's factor) or, ``scaling=False``, the raw integers. The CRC is not among them."""
+    import cantools
+
+    try:
+        out = _message(can_id).decode(bytes(data), scaling=scaling, decode_choices=False)
+    except cantools.database.DecodeError as exc:
+        raise FrameError(f"id 0x{can_id:03x}: {exc}") from None
+    out.pop("crc", None)
+    return out
+
+
 # ---------------------------------------------------------------------------------------------- thruster command
 def quantize_duty(values) -> list[int]:
     out = []
@@ -139,10 +184,12 @@ def encode_thruster_cmd(command, seq: int, ttl_ms: int, binary: bool) -> list[by
                 raise ValueError("valve command is not finite")
             if float(v) > 0.5:
                 mask |= 1 << i
-        return [seal(ID_THRUSTER_CMD, bytes((MODE_VALVES, seq, ttl, mask, 0, 0, 0)))]
+        return [_pack(ID_THRUSTER_CMD, {"mode": MODE_VALVES, "seq": seq, "ttl": ttl, "valve_mask": mask})]
     q = quantize_duty(cmd)
-    return [seal(ID_THRUSTER_CMD, bytes((MODE_DUTY_LO, seq, ttl, *q[:4]))),
-            seal(ID_THRUSTER_CMD, bytes((MODE_DUTY_HI, seq, ttl, *q[4:])))]
+    return [_pack(ID_THRUSTER_CMD, {"mode": MODE_DUTY_LO, "seq": seq, "ttl": ttl,
+                                    **{f"duty{i}": q[i] for i in range(4)}}),
+            _pack(ID_THRUSTER_CMD, {"mode": MODE_DUTY_HI, "seq": seq, "ttl": ttl,
+                                    **{f"duty{i}": q[i] for i in range(4, 8)}})]
 
 
 @dataclass
@@ -155,16 +202,22 @@ class ThrusterFrame:
 
 def decode_thruster_cmd(data: bytes) -> ThrusterFrame:
     p = check(ID_THRUSTER_CMD, data)
-    mode, seq, ttl = p[0], p[1], p[2]
+    if p[0] not in (MODE_VALVES, MODE_DUTY_LO, MODE_DUTY_HI):
+        raise FrameError(f"thruster command: unknown mode {p[0]}")
+    f = _unpack(ID_THRUSTER_CMD, data, scaling=False)
+    mode, seq, ttl = f["mode"], f["seq"], f["ttl"]
     if ttl == 0:
         raise FrameError("thruster command: time-to-live 0")
     if mode == MODE_VALVES:
-        if p[4] or p[5] or p[6]:
+        if p[4] or p[5] or p[6]:  # bytes no signal of the valve mode holds
             raise FrameError("thruster command: reserved bytes not zero")
-        return ThrusterFrame(mode, seq, ttl * TTL_UNIT_MS, tuple(float((p[3] >> i) & 1) for i in range(8)))
-    if mode in (MODE_DUTY_LO, MODE_DUTY_HI):
-        return ThrusterFrame(mode, seq, ttl * TTL_UNIT_MS, tuple(b / 255.0 for b in p[3:7]))
-    raise FrameError(f"thruster command: unknown mode {mode}")
+        mask = f["valve_mask"]
+        return ThrusterFrame(mode, seq, ttl * TTL_UNIT_MS, tuple(float((mask >> i) & 1) for i in range(8)))
+    # duty: raw / 255, the DBC's factor 1/255 taken as a quotient (its 17-digit decimal form would move 24 of the
+    # 256 values by one ulp, and full on would no longer be exactly 1.0)
+    first = 0 if mode == MODE_DUTY_LO else 4
+    full = round(1.0 / _factor(ID_THRUSTER_CMD, "duty0"))
+    return ThrusterFrame(mode, seq, ttl * TTL_UNIT_MS, tuple(f[f"duty{i}"] / full for i in range(first, first + 4)))
 
 
 # ---------------------------------------------------------------------------------------------- board status
@@ -179,16 +232,19 @@ class BoardStatus:
     counter: int
 
 
+_STATUS_FIELDS = ("outputs", "last_seq", "state", "rejected", "expired", "fault_mask", "counter")
+
+
 def encode_status(s: BoardStatus) -> bytes:
-    return seal(ID_BOARD_STATUS, bytes((s.outputs & 0xFF, s.last_seq & 0xFF, s.state & 0xFF, s.rejected & 0xFF,
-                                        s.expired & 0xFF, s.fault_mask & 0xFF, s.counter & 0xFF)))
+    return _pack(ID_BOARD_STATUS, {k: getattr(s, k) & 0xFF for k in _STATUS_FIELDS})
 
 
 def decode_status(data: bytes) -> BoardStatus:
-    p = check(ID_BOARD_STATUS, data)
-    if p[2] > BOARD_REJECTED:
-        raise FrameError(f"board status: unknown state {p[2]}")
-    return BoardStatus(*p)
+    check(ID_BOARD_STATUS, data)
+    f = _unpack(ID_BOARD_STATUS, data, scaling=False)
+    if f["state"] > BOARD_REJECTED:
+        raise FrameError(f"board status: unknown state {f['state']}")
+    return BoardStatus(*(f[k] for k in _STATUS_FIELDS))
 
 
 # ---------------------------------------------------------------------------------------------- state frames
@@ -209,35 +265,45 @@ def encode_state(pos, quat, lin_vel_w, ang_vel_b, seq: int) -> list[bytes]:
         q = -q
     seq &= 0xFF
     out = []
-    for can_id, vec, scale, name in ((ID_STATE_POS, pos, POS_SCALE, "position"), (ID_STATE_ATT, q[1:], QUAT_SCALE,
-                                     "attitude"), (ID_STATE_VEL, lin_vel_w, VEL_SCALE, "velocity"),
-                                     (ID_STATE_RATE, ang_vel_b, RATE_SCALE, "angular velocity")):
-        vals = [_i16(float(v), scale, name) for v in vec]
-        out.append((can_id, seal(can_id, struct.pack("<hhhB", *vals, seq))))
+    for can_id, vec, name in ((ID_STATE_POS, pos, "position"), (ID_STATE_ATT, q[1:], "attitude"),
+                              (ID_STATE_VEL, lin_vel_w, "velocity"), (ID_STATE_RATE, ang_vel_b, "angular velocity")):
+        names = _STATE_SIGNALS[can_id]
+        scale = _factor(can_id, names[0])
+        vec = list(vec)
+        if len(vec) != 3:
+            raise ValueError(f"state {name}: 3 values, got {len(vec)}")
+        raw = {k: _i16(float(v), scale, name) for k, v in zip(names, vec)}
+        out.append((can_id, _pack(can_id, {**raw, "seq": seq})))
     return out
 
 
 def decode_state_frame(can_id: int, data: bytes) -> tuple[int, np.ndarray]:
-    p = check(can_id, data)
-    x, y, z, seq = struct.unpack("<hhhB", p)
-    scale = {ID_STATE_POS: POS_SCALE, ID_STATE_ATT: QUAT_SCALE, ID_STATE_VEL: VEL_SCALE, ID_STATE_RATE: RATE_SCALE}
-    return seq, np.array([x, y, z], dtype=np.float64) * scale[can_id]
+    check(can_id, data)
+    f = _unpack(can_id, data)
+    return f["seq"], np.array([f[k] for k in _STATE_SIGNALS[can_id]], dtype=np.float64)
 
 
 # ---------------------------------------------------------------------------------------------- ground command
+_EMB_SIGNALS = ("e_pos", "e_att", "e_vel", "e_brake", "e_safe")
+
+
 def encode_command(command: int, embedding=(0, 0, 0, 0, 0), task: int = 255) -> bytes:
-    emb = [int(round(min(max(float(e), 0.0), 1.0) / EMB_SCALE)) for e in embedding]
-    return seal(ID_COMMAND, bytes((command, *emb, task & 0xFF)))
+    step = _factor(ID_COMMAND, "e_pos")
+    emb = [int(round(min(max(float(e), 0.0), 1.0) / step)) for e in embedding]
+    if len(emb) != 5 or not 0 <= command <= 0xFF:
+        raise ValueError(f"a ground command is a byte and 5 embedding numbers, got {command!r} and {len(emb)}")
+    return _pack(ID_COMMAND, {"command": command, **dict(zip(_EMB_SIGNALS, emb)), "task": task & 0xFF})
 
 
 def decode_command(data: bytes) -> tuple[int, tuple[float, ...], int]:
-    p = check(ID_COMMAND, data)
-    if p[0] not in (CMD_ARM, CMD_DISARM, CMD_SET_MISSION):
-        raise FrameError(f"ground command: unknown command {p[0]}")
-    emb = tuple(b * EMB_SCALE for b in p[1:6])
+    check(ID_COMMAND, data)
+    f = _unpack(ID_COMMAND, data)
+    if f["command"] not in (CMD_ARM, CMD_DISARM, CMD_SET_MISSION):
+        raise FrameError(f"ground command: unknown command {f['command']}")
+    emb = tuple(float(f[k]) for k in _EMB_SIGNALS)
     if any(e > 1.0 + 1e-9 for e in emb):
         raise FrameError("ground command: embedding value above 1")
-    return p[0], emb, p[6]
+    return f["command"], emb, f["task"]
 
 
 def command_mac(key: bytes, command_frame: bytes, counter: int, challenge: bytes) -> bytes:
@@ -254,12 +320,14 @@ def command_mac(key: bytes, command_frame: bytes, counter: int, challenge: bytes
 def encode_command_auth(key: bytes, command_frame: bytes, counter: int, challenge: bytes) -> bytes:
     if not 0 < counter <= 0xFFFFFF:
         raise ValueError(f"command counter {counter} outside 1..{0xFFFFFF} (rekey when it runs out)")
-    return seal(ID_COMMAND_AUTH, counter.to_bytes(3, "little") + command_mac(key, command_frame, counter, challenge))
+    mac = command_mac(key, command_frame, counter, challenge)  # the MAC's bytes in order: a little-endian signal
+    return _pack(ID_COMMAND_AUTH, {"counter": counter, "mac": int.from_bytes(mac, "little")})
 
 
 def decode_command_auth(data: bytes) -> tuple[int, bytes]:
-    p = check(ID_COMMAND_AUTH, data)
-    return int.from_bytes(p[:3], "little"), bytes(p[3:7])
+    check(ID_COMMAND_AUTH, data)
+    f = _unpack(ID_COMMAND_AUTH, data, scaling=False)
+    return f["counter"], f["mac"].to_bytes(4, "little")
 
 
 def _challenge_tag(key: bytes, nonce: bytes) -> bytes:
@@ -270,17 +338,23 @@ def _challenge_tag(key: bytes, nonce: bytes) -> bytes:
 
 
 def encode_challenge(key: bytes, nonce: bytes) -> bytes:
-    return seal(ID_CHALLENGE, bytes(nonce[:4]) + _challenge_tag(key, nonce))
+    nonce = bytes(nonce[:4])
+    if len(nonce) != 4:
+        raise ValueError("a challenge nonce is 4 bytes")
+    return _pack(ID_CHALLENGE, {"nonce": int.from_bytes(nonce, "little"),
+                                "tag": int.from_bytes(_challenge_tag(key, nonce), "little")})
 
 
 def decode_challenge(key: bytes, data: bytes) -> bytes:
     """The nonce of a genuine HGNC_CHALLENGE (FrameError for a bad CRC or a tag that is not the key's)."""
     import hmac
 
-    p = check(ID_CHALLENGE, data)
-    if not hmac.compare_digest(p[4:7], _challenge_tag(key, p[:4])):
+    check(ID_CHALLENGE, data)
+    f = _unpack(ID_CHALLENGE, data, scaling=False)
+    nonce, tag = f["nonce"].to_bytes(4, "little"), f["tag"].to_bytes(3, "little")
+    if not hmac.compare_digest(tag, _challenge_tag(key, nonce)):
         raise FrameError("challenge: tag does not match the key (forged)")
-    return p[:4]
+    return nonce
 
 
 class CommandCounter:
@@ -370,13 +444,6 @@ class GroundStation:
         for can_id, data in frames:
             _send(self.bus, can_id, data)
         return frames
-
-
-# ---------------------------------------------------------------------------------------------- DBC (cantools)
-def load_dbc():
-    import cantools
-
-    return cantools.database.load_file(str(DBC_PATH))
 
 
 # ---------------------------------------------------------------------------------------------- buses

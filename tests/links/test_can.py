@@ -76,6 +76,27 @@ def test_can_codec_round_trips_and_agrees_with_the_dbc():
         hcan.encode_state([10.0, 0, 0], [1, 0, 0, 0], [0, 0, 0], [0, 0, 0], 1)
 
 
+def test_the_python_codec_is_the_dbc(tmp_path, monkeypatch):
+    """The frames are laid out by hypergnc.dbc through cantools (the C board stays hand-written; the golden frames
+    above and tests/export/test_firmware.py hold the two to the same bytes): a DBC with the x and y signals swapped
+    swaps them in the frames written and read, and the ttl unit is the DBC's factor."""
+    assert hcan.TTL_UNIT_MS == hcan._factor(hcan.ID_THRUSTER_CMD, "ttl")
+    args = ([0.1, -0.2, 0.3], [1, 0, 0, 0], [0.01, 0.02, -0.03], [0.1, 0, -0.1], 5)
+    (_, pos), *_ = hcan.encode_state(*args)
+    text = hcan.DBC_PATH.read_text()
+    swapped = text.replace(" SG_ x : 0|16@1-", " SG_ x : 16|16@1-").replace(" SG_ y : 16|16@1-", " SG_ y : 0|16@1-")
+    assert swapped != text
+    (tmp_path / "swapped.dbc").write_text(swapped)
+    monkeypatch.setattr(hcan, "DBC_PATH", tmp_path / "swapped.dbc")
+    monkeypatch.setattr(hcan, "_MESSAGES", {})
+    (_, pos2), *_ = hcan.encode_state(*args)
+    assert pos2[:2] == pos[2:4] and pos2[2:4] == pos[:2] and pos2[4:7] == pos[4:7] and pos2[7] != pos[7]
+    seq, vec = hcan.decode_state_frame(hcan.ID_STATE_POS, pos2)
+    assert seq == 5 and np.allclose(vec, [0.1, -0.2, 0.3])
+    _, vec = hcan.decode_state_frame(hcan.ID_STATE_POS, hcan.seal(hcan.ID_STATE_POS, pos[:7]))
+    assert np.allclose(vec, [-0.2, 0.1, 0.3])  # the old layout read through the new DBC
+
+
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow,
                                                                   HealthCheck.function_scoped_fixture])
 @given(st.lists(st.tuples(st.sampled_from([0x100, 0x101, 0x120, 0x121, 0x122, 0x123, 0x130, 0x7FF]),
