@@ -414,9 +414,6 @@ class Runner:
                 w.add_scalar(f"probe/{task}/{m}", v, it)
 
 
-# the tags this version writes, by the ones earlier versions wrote (readers of older runs look for both)
-OLD_TAGS = {"Perf/total_fps": "perf/env_steps_per_s", "Perf/collection_time": "perf/rollout_s",
-            "Perf/learning_time": "perf/update_s", "Loss/learning_rate": "train/learning_rate"}
 _EXTRAS = {"wandb": ("wandb", "WandbLogWriter"), "neptune": ("neptune", "NeptuneLogWriter")}
 
 
