@@ -39,8 +39,8 @@ MUTANTS = {
         "the watchdog notes a stall but sends no all-off"),
     "signature_unchecked": (
         "hypergnc/links/mavlink.py",
-        "            ok, link_id, ts = verify_signature(self.key, buf)\n            if not ok:",
-        "            ok, link_id, ts = verify_signature(self.key, buf)\n            if False:",
+        "    return hmac.compare_digest(digest, bytes(msgbuf[-6:])), link_id, timestamp",
+        "    return True, link_id, timestamp",
         ["tests/links/test_link_security.py"],
         "MAVLink signatures are computed but not enforced"),
     "can_replay_accepted": (
