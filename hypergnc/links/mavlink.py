@@ -122,6 +122,7 @@ MAX_COMMANDS_PER_POLL = 8  # COMMAND_LONGs acted on per poll; more are dropped a
 MAX_QUEUED_STATES = 64  # states kept between two polls (the newest is flown); older ones are dropped
 MAX_FRAMES_PER_DATAGRAM = 64  # frames decoded from one datagram; the rest of it is dropped and counted
 MAX_SKIPS_PER_DATAGRAM = 8  # bytes-that-are-not-a-frame skipped per datagram; junk past that is dropped unread
+MAX_PASSED_PER_DATAGRAM = 256  # frames the link does not act on, passed over on their headers, per datagram
 SIGNING_WINDOW = 6000 * 1000  # [10 µs] a new signing stream may be at most 1 minute behind our clock
 _SIGNING_EPOCH = 1420070400.0  # MAVLink 2 signing timestamps: 10 µs units since 2015-01-01 00:00 UTC
 
@@ -718,19 +719,20 @@ class MavlinkTransport(Transport):
         """Every message of one datagram that the link acts on, each frame found by its header and parsed on its
         own.
 
-        A MAVLink datagram is whole frames back to back from its first byte: one that does not start with a magic
-        byte is not MAVLink and is dropped unread (random datagrams, O(1) each). Frames of messages the link does
-        not act on (HEARTBEAT and the rest) are passed over on their header alone, never decoded. Bytes that cannot
-        start a frame (a stray magic byte or a truncated frame in front of a real one) are skipped to the next magic
-        byte, so they never swallow a genuine DISARM behind them, at most MAX_SKIPS_PER_DATAGRAM times. With a key,
-        a command (or, with sign_state, a state) whose signature does not check out on its raw bytes is rejected
-        before it is decoded. At most MAX_FRAMES_PER_DATAGRAM frames are decoded."""
+        A MAVLink datagram is whole frames back to back from its first byte: one that does not start with a
+        magic byte is not MAVLink and is dropped unread (random datagrams, O(1) each). Frames of messages the
+        link does not act on (HEARTBEAT and the rest) are passed over on their header alone (their declared
+        length), never decoded. Bytes that cannot start a frame (a stray magic byte or a truncated frame in
+        front of a real one) are skipped to the next magic byte, so they never swallow a genuine DISARM behind
+        them, at most MAX_SKIPS_PER_DATAGRAM times. With a key, a command (or, with sign_state, a state) whose
+        signature does not check out on its raw bytes is rejected before it is decoded. At most
+        MAX_FRAMES_PER_DATAGRAM frames are decoded."""
         out: list = []
         n = len(data)
         if not data or data[0] not in (0xFD, 0xFE):
             self.count("frames_rejected", "datagram does not start with a MAVLink frame")
             return out
-        i, frames, skips = 0, 0, 0
+        i, frames, skips, passed = 0, 0, 0, 0
         while i < n:
             size, msgid = self._frame_at(data, i)
             if size and msgid in self._wanted_ids:
@@ -743,8 +745,13 @@ class MavlinkTransport(Transport):
                         self.count("frames_rejected", f"datagram holds more than {MAX_FRAMES_PER_DATAGRAM} frames")
                         return out
                     continue
-            elif size:  # a frame the link does not act on: passed over (to the next magic byte, as for junk)
-                pass
+            elif size:  # a frame the link does not act on (HEARTBEAT, telemetry): passed over on its header
+                passed += 1
+                if passed > MAX_PASSED_PER_DATAGRAM:
+                    self.count("frames_rejected", f"datagram holds more than {MAX_PASSED_PER_DATAGRAM} other frames")
+                    return out
+                i += size
+                continue
             else:
                 skips += 1
                 if skips > MAX_SKIPS_PER_DATAGRAM:

@@ -804,3 +804,21 @@ def test_the_replay_state_is_never_written_through_a_planted_link(tmp_path):
     assert s.accept(0, 255, 1, s.start + 1)[0]
     s.save()
     assert victim.read_text() == "precious" and state.is_file() and not state.is_symlink()
+
+
+def test_a_packed_datagram_of_other_messages_does_not_hide_the_command_behind_them(udp):
+    """A sender that packs several messages in one datagram (PX4 does): frames the link does not act on are passed
+    over by their declared length, so magic bytes inside their payloads are never taken for junk (twenty HEARTBEATs
+    with 0xFDFDFDFD in a field used to spend the datagram's skips and drop the DISARM behind them)."""
+    key = os.urandom(32)
+    d, tr, port = udp(key=key)
+    ground = Peer(port)
+    try:
+        ground.send(arm_packet(key=key))
+        assert _cycle_until(d, lambda: d.armed), "control: the signed ARM acts"
+        beats = b"".join(encode(lambda m: m.heartbeat_send(6, 8, 0, 0xFDFDFDFD, 0), sysid=255, compid=190)
+                         for _ in range(20))
+        ground.send(beats + arm_packet(arm=False, key=key))
+        assert _cycle_until(d, lambda: not d.armed), "the DISARM behind the packed HEARTBEATs must act"
+    finally:
+        ground.close()
