@@ -117,6 +117,36 @@ def modulate_model(net: Network, metadata: dict[str, str], docs: dict[str, str] 
                   "mission embedding -> every layer's dynamic weights (recompute only when the embedding changes)")
 
 
+def _head_and_command(g: _Graph, x: str, output: str, out_dim: int, kind: str, threshold: float,
+                      docs: dict[str, str]) -> list:
+    """The output head (Beta mean or clipped Gaussian mean) and the command outputs (``raw``, ``actions``: the
+    valves thresholded for a binary robot) of a policy graph whose last layer gave ``x``; the graph's outputs."""
+    g.scope = f"head/{output}"
+    if output == "beta":
+        n = out_dim // 2
+        a, b = g.op("Split", [x, g.const_i64("beta_split", [n, n])], n_out=2, axis=1, name="split",
+                    outputs=[g._name("alpha_logit"), g._name("beta_logit")])
+        one = g.const("one", 1.0)
+        alpha = g.op("Add", [g.op("Softplus", [a]), one], name="alpha")
+        beta = g.op("Add", [g.op("Softplus", [b]), one], name="beta")
+        cmd = g.op("Div", [alpha, g.op("Add", [alpha, beta], name="alpha_plus_beta")], name="mean")
+        num = n
+    else:
+        cmd = g.op("Clip", [x, g.const("zero_c", 0.0), g.const("one_c", 1.0)], name="mean_clipped")
+        num = out_dim
+    g.scope = "command"
+    g.op("Identity", [cmd], name="raw", outputs=["raw"])
+    if kind == "binary":
+        on = g.op("Greater", ["raw", g.const("threshold", threshold)], name="valve_open")
+        g.op("Cast", [on], to=TensorProto.FLOAT, name="actions", outputs=["actions"])
+    else:
+        g.op("Identity", ["raw"], name="actions", outputs=["actions"])
+    return [helper.make_tensor_value_info("actions", TensorProto.FLOAT, ["batch", num],
+                                          doc_string=docs.get("actions", "")),
+            helper.make_tensor_value_info("raw", TensorProto.FLOAT, ["batch", num],
+                                          doc_string="the command before binary thresholding")]
+
+
 def policy_model(net: Network, kind: str, threshold: float, metadata: dict[str, str],
                  fixed: list[tuple[np.ndarray, np.ndarray]] | None = None,
                  docs: dict[str, str] | None = None) -> onnx.ModelProto:
@@ -141,30 +171,7 @@ def policy_model(net: Network, kind: str, threshold: float, metadata: dict[str, 
         x = g.op("Gemm", [x, w, b], transB=1)
         if i < len(net.layers) - 1:
             x = g.act(net.activation, x)
-    g.scope = f"head/{net.output}"
-    if net.output == "beta":
-        n = net.out_dim // 2
-        a, b = g.op("Split", [x, g.const_i64("beta_split", [n, n])], n_out=2, axis=1, name="split",
-                    outputs=[g._name("alpha_logit"), g._name("beta_logit")])
-        one = g.const("one", 1.0)
-        alpha = g.op("Add", [g.op("Softplus", [a]), one], name="alpha")
-        beta = g.op("Add", [g.op("Softplus", [b]), one], name="beta")
-        cmd = g.op("Div", [alpha, g.op("Add", [alpha, beta], name="alpha_plus_beta")], name="mean")
-        num = n
-    else:
-        cmd = g.op("Clip", [x, g.const("zero_c", 0.0), g.const("one_c", 1.0)], name="mean_clipped")
-        num = net.out_dim
-    g.scope = "command"
-    g.op("Identity", [cmd], name="raw", outputs=["raw"])
-    if kind == "binary":
-        on = g.op("Greater", ["raw", g.const("threshold", threshold)], name="valve_open")
-        g.op("Cast", [on], to=TensorProto.FLOAT, name="actions", outputs=["actions"])
-    else:
-        g.op("Identity", ["raw"], name="actions", outputs=["actions"])
-    outputs = [helper.make_tensor_value_info("actions", TensorProto.FLOAT, ["batch", num],
-                                             doc_string=docs.get("actions", "")),
-               helper.make_tensor_value_info("raw", TensorProto.FLOAT, ["batch", num],
-                                             doc_string="the command before binary thresholding")]
+    outputs = _head_and_command(g, x, net.output, net.out_dim, kind, threshold, docs)
     return _model(g, inputs, outputs, "hypergnc_policy_fixed" if fixed else "hypergnc_policy", metadata,
                   docs.get("graph", ""))
 
@@ -208,29 +215,6 @@ def int8_policy_model(qnet, kind: str, threshold: float, metadata: dict[str, str
             x = g.act("tanh", x)
             q = g.op("QuantizeLinear", [x, h_scale, zp8], name="quantize")
             x = g.op("DequantizeLinear", [q, h_scale, zp8], name="dequantize")
-    g.scope = f"head/{qnet.output}"
-    if qnet.output == "beta":
-        n = qnet.out_dim // 2
-        a, b = g.op("Split", [x, g.const_i64("beta_split", [n, n])], n_out=2, axis=1, name="split",
-                    outputs=[g._name("alpha_logit"), g._name("beta_logit")])
-        one = g.const("one", 1.0)
-        alpha = g.op("Add", [g.op("Softplus", [a]), one], name="alpha")
-        beta = g.op("Add", [g.op("Softplus", [b]), one], name="beta")
-        cmd = g.op("Div", [alpha, g.op("Add", [alpha, beta], name="alpha_plus_beta")], name="mean")
-        num = n
-    else:
-        cmd = g.op("Clip", [x, g.const("zero_c", 0.0), g.const("one_c", 1.0)], name="mean_clipped")
-        num = qnet.out_dim
-    g.scope = "command"
-    g.op("Identity", [cmd], name="raw", outputs=["raw"])
-    if kind == "binary":
-        on = g.op("Greater", ["raw", g.const("threshold", threshold)], name="valve_open")
-        g.op("Cast", [on], to=TensorProto.FLOAT, name="actions", outputs=["actions"])
-    else:
-        g.op("Identity", ["raw"], name="actions", outputs=["actions"])
-    outputs = [helper.make_tensor_value_info("actions", TensorProto.FLOAT, ["batch", num],
-                                             doc_string=docs.get("actions", "")),
-               helper.make_tensor_value_info("raw", TensorProto.FLOAT, ["batch", num],
-                                             doc_string="the command before binary thresholding")]
+    outputs = _head_and_command(g, x, qnet.output, qnet.out_dim, kind, threshold, docs)
     return _model(g, inputs, outputs, "hypergnc_policy_int8", metadata,
                   docs.get("graph", "hypergnc int8 policy (QDQ): int8 weights per output channel, int8 activations"))
