@@ -48,6 +48,26 @@ class Layer:
         return self.weight.shape  # type: ignore[return-value]
 
 
+def check_finite(arrays: dict[str, np.ndarray]) -> None:
+    """BundleFormatError for the first float array of a weights archive that holds a NaN or an infinity."""
+    for name, a in arrays.items():
+        if a.dtype.kind in "fc" and not np.isfinite(a).all():
+            raise BundleFormatError(f"weights.npz: {name} holds {int((~np.isfinite(a)).sum())} non-finite "
+                                    "value(s); a policy with them would command NaN")
+
+
+def baked_embedding_index(embeddings: np.ndarray, e, tol: float, variant: str) -> int:
+    """The row of ``embeddings`` (a compact or int8 bundle's baked ones) equal to ``e`` within ``tol`` per number;
+    ValueError naming the baked ones for any other embedding."""
+    d = np.abs(embeddings - np.asarray(e, dtype=np.float64)).max(axis=1)
+    k = int(np.argmin(d))
+    if d[k] > tol:
+        baked = "; ".join(", ".join(f"{x:g}" for x in row) for row in embeddings)
+        raise ValueError(f"embedding {tuple(float(x) for x in e)} is not baked into this {variant} bundle; it "
+                         f"flies only [{baked}]")
+    return k
+
+
 class Network:
     def __init__(self, arrays: dict[str, np.ndarray], info: dict) -> None:
         try:
@@ -116,13 +136,7 @@ class Network:
 
     def embedding_index(self, e: np.ndarray) -> int:
         """The row of a compact bundle's baked embedding equal to ``e``; ValueError for any other embedding."""
-        d = np.abs(self.embeddings - np.asarray(e, dtype=np.float64)).max(axis=1)
-        k = int(np.argmin(d))
-        if d[k] > self.EMBEDDING_MATCH:
-            baked = "; ".join(", ".join(f"{x:g}" for x in row) for row in self.embeddings)
-            raise ValueError(f"embedding {tuple(float(x) for x in e)} is not baked into this compact bundle; it "
-                             f"flies only [{baked}]")
-        return k
+        return baked_embedding_index(self.embeddings, e, self.EMBEDDING_MATCH, "compact")
 
     def _stack_generators(self) -> None:
         """Every layer's first generator layer reads the same embedding: stack them into one matrix (one matmul
@@ -147,10 +161,7 @@ class Network:
                 arrays = {k: npz[k] for k in npz.files}
         except Exception as exc:  # noqa: BLE001 - any malformed archive
             raise BundleFormatError(f"weights.npz: cannot read ({exc})") from None
-        for name, a in arrays.items():
-            if a.dtype.kind in "fc" and not np.isfinite(a).all():
-                raise BundleFormatError(f"weights.npz: {name} holds {int((~np.isfinite(a)).sum())} non-finite "
-                                        "value(s); a policy with them would command NaN")
+        check_finite(arrays)
         return cls(arrays, info)
 
     def head_vectors(self, layer: Layer, e: np.ndarray) -> list[np.ndarray]:

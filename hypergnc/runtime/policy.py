@@ -20,7 +20,7 @@ import numpy as np
 
 from hypergnc.bundle import BundleError, read_verified
 from hypergnc.bundle import bundle_dir as resolve_bundle_dir
-from hypergnc.runtime.network import ACTIVATIONS, BundleFormatError, Network
+from hypergnc.runtime.network import ACTIVATIONS, BundleFormatError, Network, check_finite
 from hypergnc.spec import EMBEDDING_DIMS, PolicySpec, SpecError, validate_embedding
 
 ENGINES = ("numpy", "onnxruntime")
@@ -302,10 +302,7 @@ def _network(data: bytes, info: dict):
         raise
     except Exception as exc:  # noqa: BLE001 - any malformed archive
         raise BundleFormatError(f"weights.npz: cannot read ({exc})") from None
-    for name, a in arrays.items():
-        if a.dtype.kind in "fc" and not np.isfinite(a).all():
-            raise BundleFormatError(f"weights.npz: {name} holds {int((~np.isfinite(a)).sum())} non-finite "
-                                    "value(s); a policy with them would command NaN")
+    check_finite(arrays)
     return Int8Network(arrays, info)
 
 

@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from hypergnc.runtime.network import BundleFormatError, head
+from hypergnc.runtime.network import BundleFormatError, baked_embedding_index, head
 
 LEVELS = 127  # symmetric int8: -127 .. 127 for weights and tanh outputs
 TANH_THRESHOLDS = np.arctanh((np.arange(-LEVELS, LEVELS, dtype=np.float64) + 0.5) / LEVELS).astype(np.float32)
@@ -115,13 +115,7 @@ class Int8Network:
 
     def embedding_index(self, e: np.ndarray) -> int:
         """The row of the baked embedding equal to ``e``; ValueError for any other embedding."""
-        d = np.abs(self.embeddings - np.asarray(e, dtype=np.float64)).max(axis=1)
-        k = int(np.argmin(d))
-        if d[k] > self.EMBEDDING_MATCH:
-            baked = "; ".join(", ".join(f"{x:g}" for x in row) for row in self.embeddings)
-            raise ValueError(f"embedding {tuple(float(x) for x in e)} is not baked into this int8 bundle; it "
-                             f"flies only [{baked}]")
-        return k
+        return baked_embedding_index(self.embeddings, e, self.EMBEDDING_MATCH, "int8")
 
     def quantize_input(self, obs: np.ndarray) -> np.ndarray:
         """x_q (B, obs_dim) int64 of float observations (B, obs_dim), as the C code (float32 steps)."""
