@@ -50,12 +50,9 @@ def select_tasks(spec_dict: dict, tasks: str | list[str]) -> list[dict]:
     return [t for t in spec_dict["tasks"] if t["name"] in tasks]
 
 
-def compact_bundle(source: str | Path, out_dir: str | Path, tasks: str | list[str] = "validated",
-                   overwrite: bool = False) -> dict:
-    """Write the compact bundle of ``source`` (a verified full hypernet bundle) into ``out_dir``; its manifest."""
-    import onnx
-
-    from hypergnc.export.onnx_writer import policy_model
+def read_full_hypernet(source, error, what: str, refuse_int8: bool = False):
+    """(source dir, manifest, files, spec dict, PolicySpec, weight arrays, Network) of a verified full hypernet
+    bundle, the source of a compact or an int8 bundle; ``error`` (naming what is made) for any other kind."""
     from hypergnc.spec import PolicySpec
 
     source = bundle_dir(source)
@@ -64,10 +61,25 @@ def compact_bundle(source: str | Path, out_dir: str | Path, tasks: str | list[st
     full_spec = PolicySpec.from_dict(spec_dict)
     with np.load(io.BytesIO(files["weights.npz"]), allow_pickle=False) as npz:
         arrays = {k: npz[k] for k in npz.files}
+    if refuse_int8 and "l0.qweight" in arrays:
+        raise error(f"{source}: already an int8 bundle; quantize the full bundle it came from")
     net = Network(arrays, dict(spec_dict["network"]))
     if net.kind != "hyper" or net.compact:
-        raise CompactError(f"{source}: a compact bundle is made from a full hypernet bundle (this one is "
-                           f"{'compact' if net.compact else net.kind})")
+        raise error(f"{source}: {what} bundle is made from a full hypernet bundle (this one is "
+                    f"{'compact' if net.compact else net.kind})")
+    return source, manifest, files, spec_dict, full_spec, arrays, net
+
+
+def compact_bundle(source: str | Path, out_dir: str | Path, tasks: str | list[str] = "validated",
+                   overwrite: bool = False) -> dict:
+    """Write the compact bundle of ``source`` (a verified full hypernet bundle) into ``out_dir``; its manifest."""
+    import onnx
+
+    from hypergnc.export.onnx_writer import policy_model
+    from hypergnc.spec import PolicySpec
+
+    source, manifest, files, spec_dict, full_spec, arrays, net = read_full_hypernet(source, CompactError,
+                                                                                    "a compact")
     chosen = select_tasks(spec_dict, tasks)
     by_name = {t.name: t for t in full_spec.tasks}
     embeddings = np.array([by_name[t["name"]].embedding_mean() for t in chosen], dtype=np.float64)

@@ -38,8 +38,8 @@ from pathlib import Path
 
 import numpy as np
 
-from hypergnc.bundle import BUNDLE_FORMAT_VERSION, MANIFEST, bundle_dir, read_verified, sha256_bytes, write_manifest
-from hypergnc.export.compact import CompactError, select_tasks
+from hypergnc.bundle import BUNDLE_FORMAT_VERSION, MANIFEST, sha256_bytes, write_manifest
+from hypergnc.export.compact import CompactError, read_full_hypernet, select_tasks
 from hypergnc.runtime.network import Network
 from hypergnc.runtime.policy_int8 import LEVELS, TANH_THRESHOLDS, Int8Network
 
@@ -159,18 +159,8 @@ def int8_bundle(source: str | Path, out_dir: str | Path, tasks: str | list[str] 
     from hypergnc.runtime.network import head
     from hypergnc.spec import PolicySpec
 
-    source = bundle_dir(source)
-    manifest, files = read_verified(source, required=("spec.json", "weights.npz", "golden.npz"))
-    spec_dict = json.loads(files["spec.json"].decode())
-    full_spec = PolicySpec.from_dict(spec_dict)
-    with np.load(io.BytesIO(files["weights.npz"]), allow_pickle=False) as npz:
-        arrays = {k: npz[k] for k in npz.files}
-    if "l0.qweight" in arrays:
-        raise QuantizeError(f"{source}: already an int8 bundle; quantize the full bundle it came from")
-    net = Network(arrays, dict(spec_dict["network"]))
-    if net.kind != "hyper" or net.compact:
-        raise QuantizeError(f"{source}: an int8 bundle is made from a full hypernet bundle (this one is "
-                            f"{'compact' if net.compact else net.kind})")
+    source, manifest, files, spec_dict, full_spec, _, net = read_full_hypernet(source, QuantizeError, "an int8",
+                                                                                refuse_int8=True)
     try:
         chosen = select_tasks(spec_dict, tasks)
     except CompactError as exc:
