@@ -27,6 +27,10 @@ from hypergnc.runtime.mission import phase_result
 from hypergnc.tasks import PHASE_WINDOW_S, TASKS, hold_pose_phase
 
 FAULT_KINDS = ("link_drop", "corrupt", "delay", "stuck_thruster")
+# The plant is stepped on the wall clock (scaled); one that cannot step that fast falls behind it, and then the daemon
+# (whose mission runs on the wall clock) flies a robot slower than real time: its figures do not show real-time
+# flight. Below this share of real time the report says so (plant_realtime) and mission_ok is withheld.
+PLANT_REALTIME_MIN = 0.9
 # mission_ok: what a phase's end (the median over its last PHASE_WINDOW_S) must meet is each task's
 # TaskInfo.phase_tolerance (hypergnc/tasks/)
 
@@ -193,6 +197,7 @@ def run_hil(bundle: str | Path, link: str = "mavlink", plant: str = "sim", phase
             trace.append((mission_t, not out.any(), plant_safe, daemon.safe_reason, daemon.armed,
                           _goal_error(daemon.mission, state[0]), float(np.linalg.norm(state[2]))))
             k += 1
+            wall_s = time.monotonic() - t0
             if daemon.mission_complete or t > total_s + 10.0:
                 break
             if not thread.is_alive():
@@ -213,11 +218,17 @@ def run_hil(bundle: str | Path, link: str = "mavlink", plant: str = "sim", phase
 
     fault_reports = [_fault_report(f, trace) for f in faults]
     report = daemon.report()
+    # how much of the (scaled) wall clock the plant's own clock covered: 1.0 when it kept up
+    realtime = round(min(1.0, k * dt / max(wall_s * time_scale, 1e-9)), 3) if k else 0.0
     frames_rejected = int(lk_counters.get("frames_rejected", 0)) + int(report["counters"].get("bad_states", 0))
     mission_ok = bool(report["mission_complete"] and all(p["ok"] for p in phase_results)
                       and all(f["ended_safe"] and f["recovered"] for f in fault_reports))
+    plant_kept_up = realtime >= PLANT_REALTIME_MIN
     result = {
-        "mission_ok": mission_ok,
+        "mission_ok": mission_ok and plant_kept_up,
+        "mission_flown_ok": mission_ok,  # the phases and faults alone, whether or not the plant kept real time
+        "plant_realtime": realtime,
+        "plant_kept_up": plant_kept_up,
         "link": link,
         "plant": plant,
         "bundle": str(bundle),
@@ -295,6 +306,11 @@ def format_report(r: dict) -> str:
             rec = "no" if not f["recovered"] else f"{f['recovery_s']:.2f} s after"
             lines.append(f"  fault {f['kind']} at {f['start_s']:g} s for {f['duration_s']:g} s: all-off after {tts}, "
                          f"recovered {rec}" + (f" ({f['note']})" if f.get("note") else ""))
+    if not r.get("plant_kept_up", True):
+        lines.append(f"  WARNING: the plant kept only {100 * r['plant_realtime']:.0f}% of real time "
+                     f"(x{r['time_scale']:g}): this machine cannot step it that fast, so these figures do not "
+                     f"show real-time flight; "
+                     f"run again with a lower --time-scale")
     lines.append(f"  mission_ok: {r['mission_ok']}")
     return "\n".join(lines)
 

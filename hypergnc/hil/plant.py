@@ -33,7 +33,10 @@ class SimPlant(Plant):
         self.sim.randomize(self.sim.all_envs)
 
     def step(self, cmd: np.ndarray) -> None:
-        self.sim.step(self.torch.as_tensor(self.apply_faults(cmd), dtype=self.torch.float64).unsqueeze(0))
+        # No autograd bookkeeping: a plant step is ~40% cheaper, and a harness at 4x real time needs 80 of them a
+        # second (the plant has to keep up with the wall clock, see run_hil's plant_realtime)
+        with self.torch.inference_mode():
+            self.sim.step(self.torch.as_tensor(self.apply_faults(cmd), dtype=self.torch.float64).unsqueeze(0))
 
     def state(self):
         s = self.sim

@@ -24,13 +24,27 @@ DELAY_TO_SAFE_S = 1.05
 FAULTED_DOCKING_E_P = 0.10
 
 
+def _fly(*args, time_scale=4.0, **kw):
+    """run_hil at ``time_scale`` where this machine steps the plant that fast, else again at real time: a plant that
+    falls behind the wall clock flies the robot slower than the daemon's mission runs (run_hil's plant_realtime),
+    so its figures say nothing of real-time flight. A loaded machine keeps up at 1x (the plant needs ~10% of a
+    core there)."""
+    from hypergnc.hil.harness import run_hil
+
+    r = run_hil(*args, time_scale=time_scale, **kw)
+    if not r["plant_kept_up"] and time_scale > 1.0:
+        r = run_hil(*args, time_scale=1.0, **kw)
+    assert r["plant_kept_up"], ("the plant fell behind real time even at 1x", r["plant_realtime"])
+    return r
+
+
 @pytest.mark.parametrize("link", ["mavlink", "can"])
 def test_harness_flies_and_every_fault_ends_safe(link):
-    from hypergnc.hil.harness import parse_fault, run_hil
+    from hypergnc.hil.harness import parse_fault
 
     mission = [{"task": "docking", "goal": [0.6, 0.4], "goal_att": 0.8, "duration_s": 24}]
     faults = [parse_fault("link_drop:6:2"), parse_fault("corrupt:12:2")]
-    r = run_hil(FP, link, "sim", mission, faults, seed=0, time_scale=4.0, echo=lambda *_: None)
+    r = _fly(FP, link, "sim", mission, faults, seed=0, echo=lambda *_: None)
     assert r["daemon"]["mission_complete"]
     # A loop stalled by a loaded machine reaches SAFE later by the stall, in mission time: the daemon's own worst
     # lateness (wall clock, scaled) is allowed on top; on a quiet machine it is a few ms.
@@ -48,12 +62,10 @@ def test_harness_flies_intball2_over_the_link(link):
     """6-DOF over the real codecs: quaternion state in (MAVLink ODOMETRY / CAN state frames), 8 duties out.
     Measured (3 runs per link): e_p 0.7-1.0 mm, e_o 1-3 mrad, once on MAVLink 9.9 mm / 0.10 rad (the loop's own
     thread timing); a wrong 6-DOF decode misses by metres and radians."""
-    from hypergnc.hil.harness import run_hil
 
     mission = [{"task": "docking", "goal": [0.6, 0.4, -0.3], "goal_att": [0.9553, 0.0, 0.2955, 0.0],
                 "duration_s": 30}]
-    r = run_hil(ROOT / "models" / "intball2" / "bundle", link, "sim", mission, [], seed=0, time_scale=4.0,
-                echo=lambda *_: None)
+    r = _fly(ROOT / "models" / "intball2" / "bundle", link, "sim", mission, [], seed=0, echo=lambda *_: None)
     assert r["mission_ok"] and r["daemon"]["mission_complete"]
     (phase,) = r["metrics"]["phases"]
     assert phase["e_p"] < 0.03 and phase["e_o"] < 0.3, phase
@@ -64,12 +76,42 @@ def test_harness_flies_intball2_over_the_link(link):
     assert c["states"] >= 0.97 * r["states_sent"] - 16, (c["states"], r["states_sent"])
 
 
+def test_a_plant_slower_than_real_time_is_reported_and_fails_the_mission(monkeypatch):
+    """A plant that cannot be stepped as fast as the (scaled) wall clock flies a slower-than-real-time robot: the
+    report says how much of real time it kept, withholds mission_ok and tells the operator to lower the time
+    scale, however well the phases went (the case of a loaded machine at 4x, which once docked short)."""
+    import hypergnc.hil.plant as plant_mod
+    from hypergnc.hil.harness import PLANT_REALTIME_MIN, format_report, run_hil
+
+    make = plant_mod.make_plant
+
+    def slow_plant(*a, **kw):
+        p = make(*a, **kw)
+        step = p.step
+
+        def slow_step(cmd):
+            time.sleep(p.dt / 4.0 * 1.6)  # 1.6 times the wall time a 4x harness has per step
+            step(cmd)
+        p.step = slow_step
+        return p
+
+    monkeypatch.setattr(plant_mod, "make_plant", slow_plant)
+    phases = [{"task": "docking", "goal": [0.3, 0.2], "goal_att": 0.0, "duration_s": 3.0}]
+    r = run_hil(FP, "mavlink", "sim", phases, [], time_scale=4.0, echo=lambda *_: None)
+    assert r["plant_realtime"] < PLANT_REALTIME_MIN and not r["plant_kept_up"] and not r["mission_ok"], r
+    assert "lower --time-scale" in format_report(r)
+    monkeypatch.setattr(plant_mod, "make_plant", make)
+    r = run_hil(FP, "mavlink", "sim", phases, [], time_scale=1.0, echo=lambda *_: None)
+    assert r["plant_kept_up"] and r["plant_realtime"] > PLANT_REALTIME_MIN, r["plant_realtime"]
+    assert "lower --time-scale" not in format_report(r)
+
+
 def test_harness_delay_goes_safe_on_the_source_clock_and_a_stuck_valve_is_flown_against():
-    from hypergnc.hil.harness import parse_fault, run_hil
+    from hypergnc.hil.harness import parse_fault
 
     mission = [{"task": "docking", "goal": [0.6, 0.4], "goal_att": 0.8, "duration_s": 36}]
     faults = [parse_fault("delay:6:3:1.0"), parse_fault("stuck_thruster:16:2:2")]
-    r = run_hil(FP, "mavlink", "sim", mission, faults, seed=0, time_scale=4.0, echo=lambda *_: None)
+    r = _fly(FP, "mavlink", "sim", mission, faults, seed=0, echo=lambda *_: None)
     delay, stuck = r["faults"]
     # states 1 s late carry their source stamps: the daemon sees them age past 3 periods and goes all-off (later by
     # the loop's own measured stall on a loaded machine, as above)
@@ -194,9 +236,8 @@ def test_hil_on_socketcan_says_how_to_make_a_vcan_where_the_kernel_has_none():
 
 def test_hil_mission_flies_over_ros2():
     require("cyclonedds")
-    from hypergnc.hil.harness import run_hil
 
     phases = [{"task": "docking", "goal": [0.3, 0.2], "goal_att": 0.0, "duration_s": 25.0}]
-    r = run_hil(FP, "ros2", "sim", phases, [], time_scale=5.0, echo=lambda *_: None)
+    r = _fly(FP, "ros2", "sim", phases, [], time_scale=5.0, echo=lambda *_: None)
     assert r["mission_ok"], r["metrics"]
     assert r["link_counters"]["states"] > 100 and r["link_counters"].get("frames_rejected", 0) == 0
