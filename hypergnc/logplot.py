@@ -1,8 +1,10 @@
 """``hypergnc plot LOG.mcap --out DIR``: the PNGs a person looks at after a flight.
 
-- ``trajectory.png``: the path (x-y, coloured by mission phase), goals, obstacles, start and end;
-- ``errors.png``: distance to the current goal and speed over time, phases shaded, safe (all-off) cycles marked;
-- ``thrusters.png``: every thruster's command over time;
+- ``trajectory.png``: the path coloured by mission phase, goals, obstacles, start and end (x-y for the platform;
+  top, front and side views for Int-Ball2);
+- ``errors.png``: distance to the current goal, attitude (or heading) error to the goal attitude where the phase's
+  task has one, and speed over time, phases shaded, safe (all-off) cycles marked;
+- ``thrusters.png``: every thruster's command over time (the project's one thruster colour map);
 - ``timing.png``: state-to-command latency and the loop's lateness and work time, over time and as histograms.
 """
 
@@ -12,7 +14,10 @@ from pathlib import Path
 
 import numpy as np
 
+from hypergnc.plots import attitude_error, draw_obstacles, draw_path, thruster_image, trajectory_axes
+from hypergnc.rotation import quat_yaw
 from hypergnc.runtime.flightlog import LogError, read_mcap
+from hypergnc.tasks import TASKS
 
 
 def plot_log(log: str | Path, out: str | Path) -> list[Path]:
@@ -41,45 +46,51 @@ def plot_log(log: str | Path, out: str | Path) -> list[Path]:
     vel = np.array([s_["lin_vel_w"] for s_ in cyc_state if s_ is not None])
     colors = plt.get_cmap("tab10")
 
+    dims = pos.shape[1] if len(pos) else 2
+    atts = [s_["att"] for s_ in cyc_state if s_ is not None]
+
     # --- trajectory
-    fig, ax = plt.subplots(figsize=(6.5, 6))
+    fig = plt.figure(figsize=(6.5, 6) if dims == 2 else (14, 5))
+    views = trajectory_axes(fig, fig.add_gridspec(1, 1)[0, 0], dims)
     if len(pos):
         ph = phases[have[: len(phases)]] if len(phases) == len(cmd) else np.zeros(len(pos), dtype=int)
         for k in np.unique(ph):
             sel = ph == k
             first = int(np.flatnonzero(phases == k)[0]) if len(phases) else 0
-            ax.plot(pos[sel, 0], pos[sel, 1], ".", ms=2, color=colors(int(k) % 10),
-                    label=f"phase {k + 1}: {tasks[first]}" if tasks else None)
-        ax.plot(pos[0, 0], pos[0, 1], "ko", ms=5, label="start")
-        ax.plot(pos[-1, 0], pos[-1, 1], "ks", ms=5, label="end")
+            draw_path(views, pos[sel], ".", ms=2, color=colors(int(k) % 10),
+                      label=f"phase {k + 1}: {tasks[first]}" if tasks else None)
+        draw_path(views, pos[:1], "ko", ms=5, label="start")
+        draw_path(views, pos[-1:], "ks", ms=5, label="end")
     goals = {tuple(np.round(m["goal"], 4)) for m in mission if m.get("goal")}
     for g in goals:
-        ax.plot(g[0], g[1], "g*", ms=13)
+        draw_path(views, np.array([g]), "g*", ms=13)
     if goals:
-        ax.plot([], [], "g*", ms=10, label="goals")
+        views[0][0].plot([], [], "g*", ms=10, label="goals")
     obstacles = {tuple(np.round(o, 4)) for m in mission for o in m.get("obstacles", [])}
-    for o in obstacles:
-        ax.add_patch(plt.Circle((o[0], o[1]), o[-1], color="r", alpha=0.35))
-    ax.set_aspect("equal", adjustable="datalim")
-    ax.set_xlabel("x [m]")
-    ax.set_ylabel("y [m]")
-    ax.set_title("trajectory (world frame)")
-    ax.legend(fontsize=7, loc="best")
+    draw_obstacles(views, [(o[:-1], o[-1]) for o in obstacles], plt)
+    fig.suptitle("trajectory (world frame)")
+    views[0][0].legend(fontsize=7, loc="best")
     fig.tight_layout()
     written.append(out / "trajectory.png")
     fig.savefig(written[-1], dpi=110)
     plt.close(fig)
 
     # --- errors per phase
-    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(9, 5.5), sharex=True)
+    att_err = _attitude_errors(data.get("/hypergnc/goal", []), mission, cmd, have, atts, dims)
+    panels = 3 if att_err is not None else 2
+    fig, axs = plt.subplots(panels, 1, figsize=(9, 2.6 * panels + 0.4), sharex=True)
+    ax1, ax2 = axs[0], axs[-1]
     if len(pos) and len(mission) == len(cmd):
         goal_of = [m.get("goal") for m, h in zip(mission, have) if h]
         err = [np.nan if g is None else float(np.linalg.norm(np.asarray(g) - p_)) for g, p_ in zip(goal_of, pos)]
         ax1.plot(t_cmd[have], err, lw=1.2)
         ax2.plot(t_cmd[have], np.linalg.norm(vel, axis=1), lw=1.2, color="tab:orange")
+    if att_err is not None:
+        axs[1].plot(t_cmd[have], att_err, lw=1.2, color="tab:green")
+        axs[1].set_ylabel("attitude error [rad]" if dims == 3 else "heading error [rad]")
     safe = np.array([m["armed"] and m["safe"] is not None for m in cmd])
     starts = [0] + [i for i in range(1, len(phases)) if phases[i] != phases[i - 1]] if len(phases) else []
-    for ax in (ax1, ax2):
+    for ax in axs:
         for n, i in enumerate(starts):
             end = t_cmd[starts[n + 1]] if n + 1 < len(starts) else t_cmd[-1]
             ax.axvspan(t_cmd[i], end, color=colors(int(phases[i]) % 10), alpha=0.08)
@@ -101,10 +112,8 @@ def plot_log(log: str | Path, out: str | Path) -> list[Path]:
     commands = np.array([m["command"] for m in cmd if m["command"]])
     fig, ax = plt.subplots(figsize=(9, 3))
     if len(commands):
-        ax.imshow(commands.T, aspect="auto", interpolation="nearest", cmap="viridis", vmin=0, vmax=1,
-                  extent=(t_cmd[0], t_cmd[-1], commands.shape[1] - 0.5, -0.5))
+        thruster_image(ax, commands, t_cmd[0], t_cmd[-1], fig)
     ax.set_xlabel("mission time [s]")
-    ax.set_ylabel("thruster")
     ax.set_title("thruster commands (0 off, 1 full / open)")
     fig.tight_layout()
     written.append(out / "thrusters.png")
@@ -144,3 +153,25 @@ def plot_log(log: str | Path, out: str | Path) -> list[Path]:
     fig.savefig(written[-1], dpi=110)
     plt.close(fig)
     return written
+
+
+def _attitude_errors(goal_records, mission, cmd, have, atts, dims) -> np.ndarray | None:
+    """Per flown cycle, the attitude (6-DOF) or heading (3-DOF) error to the goal attitude the cycle flew to; NaN
+    where its task has none. None when no phase has an attitude goal (or the log keeps no goal poses)."""
+    if not goal_records or len(mission) != len(cmd):
+        return None
+    goal_q = {}
+    for g in goal_records:
+        o = g["pose"]["orientation"]
+        goal_q[g["log_time_s"]] = np.array([o["w"], o["x"], o["y"], o["z"]])
+    errs, any_att = [], False
+    flown = [(m, c) for m, c, h in zip(mission, cmd, have) if h]
+    for (m, c), att in zip(flown, atts):
+        q = goal_q.get(c["log_time_s"])
+        info = TASKS.get(m["task"])
+        if q is None or info is None or "goal_att" not in info.slots:
+            errs.append(np.nan)
+            continue
+        any_att = True
+        errs.append(attitude_error(att, q) if dims == 3 else attitude_error(att, [quat_yaw(q)]))
+    return np.array(errs) if any_att else None

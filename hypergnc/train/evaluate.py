@@ -201,6 +201,8 @@ def write_plots(report: dict, out_dir: str | Path, checkpoint: str | Path) -> li
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from hypergnc.plots import thruster_image
+
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     written = []
@@ -253,10 +255,8 @@ def write_plots(report: dict, out_dir: str | Path, checkpoint: str | Path) -> li
         task = next((t for t in ex if TASKS[t].trained and "obstacles" in TASKS[t].slots), next(iter(ex)))
         acts = ex[task]["actions"][:, 0]  # (T, num_thrusters)
         fig, ax = plt.subplots(figsize=(8, 3))
-        ax.imshow(acts.T, aspect="auto", interpolation="nearest", cmap="viridis", vmin=0, vmax=1,
-                  extent=(0, acts.shape[0] * 0.2, acts.shape[1] - 0.5, -0.5))
+        thruster_image(ax, acts, 0.0, acts.shape[0] * 0.2, fig)
         ax.set_xlabel("time [s]")
-        ax.set_ylabel("thruster")
         ax.set_title(f"thruster commands, {task}")
         fig.tight_layout()
         written.append(out / "thrusters.png")

@@ -97,13 +97,13 @@ def run_task(bundle: str | Path, task: str, episodes: int = 4, seed: int = 0, re
     if physics not in ("twin", "sim"):
         raise ValueError(f"physics must be 'twin' or 'sim', got {physics!r}")
     backed = _TwinBackedSim(env) if physics == "twin" else None
-    traj = {"pos": [], "actions": []}
+    traj = {"pos": [], "actions": []}  # every episode: (T, episodes, ...), NaN after an episode ended
     goal = None
     t = env.tasks[0]
     for name in ("goal_pos_w", "goals_pos_w"):
         if hasattr(t, name):
-            goal = getattr(t, name)[0].cpu().numpy().copy()
-    obstacles = backed._obstacles(0) if backed else None
+            goal = getattr(t, name).cpu().numpy().copy()  # (episodes, [goals,] dims)
+    obstacles = [backed._obstacles(i) for i in range(env.num_envs)] if backed else None
     alive = np.ones(env.num_envs, dtype=bool)
     for step in range(env.max_episode_length):
         o = obs["policy"].cpu().numpy().astype(np.float64)
@@ -112,11 +112,15 @@ def run_task(bundle: str | Path, task: str, episodes: int = 4, seed: int = 0, re
         for i, p in enumerate(policies):
             p.set_embedding(np.clip(e[i], 0.0, 1.0))
             actions[i] = p.act(o[i])
-        if record and alive[0]:
-            traj["pos"].append(env.sim.pos_w[0].cpu().numpy().copy())
-            traj["actions"].append(actions[0].copy())
-            if backed:
-                traj.setdefault("states", []).append(backed.twins[0].state())
+        if record and alive.any():
+            pos = env.sim.pos_w.cpu().numpy().astype(np.float64)
+            pos[~alive] = np.nan
+            acts = actions.copy()
+            acts[~alive] = np.nan
+            traj["pos"].append(pos)
+            traj["actions"].append(acts)
+            if backed and alive[0]:
+                traj.setdefault("states", []).append(backed.twins[0].state())  # the video: the first episode
         obs, _, dones, _ = env.step(torch.as_tensor(actions, dtype=torch.float32))
         done = dones.cpu().numpy().astype(bool)
         alive &= ~done
@@ -182,35 +186,68 @@ def run_mission(bundle: str | Path, phases_raw: list[dict] | None, seed: int = 0
 
 
 def plot_trajectory(traj: dict, title: str, path: str | Path, dt: float) -> Path:
+    """Every episode's path (one colour each; the platform in x-y, Int-Ball2 in top, front and side views) with its
+    goals and obstacles, and each episode's thruster commands in its own strip below, on one time axis.
+
+    ``traj``: ``pos`` (T, dims) or (T, episodes, dims), ``actions`` likewise, NaN after an episode ended; ``goal``
+    (episodes, [goals,] dims) or one goal; ``obstacles`` one [(centre, radius), ...] list per episode (or one)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    pos, acts = traj["pos"], traj["actions"]
-    fig, (ax, ax2) = plt.subplots(1, 2, figsize=(11, 4.5))
-    ax.plot(pos[:, 0], pos[:, 1], lw=1.5, label="robot (CoM)")
-    ax.plot(pos[0, 0], pos[0, 1], "ko", ms=4, label="start")
+    from hypergnc.plots import draw_obstacles, draw_path, thruster_image, trajectory_axes
+
+    pos, acts = np.asarray(traj["pos"], dtype=float), np.asarray(traj["actions"], dtype=float)
+    if pos.ndim == 2:
+        pos, acts = pos[:, None], acts[:, None]
+    episodes, dims = pos.shape[1], pos.shape[2]
     goal = traj.get("goal")
-    if goal is not None:
-        g = np.atleast_2d(goal)
-        ax.plot(g[:, 0], g[:, 1], "g*", ms=12, label="goal(s)")
-    for c, r in traj.get("obstacles") or []:
-        ax.add_patch(plt.Circle((c[0], c[1]), r, color="r", alpha=0.4))
-    ax.set_aspect("equal")
-    ax.set_xlabel("x [m]")
-    ax.set_ylabel("y [m]")
-    ax.legend(loc="best", fontsize=8)
-    ax.set_title(title)
-    t = np.arange(len(acts)) * dt
-    ax2.imshow(acts.T, aspect="auto", interpolation="nearest", cmap="Greys", vmin=0, vmax=1,
-               extent=(0, t[-1] if len(t) else 1, acts.shape[1] - 0.5, -0.5))
-    ax2.set_xlabel("time [s]")
-    ax2.set_ylabel("thruster")
-    ax2.set_title("thruster commands")
-    fig.tight_layout()
+    goals = None if goal is None else np.asarray(goal, dtype=float).reshape(-1, dims) if episodes == 1 \
+        else np.asarray(goal, dtype=float).reshape(episodes, -1, dims)
+    obstacles = traj.get("obstacles")
+    if obstacles is not None and episodes == 1 and (not obstacles or not isinstance(obstacles[0], list)):
+        obstacles = [obstacles]
+    colors = plt.get_cmap("tab10")
+    width = 6.5 if dims == 2 else 14.0
+    fig = plt.figure(figsize=(width, 5.0 + 0.55 * episodes))
+    grid = fig.add_gridspec(2, 1, height_ratios=[5.0, 0.55 * episodes + 0.4], hspace=0.3)
+    views = trajectory_axes(fig, grid[0, 0], dims)
+    for i in range(episodes):
+        p = pos[:, i][~np.isnan(pos[:, i, 0])]
+        if not len(p):
+            continue
+        c = colors(i % 10)
+        draw_path(views, p, lw=1.2, color=c, label=f"episode {i + 1}")
+        draw_path(views, p[:1], "o", ms=4, color=c)
+        if goals is not None:
+            g = goals if episodes == 1 else goals[i]
+            draw_path(views, np.atleast_2d(g), "*", ms=11, color=c, markeredgecolor="k", markeredgewidth=0.5)
+        if obstacles is not None and i < len(obstacles):
+            draw_obstacles(views, obstacles[i], plt, color=c if episodes > 1 else None)
+    views[0][0].plot([], [], "ko", ms=4, label="start")
+    if goals is not None:
+        views[0][0].plot([], [], "k*", ms=9, label="goal(s)")
+    views[0][0].legend(loc="best", fontsize=7, ncol=2 if episodes > 4 else 1)
+    fig.suptitle(title)
+    strips = grid[1, 0].subgridspec(episodes, 1, hspace=0.08)
+    t_end = max(len(acts) * dt, dt)
+    for i in range(episodes):
+        ax = fig.add_subplot(strips[i, 0])
+        a = acts[:, i][~np.isnan(acts[:, i, 0])]
+        if len(a):
+            thruster_image(ax, a, 0.0, len(a) * dt, colorbar=False)
+        ax.set_xlim(0.0, t_end)
+        ax.set_yticks([])
+        ax.set_ylabel(f"ep {i + 1}", fontsize=7, rotation=0, ha="right", va="center")
+        if i == 0:
+            ax.set_title("thruster commands (one row per thruster; dark 0, bright 1)", fontsize=9)
+        if i < episodes - 1:
+            ax.set_xticklabels([])
+        else:
+            ax.set_xlabel("time [s]")
     path = Path(path)
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=110, bbox_inches="tight")
     plt.close(fig)
     return path
 
