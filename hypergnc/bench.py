@@ -93,9 +93,9 @@ WARMUP_ITERATIONS = 3
 
 def bench_train(robot: str, methods: tuple[str, ...], num_envs: int = 4096, iterations: int = 5,
                 compile: bool = True, embedding_sampling: str = "step", device: str = "cpu",
-                precision: str = "auto") -> list[dict]:
+                precision: str = "auto", progress=None) -> list[dict]:
     """Whole PPO iterations (rollout + update) per method with the same sizes; the first WARMUP_ITERATIONS
-    (compilation, allocator warm-up) are not counted."""
+    (compilation, allocator warm-up) are not counted. ``progress(iterations_done, env_steps_per_s)`` after each."""
     from hypergnc.train.config import preset
     from hypergnc.train.runner import Runner
 
@@ -109,7 +109,9 @@ def bench_train(robot: str, methods: tuple[str, ...], num_envs: int = 4096, iter
         cfg.precision = precision
         runner = Runner(cfg, device=device)
         # warm-up: the first iterations compile the networks for each batch shape and autograd mode
-        history = runner.learn(iterations + WARMUP_ITERATIONS)[WARMUP_ITERATIONS:]
+        shown = None if progress is None else (
+            lambda runner, record, total: progress(record["iteration"], record["env_steps_per_s"]))
+        history = runner.learn(iterations + WARMUP_ITERATIONS, progress=shown)[WARMUP_ITERATIONS:]
         rollout = sum(h["rollout_s"] for h in history) / len(history)
         update = sum(h["update_s"] for h in history) / len(history)
         steps = runner.env.num_envs * cfg.num_steps_per_env
@@ -122,11 +124,12 @@ def bench_train(robot: str, methods: tuple[str, ...], num_envs: int = 4096, iter
 
 
 def bench_bare_ppo(robot: str, num_envs: int = 4096, iterations: int = 5, compile: bool = True,
-                   device: str = "cpu") -> dict:
+                   device: str = "cpu", progress=None) -> dict:
     """The reference a PPO implementation is measured against: a bare fp32 PPO written directly in torch on the same
     env — plain MLP actor [32, 32] tanh with a Gaussian head and MLP critic [256, 256] ELU (the paper's sizes),
     16 steps per env, GAE, 5 epochs × 4 minibatches of Adam on the clipped surrogate + value loss; no normalizers,
-    no schedule, no logging, eager models (the simulator compiled as in training)."""
+    no schedule, no logging, eager models (the simulator compiled as in training). ``progress(iterations_done,
+    env_steps_per_s)`` after each iteration."""
     import torch
     from torch import nn
 
@@ -191,6 +194,8 @@ def bench_bare_ppo(robot: str, num_envs: int = 4096, iterations: int = 5, compil
         t2 = time.perf_counter()
         if it >= WARMUP_ITERATIONS:
             times.append((t1 - t0, t2 - t1))
+        if progress is not None:
+            progress(it + 1, n * steps / (t2 - t0))
     rollout = sum(t[0] for t in times) / len(times)
     update = sum(t[1] for t in times) / len(times)
     return {"robot": robot, "method": "bare_ppo_fp32", "num_envs": n, "iterations": iterations,

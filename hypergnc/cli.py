@@ -30,7 +30,20 @@ EXTRAS = {
     "mujoco": ("mujoco", "twin"), "gymnasium": ("gymnasium", "twin"), "imageio": ("imageio", "twin"),
     "pymavlink": ("pymavlink", "flight"), "can": ("python-can", "flight"), "cantools": ("cantools", "flight"),
     "mcap": ("mcap", "log"), "matplotlib": ("matplotlib", "log"), "cyclonedds": ("cyclonedds", "ros2"),
+    "foxglove": ("foxglove-sdk", "live"),
 }
+
+
+def _foxglove_options(f):
+    """--foxglove [PORT] and --foxglove-host, the live view (``hypergnc.runtime.liveview``) of `run` and `hil`."""
+    f = click.option("--foxglove-host", default="127.0.0.1", show_default=True,
+                     help="The live view's address (0.0.0.0: every interface; anyone who reaches it can watch, "
+                          "no one can send).")(f)
+    return click.option("--foxglove", "foxglove_port", type=click.IntRange(0, 65535), is_flag=False,
+                        flag_value=8765, default=None, metavar="[PORT]",
+                        help="Serve the flight log's topics live over the Foxglove WebSocket protocol (Foxglove: "
+                             "Open connection, ws://HOST:PORT) on PORT (default 8765; 0: any free port). A server "
+                             "that cannot start is reported and the flight goes on; needs the 'live' extra.")(f)
 
 
 def missing_extra(module: str, command: str | None = None) -> click.ClickException:
@@ -176,20 +189,27 @@ def eval_cmd(checkpoints, seeds, episodes, tasks, device, json_path, plot_dir) -
     One checkpoint: mean ± std over its episodes. Several (one per training seed, e.g. runs/intball2_s*/
     checkpoints/model_001526.pt): a row per checkpoint and the mean ± std across them (the spread between training
     seeds); the JSON keeps both."""
+    import sys
+
+    from hypergnc.progress import Progress
+    from hypergnc.tasks import TRAINING_TASKS, ZERO_SHOT_TASKS
     from hypergnc.train.evaluate import across_seeds, evaluate, format_seed_tables, format_tables, to_json, write_plots
     from hypergnc.train.runner import TrainError
 
     reports = []
-    for k, checkpoint in enumerate(checkpoints):
-        def progress(task, seed, k=k):
-            where = f"checkpoint {k + 1}/{len(checkpoints)}, " if len(checkpoints) > 1 else ""
-            click.echo(f"  {where}{task}: seed {seed + 1}/{seeds} done", err=True)
+    units = len(checkpoints) * len(tasks or TRAINING_TASKS + ZERO_SHOT_TASKS) * seeds  # one unit: a task's seed
+    with Progress(units, "eval", stream=sys.stderr) as shown:  # on stderr: stdout carries the tables
+        for k, checkpoint in enumerate(checkpoints):
+            def progress(task, seed, k=k):
+                where = f"checkpoint {k + 1}/{len(checkpoints)}, " if len(checkpoints) > 1 else ""
+                shown.advance(f"{where}{task}: seed {seed + 1}/{seeds} done")
 
-        try:
-            reports.append(evaluate(checkpoint, seeds, episodes, tuple(tasks) or None, device, progress=progress,
-                                    record=plot_dir is not None and k == 0))
-        except (TrainError, ValueError) as exc:
-            raise click.ClickException(f"{checkpoint}: {exc}") from None
+            shown.notice(f"evaluating {checkpoint}: {seeds} seeds x {episodes} episodes per task")
+            try:
+                reports.append(evaluate(checkpoint, seeds, episodes, tuple(tasks) or None, device, progress=progress,
+                                        record=plot_dir is not None and k == 0))
+            except (TrainError, ValueError) as exc:
+                raise click.ClickException(f"{checkpoint}: {exc}") from None
     m = reports[0]["meta"]
     if len(reports) == 1:
         click.echo(f"{m['method']} on {m['robot']}, iteration {m['iteration']}: {seeds} seeds x {episodes} episodes")
@@ -305,7 +325,6 @@ def _export_compact(source, out_dir, tasks, force, embedding, eval_json) -> None
 def _export_int8(source, out_dir, tasks, force, embedding, eval_json, seeds, episodes) -> None:
     """An int8 bundle from a full bundle folder, or from a checkpoint (exported in full first), with its
     closed-loop check (``hypergnc.export.closed_loop``) unless ``seeds`` is 0."""
-    import functools
     import tempfile
     from pathlib import Path
 
@@ -317,12 +336,16 @@ def _export_int8(source, out_dir, tasks, force, embedding, eval_json, seeds, epi
     selected = tasks if tasks in ("validated", "all") else [t.strip() for t in tasks.split(",") if t.strip()]
     validate = None
     if seeds:
-        from hypergnc.export.closed_loop import format_table, validate
+        import sys
 
-        def progress(task, seed):
-            click.echo(f"  closed loop: {task} seed {seed + 1}/{seeds} done", err=True)
+        from hypergnc.export import closed_loop
+        from hypergnc.progress import Progress
 
-        validate = functools.partial(validate, seeds=seeds, episodes=episodes, progress=progress)
+        def validate(qnet, net, spec, names):
+            with Progress(len(names) * seeds, "closed loop", stream=sys.stderr) as shown:
+                return closed_loop.validate(
+                    qnet, net, spec, names, seeds=seeds, episodes=episodes,
+                    progress=lambda task, seed: shown.advance(f"{task}: seed {seed + 1}/{seeds} done"))
     with tempfile.TemporaryDirectory() as tmp:
         if not Path(source).is_dir():
             _export_full(source, tmp, None, True, eval_json)
@@ -336,8 +359,8 @@ def _export_int8(source, out_dir, tasks, force, embedding, eval_json, seeds, epi
     if seeds:
         from hypergnc.spec import PolicySpec
 
-        click.echo(format_table(json.loads((Path(out_dir) / "closed_loop.json").read_text()),
-                                PolicySpec.from_json((Path(out_dir) / "spec.json").read_text()).robot))
+        click.echo(closed_loop.format_table(json.loads((Path(out_dir) / "closed_loop.json").read_text()),
+                                            PolicySpec.from_json((Path(out_dir) / "spec.json").read_text()).robot))
     else:
         click.echo("no closed-loop check (--closed-loop-seeds 0): no task is marked validated")
     size = sum(f["bytes"] for f in manifest["files"].values())
@@ -437,16 +460,23 @@ def bench_sim(robot: str, num_envs: tuple[int, ...], steps: int, substeps: int, 
     """Control steps per second of the batched simulator (all substeps included)."""
     from hypergnc.bench import bench_mujoco_reference
     from hypergnc.bench import bench_sim as run
+    from hypergnc.progress import Progress
 
     results = []
-    for n in num_envs or (1024, 4096, 16384):
-        for compiled in ((True, False) if eager else (True,)):
+    runs = [(n, compiled) for n in num_envs or (1024, 4096, 16384)
+            for compiled in ((True, False) if eager else (True,))]
+    # one unit per configuration; no ETA: the env counts differ too much for one to predict the next
+    with Progress(len(runs), f"bench sim {robot}", every=None, eta=False) as shown:
+        for k, (n, compiled) in enumerate(runs):
+            shown.notice(f"[{k + 1}/{len(runs)}] num_envs={n}: "
+                         + ("compiling, then " if compiled else "eager, ") + f"{steps} timed steps")
             r = run(robot, n, steps=steps, substeps=substeps, device=device, compile=compiled)
             results.append(r)
-            click.echo(
+            shown.echo(
                 f"{robot:18s} num_envs={n:6d} substeps={substeps:2d} {'compiled' if compiled else 'eager   '} "
                 f"{r['control_steps_per_s']:>12,.0f} control steps/s  ({r['device']})"
             )
+            shown.update(k + 1)
     ref = bench_mujoco_reference(robot)
     if ref is not None:
         click.echo(f"MuJoCo reference: one env, {ref:,.0f} mj_step/s ({ref / substeps:,.0f} control steps/s)")
@@ -465,8 +495,12 @@ def bench_sim(robot: str, num_envs: tuple[int, ...], steps: int, substeps: int, 
 def bench_env_cmd(robot: str, num_envs: int, steps: int, device: str, eager: bool, json_path: str | None) -> None:
     """Full multitask env steps per second: simulator, tasks, observations and resets."""
     from hypergnc.bench import bench_env
+    from hypergnc.progress import Progress
 
-    r = bench_env(robot, num_envs // 4, steps=steps, device=device, compile=not eager)
+    with Progress(1, f"bench env {robot}", every=None, eta=False) as shown:
+        shown.notice(("eager" if eager else "compiling") + f", then {steps} timed env steps")
+        r = bench_env(robot, num_envs // 4, steps=steps, device=device, compile=not eager)
+        shown.update(1)
     click.echo(f"{robot}: {r['num_envs']} envs ({', '.join(r['tasks'])}): {r['env_steps_per_s']:,.0f} env steps/s "
                f"({r['step_ms']:.2f} ms per step, {r['device']})")
     _write_json(json_path, r)
@@ -519,11 +553,25 @@ def bench_train_cmd(robot, methods, num_envs, iterations, precisions, reference,
     cpu = cpu_info()
     click.echo(f"CPU: {cpu['cpu']}  [{cpu['cpu_family']}: {' '.join(cpu['cpu_flags']) or 'no AVX2'}]  "
                f"{cpu['torch_threads']} torch threads")
-    for precision in precisions:
-        results += bench_train(robot, methods, num_envs, iterations, not no_compile, embedding_sampling, device,
-                               precision)
-    if reference:
-        results.append(bench_bare_ppo(robot, num_envs, iterations, not no_compile, device))
+    from hypergnc.bench import WARMUP_ITERATIONS
+    from hypergnc.progress import Progress
+
+    runs = [(m, p) for p in precisions for m in methods] + ([("bare_ppo_fp32", "fp32")] if reference else [])
+    for k, (method, precision) in enumerate(runs):
+        # per run: its iterations, the warm-up ones (compilation) apart, so the ETA is the timed iterations'
+        with Progress(iterations + WARMUP_ITERATIONS, f"bench train [{k + 1}/{len(runs)}] {method} {precision}",
+                      warmup=WARMUP_ITERATIONS) as shown:
+            shown.notice(f"{WARMUP_ITERATIONS} warm-up iterations{'' if no_compile else ' (compiling)'}, "
+                         f"then {iterations} timed")
+
+            def step(done, steps_per_s, shown=shown):
+                shown.update(done, f"{steps_per_s:,.0f} env steps/s" if steps_per_s else "")
+
+            if method == "bare_ppo_fp32":
+                results.append(bench_bare_ppo(robot, num_envs, iterations, not no_compile, device, progress=step))
+            else:
+                results += bench_train(robot, (method,), num_envs, iterations, not no_compile, embedding_sampling,
+                                       device, precision, progress=step)
     ref = results[-1] if reference else None
     for r in results:
         if ref is not None:
@@ -653,19 +701,23 @@ def _default_bundle(bundle):
               help="Flight log of the daemon: FILE.mcap (a ROS 2 bag: state, command, goal, cycle, timing, events; "
                    "`hypergnc plot` draws it) or a CSV.")
 @click.option("--events/--no-events", "show_log", default=True, show_default=True,
-              help="Print the daemon's event log.")
+              help="Print the daemon's events as they happen.")
+@_foxglove_options
 @click.option("--allow-unvalidated", is_flag=True,
               help="Fly mission phases whose task the bundle does not mark as validated (the report says which).")
 def hil_cmd(bundle, can_channel, can_interface, link, plant, mission_file, faults, time_scale, rate_hz, key_file,
             seed, nominal, json_path,
-            log_path, show_log, allow_unvalidated) -> None:
+            log_path, show_log, allow_unvalidated, foxglove_port, foxglove_host) -> None:
     """Hardware-in-the-loop: the flight daemon flies a bundle over a real link (MAVLink UDP loopback or a CAN
-    virtual bus) against a simulated robot and thruster board, with optional faults; prints the report (task
-    metrics, latency, loop timing, each fault's time to all-off and recovery, frames rejected)."""
+    virtual bus) against a simulated robot and thruster board, with optional faults; prints the daemon's events as
+    they happen, then the report (task metrics, latency, loop timing, each fault's time to all-off and recovery,
+    frames rejected). --foxglove serves the flight live to Foxglove, --log writes it."""
     from hypergnc.bundle import BundleError
     from hypergnc.hil.harness import HilError, format_report, parse_fault, run_hil
     from hypergnc.runtime.mission import MissionError
 
+    if foxglove_port is not None:
+        _require("foxglove")
     bundle = _default_bundle(bundle)
     phases = _mission_arg(mission_file)
     key = None
@@ -682,13 +734,11 @@ def hil_cmd(bundle, can_channel, can_interface, link, plant, mission_file, fault
             phases = default_phases(Policy.load(bundle).spec, allow_unvalidated, click.echo)
         result = run_hil(bundle, link, plant, phases, parsed, seed, time_scale, key, randomize=not nominal,
                          allow_unvalidated=allow_unvalidated, rate_hz=rate_hz, echo=click.echo, log_path=log_path,
+                         events=show_log, foxglove_port=foxglove_port, foxglove_host=foxglove_host,
                          can_bus=(can_interface, can_channel) if link == "can" and
                          (can_channel or can_interface != "virtual") else None)
     except (BundleError, MissionError, HilError, ValueError, RuntimeError) as exc:
         raise click.ClickException(str(exc)) from None
-    if show_log:
-        for line in result["log"]:
-            click.echo(f"  {line}")
     click.echo(format_report(result))
     _write_json(json_path, result)
 
@@ -757,10 +807,12 @@ def plot_cmd(log, out_dir) -> None:
               help="Flight log, one record per cycle: FILE.mcap (a ROS 2 bag: state, command, goal, cycle, timing, "
                    "events; rosbags, ros2 bag, Foxglove and PlotJuggler open it, `hypergnc plot` draws it; never "
                    "overwritten) or a CSV (appended).")
+@_foxglove_options
 @click.option("--json", "json_path", type=click.Path(dir_okay=False), help="Write the final report as JSON.")
 def run_cmd(bundle, mavlink_url, can_channel, can_interface, ros2, domain, namespace, mission_file, rate_hz,
             stale_periods, key_file, system_id, component_id, ground_systems, sign_state, signing_state, new_key,
-            peer, bundle_key, arm, allow_unvalidated, duration, log_path, json_path) -> None:
+            peer, bundle_key, arm, allow_unvalidated, duration, log_path, foxglove_port, foxglove_host,
+            json_path) -> None:
     """The flight daemon: fixed-rate loop, state in, thruster commands out, mission switch by command, failsafes.
     Stops on SIGTERM/SIGINT with all thrusters off. Under systemd use Type=notify and WatchdogSec
     (docs/hypergnc.service is an example)."""
@@ -774,6 +826,8 @@ def run_cmd(bundle, mavlink_url, can_channel, can_interface, ros2, domain, names
     if (bool(mavlink_url) + bool(can_channel) + bool(ros2)) != 1:
         raise click.UsageError("give exactly one link: --mavlink URL, --can CHANNEL or --ros2")
     _require(*(("pymavlink",) if mavlink_url else ("cyclonedds",) if ros2 else ("can", "cantools")))
+    if foxglove_port is not None:
+        _require("foxglove")
     phases = _mission_arg(mission_file)
     try:
         from hypergnc.bundle import read_key_file
@@ -810,6 +864,7 @@ def run_cmd(bundle, mavlink_url, can_channel, can_interface, ros2, domain, names
             phases = default_phases(spec, allow_unvalidated, click.echo)
         daemon = Daemon(policy, transport, phases, DaemonCfg(rate_hz=rate_hz, stale_periods=stale_periods,
                                                              arm_on_start=arm, log_path=log_path,
+                                                             foxglove_port=foxglove_port, foxglove_host=foxglove_host,
                                                              allow_unvalidated=allow_unvalidated),
                         echo=click.echo)
     except (BundleError, MissionError, ValueError, RuntimeError) as exc:
@@ -830,6 +885,10 @@ def run_cmd(bundle, mavlink_url, can_channel, can_interface, ros2, domain, names
         transport.close()
     if report.get("log_path"):
         click.echo(f"flight log: {report['log_path']}")
+    live = report.get("live_view")
+    if live and live["url"]:
+        click.echo(f"live view: {live['published']} messages published, {live['dropped']} dropped"
+                   + (f", {live['error']}" if live["error"] else ""))
     c = report["counters"]
     click.echo(f"stopped after {c.get('cycles', 0)} cycles: overruns {c.get('overruns', 0)}, slips "
                f"{c.get('cycle_slips', 0)}, safe cycles {c.get('safe_cycles', 0)}, bad states "
@@ -861,28 +920,34 @@ def bench_fuzz(cases, interfaces, tries, flood_rate, seed, json_path) -> None:
     from pathlib import Path
 
     from hypergnc.hil import fuzz
+    from hypergnc.progress import Progress
     from hypergnc.runtime import Policy
 
     policy = Policy.load(fuzz.DEFAULT_BUNDLE)
-    runs = {"mavlink": lambda: fuzz.fuzz_mavlink(cases, policy, seed),
-            "can": lambda: fuzz.fuzz_can(cases, policy, seed),
-            "board": lambda: fuzz.fuzz_board(cases, seed),
-            "bundle": lambda: fuzz.fuzz_bundle(cases, seed=seed),
-            "flood": lambda: fuzz.fuzz_flood(tries, policy, seed, flood_rate),
-            "junkflood": lambda: fuzz.fuzz_flood(tries, policy, seed, 1500.0, 8000),
-            "authflood": lambda: fuzz.fuzz_authflood(tries, policy, seed),
-            "hijack": lambda: fuzz.fuzz_hijack(3.0, policy, seed)}
+    # name: (its cases or tries, its run given a progress(done) callback)
+    runs = {"mavlink": (cases, lambda p: fuzz.fuzz_mavlink(cases, policy, seed, progress=p)),
+            "can": (cases, lambda p: fuzz.fuzz_can(cases, policy, seed, progress=p)),
+            "board": (cases, lambda p: fuzz.fuzz_board(cases, seed, progress=p)),
+            "bundle": (cases, lambda p: fuzz.fuzz_bundle(cases, seed=seed, progress=p)),
+            "flood": (tries, lambda p: fuzz.fuzz_flood(tries, policy, seed, flood_rate, progress=p)),
+            "junkflood": (tries, lambda p: fuzz.fuzz_flood(tries, policy, seed, 1500.0, 8000, progress=p)),
+            "authflood": (tries, lambda p: fuzz.fuzz_authflood(tries, policy, seed, progress=p)),
+            "hijack": (1, lambda p: fuzz.fuzz_hijack(3.0, policy, seed))}  # one 3 s attack
     out, bad = {}, 0
     for name in interfaces or runs:
+        total, run = runs[name]
         t0 = time.perf_counter()
-        r = runs[name]()
-        r["seconds"] = round(time.perf_counter() - t0, 2)
-        out[name] = r
-        bad += r.get("crashes", 0) + r.get("violations", 0)
-        shown = {k: v for k, v in r.items() if k not in ("daemon_counters", "crash_examples", "violation_examples")}
-        click.echo(f"{name:8s} " + "  ".join(f"{k} {v}" for k, v in shown.items()))
-        for ex in r.get("crash_examples", [])[:5] + r.get("violation_examples", [])[:5]:
-            click.echo(f"         {ex}")
+        with Progress(total, f"fuzz {name}", every=None, every_s=30.0) as progress:
+            r = run(progress.update)
+            progress.update(total)
+            r["seconds"] = round(time.perf_counter() - t0, 2)
+            out[name] = r
+            bad += r.get("crashes", 0) + r.get("violations", 0)
+            shown = {k: v for k, v in r.items()
+                     if k not in ("daemon_counters", "crash_examples", "violation_examples")}
+            progress.echo(f"{name:8s} " + "  ".join(f"{k} {v}" for k, v in shown.items()))
+            for ex in r.get("crash_examples", [])[:5] + r.get("violation_examples", [])[:5]:
+                progress.echo(f"         {ex}")
     if json_path:
         Path(json_path).write_text(json.dumps(out, indent=2))
     if bad:

@@ -91,3 +91,67 @@ def wait_for(fn, timeout=2.0):
             return out
         time.sleep(0.005)
     raise AssertionError("timed out waiting for the link")
+
+
+class FoxgloveClient:
+    """A Foxglove WebSocket client (the test's own, from the protocol's text): connects, subscribes to ``topics``
+    as the server advertises them and collects their binary message data as (topic, log time [ns], payload)."""
+
+    SUBPROTOCOLS = ["foxglove.sdk.v1", "foxglove.websocket.v1"]  # the SDK's name for it, and the older one
+
+    def __init__(self, url: str, topics) -> None:
+        import contextlib
+
+        from websockets.sync.client import connect
+
+        self._stack = contextlib.ExitStack()
+        self.ws = self._stack.enter_context(connect(url, subprotocols=self.SUBPROTOCOLS, open_timeout=10))
+        self.topics = set(topics)
+        self.channels: dict[int, dict] = {}  # channel id -> the advertised channel
+        self.subscribed: dict[int, str] = {}  # subscription id -> topic
+        self.server_info: dict | None = None
+        self.messages: list[tuple[str, int, bytes]] = []
+
+    def receive(self, until=lambda client: False, timeout: float = 60.0) -> bool:
+        """Read until ``until(self)`` (True) or the server closes the connection (False); AssertionError after
+        ``timeout`` seconds."""
+        import json
+        import struct
+
+        from websockets.exceptions import ConnectionClosed
+
+        t0 = time.monotonic()
+        while not until(self):
+            left = timeout - (time.monotonic() - t0)
+            if left <= 0:
+                raise AssertionError(f"no end after {timeout} s: {len(self.messages)} messages")
+            try:
+                frame = self.ws.recv(timeout=left)
+            except TimeoutError:
+                continue
+            except ConnectionClosed:
+                return False
+            if isinstance(frame, str):
+                msg = json.loads(frame)
+                if msg["op"] == "serverInfo":
+                    self.server_info = msg
+                elif msg["op"] == "advertise":
+                    subs = []
+                    for ch in msg["channels"]:
+                        self.channels[ch["id"]] = ch
+                        if ch["topic"] in self.topics:
+                            sub = len(self.subscribed) + 1
+                            self.subscribed[sub] = ch["topic"]
+                            subs.append({"id": sub, "channelId": ch["id"]})
+                    if subs:
+                        self.ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+            elif frame[0] == 1:  # message data: subscription id (u32), log time (u64), payload
+                sub, log_time = struct.unpack_from("<IQ", frame, 1)
+                self.messages.append((self.subscribed[sub], log_time, bytes(frame[13:])))
+        return True
+
+    def on(self, topic: str) -> list[tuple[int, bytes]]:
+        return [(t, data) for tt, t, data in self.messages if tt == topic]
+
+    def close(self) -> None:
+        self._stack.close()

@@ -17,7 +17,7 @@ PKG = ROOT / "hypergnc"
 LAYERS = {
     "hypergnc": 0, "hypergnc._lazy": 0, "hypergnc.spec": 0, "hypergnc.rotation": 0, "hypergnc.bundle": 0,
     "hypergnc.randomization": 0, "hypergnc.robots": 0, "hypergnc.tasks": 0, "hypergnc.runtime": 0,
-    "hypergnc.links": 0,
+    "hypergnc.links": 0, "hypergnc.progress": 0,
     "hypergnc.tasks.geometry": 1, "hypergnc.tasks.scripted": 1, "hypergnc.sim": 1, "hypergnc.envs": 1,
     "hypergnc.train": 1, "hypergnc.export": 1,
     "hypergnc.twin": 2, "hypergnc.hil": 2,

@@ -1,4 +1,5 @@
 import json
+import re
 import subprocess
 import sys
 
@@ -30,6 +31,7 @@ def test_bench_sim_writes_json(tmp_path):
     data = json.loads(out.read_text())
     assert set(data) >= {"robot", "num_envs", "control_steps_per_s", "substeps", "device"}
     assert data["num_envs"] == 64 and data["substeps"] == 12 and data["control_steps_per_s"] > 0
+    assert result.output.startswith("[1/1] num_envs=64: compiling, then 3 timed steps\n"), result.output
 
 
 def test_bench_env_writes_json(tmp_path):
@@ -38,6 +40,19 @@ def test_bench_env_writes_json(tmp_path):
                                        "--steps", "3", "--no-compile", "--json", str(out)])
     assert result.exit_code == 0, result.output
     assert json.loads(out.read_text())["env_steps_per_s"] > 0
+    assert result.output.startswith("eager, then 3 timed env steps\n"), result.output
+
+
+def test_bench_fuzz_prints_its_progress_as_lines(tmp_path):
+    """Not a terminal: a line at the first case and at the last (a 30 s rhythm between), then the counts."""
+    out = tmp_path / "fuzz.json"
+    result = CliRunner().invoke(main, ["bench", "fuzz", "--cases", "20", "--interface", "board", "--json", str(out)])
+    assert result.exit_code == 0, result.output
+    lines = result.output.splitlines()
+    counts = next(i for i, line in enumerate(lines) if line.startswith("board    cases 20"))
+    assert re.fullmatch(r"fuzz board 1/20  ETA \?", lines[0]), lines
+    assert re.fullmatch(r"fuzz board 20/20  ETA 0m00s", lines[counts - 1]), lines
+    assert json.loads(out.read_text())["board"]["cases"] == 20
 
 
 def test_bad_robot_is_a_clear_error():
@@ -65,6 +80,12 @@ def test_bench_train_times_methods_against_the_bare_reference_and_profiles(tmp_p
     assert all(r["precision"] == "fp32" and r["env_steps_per_s"] > 0 for r in rows)
     assert rows[0]["vs_reference"] == rows[0]["env_steps_per_s"] / rows[2]["env_steps_per_s"]
     assert "the bare reference" in result.output and "hypergnc costs" in result.output
+    # progress, one plain line per iteration: the three warm-up ones have no ETA, the timed one ends the run
+    for k, method in enumerate(("hypergnc", "mtrl", "bare_ppo_fp32")):
+        head = f"bench train [{k + 1}/3] {method} fp32"
+        assert f"3 warm-up iterations, then 1 timed\n{head} 1/4 " in result.output, result.output
+        assert re.search(rf"^{re.escape(head)} 3/4  [\d,]+ env steps/s  ETA \?$", result.output, re.M)
+        assert re.search(rf"^{re.escape(head)} 4/4  [\d,]+ env steps/s  ETA 0m00s$", result.output, re.M)
     prof = tmp_path / "profile.json"
     result = CliRunner().invoke(main, [*args, "--profile", "--json", str(prof)])
     assert result.exit_code == 0, result.output
@@ -103,6 +124,10 @@ def test_resume_honours_no_compile(tmp_path):
     assert result.exit_code == 0, result.output
     # "<precision> eager" in the progress line: bf16 where the CPU has bf16 units, fp32 elsewhere
     assert "not compiled" in result.output and " eager)" in result.output, result.output
+    # not a terminal: the warm-up notice, then the training log's line for the one iteration run (ETA: none left)
+    assert "iteration 2/2: first iteration (warm-up)" in result.output, result.output
+    assert re.search(r"^it +2/2 +[\d,]+ steps/s \(\w+ eager\)  lr \S+  return: .*  ETA 0m00s$", result.output,
+                     re.MULTILINE), result.output
 
 
 def test_init_fine_tunes_a_checkpoint_with_changed_options(tmp_path):

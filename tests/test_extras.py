@@ -148,3 +148,13 @@ def test_the_flight_extra_is_what_the_daemon_needs(link, tmp_path):
         r, _ = _fly(tmp_path / module, LINKS[link], [*others, module])
         out = r.stdout + r.stderr
         assert r.returncode != 0 and "Traceback" not in out and "pip install" in out, (module, out[-2000:])
+
+
+@pytest.mark.parametrize("command", [["run", "--model", FP, "--mavlink", "udpin:127.0.0.1:0", "--duration", "0.1"],
+                                     ["hil", "--plant", "sim"]])
+def test_the_live_view_without_its_extra_names_it(command):
+    """`run --foxglove` / `hil --foxglove` without foxglove-sdk: the 'live' extra is named before anything flies."""
+    r = hypergnc([*command, "--foxglove"], ["foxglove"])
+    out = r.stdout + r.stderr
+    assert r.returncode == 1 and "Traceback" not in out, out[-3000:]
+    assert re.findall(r"pip install '?hypergnc\[(\w+)\]", out) == ["live"], out[-3000:]

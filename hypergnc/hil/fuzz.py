@@ -50,7 +50,7 @@ def encode(build, sysid=255, compid=190, key=None, timestamp=None, link_id=0) ->
     return sink.buf
 
 
-def fuzz_mavlink(cases: int, policy, seed: int = 0) -> dict:
+def fuzz_mavlink(cases: int, policy, seed: int = 0, progress=None) -> dict:
     """``cases`` datagram groups against a daemon on udpin loopback with a signing key."""
     from hypergnc.hil.rig import free_udp_port
     from hypergnc.links.mavlink import CMD_ARM_DISARM, MAV_FRAME_LOCAL_FRD, RESYNC_S, MavlinkTransport, signing_now
@@ -87,7 +87,9 @@ def fuzz_mavlink(cases: int, policy, seed: int = 0) -> dict:
                                                  [float("nan")] * 21))
 
     try:
-        for _ in range(cases):
+        for done in range(cases):
+            if progress is not None:  # ``progress(done)``: the cases finished so far
+                progress(done)
             kind = int(rng.integers(0, 14))
             group: list[bytes] = []
             valid_state = genuine = None
@@ -177,7 +179,7 @@ def fuzz_mavlink(cases: int, policy, seed: int = 0) -> dict:
     return counts
 
 
-def fuzz_board(cases: int, seed: int = 0) -> dict:
+def fuzz_board(cases: int, seed: int = 0, progress=None) -> dict:
     """The board emulator against a shadow of its rules: outputs only from valid, in-window frames, off after
     their own TTL."""
     from hypergnc.hil import can_board
@@ -189,7 +191,9 @@ def fuzz_board(cases: int, seed: int = 0) -> dict:
     t = 0.0
     seq = 0
     live_until = [0.0] * 8
-    for _ in range(cases):
+    for done in range(cases):
+        if progress is not None:  # ``progress(done)``: the cases finished so far
+            progress(done)
         t += float(rng.uniform(0, 80))
         kind = int(rng.integers(0, 5))
         cmd = rng.uniform(0, 1, 8)
@@ -228,7 +232,7 @@ def fuzz_board(cases: int, seed: int = 0) -> dict:
     return counts
 
 
-def fuzz_can(cases: int, policy, seed: int = 0) -> dict:
+def fuzz_can(cases: int, policy, seed: int = 0, progress=None) -> dict:
     """CAN frames (valid state and commands among mutations and extended ids) into the daemon on the virtual bus."""
     import can
 
@@ -246,7 +250,9 @@ def fuzz_can(cases: int, policy, seed: int = 0) -> dict:
     armed_shadow = False
     seq = 0
     try:
-        for _ in range(cases):
+        for done in range(cases):
+            if progress is not None:  # ``progress(done)``: the cases finished so far
+                progress(done)
             kind = int(rng.integers(0, 6))
             frames: list[tuple[int, bytes, bool]] = []
             genuine = None
@@ -291,7 +297,8 @@ def fuzz_can(cases: int, policy, seed: int = 0) -> dict:
     return counts
 
 
-def fuzz_bundle(cases: int, bundle: Path = DEFAULT_BUNDLE, seed: int = 0, workdir: Path | None = None) -> dict:
+def fuzz_bundle(cases: int, bundle: Path = DEFAULT_BUNDLE, seed: int = 0, workdir: Path | None = None,
+                progress=None) -> dict:
     """Tampered copies of a bundle: one byte flipped in a random file (hashes kept or regenerated), manifest
     entries changed. Oracle: a load either raises BundleError/SpecError or gives a policy whose act() is finite."""
     import json
@@ -310,7 +317,9 @@ def fuzz_bundle(cases: int, bundle: Path = DEFAULT_BUNDLE, seed: int = 0, workdi
     shutil.copytree(bundle, copy)
     original = {n: (copy / n).read_bytes() for n in [*names, "manifest.json"]}
     try:
-        for _ in range(cases):
+        for done in range(cases):
+            if progress is not None:  # ``progress(done)``: the cases finished so far
+                progress(done)
             m = json.loads(original["manifest.json"])
             target = names[int(rng.integers(0, len(names)))]
             data = bytearray(original[target])
@@ -414,7 +423,7 @@ def _wait_until(pred, timeout_s: float) -> bool:
     return True
 
 
-def fuzz_flood(tries: int, policy, seed: int = 0, rate: float = 100_000.0, size: int = 0) -> dict:
+def fuzz_flood(tries: int, policy, seed: int = 0, rate: float = 100_000.0, size: int = 0, progress=None) -> dict:
     """A signed DISARM under a flood of ``rate`` UDP datagrams per second (another process), empty or of ``size``
     random bytes, ``tries`` times, each at a random moment of the control period: how long until the daemon had
     disarmed."""
@@ -445,7 +454,9 @@ def fuzz_flood(tries: int, policy, seed: int = 0, rate: float = 100_000.0, size:
     lat, arm_failures = [], 0
     try:
         time.sleep(0.5)
-        for _ in range(tries):
+        for done in range(tries):
+            if progress is not None:  # ``progress(done)``: the tries finished so far
+                progress(done)
             for _ in range(20):  # arming is not what is measured: retried
                 sock.sendto(command(True), ("127.0.0.1", port))
                 if _wait_until(lambda: d.armed, 0.1):
@@ -472,7 +483,8 @@ def fuzz_flood(tries: int, policy, seed: int = 0, rate: float = 100_000.0, size:
             "violations": tries - sum(1 for x in lat if x <= d.wall_period_s)}
 
 
-def fuzz_authflood(tries: int, policy, seed: int = 0, bus_load: float = 0.10, bitrate: float = 1e6) -> dict:
+def fuzz_authflood(tries: int, policy, seed: int = 0, bus_load: float = 0.10, bitrate: float = 1e6,
+                   progress=None) -> dict:
     """An authenticated CAN DISARM under bogus command + authenticator pairs (valid CRC, random MAC, ARMs and
     DISARMs) at ``bus_load`` of a ``bitrate`` bus, ``tries`` times: how long until the daemon had disarmed.
     Arming is done in-process between tries (the flood may well block an ARM: that is the design)."""
@@ -517,7 +529,9 @@ def fuzz_authflood(tries: int, policy, seed: int = 0, bus_load: float = 0.10, bi
     try:
         flooder.start()
         time.sleep(0.5)
-        for _ in range(tries):
+        for done in range(tries):
+            if progress is not None:  # ``progress(done)``: the tries finished so far
+                progress(done)
             d._arm(True)
             time.sleep(float(rng.uniform(0.05, 0.05 + d.wall_period_s)))
             ground.listen(0.5)  # the newest challenge

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import collections
 import math
+import queue
 import threading
 import time
 from dataclasses import dataclass
@@ -100,12 +101,38 @@ def _goal_error(mission, pos) -> float | None:
     return TASKS[mission.task].goal_error(mission, pos)
 
 
+class _EventPrinter:
+    """Hands the daemon's event lines to ``echo`` as they happen, from a thread of its own: a slow terminal or a full
+    pipe holds up the printing, never the daemon's loop (which notes the events) or the plant."""
+
+    def __init__(self, echo) -> None:
+        self._echo = echo
+        self._lines: queue.SimpleQueue = queue.SimpleQueue()
+        self._thread = threading.Thread(target=self._print, name="hgnc-events", daemon=True)
+        self._thread.start()
+
+    def put(self, line: str) -> None:
+        self._lines.put(line)
+
+    def _print(self) -> None:
+        while (line := self._lines.get()) is not None:
+            self._echo(f"  {line}")
+
+    def close(self) -> None:
+        """Print what is left, then stop (before the report is printed)."""
+        self._lines.put(None)
+        self._thread.join(timeout=5.0)
+
+
 def run_hil(bundle: str | Path, link: str = "mavlink", plant: str = "sim", phases_raw: list[dict] | None = None,
             faults: list[Fault] | None = None, seed: int = 0, time_scale: float = 1.0, key: bytes | None = None,
             randomize: bool = True, rate_hz: float | None = None, echo=print,
-            allow_unvalidated: bool = False, log_path: str | None = None, can_bus: tuple | None = None) -> dict:
+            allow_unvalidated: bool = False, log_path: str | None = None, can_bus: tuple | None = None,
+            events: bool = True, foxglove_port: int | None = None, foxglove_host: str = "127.0.0.1") -> dict:
     """``can_bus``: (interface, channel) for ``link="can"`` on a real bus (``("socketcan", "vcan0")``, so candump
-    can watch); default the in-process virtual bus."""
+    can watch); default the in-process virtual bus. ``events``: the daemon's events go to ``echo`` as they happen
+    (indented); the report's ``log`` holds them all. ``foxglove_port``: serve the flight log's topics live
+    (``hypergnc.runtime.liveview``)."""
     from hypergnc.hil.plant import PLANT_DT, make_plant
     from hypergnc.randomization import bundle_randomization
     from hypergnc.runtime import Policy
@@ -123,7 +150,8 @@ def run_hil(bundle: str | Path, link: str = "mavlink", plant: str = "sim", phase
     try:
         daemon = Daemon(policy, transport, phases_raw, DaemonCfg(time_scale=time_scale, rate_hz=rate_hz,
                                                                  allow_unvalidated=allow_unvalidated,
-                                                                 log_path=log_path))
+                                                                 log_path=log_path, foxglove_port=foxglove_port,
+                                                                 foxglove_host=foxglove_host))
     except Exception:
         transport.close()
         lk.close()
@@ -133,7 +161,14 @@ def run_hil(bundle: str | Path, link: str = "mavlink", plant: str = "sim", phase
     echo(f"hil: link {link}, plant {plant}, mission {' -> '.join(p.mission.task for p in daemon.phases)} "
          f"({total_s:.0f} s), time scale {time_scale:g}x, faults: {', '.join(f.text() for f in faults) or 'none'}")
     log_lines = []
-    daemon.echo = lambda line: log_lines.append(line)
+    printer = _EventPrinter(echo) if events else None
+
+    def _event(line: str) -> None:
+        log_lines.append(line)
+        if printer is not None:
+            printer.put(line)
+
+    daemon.echo = _event
     thread = threading.Thread(target=daemon.run, name="hgnc-daemon", daemon=True)
     thread.start()
 
@@ -205,6 +240,8 @@ def run_hil(bundle: str | Path, link: str = "mavlink", plant: str = "sim", phase
     finally:
         daemon.stop()
         thread.join(timeout=5.0)
+        if printer is not None:
+            printer.close()
         final_state = robot_plant.state()
         lk_counters = dict(transport.counters)
         roundtrip = lk.roundtrip_us()

@@ -33,6 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from hypergnc.runtime.flightlog import check_log_path, open_log
+from hypergnc.runtime.liveview import LiveView, LiveViewError, check_live
 from hypergnc.runtime.mission import MissionRunner, Phase, default_mission, parse_phases, unvalidated_reason
 from hypergnc.runtime.observation import Mission, RobotState
 from hypergnc.runtime.policy import Policy
@@ -54,6 +55,8 @@ class DaemonCfg:
     goal_tolerance_m: float | None = None  # goal sequences: a goal is reached within this distance ...
     goal_tolerance_rad: float | None = None  # ... and heading error (None: the task's own rule, TaskInfo.reach_*)
     log_path: str | None = None  # flight log: FILE.mcap (state, command, mission, timing, events) or CSV
+    foxglove_port: int | None = None  # serve the log's topics live (Foxglove WebSocket) on this port; 0: any free
+    foxglove_host: str = "127.0.0.1"  # the live view's address (loopback: only this machine can watch)
     allow_unvalidated: bool = False  # fly tasks the bundle marks as not validated (mission file and commands)
     history: int = 100_000  # cycles kept in memory for the report
 
@@ -108,6 +111,8 @@ class Daemon:
         self.zero = np.zeros(self.n)
         if self.cfg.log_path:
             check_log_path(self.cfg.log_path)
+        if self.cfg.foxglove_port is not None:
+            check_live()
         self.warnings: list[str] = []
         self.log_path: str | None = None  # the flight log written (an MCAP log never overwrites: the next free name)
         wd_usec = os.environ.get("WATCHDOG_USEC")
@@ -138,6 +143,8 @@ class Daemon:
         self._all_off_left = 0
         self._pending_bad_state: str | None = None  # a state refused between two cycles: safe at the next one
         self._log = None
+        self._live: LiveView | None = None  # the live view while it serves
+        self.live_view: dict | None = None  # its url, messages published and dropped, error
         self._set_embedding(self.runner.embedding)  # the runner has entered phase 0
         if self.cfg.arm_on_start:
             self._arm(True)
@@ -168,8 +175,10 @@ class Daemon:
         self.echo(f"[{self.mission_time_s:7.1f} s] {what}")
         (LOG.warning if what.startswith(("SAFE", "WATCHDOG", "mission request rejected")) else LOG.info)(
             "[%7.1f s] %s", self.mission_time_s, what)
-        if self._log is not None:
-            self._log.event(time.monotonic(), self.mission_time_s, what)
+        t = time.monotonic()
+        for sink in (self._log, self._live):
+            if sink is not None:
+                sink.event(t, self.mission_time_s, what)
 
     def _enter_phase(self, k: int, announce: bool = True) -> None:
         emb = self.runner.start(k)
@@ -340,13 +349,16 @@ class Daemon:
                                     "task": self.mission.task, "command": cmd if cmd is not None else self.zero,
                                     "mission_time_s": self.mission_time_s})
         self.records.append((self.mission_time_s, self.phase_index, reason, cmd))
-        if self._log is not None:
+        if self._log is not None or self._live is not None:
             m = self.mission
-            self._log.cycle({"t_monotonic": now, "mission_time_s": self.mission_time_s, "phase": self.phase_index,
-                             "task": m.task, "armed": self.armed, "safe": reason, "latency_us": latency,
-                             "command": cmd, "state": self.state, "fresh": reason is None and self.armed,
-                             "embedding": self.embedding, "goal": self.runner.current_goal(),
-                             "goal_att": self.runner.current_goal_att(), "obstacles": m.obstacles})
+            rec = {"t_monotonic": now, "mission_time_s": self.mission_time_s, "phase": self.phase_index,
+                   "task": m.task, "armed": self.armed, "safe": reason, "latency_us": latency,
+                   "command": cmd, "state": self.state, "fresh": reason is None and self.armed,
+                   "embedding": self.embedding, "goal": self.runner.current_goal(),
+                   "goal_att": self.runner.current_goal_att(), "obstacles": m.obstacles}
+            for sink in (self._log, self._live):
+                if sink is not None:
+                    sink.cycle(rec)
         return cmd
 
     # ------------------------------------------------------------------ loop
@@ -369,6 +381,7 @@ class Daemon:
     def run(self, duration_s: float | None = None, cycles: int | None = None) -> dict:
         """Run until stop(), ``duration_s`` of wall time, or ``cycles`` cycles; always ends with all-off."""
         self.open_log()
+        self.open_live()
         sd_notify("READY=1")
         watchdog = threading.Thread(target=self._watchdog, name="hgnc-watchdog", daemon=True)
         t0 = time.monotonic()
@@ -404,8 +417,9 @@ class Daemon:
                 self.cycle(now)
                 work = time.monotonic() - now
                 self.work_us.append(work * 1e6)
-                if self._log is not None:
-                    self._log.timing(now, self.mission_time_s, late * 1e6, work * 1e6)
+                for sink in (self._log, self._live):
+                    if sink is not None:
+                        sink.timing(now, self.mission_time_s, late * 1e6, work * 1e6)
                 if work > self.wall_period_s:
                     self.counters["overruns"] += 1
                 self.counters["cycles"] += 1
@@ -425,6 +439,7 @@ class Daemon:
                 self._note(f"shutdown: could not send all-off ({exc})")
             watchdog.join(timeout=1.0)
             self.close_log()
+            self.close_live()
         return self.report()
 
     def open_log(self) -> None:
@@ -442,6 +457,28 @@ class Daemon:
             self._log.close()
             self._log = None
 
+    def open_live(self) -> None:
+        """Serve the log's topics live (``cfg.foxglove_port``; ``run`` does, after ``open_log``: the same stamps).
+        A server that cannot start is noted and the flight goes on without it."""
+        if self.cfg.foxglove_port is None or self._live is not None:
+            return
+        try:
+            self._live = LiveView(self.cfg.foxglove_port, self.cfg.foxglove_host, dims=2 if self.spec.dof == 3 else 3,
+                                  offset_ns=getattr(self._log, "offset_ns", None), on_error=self._note)
+        except LiveViewError as exc:
+            self.live_view = {"url": None, "published": 0, "dropped": 0, "error": str(exc)}
+            self._note(f"live view: {exc}; the flight goes on without it")
+            return
+        self.live_view = self._live.report()
+        self.echo(f"live view: {self._live.url} (Foxglove: Open connection, Foxglove WebSocket)")
+        LOG.info("live view: %s", self._live.url)
+
+    def close_live(self) -> None:
+        if self._live is not None:
+            live, self._live = self._live, None
+            live.close()
+            self.live_view = live.report()
+
     def report(self) -> dict:
         return {
             "cycles": self.counters["cycles"],
@@ -457,4 +494,5 @@ class Daemon:
             "latency_us": _percentiles(self.latency_us),
             "events": [{"t_s": round(t, 3), "event": e} for t, e in self.events],
             "log_path": self.log_path,
+            "live_view": self._live.report() if self._live is not None else self.live_view,
         }

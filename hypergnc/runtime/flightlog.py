@@ -33,7 +33,8 @@ A log is never truncated: an existing MCAP file is kept and the new log goes to 
 CSV file is appended to. MCAP messages are written unchunked and flushed every cycle, so a crash loses at most the
 summary (``mcap recover`` or ``hypergnc plot`` still read the records). ``read_mcap`` (and so ``hypergnc plot``)
 reads these logs and the JSON ones of earlier versions alike. Any other suffix writes the CSV of earlier versions
-(no state or embedding).
+(no state or embedding). ``Ros2Records`` builds the messages; ``liveview.LiveView`` serves the same ones live
+(``--foxglove``).
 """
 
 from __future__ import annotations
@@ -124,45 +125,35 @@ def _attitude(att) -> tuple[np.ndarray, int]:
     raise LogError(f"an attitude is a yaw or a quaternion (w, x, y, z), got {a.size} numbers")
 
 
-class McapLog:
-    def __init__(self, path: str | Path, metadata: dict[str, str] | None = None, dims: int | None = None) -> None:
-        """``dims``: the robot's position dimensions (2 planar, 3), else taken from the states and goals logged."""
-        try:
-            from mcap.writer import CompressionType, Writer
-        except ImportError:
-            raise LogError("an MCAP log needs the mcap package (pip install hypergnc[log])") from None
-        self.path = free_path(Path(path))
+class Ros2Records:
+    """The flight log's ROS 2 messages (``TOPICS``) of a cycle, its loop timing and an event, on the log's clock. A
+    subclass puts each message somewhere: the MCAP file (``McapLog``), the live view (``liveview.LiveView``); one
+    encoding for both, so the live topics are the log's, byte for byte."""
+
+    def __init__(self, dims: int | None = None, offset_ns: int | None = None) -> None:
+        """``dims``: the robot's position dimensions (2 planar, 3), else taken from the states and goals logged.
+        ``offset_ns``: wall minus monotonic clock [ns] (default: now; a second sink of one flight passes the
+        first's, so both carry the same stamps)."""
         # log time = the wall clock when the log opened + monotonic time since (one offset: ordered, as flown)
-        self.offset_ns = time.time_ns() - time.monotonic_ns()
-        self._fh = open(self.path, "wb")  # noqa: SIM115 - closed in close()
-        self._w = Writer(self._fh, use_chunking=False, compression=CompressionType.NONE)
-        self._w.start(profile="ros2", library="hypergnc")
-        self._w.add_metadata("hypergnc", {**{k: str(v) for k, v in (metadata or {}).items()},
-                                          "wall_minus_monotonic_ns": str(self.offset_ns)})
-        self._ch = {}
-        schemas = {}
-        for topic, typ in TOPICS.items():
-            if typ not in schemas:
-                schemas[typ] = self._w.register_schema(typ, "ros2msg", ros2log.schema_text(typ).encode())
-            self._ch[topic] = self._w.register_channel(topic, "cdr", schemas[typ], {"offered_qos_profiles": _QOS})
-        self._seq = 0
+        self.offset_ns = time.time_ns() - time.monotonic_ns() if offset_ns is None else int(offset_ns)
+        self.dims = dims
         self._last_ns = 0
         self._lock = threading.Lock()
-        self.dims = dims
 
     def _wall_ns(self, t_monotonic: float) -> int:
         return int(round(t_monotonic * 1e9)) + self.offset_ns
 
+    def _log_time(self, t_ns: int) -> int:
+        """Log times never go back: an event noted during a cycle is later than the cycle's start, the time its
+        records carry (in their header stamps and the monotonic field); an unindexed MCAP out of time order is
+        refused by rosbags. So a cycle's records are logged no earlier than the event before them. Called under
+        ``_lock`` (the watchdog thread notes its events too)."""
+        t_ns = max(t_ns, self._last_ns)
+        self._last_ns = t_ns
+        return t_ns
+
     def _put(self, topic: str, t_ns: int, msg: dict) -> None:
-        data = ros2log.serialize(TOPICS[topic], msg)
-        with self._lock:  # the watchdog thread notes its events too
-            # Log times never go back: an event noted during a cycle is later than the cycle's start, the time its
-            # records carry (in their header stamps and the monotonic field); an unindexed MCAP out of time order
-            # is refused by rosbags. So a cycle's records are logged no earlier than the event before them.
-            t_ns = max(t_ns, self._last_ns)
-            self._last_ns = t_ns
-            self._seq += 1
-            self._w.add_message(self._ch[topic], t_ns, data, t_ns, self._seq)
+        raise NotImplementedError
 
     def cycle(self, rec: dict) -> None:
         mono_ns = int(round(rec["t_monotonic"] * 1e9))
@@ -203,7 +194,6 @@ class McapLog:
             "fresh": bool(rec.get("fresh", False)), "safe": rec["safe"] or "",
             "latency_us": math.nan if lat is None else float(lat), "embedding": _list(rec["embedding"]) or [],
             "goal": goal or [], "obstacles": obstacles})
-        self._fh.flush()
 
     def timing(self, t_monotonic: float, mission_time_s: float, lateness_us: float, work_us: float) -> None:
         mono_ns = int(round(t_monotonic * 1e9))
@@ -216,6 +206,44 @@ class McapLog:
         level = _LOG_WARN if text.startswith(WARN_EVENTS) else _LOG_INFO
         self._put("/rosout", t_ns, {"stamp": _stamp(t_ns), "level": level, "name": "hypergnc",
                                     "msg": text.replace("\x00", ""), "file": "", "function": "", "line": 0})
+
+
+class McapLog(Ros2Records):
+    def __init__(self, path: str | Path, metadata: dict[str, str] | None = None, dims: int | None = None,
+                 offset_ns: int | None = None) -> None:
+        """``dims``, ``offset_ns``: as ``Ros2Records``."""
+        try:
+            from mcap.writer import CompressionType, Writer
+        except ImportError:
+            raise LogError("an MCAP log needs the mcap package (pip install hypergnc[log])") from None
+        super().__init__(dims, offset_ns)
+        self.path = free_path(Path(path))
+        self._fh = open(self.path, "wb")  # noqa: SIM115 - closed in close()
+        self._w = Writer(self._fh, use_chunking=False, compression=CompressionType.NONE)
+        self._w.start(profile="ros2", library="hypergnc")
+        self._w.add_metadata("hypergnc", {**{k: str(v) for k, v in (metadata or {}).items()},
+                                          "wall_minus_monotonic_ns": str(self.offset_ns)})
+        self._ch = {}
+        schemas = {}
+        for topic, typ in TOPICS.items():
+            if typ not in schemas:
+                schemas[typ] = self._w.register_schema(typ, "ros2msg", ros2log.schema_text(typ).encode())
+            self._ch[topic] = self._w.register_channel(topic, "cdr", schemas[typ], {"offered_qos_profiles": _QOS})
+        self._seq = 0
+
+    def _put(self, topic: str, t_ns: int, msg: dict) -> None:
+        data = ros2log.serialize(TOPICS[topic], msg)
+        with self._lock:
+            t_ns = self._log_time(t_ns)
+            self._seq += 1
+            self._w.add_message(self._ch[topic], t_ns, data, t_ns, self._seq)
+
+    def cycle(self, rec: dict) -> None:
+        super().cycle(rec)
+        self._fh.flush()
+
+    def event(self, t_monotonic: float, mission_time_s: float, text: str) -> None:
+        super().event(t_monotonic, mission_time_s, text)
         self._fh.flush()
 
     def close(self) -> None:

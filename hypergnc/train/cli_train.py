@@ -11,59 +11,46 @@ from pathlib import Path
 import click
 
 
-def _fmt_eta(seconds: float) -> str:
-    if not math.isfinite(seconds):
-        return "?"
-    m, s = divmod(int(seconds), 60)
-    h, m = divmod(m, 60)
-    return f"{h}h{m:02d}m" if h else f"{m}m{s:02d}s"
-
-
 class Progress:
-    """Live one-line progress on a terminal (rich), one line per ``every`` iterations otherwise."""
+    """The training run's progress (``hypergnc.progress``): a live bar on a terminal; elsewhere one line per ``every``
+    iterations (and the first and last) in the training log's format, ``it    70/1526     1,564 steps/s (fp32)  lr
+    3.0e-03  return: docking 463.21 ...  ETA 16h57m``. The ETA comes from the iterations after the first one of this
+    process (it compiles: minutes); ``notice_compile`` says so while it runs."""
 
-    def __init__(self, total: int, start: int, every: int = 10) -> None:
-        self.total, self.start, self.every = total, start, every
-        self.t0 = time.perf_counter()
+    def __init__(self, total: int, start: int, every: int = 10, window: int = 100, **kw) -> None:
+        from hypergnc.progress import Progress as Display
+
+        self.total, self.start = total, start
         self.last_returns: dict[str, float] = {}
-        self.live = None
-        if sys.stdout.isatty():
-            try:
-                from rich.console import Console
-                from rich.live import Live
+        self.display = Display(total, "train", start=start, warmup=1, window=window, every=every,
+                               line=self._line, **kw)
 
-                self.live = Live(console=Console(), refresh_per_second=4, transient=False)
-                self.live.start()
-            except ImportError:
-                self.live = None
+    @staticmethod
+    def _line(description: str, done: int, total: int, status: str, eta: str | None) -> str:
+        return f"it {done:5d}/{total}  {status}  ETA {eta}"
+
+    def notice_compile(self, compiled: bool) -> None:
+        """Before the first iteration: it compiles the simulator and networks (minutes), or warms up eager ones."""
+        what = ("compiling the simulator and networks: the first iteration takes minutes" if compiled
+                else "first iteration (warm-up)")
+        self.display.notice(f"iteration {self.start + 1}/{self.total}: {what}; the ETA follows from the next ones")
 
     def __call__(self, runner, record: dict, total: int) -> None:
         it = record["iteration"]
-        done = it - self.start
-        rate = done / max(time.perf_counter() - self.t0, 1e-9)
-        eta = (total - it) / rate if rate > 0 else float("inf")
         for k, v in record["returns"].items():  # tasks whose episodes did not end this iteration keep their last
             if not math.isnan(v):
                 self.last_returns[k] = v
         rets = " ".join(f"{k[:12]} {v:8.2f}" for k, v in self.last_returns.items())
         mode = f"{getattr(runner, 'precision', 'fp32')}{'' if runner.cfg.compile_models else ' eager'}"
-        line = (f"it {it:5d}/{total}  {record['env_steps_per_s']:8,.0f} steps/s ({mode})  "
-                f"lr {record['learning_rate']:.1e}  return: {rets or '(no episode finished yet)'}  "
-                f"ETA {_fmt_eta(eta)}")
-        if self.live is not None:
-            from rich.text import Text
-
-            self.live.update(Text(line))
-        elif it % self.every == 0 or it == total or done == 1:
-            click.echo(line)
+        self.display.update(it, f"{record['env_steps_per_s']:8,.0f} steps/s ({mode})  "
+                                f"lr {record['learning_rate']:.1e}  return: {rets or '(no episode finished yet)'}")
         if "probe" in record:  # the zero-shot probe (probe_interval): one line whenever it ran
-            click.echo(f"probe it {it}: " + " | ".join(
+            self.display.echo(f"probe it {it}: " + " | ".join(
                 f"{task} " + " ".join(f"{m} {v:.3f}" for m, v in metrics.items())
                 for task, metrics in record["probe"].items()))
 
     def close(self) -> None:
-        if self.live is not None:
-            self.live.stop()
+        self.display.close()
 
 
 def run_train(robot: str, method: str, task: str | None, num_envs: int | None, iterations: int | None,
@@ -189,6 +176,8 @@ def run_train(robot: str, method: str, task: str | None, num_envs: int | None, i
             click.echo(f"distributed: {runner.multi_gpu['world_size']} ranks on {runner.device}")
         click.echo(f"run dir {run_path}  (TensorBoard: tensorboard --logdir {run_path / 'tensorboard'})")
     progress = Progress(cfg.iterations, runner.iteration) if lead else None
+    if progress is not None and runner.iteration < cfg.iterations:
+        progress.notice_compile(cfg.compile_models or cfg.env.sim.compile)
     t0 = time.perf_counter()
     try:
         runner.learn(cfg.iterations, progress=progress)

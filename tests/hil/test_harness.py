@@ -217,6 +217,72 @@ def test_hil_flight_log_is_a_ros2_bag_with_every_topic_and_plots(tmp_path):
     assert all(p.stat().st_size > 5000 for p in pngs)
 
 
+def test_hil_prints_the_daemons_events_as_they_happen():
+    """`hil` streams the daemon's events (`make demo` is not silent until the end): each event line reaches echo
+    while the flight goes on, in order, indented, and the report still lists them all."""
+    from hypergnc.hil.harness import run_hil
+
+    seen = []
+    phases = [{"task": "docking", "goal": [0.3, 0.2], "goal_att": 0.0, "duration_s": 6.0}]
+    r = run_hil(FP, "mavlink", "sim", phases, [], time_scale=4.0,
+                echo=lambda line: seen.append((time.monotonic(), line)))
+    returned = time.monotonic()
+    events = [(t, line) for t, line in seen if line.startswith("  [")]
+    assert [line[2:] for _, line in events] == r["log"] and r["log"], seen
+    armed = next(t for t, line in events if line.endswith("] armed"))
+    shutdown = next(t for t, line in events if line.endswith("] shutdown: all thrusters off"))
+    # printed when they happened: the mission's 1.5 s of wall time (6 s at 4x; longer if the machine lags) lie
+    # between the two; printed at the end, they would be microseconds apart
+    assert 0.75 * 6.0 / 4.0 <= shutdown - armed and shutdown <= returned
+
+
+def test_hil_serves_the_flight_live_to_a_foxglove_client(tmp_path):
+    """`hil --foxglove 0 --log F.mcap`: a Foxglove WebSocket client connected during the flight receives the states
+    as they are flown, each with the log's bytes and log time, and the daemon's events on /rosout."""
+    require("foxglove")
+    require("websockets")
+    import queue
+    import re
+    import threading
+
+    from conftest import FoxgloveClient
+    from mcap.reader import make_reader
+
+    from hypergnc.hil.harness import run_hil
+    from hypergnc.runtime import ros2log
+
+    log = tmp_path / "flight.mcap"
+    urls: queue.Queue = queue.Queue()
+
+    def echo(line):
+        if m := re.search(r"live view: (ws://\S+)", line):
+            urls.put(m[1])
+
+    phases = [{"task": "docking", "goal": [0.3, 0.2], "goal_att": 0.0, "duration_s": 4.0},
+              {"task": "point_navigation", "goal": [0.0, 0.0], "duration_s": 4.0}]
+    out = {}
+    flight = threading.Thread(target=lambda: out.update(r=run_hil(
+        FP, "can", "sim", phases, [], time_scale=2.0, echo=echo, log_path=str(log), foxglove_port=0)))
+    flight.start()
+    try:
+        client = FoxgloveClient(urls.get(timeout=120), ["/hypergnc/state", "/rosout"])
+        assert not client.receive(timeout=120)  # until the server closes at the flight's end
+    finally:
+        flight.join(timeout=120)
+    r = out["r"]
+    assert r["daemon"]["mission_complete"] and r["daemon"]["live_view"]["error"] is None
+    with open(log, "rb") as fh:
+        logged = [(m.log_time, m.data) for _, _, m in make_reader(fh).iter_messages(topics=["/hypergnc/state"])]
+    live = client.on("/hypergnc/state")
+    assert len(live) >= 10 and set(live) <= set(logged) and live == sorted(live), (len(live), len(logged))
+    events = [ros2log.deserialize("rcl_interfaces/msg/Log", data)["msg"] for _, data in client.on("/rosout")]
+    flown = [e["event"] for e in r["daemon"]["events"]]
+    assert any(e.startswith("phase 2/2: point_navigation") for e in events), events
+    rest = iter(flown)
+    assert all(e in rest for e in events), (events, flown)  # each one flown, in the order flown
+    assert r["daemon"]["live_view"]["dropped"] == 0
+
+
 def test_hil_on_socketcan_says_how_to_make_a_vcan_where_the_kernel_has_none():
     """`hil --link can --can-interface socketcan --can-channel vcan0` flies on a real SocketCAN bus (candump can
     watch); where the kernel has no such interface the error says how to create one."""

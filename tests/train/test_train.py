@@ -424,6 +424,10 @@ def test_eval_command_over_several_checkpoints(tmp_path):
                                   "--json", str(out)])
     assert r.exit_code == 0, r.output
     assert "mean ± std" in r.output and "ckpt 2" in r.output
+    # the progress (stderr; plain lines off a terminal): one unit per checkpoint, task and seed, the ETA from the
+    # units after the first
+    assert "eval 1/2  checkpoint 1/2, docking: seed 1/1 done  ETA ?\n" in r.output, r.output
+    assert "eval 2/2  checkpoint 2/2, docking: seed 1/1 done  ETA 0m00s\n" in r.output, r.output
     data = json.loads(out.read_text())
     assert len(data["checkpoints"]) == 2 and len(data["across_seeds"]["docking"]["e_p_per_seed"]) == 2
     assert data["across_seeds"]["docking"]["e_p_std"] == 0.0  # one checkpoint twice: the same episodes
