@@ -38,7 +38,7 @@ MUTANTS = {
         ["tests/runtime/test_daemon.py::test_watchdog_forces_all_off_when_the_loop_stalls"],
         "the watchdog notes a stall but sends no all-off"),
     "signature_unchecked": (
-        "hypergnc/links/mavlink.py",
+        "hypergnc/links/mavlink_signing.py",
         "    return hmac.compare_digest(digest, bytes(msgbuf[-6:])), link_id, timestamp",
         "    return True, link_id, timestamp",
         ["tests/links/test_link_security.py"],
@@ -92,13 +92,13 @@ MUTANTS = {
         ["tests/links/test_link_attacks.py::test_a_poll_parses_a_batchs_leftovers_within_its_budget"],
         "a recvmmsg batch's leftovers are parsed without a look at the poll's budget"),
     "start_floor_for_new_streams_only": (
-        "hypergnc/links/mavlink.py",
+        "hypergnc/links/mavlink_signing.py",
         "        if timestamp < self.start:",
         "        if last is None and timestamp < self.start:",
         ["tests/links/test_link_attacks.py::test_a_rolled_back_replay_state_does_not_reopen_replay"],
         "a MAVLink replay state rolled back to an older sealed copy reopens replay of a capture"),
     "lost_replay_state_ignored": (
-        "hypergnc/links/mavlink.py",
+        "hypergnc/links/mavlink_signing.py",
         "        if self.lost:\n            return (",
         "        if False:\n            return (",
         ["tests/links/test_link_attacks.py::test_a_lost_replay_state_refuses_arm_and_says_why"],
@@ -239,7 +239,7 @@ MUTANTS = {
         ["tests/tasks/test_tasks.py::test_stabilization_reward_and_metrics_by_hand"],
         "stabilization's reward no longer pays for holding the start position"),
     "mocap_rate_in_the_world_frame": (
-        "hypergnc/links/mavlink.py",
+        "hypergnc/runtime/odometry.py",
         "*(q0[0] * q[1:] - q[0] * q0[1:] - np.cross(q0[1:], q[1:]))",
         "*(q0[0] * q[1:] - q[0] * q0[1:] + np.cross(q0[1:], q[1:]))",
         ["tests/links/test_link_security.py::test_6dof_mocap_over_the_link_gives_body_rates_and_world_velocities"],
@@ -283,8 +283,8 @@ MUTANTS = {
         "geometry_msgs/Quaternion serialized w first: every ROS 2 node reads a different attitude"),
     "ros2_body_twist_taken_as_world": (
         "hypergnc/links/ros2.py",
-        "        lin_w = quat_rotate(quat, lin_b)",
-        "        lin_w = lin_b",
+        "                        FRAME_WORLD, vel_in_body=True)",
+        "                        FRAME_WORLD, vel_in_body=False)",
         ["tests/links/test_ros2.py::test_odometry_becomes_a_world_frame_state_and_bad_samples_are_refused"],
         "nav_msgs/Odometry's twist (body frame, REP 105) flown as a world-frame velocity"),
     "phase_result_last_sample_only": (

@@ -6,15 +6,26 @@ import time
 
 import numpy as np
 
-from hypergnc.links.mavlink import CMD_ARM_DISARM, MAV_FRAME_LOCAL_FRD, _setup_signing, connect
+from hypergnc.links.mavlink import (
+    CMD_ARM_DISARM,
+    MAV_FRAME_BODY_FRD,
+    MAV_FRAME_LOCAL_FRD,
+    MAV_FRAME_LOCAL_NED,
+    _setup_signing,
+    connect,
+)
+from hypergnc.rotation import quat_rotate_inverse
+from hypergnc.runtime.odometry import to_ned
 
 
 class MavlinkPlantLink:
     """The robot's end in the harness: ODOMETRY out, SET_ACTUATOR_CONTROL_TARGET in. Like the CAN board, it turns
-    every output off when no command arrives for ``ttl_s``."""
+    every output off when no command arrives for ``ttl_s``. ``ned``: odometry as PX4 sends it (MAV_FRAME_LOCAL_NED,
+    the velocity in MAV_FRAME_BODY_FRD), converted from the plant's frames by ``runtime.odometry.to_ned``."""
 
     def __init__(self, url: str, num_thrusters: int, key: bytes | None = None, ttl_s: float = 0.5,
-                 system_id: int = 2) -> None:
+                 system_id: int = 2, ned: bool = False) -> None:
+        self.ned = ned
         self.conn = connect(url, system_id, 1)
         _setup_signing(self.conn, key, None)
         self.mav = self.conn.mav
@@ -37,9 +48,13 @@ class MavlinkPlantLink:
         rate = [0.0, 0.0, 0.0] if len(ang_vel_b) == 1 else list(ang_vel_b)
         if len(ang_vel_b) == 1:
             rate[2] = float(ang_vel_b[0])
-        msg = self.mav.odometry_encode(int(time_usec), MAV_FRAME_LOCAL_FRD, MAV_FRAME_LOCAL_FRD, *pos,
-                                       [float(q) for q in quat], *vel, *rate, [float("nan")] * 21,
-                                       [float("nan")] * 21)
+        frames = (MAV_FRAME_LOCAL_FRD, MAV_FRAME_LOCAL_FRD)
+        if self.ned:
+            pos, quat, vel, rate = to_ned(pos, quat, vel, rate)
+            vel = quat_rotate_inverse(quat, vel)  # PX4 sends the velocity in the body frame
+            frames = (MAV_FRAME_LOCAL_NED, MAV_FRAME_BODY_FRD)
+        msg = self.mav.odometry_encode(int(time_usec), *frames, *map(float, pos), [float(q) for q in quat],
+                                       *map(float, vel), *map(float, rate), [float("nan")] * 21, [float("nan")] * 21)
         buf = bytearray(msg.pack(self.mav))
         if corrupt:
             buf[len(buf) // 2] ^= 0xA5

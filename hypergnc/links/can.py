@@ -37,6 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from hypergnc.links import Challenge
+from hypergnc.runtime.odometry import Odometry, to_state
 from hypergnc.runtime.transport import (
     ArmRequest,
     MissionRequest,
@@ -364,7 +365,7 @@ class CommandCounter:
     def __init__(self, path: str | Path | None) -> None:
         import json
 
-        from hypergnc.links.mavlink import read_small_file
+        from hypergnc.links.mavlink_signing import read_small_file
 
         self.path = Path(path) if path else None
         self.value = 0
@@ -619,15 +620,13 @@ class CanTransport(Transport):
             w2 = 1.0 - float(qv @ qv)
             if w2 < -1e-3:
                 raise FrameError("state attitude: quaternion vector part longer than 1")
+            quat = np.concatenate(([math.sqrt(max(w2, 0.0))], qv))
+            state = to_state(Odometry(parts[ID_STATE_POS], quat, parts[ID_STATE_VEL], parts[ID_STATE_RATE],
+                                      stamp=seq, t_rx=t_rx), self.dof)  # checked before its seq counts
             if not self.states.newer(seq, t_rx):
                 self.count("old_states_dropped", f"state seq {seq} not after {self.states.last}")
                 return None
-            quat = np.concatenate(([math.sqrt(max(w2, 0.0))], qv))
-            pos, vel, rate = parts[ID_STATE_POS], parts[ID_STATE_VEL], parts[ID_STATE_RATE]
-            if self.dof == 3:
-                yaw = 2.0 * math.atan2(quat[3], quat[0])
-                return StateSample(pos[:2], yaw, vel[:2], rate[2:3], stamp=seq, t_rx=t_rx)
-            return StateSample(pos, quat, vel, rate, stamp=seq, t_rx=t_rx)
+            return state
         if can_id == ID_COMMAND:
             decode_command(data)  # a malformed command is rejected here, authenticated or not
             if self.key is None:
@@ -710,3 +709,13 @@ class CanTransport(Transport):
             self.bus.shutdown()
         except Exception:  # noqa: BLE001
             pass
+
+
+def open_transport(spec, channel: str, options: dict) -> CanTransport:
+    """``hypergnc run --can CHANNEL``: the link for ``spec``'s robot from the run options (``LinkInfo.open``)."""
+    from hypergnc.links import read_key
+
+    key_file = options.get("key_file")
+    return CanTransport(spec.dof, spec.action.kind == "binary", channel=channel,
+                        interface=options.get("can_interface", "socketcan"),
+                        key=read_key(key_file) if key_file else None)

@@ -176,12 +176,51 @@ def test_nan_in_an_unused_3dof_field_is_rejected(link):
     assert d.state is None and not _fires(sent)
 
 
-def test_a_ned_odometry_frame_is_rejected(link):
+def ned_packet(time_usec, pos=(1.4, -0.6, 0.0), quat=None, vel=(0.0, 0.0, 0.0), rate=(0.0, 0.0, 0.0),
+               frames=(1, 12)) -> bytes:
+    """ODOMETRY as PX4 sends it: frame_id MAV_FRAME_LOCAL_NED (1), velocity in MAV_FRAME_BODY_FRD (12)."""
+    q = list(quat) if quat is not None else yaw_quat(2.0)
+    return _packet(lambda m: m.odometry_send(int(time_usec), *frames, *pos, q, *vel, *rate, [float("nan")] * 21,
+                                             [float("nan")] * 21))
+
+
+def test_a_ned_odometry_frame_is_converted_and_other_frames_are_rejected(link):
+    """MAV_FRAME_LOCAL_NED (PX4's) used to be refused; it is converted once, in ``runtime.odometry``: North 1.4,
+    East -0.6 is world (x East, y North) (-0.6, 1.4); heading 2.0 rad from North (about Down) is pi/2 - 2.0 about
+    Up; a body-FRD forward velocity stays forward; FRD yaw rate r is -r about Up. Frames the link does not know
+    (LOCAL_ENU, a NED pose with a LOCAL_FRD velocity) are still refused."""
     d, tr, sent, send = link(arm=True)
-    send(_packet(lambda m: m.odometry_send(1000, 1, 1, 1.4, -0.6, 0, yaw_quat(2.0), 0, 0, 0, 0, 0, 0,
-                                           [float("nan")] * 21, [float("nan")] * 21)))  # MAV_FRAME_LOCAL_NED
+    send(ned_packet(1000, vel=(0.1, 0.0, 0.0), rate=(0.0, 0.0, 0.3)))
     d.cycle()
-    assert d.state is None and "frame_id" in tr.last_error
+    assert d.state is not None, tr.last_error
+    np.testing.assert_allclose(d.state.pos_w, [-0.6, 1.4], atol=1e-6)
+    assert d.state.att == pytest.approx(math.pi / 2 - 2.0, abs=1e-6)
+    np.testing.assert_allclose(d.state.lin_vel_w, [0.1 * math.cos(math.pi / 2 - 2.0),
+                                                   0.1 * math.sin(math.pi / 2 - 2.0)], atol=1e-6)
+    assert d.state.ang_vel_b == pytest.approx([-0.3], abs=1e-6)
+    for k, frames in enumerate(((4, 4), (1, MAV_FRAME_LOCAL_FRD), (MAV_FRAME_LOCAL_FRD, 1))):
+        send(ned_packet(2000 + k, frames=frames))
+        assert tr.poll() == [] and "frame_id" in tr.last_error, frames
+    assert tr.counters["frames_rejected"] == 3
+
+
+@pytest.mark.parametrize("case", ["nan_position", "nan_attitude", "non_unit", "tilted", "nan_rate", "older"])
+def test_malformed_ned_odometry_is_not_flown(link, case):
+    """The NED path's checks (``runtime.odometry.to_state`` and the stamp order): PX4 marks an unknown field NaN
+    (q[0] NaN: no attitude), a quaternion off unit length is no attitude, a roll of 90 deg about North is off the
+    platform's plane, and a time_usec behind the newest accepted is old."""
+    d, tr, sent, send = link(arm=True)
+    send(ned_packet(5000, pos=(0.2, 0.1, 0.0)))
+    d.cycle()
+    assert d.state is not None
+    good = d.state
+    bad = {"nan_position": dict(pos=(float("nan"), 0.0, 0.0)), "nan_attitude": dict(quat=(float("nan"), 0, 0, 0)),
+           "non_unit": dict(quat=(0.5, 0.0, 0.0, 0.5)), "tilted": dict(quat=(math.sqrt(0.5), math.sqrt(0.5), 0, 0)),
+           "nan_rate": dict(rate=(0.0, 0.0, float("nan")))}
+    send(ned_packet(4000, pos=(1.0, 1.0, 0.0)) if case == "older" else ned_packet(6000, **bad[case]))
+    assert tr.poll() == []
+    assert tr.counters["old_states_dropped" if case == "older" else "frames_rejected"] == 1
+    assert d.state is good
 
 
 def test_mocap_velocities_come_from_arrival_times(link):
