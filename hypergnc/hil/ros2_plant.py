@@ -1,5 +1,6 @@
-"""The robot's end of the ROS 2 link in the HIL harness: nav_msgs/Odometry out, the thruster topic in; like the
-other boards it turns every output off when no command arrives for ``ttl_s``."""
+"""The robot's end of the ROS 2 link in the HIL harness: nav_msgs/Odometry out, the thruster topic in (with ``px4``:
+in PX4's place, px4_msgs/VehicleOdometry out and ActuatorMotors in); like the other boards it turns every output off
+when no command arrives for ``ttl_s``."""
 
 from __future__ import annotations
 
@@ -7,16 +8,18 @@ import time
 
 import numpy as np
 
-from hypergnc.links.ros2 import Endpoints, command_text, decode_challenge, participant, stamp_of
+from hypergnc.links.ros2 import Endpoints, command_text, decode_challenge, participant, px4_topics, stamp_of
 from hypergnc.rotation import quat_rotate_inverse
+from hypergnc.runtime.odometry import to_ned
 
 
 class Ros2PlantLink:
     def __init__(self, num_thrusters: int, domain: int = 0, namespace: str = "hypergnc", ttl_s: float = 0.5,
-                 localhost: bool = True, key: bytes | None = None) -> None:
+                 localhost: bool = True, key: bytes | None = None, px4: bool = False, px4_namespace: str = "") -> None:
         from hypergnc.links import ros2_msgs as m
 
         self.m = m
+        self.px4 = px4
         self.n = num_thrusters
         self.ttl_s = ttl_s
         self.key = key
@@ -24,10 +27,11 @@ class Ros2PlantLink:
         self.nonce: bytes | None = None
         self.dp = participant(domain, localhost)
         self.io = Endpoints(self.dp, namespace.strip("/") or "hypergnc",
-                            reads={"thrusters": m.Float32MultiArray, "status": m.DiagnosticArray, "events": m.String,
-                                   "challenge": m.String},
-                            writes={"odom": m.Odometry, "arm": m.Bool, "mission": m.Float32MultiArray,
-                                    "phase": m.Int32, "command": m.String})
+                            reads={"thrusters": m.ActuatorMotors if px4 else m.Float32MultiArray,
+                                   "status": m.DiagnosticArray, "events": m.String, "challenge": m.String},
+                            writes={"odom": m.VehicleOdometry if px4 else m.Odometry, "arm": m.Bool,
+                                    "mission": m.Float32MultiArray, "phase": m.Int32, "command": m.String},
+                            topics=px4_topics(px4_namespace) if px4 else None)
         self._outputs = np.zeros(num_thrusters)
         self._last_cmd_t: float | None = None
         self.ttl_expired = True
@@ -40,8 +44,11 @@ class Ros2PlantLink:
         pos = list(pos) + [0.0] * (3 - len(pos))
         q = np.asarray(quat, dtype=np.float64)
         v_w = np.array(list(lin_vel_w) + [0.0] * (3 - len(lin_vel_w)))
-        v_b = quat_rotate_inverse(q, v_w)  # REP 105: the twist is in the body (child) frame
         rate = [0.0, 0.0, float(ang_vel_b[0])] if len(ang_vel_b) == 1 else [float(x) for x in ang_vel_b]
+        if self.px4:
+            self.send_vehicle_odometry(*to_ned(pos, q, v_w, rate), t_wall=t_wall)
+            return
+        v_b = quat_rotate_inverse(q, v_w)  # REP 105: the twist is in the body (child) frame
         msg = m.Odometry(m.Header(stamp_of(time.time() if t_wall is None else t_wall), "world"), "base_link",
                          m.PoseWithCovariance(m.Pose(m.Point(*map(float, pos)),
                                                      m.Quaternion(x=float(q[1]), y=float(q[2]), z=float(q[3]),
@@ -49,9 +56,22 @@ class Ros2PlantLink:
                          m.TwistWithCovariance(m.Twist(m.Vector3(*map(float, v_b)), m.Vector3(*rate))))
         self.io.writers["odom"].write(msg)
 
+    def send_vehicle_odometry(self, pos_ned, q_ned, vel_ned, rate_frd, t_wall: float | None = None,
+                              publish_delay_s: float = 0.0, **fields) -> None:
+        """px4_msgs/VehicleOdometry as PX4 publishes it: NED pose, NED velocity, FRD rates, µs timestamps on the wall
+        clock (a time-synchronized client); ``fields`` override any field (malformed samples in tests)."""
+        m = self.m.VehicleOdometry
+        sample_us = int((time.time() if t_wall is None else t_wall) * 1e6)
+        values = dict(timestamp=sample_us + int(publish_delay_s * 1e6), timestamp_sample=sample_us,
+                      pose_frame=m.POSE_FRAME_NED, position=[float(x) for x in pos_ned],
+                      q=[float(x) for x in q_ned], velocity_frame=m.VELOCITY_FRAME_NED,
+                      velocity=[float(x) for x in vel_ned], angular_velocity=[float(x) for x in rate_frd])
+        values.update(fields)
+        self.io.writers["odom"].write(m(**values))
+
     def poll(self, now_s: float) -> None:
         for msg in self.io.take("thrusters"):
-            c = np.asarray(list(msg.data)[: self.n], dtype=np.float64)
+            c = np.asarray(list(msg.control if self.px4 else msg.data)[: self.n], dtype=np.float64)
             if c.shape == (self.n,) and np.isfinite(c).all():
                 self._outputs = np.clip(c, 0.0, 1.0)
                 self._last_cmd_t = now_s

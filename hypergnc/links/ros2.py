@@ -18,8 +18,9 @@ rmw_fastrtps publish them; ``NS`` is ``hypergnc`` unless ``--namespace`` says ot
 =========================  =====================================  ============================================
 
 State: reliability best-effort on our side (it matches a reliable or best-effort publisher), the newest 32 kept per
-poll; outputs are reliable, keep-last 1 (a stock subscriber's default QoS matches). Each odometry message is
-checked on its own (finite, unit quaternion, planar limits for the platform) and counted when refused. A state is as
+poll; outputs are reliable, keep-last 1 (a stock subscriber's default QoS matches). Each odometry message becomes one
+``runtime.odometry.Odometry`` record, checked on its own by ``runtime.odometry.to_state`` (finite, unit quaternion,
+planar limits for the platform) and counted when refused. A state is as
 old as its *reception* (stamped by a DDS listener when it arrived, not when the loop took it) and, with
 ``clock_synced`` (the default: ROS time is the wall clock), as its header stamp says; a stamp not newer than the
 newest accepted is dropped (``runtime.transport.StampOrder``). Samples over ``MAX_SAMPLE_BYTES`` are dropped by
@@ -37,6 +38,11 @@ every counter accepted in this run, and ``NONCE`` must be the current or the pre
 never acts more than 1 s after it was made, nor after a restart. ``command_text`` builds one. Without a key DDS as
 used here has no authentication: any participant on the domain can arm (a warning says so at start). Odometry is
 never authenticated (as unsigned MAVLink state): fly on a private domain id or with DDS Security (SROS2).
+
+With ``px4`` (``hypergnc run --px4``) the link speaks px4_msgs to PX4's uXRCE-DDS client: ``VehicleOdometry`` in from
+``/fmu/out/vehicle_odometry`` (NED / FRD, µs timestamps), ``ActuatorMotors`` out on ``/fmu/in/actuator_motors``
+(normalized thrust, NaN on the motors the robot has not); the other topics as above. ``docs/links.md`` gives the
+rules and what is and is not tested against a real PX4.
 """
 
 from __future__ import annotations
@@ -52,15 +58,17 @@ import time
 import numpy as np
 
 from hypergnc.links import Challenge
-from hypergnc.rotation import quat_rotate, quat_yaw
+from hypergnc.runtime.odometry import FRAME_NED, FRAME_WORLD, Odometry, to_state
 from hypergnc.runtime.transport import ArmRequest, MissionRequest, StampOrder, StateSample, Transport
 
-PLANAR_LIMITS = {"z": 10.0, "tilt": 0.2}  # [m, rad] the platform's state must be planar
 MAX_SAMPLE_BYTES = 65536  # any sample on the domain larger than this is dropped by DDS before it is decoded
 MAX_COMMAND_CHARS = 256  # an authenticated command line longer than this is refused unparsed
 CHALLENGE_PERIOD_S = 0.5
 CHALLENGE_RESEND_S = 0.1
 RESYNC_S = 1.0
+PX4_ODOMETRY_TOPIC = "fmu/out/vehicle_odometry"  # PX4's uXRCE-DDS names, under its namespace (px4_1/...) if any
+PX4_MOTORS_TOPIC = "fmu/in/actuator_motors"
+PX4_NUM_CONTROLS = 12  # ActuatorMotors.control
 _LIMITS = f"<Internal><MaxSampleSize>{MAX_SAMPLE_BYTES}B</MaxSampleSize></Internal>"
 LOCALHOST_CONFIG = ("<CycloneDDS><Domain id=\"any\"><General><Interfaces><NetworkInterface name=\"lo\"/>"
                     "</Interfaces><AllowMulticast>false</AllowMulticast></General>" + _LIMITS + "<Discovery>"
@@ -107,10 +115,12 @@ class Endpoints:
     """The topics of one side of the link (``inbound``: what it reads) on a participant."""
 
     def __init__(self, dp, namespace: str, reads: dict[str, type], writes: dict[str, type],
-                 stamped: tuple[str, ...] = (), keep=None) -> None:
+                 stamped: tuple[str, ...] = (), keep=None, topics: dict[str, str] | None = None) -> None:
         """``stamped`` topics are taken by a listener as each sample arrives, with its reception time; ``keep``
         (topic -> predicate) drops a stamped topic's unwanted samples there, before they can take a place in the
-        bounded queue (``dropped`` counts them): a flood of junk cannot push a wanted sample out."""
+        bounded queue (``dropped`` counts them): a flood of junk cannot push a wanted sample out. ``topics`` gives
+        some of them a ROS 2 name of their own instead of ``/namespace/name`` (PX4's ``/fmu/...`` topics)."""
+        topics = dict(topics or {})
         Policy, Qos, _, _, DataWriter, DataReader, Topic = _dds()
         self.readers, self.writers = {}, {}
         self.arrived: dict[str, collections.deque] = {}  # (time.monotonic() at reception, sample) per stamped topic
@@ -118,7 +128,7 @@ class Endpoints:
         self.dropped: dict[str, int] = {}
         self._lock = threading.Lock()
         for name, kind in reads.items():
-            topic = Topic(dp, f"rt/{namespace}/{name}", kind)
+            topic = Topic(dp, "rt/" + topics.get(name, f"{namespace}/{name}").strip("/"), kind)
             listener = None
             if name in stamped:  # a listener takes each sample as it arrives: its reception time, not the loop's
                 from cyclonedds.core import Listener
@@ -130,7 +140,7 @@ class Endpoints:
             self.readers[name] = DataReader(dp, topic, qos=Qos(Policy.Reliability.BestEffort,
                                                               Policy.History.KeepLast(depth)), listener=listener)
         for name, kind in writes.items():
-            topic = Topic(dp, f"rt/{namespace}/{name}", kind)
+            topic = Topic(dp, "rt/" + topics.get(name, f"{namespace}/{name}").strip("/"), kind)
             self.writers[name] = DataWriter(dp, topic, qos=Qos(Policy.Reliability.Reliable(0),
                                                               Policy.History.KeepLast(1)))
 
@@ -174,6 +184,13 @@ class Endpoints:
         return out
 
 
+def px4_topics(px4_namespace: str = "") -> dict[str, str]:
+    """The Endpoints names of PX4's odometry and motor topics, under PX4's namespace (``px4_1``) when given."""
+    prefix = px4_namespace.strip("/")
+    return {name: f"{prefix}/{topic}" if prefix else topic
+            for name, topic in (("odom", PX4_ODOMETRY_TOPIC), ("thrusters", PX4_MOTORS_TOPIC))}
+
+
 class _OldState(ValueError):
     """A state whose header stamp is not newer than the newest accepted."""
 
@@ -214,7 +231,11 @@ class Ros2Transport(Transport):
     name = "ros2"
 
     def __init__(self, dof: int, num_thrusters: int, domain: int = 0, namespace: str = "hypergnc",
-                 clock_synced: bool = True, localhost: bool = False, key: bytes | None = None) -> None:
+                 clock_synced: bool = True, localhost: bool = False, key: bytes | None = None,
+                 px4: bool = False, px4_namespace: str = "") -> None:
+        """``px4``: odometry is px4_msgs/VehicleOdometry on PX4's ``/fmu/out/vehicle_odometry`` and the thrusters
+        px4_msgs/ActuatorMotors on ``/fmu/in/actuator_motors`` (under ``px4_namespace``, PX4's multi-vehicle
+        prefix), instead of ``/NS/odom`` and ``/NS/thrusters``; commands, status and events stay on ``/NS/``."""
         from hypergnc.links import ros2_msgs as m
 
         super().__init__()
@@ -222,22 +243,28 @@ class Ros2Transport(Transport):
         self.dof = dof
         self.n = num_thrusters
         self.clock_synced = clock_synced
+        self.px4 = px4
         self.namespace = namespace.strip("/") or "hypergnc"
-        self.name = f"ros2 (domain {domain}, /{self.namespace})"
+        self.name = f"ros2 (domain {domain}, /{self.namespace}" + (", px4_msgs)" if px4 else ")")
         if key is not None and len(key) < 16:
             raise ValueError(f"ROS 2 command key: {len(key)} bytes is too short (use 32)")
+        if px4 and num_thrusters > PX4_NUM_CONTROLS:
+            raise ValueError(f"px4_msgs/ActuatorMotors carries {PX4_NUM_CONTROLS} motors, the robot has "
+                             f"{num_thrusters}")
         self.key = key
         self.dp = participant(domain, localhost)
-        reads = {"odom": m.Odometry}
+        reads = {"odom": m.VehicleOdometry if px4 else m.Odometry}
         reads |= {"command": m.String} if key is not None else {"arm": m.Bool, "mission": m.Float32MultiArray,
                                                                 "phase": m.Int32}
-        writes = {"thrusters": m.Float32MultiArray, "status": m.DiagnosticArray, "events": m.String}
+        writes = {"thrusters": m.ActuatorMotors if px4 else m.Float32MultiArray, "status": m.DiagnosticArray,
+                  "events": m.String}
         writes |= {"challenge": m.String} if key is not None else {}
         stamped, keep = ("odom",), {}
         self._heard_counter = 0  # the newest authentic counter the listener queued
         if key is not None:  # commands taken as they arrive, authenticated there: a junk flood evicts none
             stamped, keep = ("odom", "command"), {"command": self._authentic}
-        self.io = Endpoints(self.dp, self.namespace, reads=reads, writes=writes, stamped=stamped, keep=keep)
+        self.io = Endpoints(self.dp, self.namespace, reads=reads, writes=writes, stamped=stamped, keep=keep,
+                            topics=px4_topics(px4_namespace) if px4 else None)
         if key is None:
             self.warnings = [f"the ROS 2 link is unauthenticated: any participant on DDS domain {domain} can arm and "
                              "switch missions (use --key, a private domain id or DDS Security)"]
@@ -246,38 +273,58 @@ class Ros2Transport(Transport):
                              "(fly on a private domain id)"]
         if not clock_synced:
             self.warnings.append("ROS 2 header stamps ignored: a state's age is its reception time only")
-        self.states = StampOrder(RESYNC_S, restart_jump=10.0)
+        self.states = StampOrder(RESYNC_S, restart_jump=10_000_000 if px4 else 10.0)  # px4: [µs], else [s]
+        self._stamp = 0  # px4: timestamp_sample of the state the next command answers (``set_stamp``)
         self.counter_floor = 0
         self.challenge = Challenge(8, CHALLENGE_PERIOD_S, CHALLENGE_RESEND_S)
         self._layout = m.MultiArrayLayout([m.MultiArrayDimension("thrusters", num_thrusters, num_thrusters)], 0)
 
     # ------------------------------------------------------------------ in
     def _state(self, msg, t_rx: float) -> StateSample:
+        """nav_msgs/Odometry: pose in the world frame, twist in the body frame (REP 105), header stamp [s]."""
+        if self.px4:
+            return self._px4_state(msg, t_rx)
         p, q, v, w = (msg.pose.pose.position, msg.pose.pose.orientation, msg.twist.twist.linear,
                       msg.twist.twist.angular)
-        quat = np.array([q.w, q.x, q.y, q.z], dtype=np.float64)
-        pos = np.array([p.x, p.y, p.z], dtype=np.float64)
-        lin_b = np.array([v.x, v.y, v.z], dtype=np.float64)
-        rate = np.array([w.x, w.y, w.z], dtype=np.float64)
-        if not (np.isfinite(quat).all() and np.isfinite(pos).all() and np.isfinite(lin_b).all()
-                and np.isfinite(rate).all()):
-            raise ValueError("non-finite odometry")
-        if abs(float(np.linalg.norm(quat)) - 1.0) > 0.05:
-            raise ValueError("attitude quaternion not unit")
-        lin_w = quat_rotate(quat, lin_b)  # REP 105: the twist is in the child (body) frame
+        odom = Odometry(np.array([p.x, p.y, p.z], dtype=np.float64), np.array([q.w, q.x, q.y, q.z], dtype=np.float64),
+                        np.array([v.x, v.y, v.z], dtype=np.float64), np.array([w.x, w.y, w.z], dtype=np.float64),
+                        FRAME_WORLD, vel_in_body=True)
+        state = to_state(odom, self.dof)  # checked and projected before its stamp can count as the newest
         stamp = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
-        t_src = None
+        state.stamp, state.t_rx = stamp, t_rx
         if stamp > 0:
             if not self.states.newer(stamp, t_rx):
                 raise _OldState(f"header stamp {stamp:.3f} not after {self.states.last:.3f}")
             if self.clock_synced:  # on the monotonic clock: reception minus how much older the stamp is
-                t_src = t_rx - max((time.time() - (time.monotonic() - t_rx)) - stamp, 0.0)
-        if self.dof == 3:
-            tilt = 2.0 * math.asin(min(1.0, math.hypot(quat[1], quat[2]) / float(np.linalg.norm(quat))))
-            if abs(pos[2]) > PLANAR_LIMITS["z"] or tilt > PLANAR_LIMITS["tilt"]:
-                raise ValueError(f"not planar (z {pos[2]:.2f} m, tilt {tilt:.2f} rad)")
-            return StateSample(pos[:2], quat_yaw(quat), lin_w[:2], rate[2:3], stamp, t_rx, t_src)
-        return StateSample(pos, quat / np.linalg.norm(quat), lin_w, rate, stamp, t_rx, t_src)
+                state.t_src = t_rx - max((time.time() - (time.monotonic() - t_rx)) - stamp, 0.0)
+        return state
+
+    def _px4_state(self, msg, t_rx: float) -> StateSample:
+        """px4_msgs/VehicleOdometry: NED world / FRD body, timestamps [µs]. The state is as old as its reception
+        plus what PX4 says it waited before publishing it (``timestamp - timestamp_sample``, on PX4's own clock) and,
+        with ``clock_synced`` (PX4's timestamps on the wall clock, as a time-synchronized uXRCE-DDS client sends
+        them), as old as ``timestamp_sample`` says."""
+        m = self.m.VehicleOdometry
+        if msg.pose_frame != m.POSE_FRAME_NED or msg.velocity_frame not in (m.VELOCITY_FRAME_NED,
+                                                                            m.VELOCITY_FRAME_BODY_FRD):
+            raise ValueError(f"VehicleOdometry pose_frame {msg.pose_frame} / velocity_frame {msg.velocity_frame}: "
+                             f"expected POSE_FRAME_NED ({m.POSE_FRAME_NED}) / VELOCITY_FRAME_NED or BODY_FRD")
+        sample_us, published_us = int(msg.timestamp_sample), int(msg.timestamp)
+        if sample_us <= 0 or published_us < sample_us:
+            raise ValueError(f"VehicleOdometry timestamp_sample {sample_us} us / timestamp {published_us} us: a "
+                             "sample needs a time, before it was published")
+        odom = Odometry(np.array(msg.position, dtype=np.float64), np.array(msg.q, dtype=np.float64),
+                        np.array(msg.velocity, dtype=np.float64), np.array(msg.angular_velocity, dtype=np.float64),
+                        FRAME_NED, vel_in_body=msg.velocity_frame == m.VELOCITY_FRAME_BODY_FRD)
+        state = to_state(odom, self.dof)
+        if not self.states.newer(sample_us, t_rx):
+            raise _OldState(f"timestamp_sample {sample_us} us not after {self.states.last} us")
+        state.stamp, state.t_rx = sample_us, t_rx
+        state.t_src = t_rx - 1e-6 * (published_us - sample_us)
+        if self.clock_synced:
+            wall_rx = time.time() - (time.monotonic() - t_rx)
+            state.t_src = min(state.t_src, t_rx - max(wall_rx - 1e-6 * sample_us, 0.0))
+        return state
 
     def poll(self) -> list:
         """Commands first, then states (each with its reception time)."""
@@ -386,9 +433,17 @@ class Ros2Transport(Transport):
         raise ValueError(f"command {command!r} with {len(args)} arguments is not known")
 
     # ------------------------------------------------------------------ out
+    def set_stamp(self, stamp) -> None:
+        self._stamp = stamp
+
     def send_command(self, command: np.ndarray) -> None:
         cmd = [float(x) for x in np.asarray(command, dtype=np.float64).reshape(-1)]
-        self.io.writers["thrusters"].write(self.m.Float32MultiArray(self._layout, cmd))
+        if self.px4:  # normalized thrust in [0, 1] of [-1, 1] (no thruster reverses); NaN: a motor we do not drive
+            msg = self.m.ActuatorMotors(timestamp=int(time.time() * 1e6), timestamp_sample=int(self._stamp or 0),
+                                        reversible_flags=0, control=cmd + [math.nan] * (PX4_NUM_CONTROLS - len(cmd)))
+        else:
+            msg = self.m.Float32MultiArray(self._layout, cmd)
+        self.io.writers["thrusters"].write(msg)
         self.counters["commands_sent"] += 1
 
     def send_status(self, status: dict) -> None:
@@ -420,3 +475,20 @@ class Ros2Transport(Transport):
             self.io = None
         except Exception:  # noqa: BLE001
             pass
+
+
+def open_transport(spec, _flag, options: dict, px4: bool = False) -> Ros2Transport:
+    """``hypergnc run --ros2``: the link for ``spec``'s robot from the run options (``LinkInfo.open``)."""
+    from hypergnc.links import read_key
+
+    key_file = options.get("key_file")
+    return Ros2Transport(spec.dof, spec.action.num_thrusters, options.get("domain", 0),
+                         options.get("namespace", "hypergnc"), key=read_key(key_file) if key_file else None,
+                         px4=px4, clock_synced=not px4)
+
+
+def open_px4(spec, flag, options: dict) -> Ros2Transport:
+    """``hypergnc run --px4``: the ROS 2 link speaking px4_msgs. PX4's timestamps are on its own clock unless its
+    DDS client is time-synchronized with the agent, so a state is aged by its reception and PX4's publish delay
+    only (``Ros2Transport._px4_state``)."""
+    return open_transport(spec, flag, options, px4=True)

@@ -3,8 +3,10 @@ rmw_fastrtps, both XCDR1 little-endian) publishes and reads. Type names follow R
 (``pkg::msg::dds_::Name_``); ``tests/test_ros2.py`` checks the bytes against the ``rosbags`` serializer.
 """
 
-
+import re
+import types
 from dataclasses import dataclass, field
+from pathlib import Path
 
 from cyclonedds.idl import IdlStruct
 from cyclonedds.idl import annotations as annotate
@@ -149,3 +151,59 @@ class DiagnosticStatus(IdlStruct, typename="diagnostic_msgs::msg::dds_::Diagnost
 class DiagnosticArray(IdlStruct, typename="diagnostic_msgs::msg::dds_::DiagnosticArray_"):
     header: Header = field(default_factory=Header)
     status: t.sequence[DiagnosticStatus] = field(default_factory=list)
+
+
+# ---------------------------------------------------------------------------------------------- from .msg text
+# px4_msgs types are read from their .msg definitions (``links/px4_msgs/``), the text a ROS 2 build of px4_msgs
+# compiles: the wire layout follows the data, and tests/links/test_ros2.py serializes the same text with rosbags.
+MSG_DIR = Path(__file__).with_name("px4_msgs")
+_PRIMITIVES = {"bool": bool, "byte": t.byte, "char": t.uint8, "int8": t.int8, "uint8": t.uint8, "int16": t.int16,
+               "uint16": t.uint16, "int32": t.int32, "uint32": t.uint32, "int64": t.int64, "uint64": t.uint64,
+               "float32": t.float32, "float64": t.float64, "string": str}
+_FIELD = re.compile(r"^(\w+)(?:\[(\d+)\])?\s+(\w+)\s*(=.*)?$")
+
+
+def msg_struct(package: str, name: str, text: str) -> type:
+    """An IdlStruct for the ROS 2 message ``package/msg/name`` from its .msg ``text``: primitive fields and
+    fixed-size arrays of them (what px4_msgs uses); constants are kept as class attributes. ValueError for anything
+    else, naming the line."""
+    fields, constants = [], {}
+    for raw in text.splitlines():
+        line = raw.split("#", 1)[0].strip()
+        if not line:
+            continue
+        m = _FIELD.match(line)
+        if m is None or m.group(1) not in _PRIMITIVES:
+            raise ValueError(f"{package}/msg/{name}: cannot read {raw.strip()!r} (primitive fields only)")
+        kind, size, field_name, const = m.groups()
+        if const is not None:
+            constants[field_name] = int(const[1:].strip()) if kind != "string" else const[1:].strip()
+            continue
+        base = _PRIMITIVES[kind]
+        if size is not None:
+            n = int(size)
+            zero = 0.0 if kind.startswith("float") else 0
+            fields.append((field_name, t.array[base, n], field(default_factory=lambda n=n, z=zero: [z] * n)))
+        else:
+            fields.append((field_name, base, field(default="" if base is str else (0.0 if kind.startswith("float")
+                                                                                  else 0))))
+
+    def body(ns):
+        ns["__annotations__"] = {f: k for f, k, _ in fields}
+        ns.update({f: d for f, _, d in fields})
+        ns["__module__"] = __name__
+
+    cls = types.new_class(name, (IdlStruct,), {"typename": f"{package}::msg::dds_::{name}_"}, body)
+    cls = dataclass(annotate.final(cls))
+    for key, value in constants.items():
+        setattr(cls, key, value)
+    return cls
+
+
+def px4_msg(name: str) -> type:
+    """px4_msgs/msg/``name`` from ``links/px4_msgs/<name>.msg``."""
+    return msg_struct("px4_msgs", name, (MSG_DIR / f"{name}.msg").read_text())
+
+
+VehicleOdometry = px4_msg("VehicleOdometry")
+ActuatorMotors = px4_msg("ActuatorMotors")

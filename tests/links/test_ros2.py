@@ -139,3 +139,172 @@ def test_odometry_becomes_a_world_frame_state_and_bad_samples_are_refused():
     finally:
         transport.close()
         plant.close()
+
+
+# ---------------------------------------------------------------------------------------------- px4_msgs
+PX4 = ("VehicleOdometry", "ActuatorMotors")
+
+
+def _px4_typestore():
+    """rosbags' typestore with px4_msgs read from the package's own .msg text (what a px4_msgs build compiles)."""
+    store = rosbags.get_typestore(rosbags.Stores.ROS2_HUMBLE)
+    for name in PX4:
+        store.register(rosbags.get_types_from_msg((m.MSG_DIR / f"{name}.msg").read_text(), f"px4_msgs/msg/{name}"))
+    return store
+
+
+def test_px4_cdr_bytes_equal_rosbags_from_the_same_msg_text():
+    store = _px4_typestore()
+    odom = dict(timestamp=1_700_000_000_123_456, timestamp_sample=1_700_000_000_120_000, pose_frame=1,
+                position=[1.5, -2.25, 0.125], q=[0.5, 0.5, -0.5, 0.5], velocity_frame=3, velocity=[0.1, 0.2, -0.3],
+                angular_velocity=[0.01, -0.02, 0.03], position_variance=[1e-4, 2e-4, 3e-4],
+                orientation_variance=[1e-3, 2e-3, 3e-3], velocity_variance=[1e-2, 2e-2, 3e-2], reset_counter=7,
+                quality=-1)
+    motors = dict(timestamp=42, timestamp_sample=41, reversible_flags=0x0005,
+                  control=[0.0, 1.0, 0.25, 0.5, 0.75, 1.0, 0.0, 0.125] + [float("nan")] * 4)
+    for name, values in (("VehicleOdometry", odom), ("ActuatorMotors", motors)):
+        typename = f"px4_msgs/msg/{name}"
+        ref = store.types[typename](**{k: np.array(v, dtype=np.float32) if isinstance(v, list) else v
+                                       for k, v in values.items()})
+        theirs = bytes(store.serialize_cdr(ref, typename))
+        ours = getattr(m, name)(**values)
+        assert ours.serialize() == theirs, name
+        back = getattr(m, name).deserialize(theirs)
+        for k, v in values.items():
+            np.testing.assert_array_equal(np.asarray(getattr(back, k), dtype=np.float64),
+                                          np.asarray(v, dtype=np.float32).astype(np.float64) if isinstance(v, list)
+                                          else v)
+        assert type(ours).__idl_typename__ == f"px4_msgs::msg::dds_::{name}_"
+    assert m.VehicleOdometry.POSE_FRAME_NED == 1 and m.VehicleOdometry.VELOCITY_FRAME_BODY_FRD == 3
+    assert m.ActuatorMotors.NUM_CONTROLS == 12
+
+
+def test_a_msg_definition_the_reader_cannot_take_is_a_clear_error():
+    with pytest.raises(ValueError, match="primitive fields only"):
+        m.msg_struct("px4_msgs", "Bad", "uint64 timestamp\ngeometry_msgs/Point p\n")
+
+
+def _px4_pair(clock_synced=True):
+    from hypergnc.hil.rig import px4_pair
+    from hypergnc.runtime import Policy
+
+    return px4_pair(Policy.load(FP).spec, clock_synced=clock_synced)
+
+
+def _states(transport, plant, n=1, timeout=5.0):
+    from hypergnc.runtime.transport import StateSample
+
+    return [e for e in _poll_until(transport, plant, n, timeout) if isinstance(e, StateSample)]
+
+
+def test_px4_vehicle_odometry_is_converted_once_and_motors_go_out_normalized():
+    """PX4's NED pose / FRD body arrives as the world state (East, North, Up): North 1.4, East -0.6 is (-0.6, 1.4);
+    heading 0.5 rad from North is pi/2 - 0.5 about Up; a body-FRD forward velocity is forward; FRD yaw rate r is -r.
+    ActuatorMotors carries the commands in [0, 1], NaN on the motors the robot does not have, the state's
+    timestamp_sample echoed and a µs timestamp."""
+    import math
+
+    from hypergnc.rotation import yaw_quat
+
+    transport, plant = _px4_pair()
+    try:
+        vo = m.VehicleOdometry
+        plant.send_vehicle_odometry([1.4, -0.6, 0.0], yaw_quat(0.5), [0.2, 0.0, 0.0], [0.0, 0.0, 0.3],
+                                    velocity_frame=vo.VELOCITY_FRAME_BODY_FRD)
+        (s,) = _states(transport, plant)
+        np.testing.assert_allclose(s.pos_w, [-0.6, 1.4], atol=1e-6)
+        assert s.att == pytest.approx(math.pi / 2 - 0.5, abs=1e-6)
+        np.testing.assert_allclose(s.lin_vel_w, 0.2 * np.array([math.cos(s.att), math.sin(s.att)]), atol=1e-6)
+        assert s.ang_vel_b == pytest.approx([-0.3], abs=1e-6) and isinstance(s.stamp, int)
+        transport.set_stamp(s.stamp)
+        t0 = time.time()
+        transport.send_command(np.array([1.0, 0, 0, 0, 0, 0, 0.5, 1.0]))
+        got = []
+        while not got and time.time() - t0 < 5:
+            got = plant.io.take("thrusters")
+            time.sleep(0.01)
+        (msg,) = got
+        c = np.asarray(msg.control)
+        np.testing.assert_array_equal(c[:8], [1.0, 0, 0, 0, 0, 0, 0.5, 1.0])
+        assert np.isnan(c[8:]).all()
+        assert msg.timestamp_sample == s.stamp and abs(msg.timestamp * 1e-6 - t0) < 5.0 and msg.reversible_flags == 0
+    finally:
+        transport.close()
+        plant.close()
+
+
+PX4_BAD = {
+    "nan_position": dict(position=[float("nan"), 0.0, 0.0]),
+    "nan_attitude": dict(q=[float("nan"), 0.0, 0.0, 0.0]),  # PX4: attitude unknown
+    "non_unit_quaternion": dict(q=[0.5, 0.0, 0.0, 0.5]),
+    "tilted": dict(q=[0.7071068, 0.7071068, 0.0, 0.0]),  # rolled 90 deg: off the platform's plane
+    "pose_frame_frd": dict(pose_frame=2),
+    "pose_frame_unknown": dict(pose_frame=0),
+    "velocity_frame_unknown": dict(velocity_frame=0),
+    "velocity_frame_frd": dict(velocity_frame=2),
+    "no_timestamp": dict(timestamp_sample=0, timestamp=0),
+    "sampled_after_published": dict(timestamp_sample=10 ** 15 + 1, timestamp=10 ** 15),
+}
+
+
+@pytest.mark.parametrize("case", sorted(PX4_BAD))
+def test_px4_malformed_vehicle_odometry_is_refused_and_counted(case):
+    transport, plant = _px4_pair()
+    try:
+        plant.send_vehicle_odometry([0.1, 0.2, 0.0], [1.0, 0, 0, 0], [0, 0, 0], [0, 0, 0], **PX4_BAD[case])
+        t0 = time.monotonic()
+        while transport.counters["frames_rejected"] < 1 and time.monotonic() - t0 < 5:
+            assert not _states(transport, plant, timeout=0.01)
+        assert transport.counters["frames_rejected"] == 1 and transport.counters["states"] == 0, transport.last_error
+    finally:
+        transport.close()
+        plant.close()
+
+
+def _send_at(plant, sampled_wall_s, publish_delay_s=0.0):
+    plant.send_vehicle_odometry([0.1, 0.2, 0.0], [1.0, 0, 0, 0], [0, 0, 0], [0, 0, 0], t_wall=sampled_wall_s,
+                                publish_delay_s=publish_delay_s)
+
+
+@pytest.mark.parametrize("clock_synced", [False, True])
+def test_px4_a_sample_is_as_old_as_its_timestamps_say(clock_synced):
+    """Sampled 2 s ago on the wall clock and published at once: 2 s old with clock_synced (a time-synchronized PX4
+    client), as old as its reception without (PX4's clock is its own). Published 0.8 s after it was sampled
+    (timestamp - timestamp_sample, both on PX4's clock): 0.8 s old on arrival either way. A timestamp_sample behind
+    the newest accepted is dropped as old."""
+    transport, plant = _px4_pair(clock_synced)
+    try:
+        t = time.time()
+        _send_at(plant, t - 2.0)
+        (s,) = _states(transport, plant)
+        assert s.t_rx - s.t_src == pytest.approx(2.0 if clock_synced else 0.0, abs=0.2)
+        _send_at(plant, t - 0.8, publish_delay_s=0.8)
+        (s,) = _states(transport, plant)
+        assert s.t_rx - s.t_src == pytest.approx(0.8, abs=0.2)
+        _send_at(plant, t - 1.5)
+        t0 = time.monotonic()
+        while not transport.counters["old_states_dropped"] and time.monotonic() - t0 < 5:
+            assert not _states(transport, plant, timeout=0.01)
+        assert transport.counters["old_states_dropped"] == 1
+    finally:
+        transport.close()
+        plant.close()
+
+
+def test_px4_a_sample_published_late_makes_the_daemon_go_safe():
+    from hypergnc.runtime import Policy
+    from hypergnc.runtime.daemon import Daemon, DaemonCfg
+
+    transport, plant = _px4_pair(clock_synced=False)
+    try:
+        d = Daemon(Policy.load(FP), transport, [{"task": "docking", "goal": [0.3, 0.2], "goal_att": 0.0,
+                                                 "duration_s": 5.0}], DaemonCfg(arm_on_start=True))
+        _send_at(plant, time.time() - 2.0, publish_delay_s=2.0)
+        t0 = time.monotonic()
+        while d.state is None and time.monotonic() - t0 < 5:
+            d.cycle()
+            time.sleep(0.01)
+        assert d.state is not None and d.safe_reason.startswith("state ") and d.safe_reason.endswith("ms old")
+    finally:
+        transport.close()
+        plant.close()
