@@ -54,6 +54,33 @@ def missing_extra(module: str, command: str | None = None) -> click.ClickExcepti
                                 f"pip install 'hypergnc[{extra}]'")
 
 
+class _LinkChoice(click.Choice):
+    """A link of ``LINKS``, read when the command line is parsed: a link added to the registry is a choice."""
+
+    def __init__(self) -> None:
+        super().__init__(tuple(LINKS))
+
+    @property
+    def choices(self):
+        return tuple(LINKS)
+
+    @choices.setter
+    def choices(self, _value) -> None:
+        pass
+
+
+class _RunCommand(click.Command):
+    """`hypergnc run`: one option per flight link (``LinkInfo.option``), read from ``LINKS`` when the command line
+    is parsed, so a link added to the registry is flown with no edit here. Its value reaches the callback as
+    ``link_<name>``."""
+
+    def get_params(self, ctx):
+        params = super().get_params(ctx)
+        links = [click.Option([info.flag, f"link_{name}"], metavar=info.metavar, is_flag=info.metavar is None,
+                              help=info.help) for name, info in LINKS.items()]
+        return params[:1] + links + params[1:]  # after --model
+
+
 def _require(*modules: str) -> None:
     """Fail early, naming the extra, when one of ``modules`` is not installed."""
     import importlib.util
@@ -680,8 +707,9 @@ def _default_bundle(bundle):
               "virtual bus, so candump can watch; needs --can-interface socketcan.")
 @click.option("--can-interface", "can_interface", type=click.Choice(("virtual", "socketcan")), default="virtual",
               show_default=True, help="--link can: python-can interface.")
-@click.option("--link", type=click.Choice(tuple(LINKS)), default="mavlink", show_default=True,
-              help="MAVLink 2 over UDP loopback, or CAN on a python-can virtual bus.")
+@click.option("--link", type=_LinkChoice(), default="mavlink", show_default=True,
+              help="The flight link (hypergnc.links.LINKS), its rig end on a loopback: MAVLink 2 over UDP, CAN on a "
+                   "python-can virtual bus, ROS 2 (or px4_msgs) over DDS.")
 @click.option("--plant", type=click.Choice(("twin", "sim")), default="twin", show_default=True,
               help="The robot on the far side: the MuJoCo twin or the torch simulator.")
 @click.option("--mission", "mission_file", type=click.Path(dir_okay=False),
@@ -760,16 +788,10 @@ def plot_cmd(log, out_dir) -> None:
         click.echo(f"wrote {path}")
 
 
-@main.command("run")
+@main.command("run", cls=_RunCommand)
 @click.option("--model", "bundle", type=click.Path(file_okay=False), required=True, help="Bundle to fly.")
-@click.option("--mavlink", "mavlink_url", metavar="URL",
-              help="MAVLink link, pymavlink syntax: udpin:0.0.0.0:14550, udpout:HOST:PORT, /dev/ttyACM0,57600 ...")
-@click.option("--can", "can_channel", metavar="CHANNEL", help="CAN channel (can0; a name on the virtual bus).")
 @click.option("--can-interface", type=click.Choice(("socketcan", "virtual")), default="socketcan",
               show_default=True)
-@click.option("--ros2", "ros2", is_flag=True,
-              help="ROS 2 link over DDS: nav_msgs/Odometry on /NS/odom in, std_msgs/Float32MultiArray on "
-                   "/NS/thrusters out, /NS/arm, /NS/mission, /NS/phase, /NS/status (docs: hypergnc.links.ros2).")
 @click.option("--domain", type=click.IntRange(0, 232), default=0, show_default=True, help="ROS 2 / DDS domain id.")
 @click.option("--namespace", default="hypergnc", show_default=True, help="ROS 2 topic namespace NS.")
 @click.option("--mission", "mission_file", type=click.Path(dir_okay=False), help="Mission file (JSON/YAML phases).")
@@ -809,10 +831,10 @@ def plot_cmd(log, out_dir) -> None:
                    "overwritten) or a CSV (appended).")
 @_foxglove_options
 @click.option("--json", "json_path", type=click.Path(dir_okay=False), help="Write the final report as JSON.")
-def run_cmd(bundle, mavlink_url, can_channel, can_interface, ros2, domain, namespace, mission_file, rate_hz,
+def run_cmd(bundle, can_interface, domain, namespace, mission_file, rate_hz,
             stale_periods, key_file, system_id, component_id, ground_systems, sign_state, signing_state, new_key,
             peer, bundle_key, arm, allow_unvalidated, duration, log_path, foxglove_port, foxglove_host,
-            json_path) -> None:
+            json_path, **links) -> None:
     """The flight daemon: fixed-rate loop, state in, thruster commands out, mission switch by command, failsafes.
     Stops on SIGTERM/SIGINT with all thrusters off. Under systemd use Type=notify and WatchdogSec
     (docs/hypergnc.service is an example)."""
@@ -823,9 +845,11 @@ def run_cmd(bundle, mavlink_url, can_channel, can_interface, ros2, domain, names
     from hypergnc.runtime.daemon import Daemon, DaemonCfg
     from hypergnc.runtime.mission import MissionError
 
-    if (bool(mavlink_url) + bool(can_channel) + bool(ros2)) != 1:
-        raise click.UsageError("give exactly one link: --mavlink URL, --can CHANNEL or --ros2")
-    _require(*(("pymavlink",) if mavlink_url else ("cyclonedds",) if ros2 else ("can", "cantools")))
+    chosen = [(LINKS[name], links.get(f"link_{name}")) for name in LINKS if links.get(f"link_{name}")]
+    if len(chosen) != 1:
+        raise click.UsageError("give exactly one link: " + ", ".join(i.option for i in LINKS.values()))
+    ((link, target),) = chosen
+    _require(*link.requires)
     if foxglove_port is not None:
         _require("foxglove")
     phases = _mission_arg(mission_file)
@@ -834,28 +858,10 @@ def run_cmd(bundle, mavlink_url, can_channel, can_interface, ros2, domain, names
 
         policy = Policy.load(bundle, key=read_key_file(bundle_key) if bundle_key else None)
         spec = policy.spec
-        if mavlink_url:
-            from hypergnc.links import read_key
-            from hypergnc.links.mavlink import MavlinkTransport
-
-            key = read_key(key_file) if key_file else None
-            transport = MavlinkTransport(
-                mavlink_url, spec.dof, spec.action.num_thrusters, key=key, sign_state=sign_state, system_id=system_id,
-                component_id=component_id, allowed_senders=ground_systems or None,
-                signing_state_path=(signing_state or f"{key_file}.state") if key_file else None, peer=peer,
-                new_key=new_key)
-        elif ros2:
-            from hypergnc.links import read_key
-            from hypergnc.links.ros2 import Ros2Transport
-
-            transport = Ros2Transport(spec.dof, spec.action.num_thrusters, domain, namespace,
-                                      key=read_key(key_file) if key_file else None)
-        else:
-            from hypergnc.links import read_key
-            from hypergnc.links.can import CanTransport
-
-            transport = CanTransport(spec.dof, spec.action.kind == "binary", channel=can_channel,
-                                     interface=can_interface, key=read_key(key_file) if key_file else None)
+        transport = link.open(spec, target, dict(
+            key_file=key_file, sign_state=sign_state, system_id=system_id, component_id=component_id,
+            ground_systems=ground_systems, signing_state=signing_state, new_key=new_key, peer=peer, domain=domain,
+            namespace=namespace, can_interface=can_interface))
         for warning in getattr(transport, "warnings", []):
             click.echo(f"warning: {warning}", err=True)
         if phases is None:
@@ -955,7 +961,7 @@ def bench_fuzz(cases, interfaces, tries, flood_rate, seed, json_path) -> None:
 
 
 @bench.command("link")
-@click.option("--link", type=click.Choice(tuple(LINKS)), default="mavlink", show_default=True)
+@click.option("--link", type=_LinkChoice(), default="mavlink", show_default=True)
 @click.option("--model", "bundle", type=click.Path(file_okay=False), help="Bundle (default: shipped platform).")
 @click.option("--rate", "rate_hz", type=click.FloatRange(min=1, max=100), default=50.0, show_default=True)
 @click.option("--state-rate", "state_hz", type=click.FloatRange(min=1, max=1000), default=100.0, show_default=True)

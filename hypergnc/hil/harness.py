@@ -82,19 +82,21 @@ def parse_fault(text: str, num_thrusters: int | None = None) -> Fault:
     return Fault(kind, nums[0], nums[1], arg)
 
 
-def _open(link: str, spec, key, can_bus=None):
-    from hypergnc.hil.rig import RIG_LINKS, can_pair, open_pair
+def _open(link: str, spec, key, can_bus=None, link_options: dict | None = None):
+    from hypergnc.hil.rig import open_pair
+    from hypergnc.links import LINKS
 
-    if link not in RIG_LINKS:
-        raise HilError(f"link must be one of {', '.join(RIG_LINKS)}, got {link!r}")
+    if link not in LINKS:
+        raise HilError(f"link must be one of {', '.join(LINKS)}, got {link!r}")
+    options = dict(link_options or {})
     if can_bus is not None:
         if link != "can":
             raise HilError("a CAN bus (--can-channel / --can-interface) is for --link can")
         interface, channel = can_bus
         if interface == "socketcan" and not channel:
             raise HilError("--can-interface socketcan needs --can-channel (e.g. vcan0)")
-        return can_pair(spec, key, interface=interface, channel=channel)
-    return open_pair(link, spec, key, clock_synced=True)
+        options.update(interface=interface, channel=channel)
+    return open_pair(link, spec, key, clock_synced=True, **options)
 
 
 def _goal_error(mission, pos) -> float | None:
@@ -128,9 +130,11 @@ def run_hil(bundle: str | Path, link: str = "mavlink", plant: str = "sim", phase
             faults: list[Fault] | None = None, seed: int = 0, time_scale: float = 1.0, key: bytes | None = None,
             randomize: bool = True, rate_hz: float | None = None, echo=print,
             allow_unvalidated: bool = False, log_path: str | None = None, can_bus: tuple | None = None,
-            events: bool = True, foxglove_port: int | None = None, foxglove_host: str = "127.0.0.1") -> dict:
+            events: bool = True, foxglove_port: int | None = None, foxglove_host: str = "127.0.0.1",
+            link_options: dict | None = None) -> dict:
     """``can_bus``: (interface, channel) for ``link="can"`` on a real bus (``("socketcan", "vcan0")``, so candump
-    can watch); default the in-process virtual bus. ``events``: the daemon's events go to ``echo`` as they happen
+    can watch); default the in-process virtual bus. ``link_options``: for the link's rig pair (``ned=True``: the
+    MAVLink plant sends PX4's NED odometry). ``events``: the daemon's events go to ``echo`` as they happen
     (indented); the report's ``log`` holds them all. ``foxglove_port``: serve the flight log's topics live
     (``hypergnc.runtime.liveview``)."""
     from hypergnc.hil.plant import PLANT_DT, make_plant
@@ -146,7 +150,7 @@ def run_hil(bundle: str | Path, link: str = "mavlink", plant: str = "sim", phase
     # The plant is randomized as the policy was trained (the bundle's spec); --nominal turns it off.
     dr = bundle_randomization(bundle) if randomize else False
     robot_plant = make_plant(plant, spec.robot, seed, dr, plant_dt)
-    transport, lk = _open(link, spec, key, can_bus)
+    transport, lk = _open(link, spec, key, can_bus, link_options)
     try:
         daemon = Daemon(policy, transport, phases_raw, DaemonCfg(time_scale=time_scale, rate_hz=rate_hz,
                                                                  allow_unvalidated=allow_unvalidated,

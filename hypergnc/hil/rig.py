@@ -1,13 +1,14 @@
-"""The HIL rig's links: for each flight link (``hypergnc.links.LINKS``) a factory of the connected pair — the
-daemon's ``Transport`` and the plant's end — over a real loopback (MAVLink UDP on 127.0.0.1, a python-can virtual
-bus). Every plant end implements ``PlantLink``, so the harness has no per-link code.
+"""The HIL rig's links: for each flight link a factory of the connected pair — the daemon's ``Transport`` and the
+plant's end — over a real loopback (MAVLink UDP on 127.0.0.1, a python-can virtual bus, DDS on the loopback), named
+by the link's ``LinkInfo.rig`` in ``hypergnc.links.LINKS`` (``open_pair`` reads nothing else). Every plant end
+implements ``PlantLink``, so the harness has no per-link code.
 """
 
 from __future__ import annotations
 
+import importlib
 import socket
 import uuid
-from collections.abc import Callable
 from typing import Protocol
 
 import numpy as np
@@ -34,13 +35,14 @@ def free_udp_port() -> int:
         return s.getsockname()[1]
 
 
-def mavlink_pair(spec, key: bytes | None = None, clock_synced: bool = True):
+def mavlink_pair(spec, key: bytes | None = None, clock_synced: bool = True, ned: bool = False):
+    """``ned``: the plant sends its odometry as PX4 does, MAV_FRAME_LOCAL_NED with a body-FRD velocity."""
     from hypergnc.hil.mavlink_plant import MavlinkPlantLink
     from hypergnc.links.mavlink import MavlinkTransport
 
     port = free_udp_port()
     n = spec.action.num_thrusters
-    plant = MavlinkPlantLink(f"udpin:127.0.0.1:{port}", n, key=key)
+    plant = MavlinkPlantLink(f"udpin:127.0.0.1:{port}", n, key=key, ned=ned)
     transport = MavlinkTransport(f"udpout:127.0.0.1:{port}", spec.dof, n, key=key, clock_synced=clock_synced)
     return transport, plant
 
@@ -62,25 +64,29 @@ def can_pair(spec, key: bytes | None = None, clock_synced: bool = True, interfac
     return transport, plant
 
 
-def ros2_pair(spec, key: bytes | None = None, clock_synced: bool = True):
-    """Both ends on a DDS domain of their own (discovery on the loopback interface only)."""
+def ros2_pair(spec, key: bytes | None = None, clock_synced: bool = True, px4: bool = False):
+    """Both ends on a DDS domain of their own (discovery on the loopback interface only); ``px4``: speaking
+    px4_msgs, the plant in PX4's place (VehicleOdometry out, ActuatorMotors in)."""
     from hypergnc.hil.ros2_plant import Ros2PlantLink
     from hypergnc.links.ros2 import Ros2Transport
 
     domain = 100 + uuid.uuid4().int % 100  # a fresh domain: parallel rigs do not hear each other
     namespace = f"hgnc_{uuid.uuid4().hex[:8]}"
-    plant = Ros2PlantLink(spec.action.num_thrusters, domain, namespace, key=key)
+    px4_namespace = f"px4_{uuid.uuid4().hex[:8]}" if px4 else ""
+    plant = Ros2PlantLink(spec.action.num_thrusters, domain, namespace, key=key, px4=px4, px4_namespace=px4_namespace)
     transport = Ros2Transport(spec.dof, spec.action.num_thrusters, domain, namespace, clock_synced=clock_synced,
-                              localhost=True, key=key)
+                              localhost=True, key=key, px4=px4, px4_namespace=px4_namespace)
     return transport, plant
 
 
-RIG_LINKS: dict[str, Callable] = {"mavlink": mavlink_pair, "can": can_pair, "ros2": ros2_pair}
-assert set(RIG_LINKS) == set(LINKS), "every flight link has its rig pair"
+def px4_pair(spec, key: bytes | None = None, clock_synced: bool = True):
+    return ros2_pair(spec, key, clock_synced, px4=True)
 
 
-def open_pair(name: str, spec, key: bytes | None = None, clock_synced: bool = True):
-    """(transport, plant link) of link ``name``, connected to each other."""
-    if name not in RIG_LINKS:
-        raise ValueError(f"link must be one of {', '.join(RIG_LINKS)}, got {name!r}")
-    return RIG_LINKS[name](spec, key, clock_synced)
+def open_pair(name: str, spec, key: bytes | None = None, clock_synced: bool = True, **options):
+    """(transport, plant link) of link ``name``, connected to each other: the pair its ``LinkInfo.rig`` names, with
+    ``options`` for it (``ned=True`` for MAVLink, ``interface`` / ``channel`` for CAN)."""
+    if name not in LINKS:
+        raise ValueError(f"link must be one of {', '.join(LINKS)}, got {name!r}")
+    module, _, function = LINKS[name].rig.partition(":")
+    return getattr(importlib.import_module(module), function)(spec, key, clock_synced, **options)

@@ -1,12 +1,16 @@
 """Flight links (tier 0, no torch): the control loop's end of each transport, behind ``runtime.transport.Transport``.
 
-``LINKS`` names them (module and Transport class of each); the CLI's link choices and the HIL harness's rig pairs
-(``hypergnc.hil.rig``) come from it. A new link is one module here (a ``Transport`` subclass) plus its line in
-``LINKS`` and its rig pair.
+``LINKS`` is the one list of them, and everything that builds a link reads it: ``hypergnc run`` (one option per
+link, ``LinkInfo.option``, and the link's own ``open_transport``), ``hypergnc hil --link`` and ``bench link`` (the
+choices), and the HIL rig (``hypergnc.hil.rig.open_pair``: the connected pair ``LinkInfo.rig`` names). A new link is
+one module here (a ``Transport`` and its opener), its plant end for the rig, and its line in ``LINKS``.
+
+Every link hands the daemon one full odometry record; its projection onto the robot is ``runtime.odometry``'s.
 """
 
 from __future__ import annotations
 
+import importlib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -14,18 +18,57 @@ from pathlib import Path
 @dataclass(frozen=True)
 class LinkInfo:
     name: str
-    module: str
-    transport: str
+    module: str  # the link's module
+    transport: str  # its Transport class
     summary: str
+    option: str  # the `hypergnc run` option that flies over it: "--mavlink URL" takes a value, "--ros2" is a flag
+    help: str  # that option's help
+    rig: str  # "module:function" of the HIL rig's connected pair: (spec, key, clock_synced, **options) -> both ends
+    opener: str = "open_transport"  # in ``module``: (spec, the option's value, the run options) -> Transport
+    requires: tuple[str, ...] = ()  # modules it needs (named in the CLI's extras table)
+
+    @property
+    def flag(self) -> str:
+        return self.option.split()[0]
+
+    @property
+    def metavar(self) -> str | None:
+        """The option's value name, None for a flag."""
+        parts = self.option.split()
+        return parts[1] if len(parts) > 1 else None
+
+    def open(self, spec, target, options: dict):
+        """The daemon's end, from ``hypergnc run``'s value for ``option`` and its other options (a dict:
+        key_file, sign_state, system_id, component_id, ground_systems, signing_state, new_key, peer, domain,
+        namespace, can_interface)."""
+        return getattr(importlib.import_module(self.module), self.opener)(spec, target, options)
 
 
 LINKS: dict[str, LinkInfo] = {
-    "mavlink": LinkInfo("mavlink", "hypergnc.links.mavlink", "MavlinkTransport",
-                        "MAVLink 2 (ODOMETRY / ATT_POS_MOCAP in, SET_ACTUATOR_CONTROL_TARGET out, signing)"),
-    "can": LinkInfo("can", "hypergnc.links.can", "CanTransport",
-                    "CAN (hypergnc DBC: state frames in, CRC-sealed thruster frames out, SecOC-style commands)"),
-    "ros2": LinkInfo("ros2", "hypergnc.links.ros2", "Ros2Transport",
-                     "ROS 2 over DDS (nav_msgs/Odometry in, std_msgs/Float32MultiArray thrusters out, diagnostics)"),
+    "mavlink": LinkInfo(
+        "mavlink", "hypergnc.links.mavlink", "MavlinkTransport",
+        "MAVLink 2 (ODOMETRY / ATT_POS_MOCAP in, SET_ACTUATOR_CONTROL_TARGET out, signing)",
+        "--mavlink URL",
+        "MAVLink link, pymavlink syntax: udpin:0.0.0.0:14550, udpout:HOST:PORT, /dev/ttyACM0,57600 ...",
+        "hypergnc.hil.rig:mavlink_pair", requires=("pymavlink",)),
+    "can": LinkInfo(
+        "can", "hypergnc.links.can", "CanTransport",
+        "CAN (hypergnc DBC: state frames in, CRC-sealed thruster frames out, SecOC-style commands)",
+        "--can CHANNEL", "CAN channel (can0; a name on the virtual bus).", "hypergnc.hil.rig:can_pair",
+        requires=("can", "cantools")),
+    "ros2": LinkInfo(
+        "ros2", "hypergnc.links.ros2", "Ros2Transport",
+        "ROS 2 over DDS (nav_msgs/Odometry in, std_msgs/Float32MultiArray thrusters out, diagnostics)",
+        "--ros2", "ROS 2 link over DDS: nav_msgs/Odometry on /NS/odom in, std_msgs/Float32MultiArray on "
+                  "/NS/thrusters out, /NS/arm, /NS/mission, /NS/phase, /NS/status (docs: hypergnc.links.ros2).",
+        "hypergnc.hil.rig:ros2_pair", requires=("cyclonedds",)),
+    "px4": LinkInfo(
+        "px4", "hypergnc.links.ros2", "Ros2Transport",
+        "ROS 2 over DDS speaking px4_msgs (VehicleOdometry in, ActuatorMotors out; NED/FRD, µs)",
+        "--px4", "The ROS 2 link speaking px4_msgs to PX4's uXRCE-DDS bridge: VehicleOdometry on "
+                 "/fmu/out/vehicle_odometry in, ActuatorMotors on /fmu/in/actuator_motors out; commands and status "
+                 "on /NS/ as --ros2 (docs: docs/links.md).",
+        "hypergnc.hil.rig:px4_pair", opener="open_px4", requires=("cyclonedds",)),
 }
 
 

@@ -307,3 +307,24 @@ def test_hil_mission_flies_over_ros2():
     r = _fly(FP, "ros2", "sim", phases, [], time_scale=5.0, echo=lambda *_: None)
     assert r["mission_ok"], r["metrics"]
     assert r["link_counters"]["states"] > 100 and r["link_counters"].get("frames_rejected", 0) == 0
+
+
+def test_hil_mission_flies_over_ros2_speaking_px4_msgs():
+    """The plant in PX4's place: px4_msgs/VehicleOdometry (NED / FRD, µs) on /fmu/out/vehicle_odometry, the loop's
+    px4_msgs/ActuatorMotors on /fmu/in/actuator_motors; the state converted once (runtime.odometry)."""
+    require("cyclonedds")
+
+    phases = [{"task": "docking", "goal": [0.3, 0.2], "goal_att": 0.0, "duration_s": 25.0}]
+    r = _fly(FP, "px4", "sim", phases, [], time_scale=5.0, echo=lambda *_: None)
+    assert r["mission_ok"], r["metrics"]
+    assert r["link_counters"]["states"] > 100 and r["link_counters"].get("frames_rejected", 0) == 0
+
+
+def test_hil_mission_flies_from_mavlink_ned_odometry():
+    """The MAVLink plant sends ODOMETRY as PX4 does (MAV_FRAME_LOCAL_NED, the velocity in MAV_FRAME_BODY_FRD): the
+    daemon converts it once and flies the mission (a wrong conversion swaps x and y, or flips the heading)."""
+    phases = [{"task": "docking", "goal": [0.3, 0.2], "goal_att": 0.0, "duration_s": 25.0}]
+    r = _fly(FP, "mavlink", "sim", phases, [], time_scale=5.0, echo=lambda *_: None, link_options={"ned": True})
+    assert r["mission_ok"], r["metrics"]
+    c = r["daemon"]["counters"]
+    assert c["states"] > 100 and c.get("bad_states", 0) == 0 and r["frames_rejected"] == 0, (c, r["frames_rejected"])
