@@ -3,7 +3,7 @@ PYTHON ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
 
-.PHONY: setup mcu-tools test test-quick demo bench lint clean
+.PHONY: setup mcu-tools test test-quick typecheck demo bench lint clean
 
 # The Cortex-M tests (firmware_ref under qemu-system-arm) need Debian's ARM toolchain and emulator: installed here
 # when missing and we may (root, or passwordless sudo); otherwise the test suite stops and says what to install.
@@ -30,6 +30,10 @@ mcu-tools:
 
 test: setup mcu-tools
 	HYPERGNC_REQUIRE_ALL=1 $(BIN)/python -m pytest -q
+
+# mypy over the flight tier (runtime/, links/, bundle.py, spec.py; [tool.mypy] in pyproject.toml)
+typecheck: setup
+	$(BIN)/mypy
 
 # The tests that neither train, compile, export nor fly long real-time missions (tests/conftest.py marks the rest
 # slow): the flight runtime, links, CLI, spec, architecture, deployment.

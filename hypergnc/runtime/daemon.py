@@ -32,7 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hypergnc.runtime.flightlog import check_log_path, open_log
+from hypergnc.runtime.flightlog import CsvLog, McapLog, check_log_path, open_log
 from hypergnc.runtime.liveview import LiveView, LiveViewError, check_live
 from hypergnc.runtime.mission import MissionRunner, Phase, default_mission, parse_phases, unvalidated_reason
 from hypergnc.runtime.observation import Mission, RobotState
@@ -128,7 +128,7 @@ class Daemon:
         self.armed = False
         self.embedding: np.ndarray | None = None
         self.state: StateSample | None = None
-        self.safe_reason = "disarmed"
+        self.safe_reason: str | None = "disarmed"  # why the last cycle was safe; None: it flew
         self.counters: collections.Counter = collections.Counter()
         self.events: list[tuple[float, str]] = []  # (mission time, what happened)
         keep = self.cfg.history
@@ -142,7 +142,7 @@ class Daemon:
         self._watchdog_tripped = False
         self._all_off_left = 0
         self._pending_bad_state: str | None = None  # a state refused between two cycles: safe at the next one
-        self._log = None
+        self._log: McapLog | CsvLog | None = None
         self._live: LiveView | None = None  # the live view while it serves
         self.live_view: dict | None = None  # its url, messages published and dropped, error
         self._set_embedding(self.runner.embedding)  # the runner has entered phase 0
@@ -217,7 +217,7 @@ class Daemon:
             self._enter_phase(req.phase_index)
             self.runner.complete = False
             return True, f"phase {req.phase_index + 1}"
-        emb = req.embedding
+        emb: tuple[float, ...] | np.ndarray | None = req.embedding
         if emb is not None:
             try:
                 emb = validate_embedding(emb)
@@ -313,6 +313,7 @@ class Daemon:
             self.counters["old_state_cycles"] += 1
         if self.armed and reason is None:
             st = self.state
+            assert st is not None  # no reason to be safe: a fresh state is there
             try:
                 obs, events = self.runner.observe(RobotState(st.pos_w, st.att, st.lin_vel_w, st.ang_vel_b),
                                                   self.prev_action)

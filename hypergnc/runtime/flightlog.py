@@ -45,6 +45,7 @@ import math
 import threading
 import time
 from pathlib import Path
+from typing import overload
 
 import numpy as np
 
@@ -87,7 +88,11 @@ def free_path(path: Path) -> Path:
     return candidate
 
 
-def _list(v) -> list[float] | None:
+@overload
+def _list(v: None) -> None: ...
+@overload
+def _list(v: object) -> list[float]: ...
+def _list(v):
     if v is None:
         return None
     return [float(x) for x in np.asarray(v, dtype=np.float64).reshape(-1)]
@@ -298,7 +303,7 @@ def check_log_path(path: str | Path) -> Path:
     return path
 
 
-def open_log(path: str | Path, metadata: dict[str, str] | None = None, dims: int | None = None):
+def open_log(path: str | Path, metadata: dict[str, str] | None = None, dims: int | None = None) -> McapLog | CsvLog:
     path = check_log_path(path)
     return McapLog(path, metadata, dims) if path.suffix == ".mcap" else CsvLog(path)
 
@@ -373,9 +378,9 @@ def _from_ros2(path: Path, raw: list[tuple[str, str, int, bytes]]) -> dict[str, 
             "phase": c["phase"], "task": c["task"], "embedding": c["embedding"], "goal": c["goal"] or None,
             "obstacles": [obs[i:i + d + 1] for i in range(0, len(obs) - d, d + 1)]})
     for t, o in msgs["/hypergnc/state"]:
-        c = cycles.get(t)
-        if c is None:
+        if t not in cycles:
             continue
+        c = cycles[t]
         p, q = o["pose"]["pose"]["position"], o["pose"]["pose"]["orientation"]
         quat = np.array([q["w"], q["x"], q["y"], q["z"]])
         tw = o["twist"]["twist"]

@@ -14,6 +14,7 @@ it flies those embeddings only.
 from __future__ import annotations
 
 import io
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -23,7 +24,7 @@ def _elu(x: np.ndarray) -> np.ndarray:
     return np.where(x > 0, x, np.expm1(np.minimum(x, 0.0)))
 
 
-ACTIVATIONS = {
+ACTIVATIONS: dict[str, Callable[[np.ndarray], np.ndarray]] = {
     "tanh": np.tanh,
     "elu": _elu,
     "relu": lambda x: np.maximum(x, 0.0),
@@ -45,7 +46,7 @@ class Layer:
 
     @property
     def shape(self) -> tuple[int, int]:
-        return self.weight.shape  # type: ignore[return-value]
+        return self.weight.shape
 
 
 def check_finite(arrays: dict[str, np.ndarray]) -> None:
@@ -121,9 +122,10 @@ class Network:
             self._stack_generators()
 
     def _check_compact(self) -> None:
-        k = self.embeddings.shape[0] if self.embeddings.ndim == 2 else 0
-        if k == 0 or self.embeddings.shape[1] != 5:
-            raise BundleFormatError(f"weights.npz: embeddings must be (K >= 1, 5), got {self.embeddings.shape}")
+        embeddings = self._baked()
+        k = embeddings.shape[0] if embeddings.ndim == 2 else 0
+        if k == 0 or embeddings.shape[1] != 5:
+            raise BundleFormatError(f"weights.npz: embeddings must be (K >= 1, 5), got {embeddings.shape}")
         self._head_slices = []
         for i, (layer, vec) in enumerate(zip(self.layers, self.vectors)):
             o, n = layer.shape
@@ -136,7 +138,12 @@ class Network:
 
     def embedding_index(self, e: np.ndarray) -> int:
         """The row of a compact bundle's baked embedding equal to ``e``; ValueError for any other embedding."""
-        return baked_embedding_index(self.embeddings, e, self.EMBEDDING_MATCH, "compact")
+        return baked_embedding_index(self._baked(), e, self.EMBEDDING_MATCH, "compact")
+
+    def _baked(self) -> np.ndarray:
+        """A compact bundle's baked embeddings (K, 5); only compact networks are asked."""
+        assert self.embeddings is not None, "not a compact network"
+        return self.embeddings
 
     def _stack_generators(self) -> None:
         """Every layer's first generator layer reads the same embedding: stack them into one matrix (one matmul

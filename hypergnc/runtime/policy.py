@@ -14,7 +14,9 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -23,11 +25,14 @@ from hypergnc.bundle import bundle_dir as resolve_bundle_dir
 from hypergnc.runtime.network import ACTIVATIONS, BundleFormatError, Network, check_finite
 from hypergnc.spec import EMBEDDING_DIMS, PolicySpec, SpecError, validate_embedding
 
+if TYPE_CHECKING:
+    from hypergnc.runtime.policy_int8 import Int8Network
+
 ENGINES = ("numpy", "onnxruntime")
 
 
 class Policy:
-    def __init__(self, spec: PolicySpec, network: Network, manifest: dict, files: dict[str, bytes],
+    def __init__(self, spec: PolicySpec, network: Network | Int8Network, manifest: dict, files: dict[str, bytes],
                  engine: str = "numpy", bundle_dir: Path | None = None) -> None:
         if engine not in ENGINES:
             raise ValueError(f"engine must be one of {ENGINES}, got {engine!r}")
@@ -48,13 +53,14 @@ class Policy:
         self.embedding_updates = 0  # how many times the dynamic weights were recomputed
         self._act_fn = ACTIVATIONS[network.activation]
         self._tanh = network.activation == "tanh"
-        self._ort = None
+        self._ort: Any = None  # an onnxruntime.InferenceSession (the package has no type information)
         self.quantized = getattr(network, "quantized", False)  # an int8 bundle (hypergnc.runtime.policy_int8)
         self._k = 0
         if engine == "onnxruntime":
             self._init_ort(files)
         default = spec.tasks[0].embedding_mean() if spec.tasks else (1.0,) * len(EMBEDDING_DIMS)
         if network.compact:  # it flies its baked embeddings only
+            assert network.embeddings is not None  # a compact network has them
             default = tuple(network.embeddings[0])
         self.set_embedding(default)
 
@@ -99,30 +105,32 @@ class Policy:
         return True
 
     def _apply(self, e: np.ndarray) -> None:
+        net = self.network
         if self.quantized:
-            self._k = self.network.embedding_index(e)  # ValueError (weights kept) for one it did not bake
+            assert not isinstance(net, Network)  # an Int8Network
+            self._k = net.embedding_index(e)  # ValueError (weights kept) for one it did not bake
             if self.engine == "onnxruntime":
-                net, k = self.network, self._k
+                k = self._k
                 self._prepare_ort([(net.qweight[i][k], net.weight_scale[i][k], net.bias[i][k])
                                    for i in range(net.num_layers)])
             else:
-                self._out = np.empty(self.network.out_dim)
-                self._sp = np.empty(self.network.out_dim)
+                self._out = np.empty(net.out_dim)
+                self._sp = np.empty(net.out_dim)
                 self._den = np.empty(self.num_actions)
                 self._cmd = np.empty(self.num_actions)
             self.embedding = e.copy()
             self.embedding_updates += 1
             return
-        dyn = self.network.modulate(e)
+        assert isinstance(net, Network)
+        dyn = net.modulate(e)
         if self.engine == "numpy":
-            self._prepare_numpy(dyn)
+            self._prepare_numpy(net, dyn)
         else:
             self._prepare_ort(dyn)
         self.embedding = e.copy()
         self.embedding_updates += 1
 
-    def _prepare_numpy(self, dyn: list[tuple[np.ndarray, np.ndarray]]) -> None:
-        net = self.network
+    def _prepare_numpy(self, net: Network, dyn: list[tuple[np.ndarray, np.ndarray]]) -> None:
         inv = 1.0 / (net.norm_std + net.norm_eps)
         self._mats = []
         self._bufs = []
@@ -184,7 +192,9 @@ class Policy:
             if not np.isfinite(obs).all():
                 bad = [s.name for s in self.spec.obs_slots if not np.isfinite(obs[s.offset : s.offset + s.size]).all()]
                 raise ValueError(f"observation is not finite (slots: {', '.join(bad)})")
-            self._out[:] = self.network.raw(self._k, obs[None])[0]
+            net = self.network
+            assert not isinstance(net, Network)  # an Int8Network
+            self._out[:] = net.raw(self._k, obs[None])[0]
         elif not self._forward(obs):
             bad = [s.name for s in self.spec.obs_slots if not np.isfinite(obs[s.offset : s.offset + s.size]).all()]
             raise ValueError(f"observation is not finite (slots: {', '.join(bad) or 'values beyond 1e154'})")
@@ -246,7 +256,8 @@ class Policy:
         outs = self._ort_mod.run(None, {"embedding": np.asarray(e, np.float32).reshape(1, -1)})
         return dict(zip([o.name for o in self._ort_mod.get_outputs()], outs))
 
-    def _prepare_ort(self, layers: list[tuple[np.ndarray, np.ndarray]]) -> None:
+    def _prepare_ort(self, layers: Sequence[tuple[np.ndarray, ...]]) -> None:
+        """``layers``: (W, b) per float layer, (int8 W, its row scales, b) per int8 layer."""
         ort = self._ort_module
         # The dynamic weights come from the float64 NumPy modulation (once per embedding change): the float32
         # modulate.onnx graph adds ~1e-5 of rounding on a trained policy; policy.onnx then runs in float32.

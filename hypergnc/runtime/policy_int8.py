@@ -83,7 +83,11 @@ class Int8Network:
         self.thresholds = get("tanh_thresholds", np.float32)
         if self.thresholds.shape != (2 * LEVELS,) or not np.all(np.diff(self.thresholds) > 0):
             raise BundleFormatError(f"weights.npz: tanh_thresholds must be {2 * LEVELS} increasing numbers")
-        self.qweight, self.weight_scale, self.multiplier, self.bias = [], [], [], []
+        # per layer: int8 weights (K, out, in), float32 row scales, multipliers and biases (K, out)
+        self.qweight: list[np.ndarray] = []
+        self.weight_scale: list[np.ndarray] = []
+        self.multiplier: list[np.ndarray] = []
+        self.bias: list[np.ndarray] = []
         prev = None
         for i in range(num_layers):
             q = get(f"l{i}.qweight", np.int8)
