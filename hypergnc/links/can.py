@@ -258,8 +258,8 @@ def _i16(value: float, scale: float, name: str) -> int:
     return q
 
 
-def encode_state(pos, quat, lin_vel_w, ang_vel_b, seq: int) -> list[bytes]:
-    """Four frames for a 6-DOF state (3-DOF: pad z with 0 and use a yaw quaternion)."""
+def encode_state(pos, quat, lin_vel_w, ang_vel_b, seq: int) -> list[tuple[int, bytes]]:
+    """Four (CAN id, data) frames for a 6-DOF state (3-DOF: pad z with 0 and use a yaw quaternion)."""
     q = np.asarray(quat, dtype=np.float64)
     q = q / np.linalg.norm(q)
     if q[0] < 0:

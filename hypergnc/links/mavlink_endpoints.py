@@ -175,7 +175,7 @@ class _UdpEndpoint:
                 data, anc, _flags, addr = self.sock.recvmsg(65535, socket.CMSG_SPACE(16))
             else:
                 data, addr = self.sock.recvfrom(65535)
-                anc = ()
+                anc = []
         except (BlockingIOError, InterruptedError):
             return None
         t = self._arrival(anc)

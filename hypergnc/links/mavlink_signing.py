@@ -95,6 +95,7 @@ class SigningState:
         import hmac
         import json
 
+        assert self.path is not None  # loaded only when the state has a file
         if not self.path.exists() and not self.path.is_symlink():
             return f"replay state {self.path} is missing"
         raw = read_small_file(self.path, "replay state")

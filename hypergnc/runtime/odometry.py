@@ -127,7 +127,7 @@ class MocapDifferentiator:
     def __init__(self, alpha: float = 0.5, max_gap_s: float = 0.5) -> None:
         self.alpha = alpha
         self.max_gap_s = max_gap_s
-        self.prev = None
+        self.prev: tuple[float, np.ndarray, np.ndarray] | None = None  # the last sample: (time, position, attitude)
         self.v: np.ndarray | None = None
         self.w: np.ndarray | None = None
 
