@@ -154,8 +154,8 @@ MUTANTS = {
         "the attitude integrator turns 1 % too little per step"),
     "no_force_randomization": (
         "hypergnc/sim/rigid_body.py",
-        "        self.ext_force_w[ids] = self._random_vectors(k, d, dr.force)",
-        "        self.ext_force_w[ids] = 0.0 * self._random_vectors(k, d, dr.force)",
+        "        self.ext_force_w[ids] = p[\"ext_force_w\"]",
+        "        self.ext_force_w[ids] = 0.0 * p[\"ext_force_w\"]",
         ["tests/sim/test_sim.py::test_randomization_stays_in_range"],
         "domain randomization of the external force returns zeros"),
     "per_task_advantages_unnormalized": (

@@ -37,52 +37,29 @@ def default_phases(spec, allow_unvalidated: bool = False, echo=print) -> list[di
 
 def fly_mission(bundle: str | Path, phases_raw: list[dict] | None = None, seed: int = 0, echo=print,
                 randomize: bool = True, allow_unvalidated: bool = False) -> dict:
-    """Fly a mission with the runtime Policy on a torch-simulated robot; per-phase final errors."""
-    import torch
-
-    from hypergnc.randomization import bundle_randomization
-    from hypergnc.robots import load_robot
+    """Fly a mission with the runtime Policy on a torch-simulated robot (the sim plant, one control period a
+    step; the loop ``runtime.mission.fly_phases``, as ``twin run``); per-phase final errors."""
+    from hypergnc.randomization import RandomizationCfg, bundle_randomization
     from hypergnc.runtime import Policy
-    from hypergnc.runtime.mission import MissionRunner, parse_phases
-    from hypergnc.runtime.observation import RobotState
-    from hypergnc.sim import RandomizationCfg, RigidBodySim, SimCfg
+    from hypergnc.runtime.mission import MissionRunner, fly_phases, parse_phases
+    from hypergnc.sim.plant import SimPlant
 
     policy = Policy.load(bundle)
     spec = policy.spec
     phases_raw = phases_raw or default_phases(spec, allow_unvalidated, echo)
     runner = MissionRunner(spec, parse_phases(phases_raw, spec, allow_unvalidated=allow_unvalidated))
-    robot = load_robot(spec.robot)
     dr = bundle_randomization(bundle) if randomize else RandomizationCfg()  # as the policy was trained
-    sim = RigidBodySim(robot, 1, SimCfg(control_dt=spec.control_dt), dr, seed=seed, dtype=torch.float64)
-    sim.randomize(sim.all_envs)
-    prev = np.zeros(spec.action.num_thrusters)
+    plant = SimPlant(spec.robot, seed, dr, dt=spec.control_dt)
     echo(policy.describe())
 
-    def state():
-        att = sim.quat_w[0].numpy() if spec.dof == 6 else float(sim.yaw[0])
-        return RobotState(sim.pos_w[0].numpy(), att, sim.lin_vel_w[0].numpy(), sim.ang_vel_b[0].numpy())
-
-    results = []
-    for k, phase in enumerate(runner.phases):
-        emb = runner.start(k)
-        policy.set_embedding(emb)
-        steps = runner.phase_steps()
-        fired = 0.0
-        for _ in range(steps):
-            obs, _ = runner.observe(state(), prev)
-            cmd = policy.act(obs)
-            fired += float(cmd.sum())
-            sim.step(torch.as_tensor(cmd).unsqueeze(0))
-            prev = cmd
-        st = state()
-        r = runner.result((st.pos_w, st.att, st.lin_vel_w, st.ang_vel_b))
+    def report(k, phase, r):
         r.pop("phase")
-        r.update(duration_s=phase.duration_s, embedding=list(emb), mean_active_thrusters=fired / steps)
-        results.append(r)
         detail = ", ".join(f"{key} {value:.3f}" for key, value in r.items() if key in
                            ("e_p", "e_o", "e_v", "e_w") or key == "goals_reached")
-        echo(f"phase {k + 1} {r['task']:18s} {phase.duration_s:5.0f} s  embedding {np.round(emb, 2).tolist()}  "
-             f"-> {detail}")
+        echo(f"phase {k + 1} {r['task']:18s} {phase.duration_s:5.0f} s  embedding "
+             f"{np.round(r['embedding'], 2).tolist()}  -> {detail}")
+
+    results, _ = fly_phases(policy, runner, plant, on_phase=report)
     return {"phases": results, "bundle": str(bundle)}
 
 

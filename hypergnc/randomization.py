@@ -11,6 +11,7 @@ random direction (mass: a random sign), which is the reading closest to Isaac La
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any, Protocol
 
 
 @dataclass
@@ -42,6 +43,67 @@ class RandomizationCfg:
     def paper(cls) -> RandomizationCfg:
         """The ranges the paper's deployed Floating Platform policy was trained with."""
         return cls(mass_offset=0.15, com_offset=0.15, force=0.2, torque=0.2)
+
+
+class Draws(Protocol):
+    """The random primitives of one backend (torch in the simulator, NumPy in the twin); ``draw_parameters`` is
+    written once over them, so both backends draw the same distributions in the same order."""
+
+    def uniform(self, k: int, n: int) -> Any: ...  # (k, n) U[0, 1)
+
+    def normal(self, k: int, n: int) -> Any: ...  # (k, n) N(0, 1)
+
+    def coin(self, k: int) -> Any: ...  # (k, 1) of -1 or +1, each with probability 1/2
+
+    def unit(self, v: Any) -> Any: ...  # each row of v scaled to length 1
+
+
+def random_vectors(draws: Draws, k: int, dim: int, max_norm: float):
+    """k vectors with |v| ~ U(0, max_norm) along a uniformly random direction (dim 1: a random sign). (k, dim)."""
+    if dim == 1:
+        return draws.coin(k) * draws.uniform(k, 1) * max_norm
+    return draws.unit(draws.normal(k, dim)) * draws.uniform(k, 1) * max_norm
+
+
+def draw_parameters(cfg: RandomizationCfg, draws: Draws, k: int, robot_mass: float, dof: int,
+                    num_thrusters: int) -> dict:
+    """One episode's physical parameters for k robots: mass, CoM offset (body), external force (world) and torque
+    (body; about z for 3-DOF), per-thruster thrust scale; in this order of draws (the simulator's exact resume
+    depends on it). Inertia scales with the mass (the caller's nominal inertia times mass / robot_mass)."""
+    d = 3 if dof == 6 else 2
+    return {"mass": robot_mass + random_vectors(draws, k, 1, cfg.mass_offset),
+            "com_b": random_vectors(draws, k, d, cfg.com_offset),
+            "ext_force_w": random_vectors(draws, k, d, cfg.force),
+            "ext_torque_b": random_vectors(draws, k, 3 if dof == 6 else 1, cfg.torque),
+            "thrust_scale": 1.0 + (2.0 * draws.uniform(k, num_thrusters) - 1.0) * cfg.thrust_scale}
+
+
+def noisy_command(cmd, noise, cfg: RandomizationCfg):
+    """A command with its action noise (``noise``: N(0, 1) of the command's shape), before the clip to [0, 1]."""
+    return cmd + noise * cfg.action_noise
+
+
+class NumpyDraws:
+    """``Draws`` from a NumPy generator (the twin's plant)."""
+
+    def __init__(self, rng) -> None:
+        self.rng = rng
+
+    def uniform(self, k: int, n: int):
+        return self.rng.random((k, n))
+
+    def normal(self, k: int, n: int):
+        return self.rng.normal(size=(k, n))
+
+    def coin(self, k: int):
+        import numpy as np
+
+        return np.where(self.rng.normal(size=(k, 1)) < 0.0, -1.0, 1.0)
+
+    def unit(self, v):
+        import numpy as np
+
+        return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-9)
 
 
 def bundle_randomization(bundle_dir) -> RandomizationCfg:

@@ -17,7 +17,7 @@ PKG = ROOT / "hypergnc"
 LAYERS = {
     "hypergnc": 0, "hypergnc._lazy": 0, "hypergnc.spec": 0, "hypergnc.rotation": 0, "hypergnc.bundle": 0,
     "hypergnc.randomization": 0, "hypergnc.robots": 0, "hypergnc.tasks": 0, "hypergnc.runtime": 0,
-    "hypergnc.links": 0, "hypergnc.progress": 0,
+    "hypergnc.links": 0, "hypergnc.progress": 0, "hypergnc.plant": 0,
     "hypergnc.tasks.geometry": 1, "hypergnc.tasks.scripted": 1, "hypergnc.sim": 1, "hypergnc.envs": 1,
     "hypergnc.train": 1, "hypergnc.export": 1,
     "hypergnc.twin": 2, "hypergnc.hil": 2,
@@ -134,7 +134,7 @@ def test_every_module_has_a_layer_and_the_checker_sees_imports():
     assert all(isinstance(layer(m), int) for m in modules)
     # the checker must see function-level imports (the daemon's runner) and relative ones
     found = {m for _, m in _imports(PKG / "demo.py", "hypergnc.demo")}
-    assert "hypergnc.runtime.mission" in found and "hypergnc.sim" in found
+    assert "hypergnc.runtime.mission" in found and "hypergnc.sim.plant" in found
 
 
 FLIGHT = [m for m in _modules() if layer(m) == 0]

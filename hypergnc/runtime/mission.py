@@ -332,3 +332,41 @@ class MissionRunner:
         if self.info.goal_sequence and m.goals:
             return m.goals[min(m.goal_index, len(m.goals) - 1)][1]
         return m.goal_att
+
+
+def fly_phases(policy, runner: MissionRunner, plant, record: bool = False, on_phase=None) -> tuple[list[dict], dict]:
+    """Fly every phase of ``runner`` with ``policy`` against ``plant`` (``step(cmd)``, ``state()`` -> pos, att,
+    lin_vel_w, ang_vel_b; one control period a step), one observation and one command a step: the one mission loop
+    of ``hypergnc demo`` (the torch simulator) and ``twin run`` (the MuJoCo twin); the daemon flies the same
+    ``MissionRunner`` on its own clock. Returns the per-phase results (``runner.result`` with ``duration_s``,
+    ``embedding`` and ``mean_active_thrusters``) and, with ``record``, the trajectory (pos, actions, goals, states);
+    ``on_phase(k, phase, result)`` is called as each phase ends."""
+    prev = np.zeros(policy.spec.action.num_thrusters)
+    results: list[dict] = []
+    traj: dict = {"pos": [], "actions": [], "goals": [], "states": []}
+    for k, phase in enumerate(runner.phases):
+        emb = runner.start(k)
+        policy.set_embedding(emb)
+        m = runner.mission
+        steps = runner.phase_steps()
+        fired = 0.0
+        for step in range(steps):
+            pos, att, vel, rate = plant.state()
+            obs, _ = runner.observe(RobotState(pos, att, vel, rate), prev)
+            if record and step == 0:  # the phase's goals, once a hold goal is set
+                traj["goals"] += [g for g, _ in m.goals] if m.goals else (
+                    [m.goal_pos_w] if m.goal_pos_w is not None else [])
+            cmd = policy.act(obs)
+            fired += float(cmd.sum())
+            plant.step(cmd)
+            prev = cmd
+            if record:
+                traj["pos"].append(np.array(pos, dtype=float))
+                traj["actions"].append(cmd.copy())
+                traj["states"].append((pos, att, vel, rate))
+        r = runner.result(plant.state()) | {"duration_s": phase.duration_s, "embedding": list(emb),
+                                            "mean_active_thrusters": fired / steps}
+        results.append(r)
+        if on_phase is not None:
+            on_phase(k, phase, r)
+    return results, traj

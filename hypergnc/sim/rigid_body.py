@@ -28,7 +28,7 @@ from dataclasses import dataclass
 
 import torch
 
-from hypergnc.randomization import RandomizationCfg
+from hypergnc.randomization import RandomizationCfg, draw_parameters, noisy_command
 from hypergnc.robots.base import RobotCfg
 
 
@@ -199,6 +199,26 @@ def _integrate_3dof(pos, yaw, vel, omega, force_b, torque_b, ext_force_w, ext_to
     return torch.stack((px, py), dim=-1), yaw, torch.stack((vx, vy), dim=-1), w.unsqueeze(-1)
 
 
+class _TorchDraws:
+    """``randomization.Draws`` from the simulator's generator, on its device and dtype."""
+
+    def __init__(self, sim: RigidBodySim) -> None:
+        self.sim = sim
+
+    def uniform(self, k: int, n: int) -> torch.Tensor:
+        return self.sim._uniform(k, n)
+
+    def normal(self, k: int, n: int) -> torch.Tensor:
+        s = self.sim
+        return torch.randn(k, n, generator=s.generator, device=s.device, dtype=s.dtype)
+
+    def coin(self, k: int) -> torch.Tensor:
+        return torch.where(self.sim._uniform(k, 1) < 0.5, -1.0, 1.0)
+
+    def unit(self, v: torch.Tensor) -> torch.Tensor:
+        return v / torch.linalg.vector_norm(v, dim=-1, keepdim=True).clamp_min(1e-9)
+
+
 class RigidBodySim:
     """N independent copies of one robot. All tensors live on ``device``; nothing in ``step`` syncs with the host."""
 
@@ -287,15 +307,6 @@ class RigidBodySim:
     def _uniform(self, *shape: int) -> torch.Tensor:
         return torch.rand(*shape, generator=self.generator, device=self.device, dtype=self.dtype)
 
-    def _random_vectors(self, k: int, dim: int, max_norm: float) -> torch.Tensor:
-        """k vectors with |v| ~ U(0, max_norm) along a uniformly random direction. Shape: (k, dim)."""
-        if dim == 1:
-            sign = torch.where(self._uniform(k, 1) < 0.5, -1.0, 1.0)
-            return sign * self._uniform(k, 1) * max_norm
-        direction = torch.randn(k, dim, generator=self.generator, device=self.device, dtype=self.dtype)
-        direction = direction / torch.linalg.vector_norm(direction, dim=-1, keepdim=True).clamp_min(1e-9)
-        return direction * self._uniform(k, 1) * max_norm
-
     @property
     def randomized(self) -> bool:
         dr = self.dr
@@ -309,15 +320,13 @@ class RigidBodySim:
         k = ids.numel()
         if k == 0:
             return
-        dr = self.dr
-        d = 3 if self.dof == 6 else 2
-        mass = self.robot.mass + self._random_vectors(k, 1, dr.mass_offset)
-        self.mass[ids] = mass
-        self.inertia[ids] = self._nominal_inertia * (mass / self.robot.mass)
-        self.com_offset_b[ids] = self._random_vectors(k, d, dr.com_offset)
-        self.ext_force_w[ids] = self._random_vectors(k, d, dr.force)
-        self.ext_torque_b[ids] = self._random_vectors(k, 3 if self.dof == 6 else 1, dr.torque)
-        self.thrust_scale[ids] = 1.0 + (2.0 * self._uniform(k, self.num_thrusters) - 1.0) * dr.thrust_scale
+        p = draw_parameters(self.dr, _TorchDraws(self), k, self.robot.mass, self.dof, self.num_thrusters)
+        self.mass[ids] = p["mass"]
+        self.inertia[ids] = self._nominal_inertia * (p["mass"] / self.robot.mass)
+        self.com_offset_b[ids] = p["com_b"]
+        self.ext_force_w[ids] = p["ext_force_w"]
+        self.ext_torque_b[ids] = p["ext_torque_b"]
+        self.thrust_scale[ids] = p["thrust_scale"]
 
     # ------------------------------------------------------------------ dynamics
     def thrust_from_actions(self, actions: torch.Tensor) -> torch.Tensor:
@@ -327,7 +336,7 @@ class RigidBodySim:
         actions = torch.where(finite.all(dim=-1, keepdim=True), actions, torch.zeros_like(actions))
         if self.dr.action_noise > 0.0:
             noise = torch.randn(actions.shape, generator=self.generator, device=self.device, dtype=self.dtype)
-            actions = actions + noise * self.dr.action_noise
+            actions = noisy_command(actions, noise, self.dr)
         actions = actions.clamp(0.0, 1.0)
         if self.robot.action_type == "binary":
             actions = (actions > 0.5).to(self.dtype)

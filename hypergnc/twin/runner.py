@@ -145,43 +145,30 @@ def run_task(bundle: str | Path, task: str, episodes: int = 4, seed: int = 0, re
 
 def run_mission(bundle: str | Path, phases_raw: list[dict] | None, seed: int = 0, randomize: bool = True,
                 record: bool = False, echo=print) -> dict:
-    """A mission on one twin: per-phase final errors, as ``hypergnc demo`` reports them."""
+    """A mission on one twin: per-phase final errors, as ``hypergnc demo`` reports them (the same loop:
+    ``runtime.mission.fly_phases``)."""
     from hypergnc.randomization import bundle_randomization
     from hypergnc.runtime import Policy
-    from hypergnc.runtime.mission import MissionRunner, default_mission, parse_phases
-    from hypergnc.runtime.observation import RobotState
+    from hypergnc.runtime.mission import MissionRunner, default_mission, fly_phases, parse_phases
     from hypergnc.twin.plant import TwinPlant
 
     policy = Policy.load(bundle)
     spec = policy.spec
     runner = MissionRunner(spec, parse_phases(phases_raw or default_mission(spec), spec))
     plant = TwinPlant(spec.robot, seed, bundle_randomization(bundle) if randomize else False, dt=spec.control_dt)
-    prev = np.zeros(spec.action.num_thrusters)
-    results, pos_log, act_log, goals, states = [], [], [], [], []
-    for k, phase in enumerate(runner.phases):
-        policy.set_embedding(runner.start(k))
-        m = runner.mission
-        for step in range(runner.phase_steps()):
-            pos, att, vel, rate = plant.state()
-            obs, _ = runner.observe(RobotState(pos, att, vel, rate), prev)
-            if step == 0:  # the phase's goals, once a hold goal is set
-                goals += [g for g, _ in m.goals] if m.goals else ([m.goal_pos_w] if m.goal_pos_w is not None else [])
-            cmd = policy.act(obs)
-            plant.step(cmd)
-            prev = cmd
-            pos_log.append(pos.copy())
-            act_log.append(cmd.copy())
-            states.append((pos, att, vel, rate))
-        r = runner.result(plant.state()) | {"duration_s": phase.duration_s}
-        results.append(r)
-        echo(f"phase {k + 1} {m.task:18s} " + ", ".join(f"{key} {r[key]:.3f}" for key in ("e_p", "e_o", "e_v")
-                                                         if key in r)
+
+    def report(k, phase, r):
+        echo(f"phase {k + 1} {r['task']:18s} " + ", ".join(f"{key} {r[key]:.3f}" for key in ("e_p", "e_o", "e_v")
+                                                              if key in r)
              + (f", goals {r['goals_reached']}/{r['goals']}" if "goals" in r else ""))
+
+    results, traj = fly_phases(policy, runner, plant, record, report)
     out = {"phases": results, "bundle": str(bundle), "randomization": {k: np.asarray(v).tolist() for k, v in
                                                                        plant.params.items()}}
     if record:
-        out["trajectory"] = {"pos": np.array(pos_log), "actions": np.array(act_log),
-                             "goal": np.array(goals) if goals else None, "obstacles": None, "states": states}
+        out["trajectory"] = {"pos": np.array(traj["pos"]), "actions": np.array(traj["actions"]),
+                             "goal": np.array(traj["goals"]) if traj["goals"] else None, "obstacles": None,
+                             "states": traj["states"]}
     return out
 
 
