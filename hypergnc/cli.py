@@ -973,9 +973,9 @@ def bench_link(link, bundle, rate_hz, state_hz, seconds, json_path) -> None:
     from hypergnc.hil.harness import run_link_bench
 
     out = run_link_bench(_default_bundle(bundle), link, rate_hz, seconds, state_hz, echo=click.echo)
-    for key in ("latency_us", "link_roundtrip_us", "loop_lateness_us", "loop_work_us"):
+    for key in ("latency_us", "state_wait_us", "link_roundtrip_us", "loop_lateness_us", "loop_work_us"):
         d = out[key]
-        if d:
+        if d and d.get("p50") is not None:
             click.echo(f"{key:18s} p50 {d['p50']:9.0f}  p99 {d['p99']:9.0f}  max {d['max']:9.0f}")
     c = out["counters"]
     click.echo(f"cycles {c.get('cycles', 0)}, overruns {c.get('overruns', 0)}, slips {c.get('cycle_slips', 0)}, "

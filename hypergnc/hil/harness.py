@@ -277,13 +277,15 @@ def run_hil(bundle: str | Path, link: str = "mavlink", plant: str = "sim", phase
         "metrics": {"phases": phase_results},
         "unvalidated_tasks": sorted(t.name for t in policy.spec.tasks if t.validated is not True),
         "latency_us": report["latency_us"],
+        "state_wait_us": report["state_wait_us"],
         "link_roundtrip_us": _percentiles(roundtrip) if roundtrip else None,
         "loop_lateness_us": report["lateness_us"],
         "loop_work_us": report["work_us"],
         "faults": fault_reports,
         "frames_rejected": frames_rejected,
         "states_sent": states_sent,
-        "daemon": {k: v for k, v in report.items() if k not in ("latency_us", "lateness_us", "work_us")},
+        "daemon": {k: v for k, v in report.items() if k not in ("latency_us", "state_wait_us", "lateness_us",
+                                                                 "work_us")},
         "link_counters": lk_counters,
         "log": log_lines,
     }
@@ -329,7 +331,10 @@ def format_report(r: dict) -> str:
     def pct(d):
         return "n/a" if not d or d.get("p50") is None else f"p50 {d['p50']:.0f}  p99 {d['p99']:.0f}  max {d['max']:.0f}"
 
-    lines.append(f"  state-to-command latency [us]: {pct(r['latency_us'])}")
+    lines.append(f"  state-to-command latency (state in hand -> command sent) [us]: {pct(r['latency_us'])}")
+    if r.get("state_wait_us"):
+        lines.append(f"  state wait for the loop's tick (its phase against the plant's, not the link) [us]: "
+                     f"{pct(r['state_wait_us'])}")
     if r.get("link_roundtrip_us"):
         lines.append(f"  link round trip (state sent -> command back) [us]: {pct(r['link_roundtrip_us'])}")
     lines.append(f"  loop lateness [us]: {pct(r['loop_lateness_us'])}   work [us]: {pct(r['loop_work_us'])}")
@@ -394,6 +399,7 @@ def run_link_bench(bundle: str | Path, link: str = "mavlink", rate_hz: float = 5
     transport.close()
     lk.close()
     return {"link": link, "rate_hz": rate_hz, "state_hz": state_hz, "seconds": seconds,
-            "latency_us": report["latency_us"], "link_roundtrip_us": _percentiles(roundtrip) if roundtrip else None,
+            "latency_us": report["latency_us"], "state_wait_us": report["state_wait_us"],
+            "link_roundtrip_us": _percentiles(roundtrip) if roundtrip else None,
             "loop_lateness_us": report["lateness_us"], "loop_work_us": report["work_us"],
             "counters": report["counters"]}

@@ -135,6 +135,8 @@ class Daemon:
         self.lateness_us: collections.deque = collections.deque(maxlen=keep)
         self.work_us: collections.deque = collections.deque(maxlen=keep)
         self.latency_us: collections.deque = collections.deque(maxlen=keep)
+        self.state_wait_us: collections.deque = collections.deque(maxlen=keep)
+        self._timed_state = None
         self.records: collections.deque = collections.deque(maxlen=keep)
         self._last_tick = time.monotonic()
         self._stop = threading.Event()
@@ -327,8 +329,14 @@ class Daemon:
                 cmd = None
             if cmd is not None:
                 self._send(cmd)
-                latency = (time.monotonic() - st.t_rx) * 1e6
-                self.latency_us.append(latency)
+                if st is not self._timed_state:  # a state's first command: its latency (not a reused state's)
+                    # latency: the state in hand (read, or the cycle's start if it waited for it) -> its command
+                    # sent; the wait for the loop's tick is the loop's phase, not the link's or the loop's speed
+                    sent = time.monotonic()
+                    latency = (sent - max(st.t_rx, now)) * 1e6
+                    self.latency_us.append(latency)
+                    self.state_wait_us.append(max(0.0, now - st.t_rx) * 1e6)
+                    self._timed_state = st
                 self.prev_action = cmd
         if reason is not None and reason != "disarmed":
             self._send(self.zero)  # armed but unsafe: all-off this cycle
@@ -493,6 +501,7 @@ class Daemon:
             "lateness_us": _percentiles(self.lateness_us),
             "work_us": _percentiles(self.work_us),
             "latency_us": _percentiles(self.latency_us),
+            "state_wait_us": _percentiles(self.state_wait_us),
             "events": [{"t_s": round(t, 3), "event": e} for t, e in self.events],
             "log_path": self.log_path,
             "live_view": self._live.report() if self._live is not None else self.live_view,

@@ -5,6 +5,7 @@ from __future__ import annotations
 import time
 
 import numpy as np
+import pytest
 from conftest import FP, make_daemon, random_states
 
 from hypergnc.runtime import Policy
@@ -247,3 +248,26 @@ def test_daemon_events_go_to_python_logging(policy, caplog):
     recs = [(r.levelno, r.getMessage()) for r in caplog.records if r.name == "hypergnc.daemon"]
     assert any(lvl == logging.INFO and msg.endswith("armed") for lvl, msg in recs)
     assert any(lvl == logging.WARNING and "SAFE: no fresh state" in msg for lvl, msg in recs)
+
+
+def test_latency_is_the_state_in_hand_to_its_command_and_the_phase_wait_is_apart(policy):
+    """A state that waited 150 ms for the loop's tick: the latency is the daemon's reaction (state in hand ->
+    command sent, well under the wait), the wait is reported on its own, and a state flown again in the next
+    cycle (no fresh one) adds no latency sample (the old figure counted the wait and every reuse)."""
+    d, tr = make_daemon(policy)
+    tr.push(ArmRequest(True))
+    d.cycle(time.monotonic())
+    (s,) = random_states(1, seed=5)
+    now = time.monotonic()
+    s.t_rx = now - 0.150
+    tr.push(s)
+    t_call = time.monotonic()
+    d.cycle(now)
+    reaction_bound = (time.monotonic() - now) * 1e6  # the cycle's own length bounds the reaction
+    (lat,), (wait,) = list(d.latency_us), list(d.state_wait_us)
+    assert wait == pytest.approx(150e3, abs=1.0)
+    assert 0.0 <= lat <= reaction_bound and lat < wait, (lat, wait, t_call - now)
+    d.cycle(now + d.wall_period_s)  # the same state again: flown, not timed again
+    assert len(d.latency_us) == len(d.state_wait_us) == 1
+    r = d.report()
+    assert r["latency_us"]["max"] == lat and r["state_wait_us"]["p50"] == wait
