@@ -149,7 +149,8 @@ class MavlinkTransport(Transport):
         if fixed is not None and udp is None:
             raise ValueError("--peer is for UDP links (udpin:/udpout:)")
         self.signing = SigningState(signing_state_path, key, new_key) if key is not None else None
-        self.endpoint = _UdpEndpoint(*udp, peer=fixed) if udp else _StreamEndpoint(connect(url, system_id, 1))
+        self.endpoint: _UdpEndpoint | _StreamEndpoint = (
+            _UdpEndpoint(*udp, peer=fixed) if udp else _StreamEndpoint(connect(url, system_id, 1)))
         self.datagrams = udp is not None
         self._stream_parser = None if udp else self._new_parser()
         self._known_ids = frozenset(self.mavlink.mavlink_map)
@@ -160,7 +161,7 @@ class MavlinkTransport(Transport):
         self._wanted_ids = frozenset((self.mavlink.MAVLINK_MSG_ID_COMMAND_LONG, self.mavlink.MAVLINK_MSG_ID_ODOMETRY,
                                       self.mavlink.MAVLINK_MSG_ID_ATT_POS_MOCAP))  # what _checked_event acts on
         self.mav = self.mavlink.MAVLink(self.endpoint, self.system_id, self.component_id)
-        if key is not None:
+        if self.signing is not None:  # set exactly when there is a key
             self.mav.signing.secret_key = key
             self.mav.signing.sign_outgoing = True
             self.mav.signing.timestamp = max(signing_now(), self.signing.tx_timestamp + 1)
@@ -203,14 +204,15 @@ class MavlinkTransport(Transport):
     def wait(self, timeout: float, stop) -> bool:
         """Read the socket until ``timeout`` passes: the kernel's buffer never fills between two cycles, however
         fast a flood comes. True as soon as a command is queued."""
-        if not self.datagrams:
+        endpoint = self.endpoint
+        if not isinstance(endpoint, _UdpEndpoint):  # a byte stream (not self.datagrams)
             return super().wait(timeout, stop)
         end = time.monotonic() + timeout
         while not stop.is_set():
             left = end - time.monotonic()
             if left <= 0:
                 break
-            if self.endpoint.readable(min(left, 0.05)):
+            if endpoint.readable(min(left, 0.05)):
                 self._drain(MAX_DATAGRAMS_PER_POLL, POLL_BUDGET_S, count_budget=False)
                 if self._queued_commands:
                     return True
@@ -232,9 +234,10 @@ class MavlinkTransport(Transport):
             k += n
             if empty:
                 self.counters["empty_datagrams"] += empty
-            if getattr(self.endpoint, "too_long", 0):
-                self.counters["datagrams_too_long"] += self.endpoint.too_long
-                self.endpoint.too_long = 0
+            endpoint = self.endpoint
+            if isinstance(endpoint, _UdpEndpoint) and endpoint.too_long:  # a byte stream has no datagrams
+                self.counters["datagrams_too_long"] += endpoint.too_long
+                endpoint.too_long = 0
             if got is None:
                 if budget_hit and count_budget:
                     self.count("poll_budget_exhausted")
@@ -256,8 +259,11 @@ class MavlinkTransport(Transport):
                 self._queued.append(ev)
 
     def _parse_stream(self, data: bytes) -> list:
+        parser = self._stream_parser
+        if parser is None:  # a datagram link: each datagram is parsed on its own (``_parse_datagram``)
+            return []
         try:
-            return self._stream_parser.parse_buffer(data) or []
+            return parser.parse_buffer(data) or []
         except Exception as exc:  # noqa: BLE001 - pymavlink raises many kinds on garbage
             self.count("frames_rejected", f"undecodable bytes: {exc}")
             return []
@@ -360,7 +366,8 @@ class MavlinkTransport(Transport):
                 self.count("unsigned_rejected", f"{kind}: unsigned or bad signature")
                 self.count("frames_rejected", f"{kind}: unsigned or bad signature")
                 return None
-            fresh, why = self.signing.accept(link_id, msg.get_srcSystem(), msg.get_srcComponent(), ts)
+            fresh, why = (self.signing.accept(link_id, msg.get_srcSystem(), msg.get_srcComponent(), ts)
+                          if self.signing is not None else (False, "no replay state"))  # set with the key
             if not fresh:
                 self.count("replays_rejected", f"{kind}: {why}")
                 self.count("frames_rejected", f"{kind}: {why}")
@@ -378,7 +385,7 @@ class MavlinkTransport(Transport):
             if self._commands_this_poll > MAX_COMMANDS_PER_POLL and not stop:  # a stop is never rate-limited
                 self.count("commands_throttled")
                 return None
-            if signed_ok and not stop:
+            if signed_ok and not stop and self.signing is not None:
                 # Saved before the command can act. A stop is not saved (a replayed DISARM is safe, and a slow
                 # or failing disk must not delay it); a failed save refuses an ARM, loudly, but drops nothing.
                 try:
@@ -405,7 +412,7 @@ class MavlinkTransport(Transport):
         message with a valid signature that is not a replay moves it: unsigned traffic (HEARTBEAT, unsigned
         states) from anyone never does. Without a key nothing can be told apart, so the first sender of an
         accepted message keeps it for good (a later stranger cannot take the thrusters' stream away)."""
-        if self.endpoint.fixed_peer:
+        if self.endpoint.fixed_peer or not isinstance(self.endpoint, _UdpEndpoint):  # a byte stream has one peer
             return
         if self.key is not None:
             if authenticated:
@@ -444,11 +451,12 @@ class MavlinkTransport(Transport):
             state = to_state(Odometry(pos, q, np.zeros(3), np.zeros(3)), 6)  # the pose checked before any use
             if not self._fresh_stamp(int(msg.time_usec), t_rx):
                 return None
+            att = np.asarray(state.att)  # 6-DOF: the quaternion (the array itself, not a copy)
             # Velocities by differences over the samples' *arrival* times: the sender's stamps are not trusted.
-            vel, rate = self._mocap.update(t_rx, state.pos_w, state.att)
+            vel, rate = self._mocap.update(t_rx, state.pos_w, att)
             if vel is None:
                 return None
-            return self._stamped(to_state(Odometry(state.pos_w, state.att, vel, rate), self.dof), msg.time_usec, t_rx)
+            return self._stamped(to_state(Odometry(state.pos_w, att, vel, rate), self.dof), msg.time_usec, t_rx)
         if kind == "COMMAND_LONG":
             token = (msg.command, msg.get_srcSystem(), msg.get_srcComponent())
             if msg.command == CMD_ARM_DISARM:

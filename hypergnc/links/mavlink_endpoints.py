@@ -13,7 +13,7 @@ import time
 import numpy as np
 
 
-def _parse_udp_url(url: str):
+def _parse_udp_url(url: str) -> tuple[str, str, int] | None:
     """(mode, host, port) for udpin:/udp:/udpout: URLs, else None."""
     for prefix, mode in (("udpin:", "in"), ("udp:", "in"), ("udpout:", "out")):
         if url.startswith(prefix):

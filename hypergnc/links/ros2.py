@@ -54,6 +54,8 @@ import math
 import os
 import threading
 import time
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 
@@ -176,7 +178,7 @@ class Endpoints:
         except Exception:  # noqa: BLE001 - an undecodable sample: nothing to fly
             return []
 
-    def take_stamped(self, name: str) -> list[tuple[float, object]]:
+    def take_stamped(self, name: str) -> list[tuple[float, Any]]:
         """(reception time, sample) of every sample of a stamped topic since the last call, oldest first."""
         with self._lock:
             out = list(self.arrived[name])
@@ -259,7 +261,8 @@ class Ros2Transport(Transport):
         writes = {"thrusters": m.ActuatorMotors if px4 else m.Float32MultiArray, "status": m.DiagnosticArray,
                   "events": m.String}
         writes |= {"challenge": m.String} if key is not None else {}
-        stamped, keep = ("odom",), {}
+        stamped: tuple[str, ...] = ("odom",)
+        keep: dict[str, Callable[[Any], bool]] = {}  # topic -> the listener's filter (``Endpoints``)
         self._heard_counter = 0  # the newest authentic counter the listener queued
         if key is not None:  # commands taken as they arrive, authenticated there: a junk flood evicts none
             stamped, keep = ("odom", "command"), {"command": self._authentic}
@@ -341,7 +344,7 @@ class Ros2Transport(Transport):
         return events
 
     def _plain_commands(self) -> list:
-        events = []
+        events: list[ArmRequest | MissionRequest] = []
         for msg in self.io.take("arm", 8):
             events.append(ArmRequest(bool(msg.data), token=("arm", bool(msg.data))))
         for msg in self.io.take("mission", 8):
@@ -376,6 +379,8 @@ class Ros2Transport(Transport):
     def _authentic(self, msg) -> bool:
         """The listener's filter for /NS/command: only a sample whose authenticator checks out is queued (an HMAC
         of at most MAX_COMMAND_CHARS characters: cheap at any flood rate)."""
+        if self.key is None:  # the filter of the keyed link only: without a key nothing is authentic
+            return False
         try:
             text = str(msg.data)
             if len(text) > MAX_COMMAND_CHARS:
@@ -406,6 +411,8 @@ class Ros2Transport(Transport):
 
     def _command(self, text: str, arrived: float):
         """One command, its nonce judged at its reception time ``arrived`` (``Challenge.valid``)."""
+        if self.key is None:  # read only with a key (``poll``): without one no command is authentic
+            raise ValueError("command without a key to check it")
         if len(text) > MAX_COMMAND_CHARS:
             raise ValueError(f"command of {len(text)} characters refused unparsed")
         body, _, mac = text.rpartition(" ")
@@ -472,7 +479,7 @@ class Ros2Transport(Transport):
     def close(self) -> None:
         try:
             self.dp = None
-            self.io = None
+            del self.io  # the readers and writers released (a closed link has none)
         except Exception:  # noqa: BLE001
             pass
 

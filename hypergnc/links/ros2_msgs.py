@@ -5,12 +5,25 @@ rmw_fastrtps, both XCDR1 little-endian) publishes and reads. Type names follow R
 
 import re
 import types
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 from cyclonedds.idl import IdlStruct
 from cyclonedds.idl import annotations as annotate
 from cyclonedds.idl import types as t
+
+# cyclonedds' ``t.sequence[X]`` and ``t.array[X, N]`` are Annotated[Sequence[X], marker] at run time, which mypy
+# cannot read (it takes them for plain classes): the fields below are declared with these names, Sequence[X] to mypy
+# (the values they hold), cyclonedds' markers at run time.
+if TYPE_CHECKING:
+    from collections.abc import Sequence as sequence
+
+    Covariance = sequence[float]
+else:
+    sequence = t.sequence
+    Covariance = t.array[t.float64, 36]  # row-major 6x6
 
 
 @dataclass
@@ -63,7 +76,7 @@ class Pose(IdlStruct, typename="geometry_msgs::msg::dds_::Pose_"):
 @annotate.final
 class PoseWithCovariance(IdlStruct, typename="geometry_msgs::msg::dds_::PoseWithCovariance_"):
     pose: Pose = field(default_factory=Pose)
-    covariance: t.array[t.float64, 36] = field(default_factory=lambda: [0.0] * 36)
+    covariance: Covariance = field(default_factory=lambda: [0.0] * 36)
 
 
 @dataclass
@@ -77,7 +90,7 @@ class Twist(IdlStruct, typename="geometry_msgs::msg::dds_::Twist_"):
 @annotate.final
 class TwistWithCovariance(IdlStruct, typename="geometry_msgs::msg::dds_::TwistWithCovariance_"):
     twist: Twist = field(default_factory=Twist)
-    covariance: t.array[t.float64, 36] = field(default_factory=lambda: [0.0] * 36)
+    covariance: Covariance = field(default_factory=lambda: [0.0] * 36)
 
 
 @dataclass
@@ -100,7 +113,7 @@ class MultiArrayDimension(IdlStruct, typename="std_msgs::msg::dds_::MultiArrayDi
 @dataclass
 @annotate.final
 class MultiArrayLayout(IdlStruct, typename="std_msgs::msg::dds_::MultiArrayLayout_"):
-    dim: t.sequence[MultiArrayDimension] = field(default_factory=list)
+    dim: sequence[MultiArrayDimension] = field(default_factory=list)
     data_offset: t.uint32 = 0
 
 
@@ -108,7 +121,7 @@ class MultiArrayLayout(IdlStruct, typename="std_msgs::msg::dds_::MultiArrayLayou
 @annotate.final
 class Float32MultiArray(IdlStruct, typename="std_msgs::msg::dds_::Float32MultiArray_"):
     layout: MultiArrayLayout = field(default_factory=MultiArrayLayout)
-    data: t.sequence[t.float32] = field(default_factory=list)
+    data: sequence[t.float32] = field(default_factory=list)
 
 
 @dataclass
@@ -143,14 +156,14 @@ class DiagnosticStatus(IdlStruct, typename="diagnostic_msgs::msg::dds_::Diagnost
     name: str = ""
     message: str = ""
     hardware_id: str = ""
-    values: t.sequence[KeyValue] = field(default_factory=list)
+    values: sequence[KeyValue] = field(default_factory=list)
 
 
 @dataclass
 @annotate.final
 class DiagnosticArray(IdlStruct, typename="diagnostic_msgs::msg::dds_::DiagnosticArray_"):
     header: Header = field(default_factory=Header)
-    status: t.sequence[DiagnosticStatus] = field(default_factory=list)
+    status: sequence[DiagnosticStatus] = field(default_factory=list)
 
 
 # ---------------------------------------------------------------------------------------------- from .msg text
@@ -163,11 +176,17 @@ _PRIMITIVES = {"bool": bool, "byte": t.byte, "char": t.uint8, "int8": t.int8, "u
 _FIELD = re.compile(r"^(\w+)(?:\[(\d+)\])?\s+(\w+)\s*(=.*)?$")
 
 
-def msg_struct(package: str, name: str, text: str) -> type:
+def _zeros(n: int, zero: float) -> Callable[[], list[float]]:
+    """A fixed-size array field's default: a new list of ``n`` zeros each time."""
+    return lambda: [zero] * n
+
+
+def msg_struct(package: str, name: str, text: str) -> Any:
     """An IdlStruct for the ROS 2 message ``package/msg/name`` from its .msg ``text``: primitive fields and
     fixed-size arrays of them (what px4_msgs uses); constants are kept as class attributes. ValueError for anything
-    else, naming the line."""
-    fields, constants = [], {}
+    else, naming the line. (Any: a class made at run time, its fields and constants unknown to a type checker.)"""
+    fields: list[tuple[str, Any, Any]] = []  # (name, cyclonedds type, dataclass field)
+    constants: dict[str, int | str] = {}
     for raw in text.splitlines():
         line = raw.split("#", 1)[0].strip()
         if not line:
@@ -183,7 +202,8 @@ def msg_struct(package: str, name: str, text: str) -> type:
         if size is not None:
             n = int(size)
             zero = 0.0 if kind.startswith("float") else 0
-            fields.append((field_name, t.array[base, n], field(default_factory=lambda n=n, z=zero: [z] * n)))
+            array: Any = t.array[base, n]  # type: ignore[misc]  # a cyclonedds marker made at run time
+            fields.append((field_name, array, field(default_factory=_zeros(n, zero))))
         else:
             fields.append((field_name, base, field(default="" if base is str else (0.0 if kind.startswith("float")
                                                                                   else 0))))
@@ -200,7 +220,7 @@ def msg_struct(package: str, name: str, text: str) -> type:
     return cls
 
 
-def px4_msg(name: str) -> type:
+def px4_msg(name: str) -> Any:
     """px4_msgs/msg/``name`` from ``links/px4_msgs/<name>.msg``."""
     return msg_struct("px4_msgs", name, (MSG_DIR / f"{name}.msg").read_text())
 
