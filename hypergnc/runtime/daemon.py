@@ -136,7 +136,7 @@ class Daemon:
         self.work_us: collections.deque = collections.deque(maxlen=keep)
         self.latency_us: collections.deque = collections.deque(maxlen=keep)
         self.state_wait_us: collections.deque = collections.deque(maxlen=keep)
-        self._timed_state = None
+        self._timed_state: StateSample | None = None  # the state whose latency was last recorded
         self.records: collections.deque = collections.deque(maxlen=keep)
         self._last_tick = time.monotonic()
         self._stop = threading.Event()
