@@ -28,7 +28,8 @@ mcu-tools:
 			--no-install-recommends $(MCU_PACKAGES) >/dev/null; \
 	fi
 
-test: setup mcu-tools
+# The type check first: a type error in the flight tier fails the test target (CI runs it, .ci/run) in seconds.
+test: setup mcu-tools typecheck
 	HYPERGNC_REQUIRE_ALL=1 $(BIN)/python -m pytest -q
 
 # mypy over the flight tier (runtime/, links/, bundle.py, spec.py; [tool.mypy] in pyproject.toml)
@@ -36,8 +37,8 @@ typecheck: setup
 	$(BIN)/mypy
 
 # The tests that neither train, compile, export nor fly long real-time missions (tests/conftest.py marks the rest
-# slow): the flight runtime, links, CLI, spec, architecture, deployment.
-test-quick: setup
+# slow): the flight runtime, links, CLI, spec, architecture, deployment; the type check too.
+test-quick: setup typecheck
 	HYPERGNC_REQUIRE_ALL=1 $(BIN)/python -m pytest -q -m "not slow"
 
 demo: setup
