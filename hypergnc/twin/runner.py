@@ -14,16 +14,32 @@ from pathlib import Path
 import numpy as np
 
 
-def _env_for_bundle(bundle: Path, task: str, episodes: int, seed: int):
+def baked_task_embedding(policy, task: str) -> tuple[float, ...] | None:
+    """The embedding a compact or int8 bundle flies ``task`` at (the task's range mean, baked at export); None for a
+    full bundle (it flies any embedding of the range). ValueError when the bundle did not bake the task."""
+    net = policy.network
+    if not getattr(net, "compact", False):
+        return None
+    spec_task = next((t for t in policy.spec.tasks if t.name == task), None)
+    emb = None if spec_task is None else tuple(float(x) for x in spec_task.embedding_mean())
+    if emb is None or not any(np.allclose(row, emb, atol=1e-6) for row in np.asarray(net.embeddings)):
+        raise ValueError(f"this {'int8' if policy.quantized else 'compact'} bundle did not bake task {task!r} (it "
+                         f"flies: {', '.join(t.name for t in policy.spec.tasks)})")
+    return emb
+
+
+def _env_for_bundle(bundle: Path, task: str, episodes: int, seed: int, embedding=None):
     """``hypergnc eval``'s env for one task of the bundle's policy, rebuilt from its spec (``env_cfg_from_spec``;
-    with the evaluation settings of ``evaluation_cfg``), uncompiled: the twin replaces its physics."""
+    with the evaluation settings of ``evaluation_cfg``), uncompiled: the twin replaces its physics. ``embedding``:
+    every episode at this one (a compact or int8 bundle's baked one) instead of draws from the task's range."""
     import dataclasses
 
     from hypergnc.envs import MultiTaskEnv
     from hypergnc.envs.multitask import env_cfg_from_spec, evaluation_cfg
     from hypergnc.runtime import Policy
 
-    env_cfg = evaluation_cfg(env_cfg_from_spec(Policy.load(bundle).spec), task, episodes, seed)
+    env_cfg = evaluation_cfg(env_cfg_from_spec(Policy.load(bundle).spec), task, episodes, seed,
+                             embedding_override=embedding)
     return MultiTaskEnv(dataclasses.replace(env_cfg, sim=dataclasses.replace(env_cfg.sim, compile=False)))
 
 
@@ -91,8 +107,12 @@ def run_task(bundle: str | Path, task: str, episodes: int = 4, seed: int = 0, re
     from hypergnc.runtime import Policy
 
     bundle = Path(bundle)
-    env = _env_for_bundle(bundle, task, episodes, seed)
+    baked = baked_task_embedding(Policy.load(bundle), task)  # a compact/int8 bundle: its one embedding per task
+    env = _env_for_bundle(bundle, task, episodes, seed, baked)
     policies = [Policy.load(bundle) for _ in range(env.num_envs)]
+    if baked is not None:
+        for p in policies:
+            p.set_embedding(baked)
     obs = env.reset()
     if physics not in ("twin", "sim"):
         raise ValueError(f"physics must be 'twin' or 'sim', got {physics!r}")
@@ -110,7 +130,8 @@ def run_task(bundle: str | Path, task: str, episodes: int = 4, seed: int = 0, re
         e = obs["embedding"].cpu().numpy().astype(np.float64)
         actions = np.zeros((env.num_envs, env.num_actions))
         for i, p in enumerate(policies):
-            p.set_embedding(np.clip(e[i], 0.0, 1.0))
+            if baked is None:
+                p.set_embedding(np.clip(e[i], 0.0, 1.0))
             actions[i] = p.act(o[i])
         if record and alive.any():
             pos = env.sim.pos_w.cpu().numpy().astype(np.float64)

@@ -185,3 +185,22 @@ def test_the_twin_env_is_registered_and_needs_no_torch():
     )
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0 and "ok" in r.stdout, r.stderr[-2000:]
+
+
+def test_twin_flies_a_compact_bundle_at_its_baked_embedding(tmp_path):
+    """A compact (or int8) bundle flies only the embeddings it baked: `twin run --task` flies every episode at the
+    task's baked one (eval's draws from the range would be refused) and names a task it did not bake."""
+    from hypergnc.export.compact import compact_bundle
+    from hypergnc.runtime import Policy
+    from hypergnc.twin.runner import baked_task_embedding, run_task
+
+    out = tmp_path / "compact"
+    compact_bundle(FP, out, ["docking"])
+    policy = Policy.load(out)
+    emb = baked_task_embedding(policy, "docking")
+    assert emb == tuple(float(x) for x in next(t for t in policy.spec.tasks if t.name == "docking").embedding_mean())
+    assert baked_task_embedding(Policy.load(FP), "docking") is None
+    r = run_task(out, "docking", episodes=2, seed=0)
+    assert r["episodes"] == 2 and r["metrics"]["e_p"] < 0.05, r["metrics"]
+    with pytest.raises(ValueError, match="did not bake task 'inspection'"):
+        run_task(out, "inspection", episodes=1, seed=0)
