@@ -123,6 +123,27 @@ def bench_train(robot: str, methods: tuple[str, ...], num_envs: int = 4096, iter
     return out
 
 
+PAPER_COST_VS_MTRL = 423 / 291
+"""Hyper-GNC's training time over MTRL's in the paper (423 and 291 min on one RTX 4090)."""
+
+
+def relative_costs(results: list[dict], reference: dict | None) -> dict[str, float]:
+    """Adds to each ``bench_train`` / ``bench_bare_ppo`` row its speed against ``reference`` (``vs_reference``) and,
+    per precision timed with both hypergnc and mtrl, each row's cost against mtrl (``cost_vs_mtrl``: mtrl's env
+    steps/s over its own). Returns hypergnc's cost against mtrl per such precision."""
+    if reference is not None:
+        for r in results:
+            r["vs_reference"] = r["env_steps_per_s"] / reference["env_steps_per_s"]
+    out = {}
+    for precision in {r["precision"] for r in results if r["method"] == "hypergnc"}:
+        by = {r["method"]: r for r in results if r["precision"] == precision}
+        if "hypergnc" in by and "mtrl" in by:
+            out[precision] = by["mtrl"]["env_steps_per_s"] / by["hypergnc"]["env_steps_per_s"]
+            for r in by.values():
+                r["cost_vs_mtrl"] = by["mtrl"]["env_steps_per_s"] / r["env_steps_per_s"]
+    return out
+
+
 def bench_bare_ppo(robot: str, num_envs: int = 4096, iterations: int = 5, compile: bool = True,
                    device: str = "cpu", progress=None) -> dict:
     """The reference a PPO implementation is measured against: a bare fp32 PPO written directly in torch on the same

@@ -11,6 +11,8 @@ import stat
 import time
 from pathlib import Path
 
+from hypergnc.errors import UserError
+
 BUNDLE_FORMAT_VERSION = 1
 MANIFEST = "manifest.json"
 MAX_MANIFEST_BYTES = 1 << 20  # a manifest or key larger than this is not ours: refused before it is read
@@ -18,7 +20,7 @@ MAX_FILE_BYTES = 64 << 20  # any one bundle file (a policy is kilobytes to a few
 MAX_BUNDLE_BYTES = 256 << 20  # all files together
 
 
-class BundleError(ValueError):
+class BundleError(UserError, ValueError):
     """A bundle that is incomplete, altered or of an unknown format; the message names the file."""
 
 

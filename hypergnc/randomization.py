@@ -1,4 +1,5 @@
-"""Domain randomization, sampled per environment at reset [paper §Sim-to-Real, FACTS §3] (tier 0: no torch).
+"""Domain randomization, sampled per environment at reset [paper §Sim-to-Real Transfer & Domain Randomization]
+(tier 0: no torch).
 
 The simulator (``hypergnc.sim``) samples it; the HIL plants, the twin and the demo fly a bundle against the
 randomization its policy was trained with (``bundle_randomization``: the spec's ``randomization``).
@@ -12,6 +13,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from typing import Any, Protocol
+
+from hypergnc.errors import ConfigError
 
 
 @dataclass
@@ -35,9 +38,9 @@ class RandomizationCfg:
         for name in ("mass_offset", "com_offset", "force", "torque", "thrust_scale", "action_noise"):
             value = getattr(self, name)
             if not value >= 0.0:
-                raise ValueError(f"randomization.{name} must be >= 0, got {value}")
+                raise ConfigError(f"randomization.{name} must be >= 0, got {value}")
         if self.thrust_scale >= 1.0:
-            raise ValueError(f"randomization.thrust_scale must be < 1, got {self.thrust_scale}")
+            raise ConfigError(f"randomization.thrust_scale must be < 1, got {self.thrust_scale}")
 
     @classmethod
     def paper(cls) -> RandomizationCfg:

@@ -1,7 +1,8 @@
 """Rotations in NumPy (tier 0): the one home of the flight side's quaternion and yaw helpers.
 
 Quaternions are (w, x, y, z), unit, body → world. The torch simulator has its batched twins in
-``hypergnc.sim.math`` (same formulas; ``tests/test_runtime_observation.py`` checks they agree).
+``hypergnc.sim.math`` (same formulas; ``tests/runtime/test_observation.py`` checks the heading error against the
+torch tasks).
 """
 
 from __future__ import annotations

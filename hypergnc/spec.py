@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from hypergnc.errors import UserError
 from hypergnc.randomization import RandomizationCfg
 
 SPEC_VERSION = 2
@@ -28,23 +29,23 @@ ACTIVATION_NAMES = ("tanh", "elu", "relu", "identity")
 EMBEDDING_DIMS = ("pos", "att", "vel", "brake", "safe")
 
 
-class SpecError(ValueError):
+class SpecError(UserError, ValueError):
     """A spec file that is malformed or of an unknown version; the message names the field."""
 
 
 def validate_embedding(e) -> np.ndarray:
-    """5 finite values in [0, 1], else ValueError naming the bad entry."""
+    """5 finite values in [0, 1], else SpecError (a ValueError) naming the bad entry."""
     try:
         arr = np.asarray(e, dtype=np.float64).reshape(-1)
     except (TypeError, ValueError):
-        raise ValueError(f"embedding must be {len(EMBEDDING_DIMS)} numbers, got {e!r}") from None
+        raise SpecError(f"embedding must be {len(EMBEDDING_DIMS)} numbers, got {e!r}") from None
     if arr.shape != (len(EMBEDDING_DIMS),):
-        raise ValueError(f"embedding must have {len(EMBEDDING_DIMS)} values {list(EMBEDDING_DIMS)}, got {arr.size}")
+        raise SpecError(f"embedding must have {len(EMBEDDING_DIMS)} values {list(EMBEDDING_DIMS)}, got {arr.size}")
     for name, v in zip(EMBEDDING_DIMS, arr):
         if not math.isfinite(v):
-            raise ValueError(f"embedding {name} is not finite ({v})")
+            raise SpecError(f"embedding {name} is not finite ({v})")
         if not 0.0 <= v <= 1.0:
-            raise ValueError(f"embedding {name} = {v} is outside [0, 1]")
+            raise SpecError(f"embedding {name} = {v} is outside [0, 1]")
     return arr
 
 

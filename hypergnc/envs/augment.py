@@ -16,6 +16,7 @@ from dataclasses import dataclass
 
 import torch
 
+from hypergnc.errors import ConfigError
 from hypergnc.spec import EMBEDDING_DIMS
 from hypergnc.tasks import TASKS
 from hypergnc.tasks.base import load_tensor_state, tensor_state
@@ -52,9 +53,9 @@ def _task_entry(entry, option: str, lengths: tuple[int, ...], form: str, tasks) 
     parts = [p.strip() for p in str(entry).split(":")]
     where = f"env.augment.{option} entry {entry!r}"
     if len(parts) not in lengths:
-        raise ValueError(f"{where}: expected {form}")
+        raise ConfigError(f"{where}: expected {form}")
     if parts[0] not in tasks:
-        raise ValueError(f"{where}: task {parts[0]!r} is not trained here (tasks: {', '.join(tasks)})")
+        raise ConfigError(f"{where}: task {parts[0]!r} is not trained here (tasks: {', '.join(tasks)})")
     return where, parts
 
 
@@ -66,13 +67,13 @@ def parse_train_ranges(entries, tasks) -> list[tuple[str, str, float, float]]:
                                    "'task:dim:low:high', e.g. 'docking:safe:0:1'", tasks)
         task, dim = parts[0], parts[1]
         if dim not in EMBEDDING_DIMS:
-            raise ValueError(f"{where}: unknown dimension {dim!r} (dimensions: {', '.join(EMBEDDING_DIMS)})")
+            raise ConfigError(f"{where}: unknown dimension {dim!r} (dimensions: {', '.join(EMBEDDING_DIMS)})")
         try:
             low, high = float(parts[2]), float(parts[3])
         except ValueError:
-            raise ValueError(f"{where}: low and high must be numbers") from None
+            raise ConfigError(f"{where}: low and high must be numbers") from None
         if not 0.0 <= low <= high <= 1.0:
-            raise ValueError(f"{where}: need 0 <= low <= high <= 1, got {low}, {high}")
+            raise ConfigError(f"{where}: need 0 <= low <= high <= 1, got {low}, {high}")
         out.append((task, dim, low, high))
     return out
 
@@ -85,9 +86,9 @@ def _episode_share(where: str, text: str) -> float:
     try:
         share = float(text)
     except ValueError:
-        raise ValueError(f"{where}: the share of episodes must be a number in (0, 1]") from None
+        raise ConfigError(f"{where}: the share of episodes must be a number in (0, 1]") from None
     if not 0.0 < share <= 1.0:
-        raise ValueError(f"{where}: the share of episodes must be in (0, 1], got {share}")
+        raise ConfigError(f"{where}: the share of episodes must be in (0, 1], got {share}")
     return share
 
 
@@ -101,11 +102,11 @@ def parse_decoys(entries, tasks, uses_slot) -> list[tuple[str, str, float]]:
         share = _episode_share(where, parts[2]) if len(parts) == 3 else 1.0
         task, slot = parts[0], parts[1]
         if slot not in DECOY_SLOTS:
-            raise ValueError(f"{where}: no decoy for slot {slot!r} (supported: {', '.join(DECOY_SLOTS)})")
+            raise ConfigError(f"{where}: no decoy for slot {slot!r} (supported: {', '.join(DECOY_SLOTS)})")
         if uses_slot(task, slot):
-            raise ValueError(f"{where}: {task} observes {slot} itself")
+            raise ConfigError(f"{where}: {task} observes {slot} itself")
         if any(t == task and s == slot for t, s, _ in out):
-            raise ValueError(f"{where}: {task}:{slot} is given twice")
+            raise ConfigError(f"{where}: {task}:{slot} is given twice")
         out.append((task, slot, share))
     return out
 
@@ -119,9 +120,9 @@ def parse_obstacle_free(entries, tasks, has_obstacles) -> dict[str, float]:
                                    "'task:p', e.g. 'navigation_obstacles:0.25'", tasks)
         share = _episode_share(where, parts[1])
         if not has_obstacles(parts[0]):
-            raise ValueError(f"{where}: {parts[0]} has no obstacles")
+            raise ConfigError(f"{where}: {parts[0]} has no obstacles")
         if parts[0] in out:
-            raise ValueError(f"{where}: {parts[0]} is given twice")
+            raise ConfigError(f"{where}: {parts[0]} is given twice")
         out[parts[0]] = share
     return out
 
@@ -154,7 +155,7 @@ class Augmentations:
 
     def __init__(self, cfg: AugmentCfg, env) -> None:
         if cfg.embedding_active_low is not None and not 0.0 <= cfg.embedding_active_low <= 1.0:
-            raise ValueError(f"env.augment.embedding_active_low must be in [0, 1], got {cfg.embedding_active_low}")
+            raise ConfigError(f"env.augment.embedding_active_low must be in [0, 1], got {cfg.embedding_active_low}")
         self.cfg, self.env = cfg, env
         n, device, names = env.num_envs, env.device, env.task_names
         self.train_ranges = parse_train_ranges(cfg.embedding_train_ranges, names)

@@ -23,7 +23,8 @@ from tensordict import TensorDict
 
 from hypergnc.envs.augment import STATE as AUGMENT_STATE
 from hypergnc.envs.augment import Augmentations, AugmentCfg
-from hypergnc.robots import load_robot
+from hypergnc.errors import ConfigError
+from hypergnc.robots import DEFAULT_ROBOT, load_robot
 from hypergnc.sim import RandomizationCfg, RigidBodySim, SimCfg
 from hypergnc.spec import EMBEDDING_DIMS, PolicySpec
 from hypergnc.tasks import MEAN, SUCCESS, TASKS, TRAINING_TASKS, policy_spec
@@ -52,8 +53,8 @@ class RobotRewardCfg:
 class EnvCfg:
     """The multitask environment."""
 
-    robot: str = "intball2"
-    """Robot file: intball2 or floating_platform."""
+    robot: str = DEFAULT_ROBOT
+    """Robot file: a name in ``hypergnc.robots.ROBOTS``."""
     tasks: tuple[str, ...] = TRAINING_TASKS
     """Tasks, one contiguous block of envs each, in this order."""
     envs_per_task: int = 1024
@@ -140,16 +141,16 @@ ENV_CONFIG_TENSORS = ("emb_low", "emb_high", "priority_ref", "task_index", "task
 class MultiTaskEnv(VecEnv):
     def __init__(self, cfg: EnvCfg, device: str | torch.device = "cpu") -> None:
         if not cfg.tasks:
-            raise ValueError("env.tasks: at least one task is needed")
+            raise ConfigError("env.tasks: at least one task is needed")
         for t in cfg.tasks:
             if t not in TASKS:
-                raise ValueError(f"env.tasks: unknown task {t!r}; known: {', '.join(TASKS)}")
+                raise ConfigError(f"env.tasks: unknown task {t!r}; known: {', '.join(TASKS)}")
         if len(set(cfg.tasks)) != len(cfg.tasks):
-            raise ValueError("env.tasks: a task is listed twice")
+            raise ConfigError("env.tasks: a task is listed twice")
         if cfg.envs_per_task < 1:
-            raise ValueError(f"env.envs_per_task must be >= 1, got {cfg.envs_per_task}")
+            raise ConfigError(f"env.envs_per_task must be >= 1, got {cfg.envs_per_task}")
         if cfg.embedding_sampling not in ("step", "episode"):
-            raise ValueError(f"env.embedding_sampling must be 'step' or 'episode', got {cfg.embedding_sampling!r}")
+            raise ConfigError(f"env.embedding_sampling must be 'step' or 'episode', got {cfg.embedding_sampling!r}")
         self.cfg = cfg
         self.device = torch.device(device)
         self.robot = load_robot(cfg.robot)
@@ -363,7 +364,7 @@ class MultiTaskEnv(VecEnv):
             return
         e = tuple(float(x) for x in embedding)
         if len(e) != len(EMBEDDING_DIMS) or not all(0.0 <= x <= 1.0 for x in e):
-            raise ValueError(f"embedding must be {len(EMBEDDING_DIMS)} values in [0, 1], got {embedding}")
+            raise ConfigError(f"embedding must be {len(EMBEDDING_DIMS)} values in [0, 1], got {embedding}")
         if task is None:
             self.cfg.embedding_override = e
             self._sample_embedding(torch.ones(self.num_envs, dtype=torch.bool, device=self.device))
@@ -437,7 +438,7 @@ class MultiTaskEnv(VecEnv):
                 per_task.setdefault(task, {}).update(
                     {(f"field.{k}" if kind == "field" else k): v for k, v in values.items()})
             else:
-                raise ValueError(f"env state: {prefix!r} does not belong to this env (different tasks or robot?)")
+                raise ConfigError(f"env state: {prefix!r} does not belong to this env (different tasks or robot?)")
         for task, values in per_task.items():
             tasks[task].load_state_dict(values)
 

@@ -15,6 +15,7 @@ import numpy as np
 import torch
 
 from hypergnc.bundle import BUNDLE_FORMAT_VERSION, sha256_bytes, sha256_file, write_manifest
+from hypergnc.errors import UserError
 from hypergnc.runtime.network import Network
 from hypergnc.spec import SPEC_VERSION, PolicySpec
 from hypergnc.tasks import TASKS
@@ -22,7 +23,7 @@ from hypergnc.train.checkpoint import LoadedPolicy
 from hypergnc.train.models import to_network
 
 
-class ExportError(ValueError):
+class ExportError(UserError, ValueError):
     pass
 
 

@@ -26,11 +26,12 @@ from pathlib import Path
 import numpy as np
 
 from hypergnc.bundle import BUNDLE_FORMAT_VERSION, MANIFEST, bundle_dir, read_verified, sha256_bytes, write_manifest
+from hypergnc.errors import UserError
 from hypergnc.export.c_header import header
 from hypergnc.runtime.network import Network
 
 
-class CompactError(ValueError):
+class CompactError(UserError, ValueError):
     pass
 
 

@@ -21,6 +21,8 @@ import subprocess
 from dataclasses import dataclass
 from pathlib import Path
 
+from hypergnc.errors import UserError
+
 FIRMWARE = Path(__file__).resolve().parents[2] / "firmware_ref"
 ARM_CC = "arm-none-eabi-gcc"
 QEMU = "qemu-system-arm"
@@ -46,7 +48,7 @@ SOFT_FLOAT_TARGETS = ("m3", "m0p")
 SYSCLK_HZ = 25_000_000  # the MPS2 boards' SysTick processor clock in QEMU (the calibration loop measures it)
 
 
-class FirmwareError(RuntimeError):
+class FirmwareError(UserError, RuntimeError):
     pass
 
 

@@ -39,6 +39,7 @@ from pathlib import Path
 import numpy as np
 
 from hypergnc.bundle import BUNDLE_FORMAT_VERSION, MANIFEST, sha256_bytes, write_manifest
+from hypergnc.errors import UserError
 from hypergnc.export.compact import CompactError, read_full_hypernet, select_tasks
 from hypergnc.runtime.network import Network
 from hypergnc.runtime.policy_int8 import LEVELS, TANH_THRESHOLDS, Int8Network
@@ -50,7 +51,7 @@ into each task's episodes), so larger errors at an episode's start saturate late
 SCHEMES = ("int8",)
 
 
-class QuantizeError(ValueError):
+class QuantizeError(UserError, ValueError):
     pass
 
 

@@ -24,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hypergnc.errors import UserError
 from hypergnc.runtime.mission import phase_result
 from hypergnc.tasks import PHASE_WINDOW_S, TASKS, hold_pose_phase
 
@@ -36,7 +37,7 @@ PLANT_REALTIME_MIN = 0.9
 # TaskInfo.phase_tolerance (hypergnc/tasks/)
 
 
-class HilError(ValueError):
+class HilError(UserError, ValueError):
     pass
 
 

@@ -11,6 +11,8 @@ ROBOTS: dict[str, Callable[..., RobotCfg]] = {
     "intball2": intball2.make,
     "floating_platform": floating_platform.make,
 }
+DEFAULT_ROBOT = "intball2"
+"""The robot a config, an env or ``hypergnc train`` trains when none is named (the paper's simulation robot)."""
 
 
 def load_robot(name: str, check: bool = True, **kwargs) -> RobotCfg:
@@ -23,4 +25,4 @@ def load_robot(name: str, check: bool = True, **kwargs) -> RobotCfg:
     return robot
 
 
-__all__ = ["ROBOTS", "RobotCfg", "RobotError", "load_robot"]
+__all__ = ["DEFAULT_ROBOT", "ROBOTS", "RobotCfg", "RobotError", "load_robot"]

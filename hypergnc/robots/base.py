@@ -15,13 +15,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from hypergnc.errors import UserError
 from hypergnc.robots.nnls import nnls
 
 AXIS_NAMES_6DOF = ("+Fx", "-Fx", "+Fy", "-Fy", "+Fz", "-Fz", "+Tx", "-Tx", "+Ty", "-Ty", "+Tz", "-Tz")
 AXIS_NAMES_3DOF = ("+Fx", "-Fx", "+Fy", "-Fy", "+Tz", "-Tz")
 
 
-class RobotError(ValueError):
+class RobotError(UserError, ValueError):
     """A robot description that cannot be flown (bad shape, uncontrollable direction)."""
 
 

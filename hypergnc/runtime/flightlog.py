@@ -49,6 +49,7 @@ from typing import overload
 
 import numpy as np
 
+from hypergnc.errors import UserError
 from hypergnc.rotation import quat_rotate, quat_yaw, yaw_quat
 from hypergnc.runtime import ros2log
 
@@ -74,7 +75,7 @@ _QOS = ("- history: 1\n  depth: 10\n  reliability: 1\n  durability: 2\n  deadlin
         "    nsec: 0\n  avoid_ros_namespace_conventions: false\n")
 
 
-class LogError(ValueError):
+class LogError(UserError, ValueError):
     pass
 
 

@@ -23,13 +23,14 @@ from pathlib import Path
 
 import numpy as np
 
+from hypergnc.errors import UserError
 from hypergnc.runtime.observation import Mission, ObservationBuilder, RobotState
 from hypergnc.spec import PolicySpec, validate_embedding
 from hypergnc.tasks import PHASE_WINDOW_S, TASKS
 from hypergnc.tasks import default_mission as tasks_default_mission
 
 
-class MissionError(ValueError):
+class MissionError(UserError, ValueError):
     pass
 
 

@@ -19,6 +19,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from hypergnc.errors import UserError
+
 
 def _elu(x: np.ndarray) -> np.ndarray:
     return np.where(x > 0, x, np.expm1(np.minimum(x, 0.0)))
@@ -32,7 +34,7 @@ ACTIVATIONS: dict[str, Callable[[np.ndarray], np.ndarray]] = {
 }
 
 
-class BundleFormatError(ValueError):
+class BundleFormatError(UserError, ValueError):
     pass
 
 
@@ -59,13 +61,13 @@ def check_finite(arrays: dict[str, np.ndarray]) -> None:
 
 def baked_embedding_index(embeddings: np.ndarray, e, tol: float, variant: str) -> int:
     """The row of ``embeddings`` (a compact or int8 bundle's baked ones) equal to ``e`` within ``tol`` per number;
-    ValueError naming the baked ones for any other embedding."""
+    BundleFormatError (a ValueError) naming the baked ones for any other embedding."""
     d = np.abs(embeddings - np.asarray(e, dtype=np.float64)).max(axis=1)
     k = int(np.argmin(d))
     if d[k] > tol:
         baked = "; ".join(", ".join(f"{x:g}" for x in row) for row in embeddings)
-        raise ValueError(f"embedding {tuple(float(x) for x in e)} is not baked into this {variant} bundle; it "
-                         f"flies only [{baked}]")
+        raise BundleFormatError(f"embedding {tuple(float(x) for x in e)} is not baked into this {variant} bundle; "
+                                f"it flies only [{baked}]")
     return k
 
 

@@ -17,6 +17,8 @@ from __future__ import annotations
 import re
 import struct
 
+from hypergnc.errors import UserError
+
 DEFINITIONS: dict[str, str] = {
     "builtin_interfaces/msg/Time": "int32 sec\nuint32 nanosec\n",
     "std_msgs/msg/Header": "builtin_interfaces/Time stamp\nstring frame_id\n",
@@ -66,7 +68,7 @@ _PRIMITIVES = {"bool": "?", "byte": "B", "char": "B", "uint8": "B", "int8": "b",
 _FIELD = re.compile(r"^([A-Za-z0-9_/]+)(\[(\d*)\])?\s+([a-z][a-z0-9_]*)(\s+.*)?$")
 
 
-class CdrError(ValueError):
+class CdrError(UserError, ValueError):
     pass
 
 

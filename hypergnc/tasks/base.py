@@ -12,6 +12,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, ClassVar
 
 from hypergnc._lazy import torch
+from hypergnc.errors import ConfigError
 from hypergnc.spec import EMBEDDING_DIMS, ObsSlot
 from hypergnc.tasks.info import FINAL, MEAN, SUCCESS, TaskInfo
 
@@ -93,12 +94,12 @@ def load_tensor_state(obj, state: dict, where: str, counters: tuple[str, ...] = 
         if key in config:
             continue
         if not hasattr(obj, key):
-            raise ValueError(f"env state: {where}.{key} does not belong to this env (different tasks or robot?)")
+            raise ConfigError(f"env state: {where}.{key} does not belong to this env (different tasks or robot?)")
         current = getattr(obj, key)
         if isinstance(current, torch.Tensor):
             if current.shape != value.shape:
-                raise ValueError(f"env state: {where}.{key} has shape {tuple(value.shape)}, env has "
-                                 f"{tuple(current.shape)}")
+                raise ConfigError(f"env state: {where}.{key} has shape {tuple(value.shape)}, env has "
+                                  f"{tuple(current.shape)}")
             current.copy_(value)
         elif isinstance(current, torch.Generator):
             current.set_state(value)
@@ -109,7 +110,7 @@ def load_tensor_state(obj, state: dict, where: str, counters: tuple[str, ...] = 
         elif key in counters or not isinstance(current, (int, float)):
             setattr(obj, key, value)
         else:
-            raise ValueError(f"env state: {where}.{key} is not part of the saved state")
+            raise ConfigError(f"env state: {where}.{key} is not part of the saved state")
 
 
 # ``priority`` is a view into the env's priority weights when ``env.augment.priority_rewards`` is on, None when off: the

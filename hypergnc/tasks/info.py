@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from hypergnc.errors import ConfigError
 from hypergnc.rotation import heading_error
 from hypergnc.spec import EMBEDDING_DIMS
 
@@ -46,7 +47,7 @@ class TaskInfo:
     table: tuple[str, ...] = ()
     """The metrics of the paper's results table, in its column order."""
     paper: dict[str, float] = field(default_factory=dict)
-    """The paper's Int-Ball2 simulation numbers for Hyper-GNC (FACTS §7)."""
+    """The paper's Int-Ball2 simulation numbers for Hyper-GNC (its results tables, Hyper-GNC row)."""
     validation: tuple[tuple[str, str, float], ...] = ()
     """(metric, "max" or "min", bound): what ``hypergnc eval`` must show for a bundle to mark the task validated —
     flight-worthy precision for these robots, not the paper's targets. The flight side refuses an unvalidated task."""
@@ -69,7 +70,7 @@ class TaskInfo:
     def __post_init__(self) -> None:
         bad = set(self.embedding) - set(EMBEDDING_DIMS)
         if bad:
-            raise ValueError(f"task {self.name}: unknown embedding dimension(s) {sorted(bad)}")
+            raise ConfigError(f"task {self.name}: unknown embedding dimension(s) {sorted(bad)}")
 
     # ------------------------------------------------------------ torch side
     def implemented_by(self, cfg_cls: type) -> Callable[[type], type]:
@@ -206,11 +207,11 @@ def _dataclass_from(cls, data: dict, where: str):
     import typing
 
     if not isinstance(data, dict):
-        raise ValueError(f"{where}: expected an object, got {data!r}")
+        raise ConfigError(f"{where}: expected an object, got {data!r}")
     fields = {f.name: f for f in dataclasses.fields(cls)}
     unknown = sorted(set(data) - set(fields))
     if unknown:
-        raise ValueError(f"{where}: unknown field(s) {', '.join(unknown)}")
+        raise ConfigError(f"{where}: unknown field(s) {', '.join(unknown)}")
     hints = typing.get_type_hints(cls)
     kw = {}
     for key, value in data.items():

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 from hypergnc._lazy import torch
+from hypergnc.errors import ConfigError
 
 if TYPE_CHECKING:
     from hypergnc.tasks.geometry import Geometry
@@ -66,8 +67,8 @@ def resolve(cfg: ObstacleCfg, dof: int) -> ObstacleCfg:
     low = min(a["count"][0], high) if cfg.count_low is None else cfg.count_low
     radius = (a["radius"], a["radius"]) if cfg.radius_range is None else tuple(cfg.radius_range)
     if not 0 <= low <= high or cfg.min_obstacles > high:
-        raise ValueError(f"obstacles: need 0 <= count_low ({low}) <= max_obstacles ({high}) and min_obstacles "
-                         f"({cfg.min_obstacles}) <= max_obstacles")
+        raise ConfigError(f"obstacles: need 0 <= count_low ({low}) <= max_obstacles ({high}) and min_obstacles "
+                          f"({cfg.min_obstacles}) <= max_obstacles")
     return dataclasses.replace(cfg, max_obstacles=high, count_low=low, radius_range=radius)
 
 

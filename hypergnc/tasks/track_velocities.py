@@ -21,6 +21,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from hypergnc._lazy import torch
+from hypergnc.errors import ConfigError
 from hypergnc.tasks.base import Task, TaskContext
 from hypergnc.tasks.info import HIGH, MEAN, TaskInfo
 
@@ -68,8 +69,8 @@ class TrackVelocities(Task):
     def __init__(self, cfg: TrackVelocitiesCfg, ctx: TaskContext) -> None:
         super().__init__(cfg, ctx)
         if cfg.target_sampling not in ("per_axis", "vector"):
-            raise ValueError(f"track_velocities.target_sampling must be 'per_axis' or 'vector', "
-                             f"got {cfg.target_sampling!r}")
+            raise ConfigError(f"track_velocities.target_sampling must be 'per_axis' or 'vector', "
+                              f"got {cfg.target_sampling!r}")
         g = self.geo
         authors = AUTHORS[g.dof]
         self.settings = {k: authors[k] if getattr(cfg, k) is None else getattr(cfg, k) for k in authors}

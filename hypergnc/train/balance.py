@@ -12,6 +12,8 @@ from __future__ import annotations
 
 from rsl_rl.algorithms import PPO
 
+from hypergnc.errors import ConfigError
+
 ADVANTAGE_NORMALIZATIONS = ("batch", "task")
 
 
@@ -21,8 +23,8 @@ class BalancedPPO(PPO):
 
     def __init__(self, *args, advantage_normalization: str = "task", **kwargs) -> None:
         if advantage_normalization not in ADVANTAGE_NORMALIZATIONS:
-            raise ValueError(f"ppo.advantage_normalization must be one of {', '.join(ADVANTAGE_NORMALIZATIONS)}, "
-                             f"got {advantage_normalization!r}")
+            raise ConfigError(f"ppo.advantage_normalization must be one of {', '.join(ADVANTAGE_NORMALIZATIONS)}, "
+                              f"got {advantage_normalization!r}")
         super().__init__(*args, **kwargs)
         self.advantage_normalization = advantage_normalization
         self.task_blocks: list[slice] = []

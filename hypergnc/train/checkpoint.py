@@ -16,12 +16,13 @@ from pathlib import Path
 
 import torch
 
+from hypergnc.errors import UserError
 from hypergnc.spec import PolicySpec
 
 CHECKPOINT_VERSION = 1
 
 
-class TrainError(RuntimeError):
+class TrainError(UserError, RuntimeError):
     pass
 
 

@@ -10,14 +10,16 @@ from dataclasses import dataclass, field
 import yaml
 
 from hypergnc.envs import EnvCfg
-from hypergnc.robots import ROBOTS
+from hypergnc.errors import ConfigError
+from hypergnc.robots import DEFAULT_ROBOT, ROBOTS
 from hypergnc.sim import RandomizationCfg, SimCfg
 from hypergnc.tasks import POSE_TASK, TRAINING_TASKS
+from hypergnc.train.methods import METHODS
 
 
 @dataclass
 class PPOCfg:
-    """PPO hyper-parameters [paper appendix, FACTS §6]."""
+    """PPO hyper-parameters [paper appendix; the authors' agent configs in snt-spacer/Hyper-GNC]."""
 
     learning_rate: float = 2e-3
     """Initial Adam learning rate; adapted by the KL schedule."""
@@ -41,7 +43,7 @@ class PPOCfg:
 
 @dataclass
 class ModelCfg:
-    """Network sizes and the hypernetwork's options [FACTS §5]."""
+    """Network sizes and the hypernetwork's options [paper §Context-Aware Weight Modulation; snt-spacer/Hyper-GNC]."""
 
     actor_hidden: tuple[int, ...] = (32, 32)
     critic_hidden: tuple[int, ...] = (256, 256)
@@ -61,7 +63,7 @@ class TrainCfg:
     """The named recipe this config was built from (hypergnc/train/recipes.py); '' for a method preset."""
     method: str = "hypergnc"
     """One of METHODS."""
-    robot: str = "intball2"
+    robot: str = DEFAULT_ROBOT
     num_steps_per_env: int = 16
     """Rollout length per iteration."""
     iterations: int = 4000
@@ -101,29 +103,15 @@ class TrainCfg:
 
 
 LOGGERS = ("tensorboard", "wandb", "neptune")
-# method -> (actor kind, critic kind, actor extra obs groups, critic extra groups, algorithm)
-METHODS: dict[str, dict] = {
-    "hypergnc": dict(actor="hyper", critic="mlp", actor_obs=[], critic_obs=["embedding"], alg="ppo"),
-    "mtrl": dict(actor="mlp", critic="mlp", actor_obs=[], critic_obs=[], alg="ppo"),
-    "mtrl_taskid": dict(actor="mlp", critic="mlp", actor_obs=["task_id"], critic_obs=["task_id"], alg="ppo"),
-    "mtrl_sememb": dict(actor="mlp", critic="mlp", actor_obs=["embedding"], critic_obs=["embedding"], alg="ppo"),
-    "pcgrad": dict(actor="mlp", critic="mlp", actor_obs=["task_id"], critic_obs=["task_id"], alg="pcgrad"),
-    "multicritic": dict(actor="mlp", critic="multi", actor_obs=["task_id"], critic_obs=["task_id"], alg="ppo"),
-    "single": dict(actor="mlp", critic="mlp", actor_obs=[], critic_obs=[], alg="ppo"),
-    "hypergnc_mtcr": dict(actor="hyper", critic="multi", actor_obs=[], critic_obs=["embedding"], alg="ppo"),
-    "hypergnc_pcgrad": dict(actor="hyper", critic="mlp", actor_obs=[], critic_obs=["embedding"], alg="pcgrad"),
-    "hypergnc_mtcr_pcgrad": dict(actor="hyper", critic="multi", actor_obs=[], critic_obs=["embedding"],
-                                 alg="pcgrad"),
-}
 PAPER_PARAMETERS = {"hypergnc": 128_737, "mtrl": 79_473, "multicritic": 309_876, "single": 74_289}
 
 
-def preset(method: str, robot: str = "intball2", task: str | None = None) -> TrainCfg:
+def preset(method: str, robot: str = DEFAULT_ROBOT, task: str | None = None) -> TrainCfg:
     """The configuration of a method on a robot (single: one task, ``POSE_TASK`` by default)."""
     if method not in METHODS:
-        raise ValueError(f"unknown method {method!r}; choose from {', '.join(METHODS)}")
+        raise ConfigError(f"unknown method {method!r}; choose from {', '.join(METHODS)}")
     if robot not in ROBOTS:
-        raise ValueError(f"unknown robot {robot!r}; choose {' or '.join(ROBOTS)}")
+        raise ConfigError(f"unknown robot {robot!r}; choose {' or '.join(ROBOTS)}")
     tasks = TRAINING_TASKS
     if method == "single" or task is not None:
         tasks = (task or POSE_TASK,)
@@ -172,10 +160,6 @@ def rsl_rl_cfg(cfg: TrainCfg, continuous: bool, multi_gpu: dict | None = None) -
 
 
 # ----------------------------------------------------------------------------- overrides
-class ConfigError(ValueError):
-    pass
-
-
 def _field_types(obj) -> dict[str, typing.Any]:
     return typing.get_type_hints(type(obj))
 

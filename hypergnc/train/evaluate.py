@@ -3,8 +3,9 @@
 For every training task and every zero-shot task: ``seeds`` × ``episodes`` episodes (paper: 5 × 128) from random
 initial conditions, deterministic actions (Beta mean; Gaussian mean clipped), embeddings drawn per episode from the
 paper's table (a zero-shot task gets its new embedding, never trained on), all obstacles present, the training run's
-domain randomization. Metrics as FACTS §3: final-step errors for docking and navigation, trajectory means for track
-velocities and inspection's attitude error, success rate in percent. Reported: mean and std over all episodes.
+domain randomization. Metrics as the authors' code (snt-spacer/Hyper-GNC) computes them: final-step errors for
+docking and navigation, trajectory means for track velocities and inspection's attitude error, success rate in
+percent. Reported: mean and std over all episodes.
 
 Several checkpoints (one per training seed of a recipe, ``hypergnc eval A B C``): each is evaluated as above on the
 same held-out evaluation seeds (10,000 + s; training uses the recipe's seeds 0, 1, 2), then ``across_seeds`` gives,
@@ -20,13 +21,18 @@ from pathlib import Path
 import torch
 
 from hypergnc.envs import MultiTaskEnv
+from hypergnc.errors import UserError
 from hypergnc.tasks import TASKS, TRAINING_TASKS, ZERO_SHOT_TASKS
 from hypergnc.train.checkpoint import LoadedPolicy, TrainError, checkpoint_spec  # noqa: F401 - re-exported
 
-# The paper's two tables: each task's own columns (TaskInfo.table) and the Hyper-GNC row (TaskInfo.paper, FACTS §7)
+# The paper's two results tables: each task's own columns (TaskInfo.table) and the Hyper-GNC row (TaskInfo.paper)
 TABLE_TRAIN = tuple((t, TASKS[t].table) for t in TRAINING_TASKS)
 TABLE_ZERO_SHOT = tuple((t, TASKS[t].table) for t in ZERO_SHOT_TASKS)
 PAPER_HYPERGNC = {t: dict(info.paper) for t, info in TASKS.items()}
+
+
+class EvalError(UserError, ValueError):
+    """An evaluation that cannot be run or aggregated as asked (an unknown task, checkpoints of different robots)."""
 
 
 @torch.inference_mode()
@@ -81,7 +87,7 @@ def evaluate(path: str | Path, seeds: int = 5, episodes: int = 128, tasks: tuple
     examples: dict = {}
     for task in tasks:
         if task not in TASKS:
-            raise ValueError(f"unknown task {task!r}; known: {', '.join(TASKS)}")
+            raise EvalError(f"unknown task {task!r}; known: {', '.join(TASKS)}")
         per_metric: dict[str, list[torch.Tensor]] = {}
         returns = []
         for s in range(seeds):
@@ -113,12 +119,12 @@ def across_seeds(reports: list[dict]) -> dict:
 
     The checkpoints must be one robot's, trained with one method (else the spread means nothing)."""
     if not reports:
-        raise ValueError("no checkpoint to aggregate")
+        raise EvalError("no checkpoint to aggregate")
     kinds = {(r["meta"]["robot"], r["meta"]["method"]) for r in reports}
     if len(kinds) > 1:
-        raise ValueError("checkpoints of different robots or methods cannot be aggregated: "
-                         + ", ".join(f"{r['meta']['checkpoint']} ({r['meta']['robot']}, {r['meta']['method']})"
-                                     for r in reports))
+        raise EvalError("checkpoints of different robots or methods cannot be aggregated: "
+                        + ", ".join(f"{r['meta']['checkpoint']} ({r['meta']['robot']}, {r['meta']['method']})"
+                                    for r in reports))
     out: dict = {}
     for task in reports[0]["results"]:
         metrics = [k for k in reports[0]["results"][task] if not k.endswith("_std") and k != "episodes"]

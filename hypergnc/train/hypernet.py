@@ -7,7 +7,7 @@ semantic embedding e. Four rank-1 heads read the generator features h(e):
 
 with queries q ∈ R^{d_out}, keys k ∈ R^{d_in} for weights and scalar keys for biases.
 
-Choices where the paper and the reference code differ (FACTS §5):
+Choices where the paper (§Context-Aware Weight Modulation) and the authors' code (snt-spacer/Hyper-GNC) differ:
 - Scaling: the reference's (no 1/√d_out). The paper's 1/√d_out was an option never on in a shipped model and is
   gone (its record: docs/learning.md); the exported spec keeps ``head_scale`` = 1 for the format.
 - "+1 on the scale outputs" is the 1 in (1 + Ψ_scale): with key/query maps N(0, 1e-4) and zero biases every Ψ
@@ -27,13 +27,15 @@ import math
 import torch
 from torch import nn
 
+from hypergnc.errors import ConfigError
+
 HEAD_INIT_STD = 1e-4  # key/query map weight std [paper]
 
 
 def activation(name: str) -> nn.Module:
     table = {"elu": nn.ELU, "tanh": nn.Tanh, "relu": nn.ReLU, "identity": nn.Identity}
     if name not in table:
-        raise ValueError(f"unknown activation {name!r}; choose from {', '.join(table)}")
+        raise ConfigError(f"unknown activation {name!r}; choose from {', '.join(table)}")
     return table[name]()
 
 

@@ -23,6 +23,8 @@ import contextlib
 import torch
 from torch import nn
 
+from hypergnc.errors import ConfigError
+
 PRECISIONS = ("fp32", "bf16", "auto")
 
 
@@ -41,7 +43,7 @@ def native_bf16(device: str | torch.device) -> bool:
 def resolve_precision(name: str, device: str | torch.device) -> str:
     """'fp32' or 'bf16' for a configured precision ('fp32', 'bf16' or 'auto')."""
     if name not in PRECISIONS:
-        raise ValueError(f"train.precision must be one of {', '.join(PRECISIONS)}, got {name!r}")
+        raise ConfigError(f"train.precision must be one of {', '.join(PRECISIONS)}, got {name!r}")
     if name == "auto":
         return "bf16" if native_bf16(device) else "fp32"
     return name

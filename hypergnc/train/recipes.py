@@ -17,10 +17,14 @@ reported as history, not as zero-shot (docs/results.md).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
-from hypergnc.envs.augment import AugmentCfg, training_ranges
+from hypergnc.errors import ConfigError
 from hypergnc.spec import EMBEDDING_DIMS
 from hypergnc.tasks import TASKS, ZERO_SHOT_TASKS
+
+if TYPE_CHECKING:  # the recipes read without torch: the command line lists them in its --help
+    from hypergnc.envs.augment import AugmentCfg
 
 MIN_ZERO_SHOT_DISTANCE = 0.5
 """Smallest L∞ distance allowed between a zero-shot embedding box and any training draw range."""
@@ -84,7 +88,7 @@ RECIPES: dict[str, Recipe] = {
 
 def recipe(name: str) -> Recipe:
     if name not in RECIPES:
-        raise ValueError(f"unknown recipe {name!r}; choose from {', '.join(RECIPES)}")
+        raise ConfigError(f"unknown recipe {name!r}; choose from {', '.join(RECIPES)}")
     return RECIPES[name]
 
 
@@ -117,6 +121,8 @@ def hygiene_violations(tasks, augment: AugmentCfg, zero_shot=ZERO_SHOT_TASKS,
                        min_distance: float = MIN_ZERO_SHOT_DISTANCE) -> list[str]:
     """What in a training setup trains a zero-shot task (rules (a) and (b) of this module), one line each; empty
     when the setup is clean."""
+    from hypergnc.envs.augment import training_ranges
+
     tasks = tuple(tasks)
     table = {t: box(t) for t in tasks}
     drawn = training_ranges(augment, tasks, table)
