@@ -258,9 +258,9 @@ MUTANTS = {
         ["tests/links/test_can.py::test_can_6dof_state_keeps_the_rotation_for_any_quaternion_sign"],
         "CAN state frames send the vector part of a w < 0 quaternion, which the receiver rebuilds with w > 0"),
     "task_named_outside_tasks": (
-        "hypergnc/cli.py",
-        "TASK_NAMES = tuple(TASKS)",
-        'TASK_NAMES = tuple(TASKS) + ("docking",)',
+        "hypergnc/cli/options.py",
+        "TASK_CHOICE = RegistryChoice(TASKS)",
+        'TASK_CHOICE = RegistryChoice({**TASKS, "docking": None})',
         ["tests/test_architecture.py::test_no_file_outside_tasks_names_a_task"],
         "a command copies a task name instead of reading the registry"),
     "flight_tier_imports_torch": (

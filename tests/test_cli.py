@@ -240,7 +240,8 @@ def test_the_readme_command_table_matches_the_help():
             cmd = cmd.commands[names[0]]
         if isinstance(cmd, click.Group):
             continue
-        opts = {o for p in cmd.params for o in getattr(p, "opts", []) + getattr(p, "secondary_opts", [])}
+        params = cmd.get_params(click.Context(cmd))  # as parsed: `run` adds one option per link of LINKS
+        opts = {o for p in params for o in getattr(p, "opts", []) + getattr(p, "secondary_opts", [])}
         cell = row.split("|")[1] if not row.startswith("| `") else row[2:].split("` |", 1)[0]
         for flag in re.findall(r"(?<![\w-])(--[a-z][a-z0-9-]*|-o)\b", cell):
             assert flag in opts, f"README: `hypergnc {' '.join(words)}` has no {flag}"
@@ -287,3 +288,48 @@ def test_the_default_mission_names_the_phases_it_leaves_out():
     said.clear()
     assert [p["task"] for p in default_phases(spec, True, said.append)] == ["docking", "inspection", "stabilization"]
     assert said == []
+
+
+def test_a_user_error_is_one_line_and_a_fault_in_the_code_shows_its_traceback(tmp_path):
+    """A UserError (a bad bundle here) prints `Error: ...` with exit 1, a usage error exits 2, both without a
+    traceback; any other exception (here a ValueError and a KeyError from a patched function, as a bug would
+    raise) keeps its traceback."""
+
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    r = subprocess.run([sys.executable, "-m", "hypergnc.cli", "verify", str(empty)], capture_output=True, text=True)
+    assert r.returncode == 1 and r.stderr.startswith("Error: ") and "Traceback" not in r.stderr, r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1, r.stderr
+    r = subprocess.run([sys.executable, "-m", "hypergnc.cli", "verify"], capture_output=True, text=True)
+    assert r.returncode == 2 and "missing the bundle" in r.stderr and "Traceback" not in r.stderr, r.stderr
+    for exc in ("ValueError('a bug')", "KeyError('a bug')"):
+        code = ("import hypergnc.export.verify as v\n"
+                f"def boom(bundle):\n    raise {exc}\n"
+                "v.verify_bundle = boom\n"
+                "from hypergnc.cli import main\n"
+                "main(['verify', 'models/floating_platform'])\n")
+        r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+        assert r.returncode == 1 and "Traceback" in r.stderr and exc.split("(")[0] in r.stderr, r.stderr
+        assert "Error: " not in r.stderr.splitlines()[0]
+
+
+def test_every_project_error_a_user_can_cause_is_a_user_error():
+    from hypergnc.bundle import BundleError
+    from hypergnc.errors import ConfigError, UserError
+    from hypergnc.export.bake import ExportError
+    from hypergnc.export.compact import CompactError
+    from hypergnc.export.quantize import QuantizeError
+    from hypergnc.hil.harness import HilError
+    from hypergnc.robots import RobotError
+    from hypergnc.runtime.flightlog import LogError
+    from hypergnc.runtime.mission import MissionError
+    from hypergnc.spec import SpecError
+    from hypergnc.train.checkpoint import TrainError
+    from hypergnc.train.config import ConfigError as TrainConfigError
+    from hypergnc.train.evaluate import EvalError
+
+    assert TrainConfigError is ConfigError
+    for cls in (BundleError, ConfigError, ExportError, CompactError, QuantizeError, HilError, RobotError, LogError,
+                MissionError, SpecError, EvalError):
+        assert issubclass(cls, UserError) and issubclass(cls, ValueError), cls  # callers that catch ValueError
+    assert issubclass(TrainError, UserError) and issubclass(TrainError, RuntimeError)

@@ -76,10 +76,10 @@ def test_each_rule_catches_its_own_leak():
 
 
 def test_train_recipe_records_it_and_refuses_conflicts(tmp_path):
-    from hypergnc.cli import RECIPE_NAMES, main
+    from hypergnc.cli import RECIPE_CHOICE, main
     from hypergnc.robots import ROBOTS
 
-    assert set(RECIPE_NAMES) == set(RECIPES) == set(ROBOTS), "one recipe per robot"
+    assert set(RECIPE_CHOICE.choices) == set(RECIPES) == set(ROBOTS), "one recipe per robot, each a --recipe"
     run = tmp_path / "run"
     args = ["train", "--recipe", "floating_platform", "--num-envs", "8", "--iterations", "1", "--no-compile",
             "--run-dir", str(run)]
@@ -96,3 +96,72 @@ def test_train_recipe_records_it_and_refuses_conflicts(tmp_path):
                                        "1", "--no-compile", "--run-dir", str(plain)])
     assert result.exit_code == 0, result.output
     assert yaml.safe_load((plain / "config.yaml").read_text())["recipe"] == "floating_platform"
+
+
+OPTION_FILE = '''"""A training-only option in one file: its field in the section and its code in the hook."""
+from dataclasses import dataclass, field
+
+import hypergnc.envs.augment as augment
+import hypergnc.envs.multitask as multitask
+
+
+@dataclass
+class AugmentCfg(augment.AugmentCfg):
+    observation_gain: float = 1.0
+    """Scale every training observation by this gain."""
+
+
+class Augmentations(augment.Augmentations):
+    observed = 0
+
+    def observe(self, obs):
+        super().observe(obs)
+        if self.cfg.observation_gain != 1.0:
+            type(self).observed += 1
+            obs.mul_(self.cfg.observation_gain)
+
+
+@dataclass
+class EnvCfg(multitask.EnvCfg):
+    augment: AugmentCfg = field(default_factory=AugmentCfg)
+'''
+
+
+def test_a_new_training_option_and_a_new_recipe_are_picked_up_by_train(tmp_path, monkeypatch):
+    """A training option (a field of the augment section and its hook, one file) and a recipe (one RECIPES entry)
+    added through their registries alone: `train --help` lists the recipe, `train --recipe` trains it, the option's
+    hook runs and config.yaml records both."""
+    import importlib
+    import sys
+
+    import hypergnc.envs.multitask as multitask
+    import hypergnc.train.config as config
+    from hypergnc.cli import main
+    from hypergnc.train.recipes import Recipe
+
+    (tmp_path / "gain_option.py").write_text(OPTION_FILE)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    option = importlib.import_module("gain_option")
+    monkeypatch.delitem(sys.modules, "gain_option")
+    # the registries: the env config's section type (presets, -o and config.yaml read it) and the env's hook object
+    monkeypatch.setattr(config, "EnvCfg", option.EnvCfg)
+    monkeypatch.setattr(multitask, "Augmentations", option.Augmentations)
+    monkeypatch.setitem(RECIPES, "tiny_gain", Recipe(
+        name="tiny_gain", robot="floating_platform", iterations=1, description="a test recipe",
+        overrides=("env.augment.observation_gain=0.5", "save_interval=1")))
+
+    assert cfg_violations(recipe("tiny_gain").config()) == []
+    result = CliRunner().invoke(main, ["train", "--help"])
+    assert result.exit_code == 0 and "tiny_gain" in result.output, result.output
+    run = tmp_path / "run"
+    result = CliRunner().invoke(main, ["train", "--recipe", "tiny_gain", "--num-envs", "8", "--no-compile",
+                                       "--run-dir", str(run)])
+    assert result.exit_code == 0, result.output
+    saved = yaml.safe_load((run / "config.yaml").read_text())
+    assert saved["recipe"] == "tiny_gain" and saved["iterations"] == 1
+    assert saved["env"]["augment"]["observation_gain"] == 0.5
+    assert option.Augmentations.observed > 0, "the option's hook ran in the training env"
+    assert list((run / "checkpoints").glob("model_*.pt"))
+    result = CliRunner().invoke(main, ["train", "--recipe", "nope", "--run-dir", str(tmp_path / "x")])
+    assert result.exit_code == 2 and "tiny_gain" in result.output, "an unknown recipe names the registry's"
+
