@@ -8,14 +8,24 @@ can hold one thruster stuck open (a plant fault). Neither leans on the rig.
 from __future__ import annotations
 
 from hypergnc.plant import PLANT_DT, Plant
-from hypergnc.sim.plant import SimPlant
 from hypergnc.twin.plant import TwinPlant
 
-__all__ = ["PLANT_DT", "Plant", "SimPlant", "TwinPlant", "make_plant"]
+__all__ = ["PLANT_DT", "Plant", "TwinPlant", "make_plant"]  # and SimPlant, imported when asked for
+
+
+def __getattr__(name: str):
+    # the sim plant needs torch (the train extra): imported when asked for, so the rig with the twin needs none
+    if name == "SimPlant":
+        from hypergnc.sim.plant import SimPlant
+
+        return SimPlant
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def make_plant(kind: str, robot: str, seed: int = 0, randomize=True, dt: float = PLANT_DT) -> Plant:
     if kind == "sim":
+        from hypergnc.sim.plant import SimPlant
+
         return SimPlant(robot, seed, randomize, dt)
     if kind == "twin":
         return TwinPlant(robot, seed, randomize, dt)
