@@ -12,6 +12,8 @@ probe_episodes: 32
 probe_tasks: []
 compile_models: true
 precision: auto
+logger: tensorboard
+logger_project: hypergnc
 env:
   robot: floating_platform
   tasks:
@@ -41,6 +43,101 @@ env:
     action_noise: 0.0
   robot_reward: null
   task_id_tasks: null
+  task_cfgs:
+    docking:
+      pose_weight: 2.0
+      pos_scale: 1.0
+      att_scale: 1.0
+      lin_vel_weight: -0.08
+      lin_vel_range:
+      - 0.5
+      - 2.0
+      ang_vel_weight: -0.08
+      ang_vel_range:
+      - 0.5
+      - 20.0
+      boundary_weight: -10.0
+      boundary_scale: 1.0
+      progress_weight: 1.5
+      progress_distance_factor: true
+      max_distance: 10.0
+      start_distance:
+      - 0.5
+      - 5.0
+      goal_box: 2.0
+      pos_tolerance: 0.01
+      att_tolerance: 0.08726646259971647
+    track_velocities:
+      axis_weight: 0.2
+      axis_scale: 1.0
+      target_sampling: per_axis
+      target_lin_vel: null
+      target_ang_vel: null
+      init_lin_vel: null
+      init_ang_vel: null
+      identity_start: null
+    inspection:
+      pose_weight: 0.3
+      pos_scale: 0.5
+      att_scale: 0.5
+      progress_weight: 3.0
+      progress_distance_factor: false
+      lin_vel_weight: -0.005
+      lin_vel_range:
+      - 0.5
+      - 2.0
+      ang_vel_weight: -0.05
+      ang_vel_range:
+      - 0.5
+      - 20.0
+      boundary_weight: -10.0
+      boundary_scale: 1.0
+      goal_bonus: 10.0
+      max_distance: 30.0
+      reach_distance: 0.1
+      reach_angle: 0.15707963267948966
+      num_goals:
+      - 6
+      - 9
+      goal_spacing:
+      - 1.0
+      - 5.0
+      start_distance:
+      - 0.5
+      - 5.0
+    navigation_obstacles:
+      position_weight: 1.0
+      pos_scale: 0.8
+      lin_vel_weight: -0.05
+      lin_vel_range:
+      - 0.5
+      - 2.0
+      ang_vel_weight: -0.05
+      ang_vel_range:
+      - 0.5
+      - 20.0
+      boundary_weight: -10.0
+      boundary_scale: 1.0
+      collision_weight: -50.0
+      max_distance: 10.0
+      start_distance:
+      - 3.5
+      - 5.0
+      goal_box: 2.0
+      obstacles:
+        max_obstacles: null
+        min_obstacles: 1
+        count_low: null
+        radius_range: null
+        lateral_offset: 0.6
+        along_range:
+        - 0.25
+        - 0.75
+        curriculum: true
+      success_steps: null
+      success_tolerance: 0.01
+      init_lin_vel: null
+      init_ang_vel: null
   augment:
     priority_rewards: true
     embedding_active_low: null
