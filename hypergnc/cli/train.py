@@ -182,10 +182,22 @@ def export_cmd(checkpoint, out_dir, embedding, force, eval_json, sign_key, compa
         raise click.ClickException("the exported bundle does not reproduce the checkpoint's actions")
 
 
+def _full_bundle_source(source, tmp, eval_json):
+    """The full bundle a compact or int8 one is made from: ``source`` itself when it is a bundle folder, else the
+    checkpoint ``source`` exported in full into ``tmp`` (marked by ``eval_json``)."""
+    from pathlib import Path
+
+    if not Path(source).is_dir():
+        _export_full(source, tmp, None, True, eval_json)
+        return tmp
+    if eval_json:
+        raise click.UsageError("--eval marks tasks when a checkpoint is exported; a bundle has its marks")
+    return source
+
+
 def _export_compact(source, out_dir, tasks, force, embedding, eval_json) -> None:
     """A compact bundle from a full bundle folder, or from a checkpoint (exported in full first, then compacted)."""
     import tempfile
-    from pathlib import Path
 
     from hypergnc.export.compact import compact_bundle
 
@@ -193,11 +205,7 @@ def _export_compact(source, out_dir, tasks, force, embedding, eval_json) -> None
         raise click.UsageError("--embedding (policy_fixed.onnx) is for full bundles; a compact one bakes --embeddings")
     selected = tasks if tasks in ("validated", "all") else [t.strip() for t in tasks.split(",") if t.strip()]
     with tempfile.TemporaryDirectory() as tmp:
-        if not Path(source).is_dir():
-            _export_full(source, tmp, None, True, eval_json)
-            source = tmp
-        elif eval_json:
-            raise click.UsageError("--eval marks tasks when a checkpoint is exported; a bundle has its marks")
+        source = _full_bundle_source(source, tmp, eval_json)
         manifest = compact_bundle(source, out_dir, selected, overwrite=force)
     size = sum(f["bytes"] for f in manifest["files"].values())
     click.echo(f"wrote {out_dir} (compact): {len(manifest['files'])} files, {size / 1024:.0f} KiB")
@@ -227,11 +235,7 @@ def _export_int8(source, out_dir, tasks, force, embedding, eval_json, seeds, epi
                     qnet, net, spec, names, seeds=seeds, episodes=episodes,
                     progress=lambda task, seed: shown.advance(f"{task}: seed {seed + 1}/{seeds} done"))
     with tempfile.TemporaryDirectory() as tmp:
-        if not Path(source).is_dir():
-            _export_full(source, tmp, None, True, eval_json)
-            source = tmp
-        elif eval_json:
-            raise click.UsageError("--eval marks tasks when a checkpoint is exported; a bundle has its marks")
+        source = _full_bundle_source(source, tmp, eval_json)
         manifest = int8_bundle(source, out_dir, selected, overwrite=force, validate=validate)
     if seeds:
         from hypergnc.spec import PolicySpec
