@@ -313,7 +313,7 @@ MUTANTS = {
         ["tests/tasks/test_tasks.py::test_observation_decoy_shows_a_random_attitude_goal_the_reward_ignores"],
         "the decoy attitude goal is drawn once and never per episode: the policy can learn the constant"),
     "init_ignores_checkpoint": (
-        "hypergnc/train/cli_train.py",
+        "hypergnc/cli/train_run.py",
         "            runner.load(init, fine_tune=True, ckpt=init_ckpt)\n"
         "            if cfg.iterations <= runner.iteration:",
         "            pass\n            if cfg.iterations <= runner.iteration:",
@@ -338,7 +338,7 @@ MUTANTS = {
         ["tests/runtime/test_observation.py::test_unvalidated_tasks_are_refused_unless_forced"],
         "docking with obstacles is validated (and flown) when it reaches the position but not the attitude"),
     "obstacle_free_in_evaluation": (
-        "hypergnc/envs/multitask.py",
+        "hypergnc/envs/config.py",
         'embedding_override=None, augment=AugmentCfg(), curriculum_steps=0,',
         'embedding_override=None, curriculum_steps=0,',
         ["tests/tasks/test_tasks.py::test_obstacle_free_episodes_show_the_empty_obstacle_slot_in_a_share_of_episodes"],
@@ -356,7 +356,7 @@ MUTANTS = {
         ["tests/tasks/test_tasks.py::test_inspection_draws_six_to_nine_goals_as_the_authors_code"],
         "inspection read as the table's 6-10 goals, not the authors' randi(6, 10) = 6-9"),
     "evaluation_keeps_spec_goal_count": (
-        "hypergnc/envs/multitask.py",
+        "hypergnc/envs/config.py",
         "task_cfgs=protocol_task_cfgs(train.task_cfgs), ",
         "",
         ["tests/tasks/test_tasks.py::test_evaluation_draws_the_protocols_goal_count_whatever_the_spec_says"],
@@ -374,7 +374,7 @@ MUTANTS = {
         ["tests/train/test_train.py::test_zero_shot_probe_logs_the_compositions_without_changing_the_training"],
         "each probe draws new starts: its curve mixes the policy's change with the episodes' change"),
     "resume_takes_todays_task_defaults": (
-        "hypergnc/train/cli_train.py",
+        "hypergnc/cli/train_run.py",
         "            cfg.env.task_cfgs = checkpoint_task_cfgs(source)",
         "            cfg.env.task_cfgs = {}",
         ["tests/test_cli.py::test_resume_and_init_keep_the_task_parameters_the_checkpoint_trained_with"],

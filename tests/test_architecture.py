@@ -197,7 +197,7 @@ def test_a_new_task_is_one_description(monkeypatch):
     import torch
 
     from hypergnc.envs import EnvCfg, MultiTaskEnv
-    from hypergnc.envs.multitask import build_spec
+    from hypergnc.envs.config import build_spec
     from hypergnc.runtime.mission import MissionRunner, parse_phases
     from hypergnc.runtime.observation import RobotState
     from hypergnc.sim import SimCfg

@@ -9,8 +9,8 @@ import re
 
 import pytest
 
+from hypergnc.cli.train_run import Progress as TrainProgress
 from hypergnc.progress import Eta, Progress, format_eta
-from hypergnc.train.cli_train import Progress as TrainProgress
 
 
 class Clock:

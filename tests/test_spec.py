@@ -44,7 +44,7 @@ def test_the_spec_alone_rebuilds_the_env_it_describes(robot):
     platform's randomization survive): what `twin run` relies on instead of config.yaml."""
     import dataclasses
 
-    from hypergnc.envs.multitask import env_cfg_from_spec
+    from hypergnc.envs.config import env_cfg_from_spec
     from hypergnc.tasks import TASKS
 
     cfg = EnvCfg(robot=robot, episode_length_s=45.0)

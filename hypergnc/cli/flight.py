@@ -81,24 +81,19 @@ def hil_cmd(bundle, can_channel, can_interface, link, plant, mission_file, fault
     if key_file:
         from hypergnc.links import read_key
 
-        try:
-            key = read_key(key_file)
-        except ValueError as exc:  # the links report a missing or malformed key file as ValueError
-            raise click.ClickException(str(exc)) from None
+        key = read_key(key_file)  # a missing or malformed key file: LinkConfigError, a UserError (one line)
     parsed = [parse_fault(f) for f in faults]
     if phases is None:
         from hypergnc.demo import default_phases
         from hypergnc.runtime import Policy
 
         phases = default_phases(Policy.load(bundle).spec, allow_unvalidated, click.echo)
-    try:
-        result = run_hil(bundle, link, plant, phases, parsed, seed, time_scale, key, randomize=not nominal,
-                         allow_unvalidated=allow_unvalidated, rate_hz=rate_hz, echo=click.echo, log_path=log_path,
-                         events=show_log, foxglove_port=foxglove_port, foxglove_host=foxglove_host,
-                         can_bus=(can_interface, can_channel) if link == "can" and
-                         (can_channel or can_interface != "virtual") else None)
-    except RuntimeError as exc:  # a link's bus or DDS domain that cannot be opened here (hypergnc.links)
-        raise click.ClickException(str(exc)) from None
+    # a link that cannot be opened here raises LinkUnavailable, a UserError: one line, anything else its traceback
+    result = run_hil(bundle, link, plant, phases, parsed, seed, time_scale, key, randomize=not nominal,
+                     allow_unvalidated=allow_unvalidated, rate_hz=rate_hz, echo=click.echo, log_path=log_path,
+                     events=show_log, foxglove_port=foxglove_port, foxglove_host=foxglove_host,
+                     can_bus=(can_interface, can_channel) if link == "can" and
+                     (can_channel or can_interface != "virtual") else None)
     click.echo(format_report(result))
     write_json(json_path, result)
 
@@ -170,6 +165,7 @@ def run_cmd(bundle, can_interface, domain, namespace, mission_file, rate_hz,
     from hypergnc.bundle import read_key_file
     from hypergnc.runtime import Policy
     from hypergnc.runtime.daemon import Daemon, DaemonCfg
+    from hypergnc.runtime.events import EventPrinter
 
     chosen = [(LINKS[name], links.get(f"link_{name}")) for name in LINKS if links.get(f"link_{name}")]
     if len(chosen) != 1:
@@ -181,24 +177,23 @@ def run_cmd(bundle, can_interface, domain, namespace, mission_file, rate_hz,
     phases = mission_arg(mission_file)
     policy = Policy.load(bundle, key=read_key_file(bundle_key) if bundle_key else None)
     spec = policy.spec
-    try:
-        transport = link.open(spec, target, dict(
-            key_file=key_file, sign_state=sign_state, system_id=system_id, component_id=component_id,
-            ground_systems=ground_systems, signing_state=signing_state, new_key=new_key, peer=peer, domain=domain,
-            namespace=namespace, can_interface=can_interface))
-    except (ValueError, RuntimeError) as exc:  # the links report a bad target, key, replay state or bus this way
-        raise click.ClickException(str(exc)) from None
+    # a bad target, key or replay state (LinkConfigError) or a bus that will not open (LinkUnavailable): UserErrors
+    transport = link.open(spec, target, dict(
+        key_file=key_file, sign_state=sign_state, system_id=system_id, component_id=component_id,
+        ground_systems=ground_systems, signing_state=signing_state, new_key=new_key, peer=peer, domain=domain,
+        namespace=namespace, can_interface=can_interface))
     for warning in getattr(transport, "warnings", []):
         click.echo(f"warning: {warning}", err=True)
     if phases is None:
         from hypergnc.demo import default_phases
 
         phases = default_phases(spec, allow_unvalidated, click.echo)
+    printer = EventPrinter(click.echo)  # the loop notes its events, a thread prints them: a stuck stdout stalls no loop
     daemon = Daemon(policy, transport, phases, DaemonCfg(rate_hz=rate_hz, stale_periods=stale_periods,
                                                          arm_on_start=arm, log_path=log_path,
                                                          foxglove_port=foxglove_port, foxglove_host=foxglove_host,
                                                          allow_unvalidated=allow_unvalidated),
-                    echo=click.echo)
+                    echo=printer.put)
     for warning in daemon.warnings:
         click.echo(f"warning: {warning}", err=True)
     click.echo(f"{policy.describe()}; link {transport.name}; {'armed' if arm else 'waiting for an arm command'}")
@@ -213,6 +208,7 @@ def run_cmd(bundle, can_interface, domain, namespace, mission_file, rate_hz,
         report = daemon.run(duration_s=duration)
     finally:
         transport.close()
+        printer.close()
     if report.get("log_path"):
         click.echo(f"flight log: {report['log_path']}")
     live = report.get("live_view")

@@ -64,7 +64,7 @@ def train(ctx, robot, method, task, num_envs, iterations, seed, device, run_dir,
     """
     from click.core import ParameterSource
 
-    from hypergnc.train.cli_train import run_train
+    from hypergnc.cli.train_run import run_train
 
     given = {name for name in ("robot", "method", "task", "num_envs", "seed", "config_file", "overrides",
                                "recipe_name")

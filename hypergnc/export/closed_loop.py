@@ -26,7 +26,7 @@ def _fly(spec, task: str, embedding, act, episodes: int, seed: int) -> dict:
     import torch
 
     from hypergnc.envs import MultiTaskEnv
-    from hypergnc.envs.multitask import env_cfg_from_spec, evaluation_cfg
+    from hypergnc.envs.config import env_cfg_from_spec, evaluation_cfg
 
     cfg = evaluation_cfg(env_cfg_from_spec(spec), task, episodes, seed,
                          embedding_override=tuple(float(x) for x in embedding))

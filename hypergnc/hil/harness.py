@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import collections
 import math
-import queue
 import threading
 import time
 from dataclasses import dataclass
@@ -25,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from hypergnc.errors import UserError
+from hypergnc.runtime.events import EventPrinter
 from hypergnc.runtime.mission import phase_result
 from hypergnc.tasks import PHASE_WINDOW_S, TASKS, hold_pose_phase
 
@@ -104,29 +104,6 @@ def _goal_error(mission, pos) -> float | None:
     return TASKS[mission.task].goal_error(mission, pos)
 
 
-class _EventPrinter:
-    """Hands the daemon's event lines to ``echo`` as they happen, from a thread of its own: a slow terminal or a full
-    pipe holds up the printing, never the daemon's loop (which notes the events) or the plant."""
-
-    def __init__(self, echo) -> None:
-        self._echo = echo
-        self._lines: queue.SimpleQueue = queue.SimpleQueue()
-        self._thread = threading.Thread(target=self._print, name="hgnc-events", daemon=True)
-        self._thread.start()
-
-    def put(self, line: str) -> None:
-        self._lines.put(line)
-
-    def _print(self) -> None:
-        while (line := self._lines.get()) is not None:
-            self._echo(f"  {line}")
-
-    def close(self) -> None:
-        """Print what is left, then stop (before the report is printed)."""
-        self._lines.put(None)
-        self._thread.join(timeout=5.0)
-
-
 def run_hil(bundle: str | Path, link: str = "mavlink", plant: str = "sim", phases_raw: list[dict] | None = None,
             faults: list[Fault] | None = None, seed: int = 0, time_scale: float = 1.0, key: bytes | None = None,
             randomize: bool = True, rate_hz: float | None = None, echo=print,
@@ -166,7 +143,7 @@ def run_hil(bundle: str | Path, link: str = "mavlink", plant: str = "sim", phase
     echo(f"hil: link {link}, plant {plant}, mission {' -> '.join(p.mission.task for p in daemon.phases)} "
          f"({total_s:.0f} s), time scale {time_scale:g}x, faults: {', '.join(f.text() for f in faults) or 'none'}")
     log_lines = []
-    printer = _EventPrinter(echo) if events else None
+    printer = EventPrinter(echo, prefix="  ") if events else None
 
     def _event(line: str) -> None:
         log_lines.append(line)

@@ -14,6 +14,17 @@ import importlib
 from dataclasses import dataclass
 from pathlib import Path
 
+from hypergnc.errors import UserError
+
+
+class LinkConfigError(UserError, ValueError):
+    """What the operator gave a link cannot be used: a key file, a URL or peer, a replay-state or counter file, an
+    option the link does not take. The message names it."""
+
+
+class LinkUnavailable(UserError, RuntimeError):
+    """A link cannot be opened here: its package is not installed, or the bus, socket or DDS domain refuses."""
+
 
 @dataclass(frozen=True)
 class LinkInfo:
@@ -122,8 +133,8 @@ def read_key(path: str | Path) -> bytes:
 
     path = Path(path)
     if not path.exists():
-        raise ValueError(f"signing key file {path} does not exist")
-    data = read_bounded(path, 4096, "signing key file")
+        raise LinkConfigError(f"signing key file {path} does not exist")
+    data = read_bounded(path, 4096, "signing key file", LinkConfigError)
     if len(data) == 32:
         return data
     text = data.decode(errors="replace").strip()
@@ -132,5 +143,5 @@ def read_key(path: str | Path) -> bytes:
     except ValueError:
         key = b""
     if len(key) != 32:
-        raise ValueError(f"{path}: a signing key is 32 bytes (raw) or 64 hex characters, got {len(data)} bytes")
+        raise LinkConfigError(f"{path}: a signing key is 32 bytes (raw) or 64 hex characters, got {len(data)} bytes")
     return key

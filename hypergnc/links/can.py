@@ -36,7 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hypergnc.links import Challenge
+from hypergnc.links import Challenge, LinkConfigError, LinkUnavailable
 from hypergnc.runtime.odometry import Odometry, to_state
 from hypergnc.runtime.transport import (
     ArmRequest,
@@ -376,7 +376,7 @@ class CommandCounter:
                 if type(value) is not int or not 0 <= value <= 0xFFFFFF:  # 1e999, true, "3" ...
                     raise ValueError(f"counter must be an integer in 0..{0xFFFFFF}, got {value!r}"[:80])
             except (ValueError, KeyError, TypeError, UnicodeDecodeError) as exc:
-                raise ValueError(f"command counter file {self.path} is unreadable ({exc})") from None
+                raise LinkConfigError(f"command counter file {self.path} is unreadable ({exc})") from None
             self.value = value
 
     def set(self, value: int) -> None:
@@ -453,7 +453,7 @@ def open_bus(channel: str = "hypergnc", interface: str = "virtual", **kwargs):
     try:
         import can
     except ImportError:
-        raise RuntimeError("the CAN link needs python-can (pip install hypergnc[hil])") from None
+        raise LinkUnavailable("the CAN link needs python-can (pip install hypergnc[flight])") from None
     try:
         if interface == "virtual":
             return can.Bus(channel=channel, interface="virtual", receive_own_messages=False, **kwargs)
@@ -464,7 +464,7 @@ def open_bus(channel: str = "hypergnc", interface: str = "virtual", **kwargs):
             hint = ("; this kernel has no SocketCAN or no such interface: bring it up first (ip link set can0 up "
                     "type can bitrate 1000000, or for a test bus: modprobe vcan; ip link add dev vcan0 type vcan; "
                     "ip link set vcan0 up), or use --can-interface virtual for the in-process bus")
-        raise RuntimeError(f"cannot open CAN bus {interface}:{channel} ({exc}){hint}") from None
+        raise LinkUnavailable(f"cannot open CAN bus {interface}:{channel} ({exc}){hint}") from None
 
 
 SEND_TIMEOUT_S = 0.005  # a full transmit queue must not block the loop (nor the watchdog behind the send lock)
@@ -514,7 +514,7 @@ class CanTransport(Transport):
         self.binary = binary
         self.ttl_ms = ttl_ms
         if key is not None and len(key) < 16:
-            raise ValueError(f"CAN command key: {len(key)} bytes is too short (use 32)")
+            raise LinkConfigError(f"CAN command key: {len(key)} bytes is too short (use 32)")
         self.key = key
         self.counter_floor = 0  # newest counter accepted in this run (the challenge bounds it in time)
         self.warnings: list[str] = []

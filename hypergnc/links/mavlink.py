@@ -45,6 +45,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hypergnc.links import LinkConfigError, LinkUnavailable
 from hypergnc.links.mavlink_endpoints import (  # noqa: F401 - BATCH_*: the link's figures, read by its tests
     BATCH_DATAGRAM_BYTES,
     BATCH_DATAGRAMS,
@@ -79,7 +80,7 @@ def _mavutil():
     try:
         from pymavlink import mavutil
     except ImportError:
-        raise RuntimeError("the MAVLink link needs pymavlink (pip install hypergnc[hil])") from None
+        raise LinkUnavailable("the MAVLink link needs pymavlink (pip install hypergnc[flight])") from None
     mavutil.set_dialect("common")
     return mavutil
 
@@ -90,7 +91,7 @@ def connect(url: str, source_system: int, source_component: int = 1):
         return mavutil.mavlink_connection(url, source_system=source_system, source_component=source_component,
                                           dialect="common", autoreconnect=True)
     except Exception as exc:  # noqa: BLE001 - pymavlink raises many kinds
-        raise RuntimeError(f"cannot open MAVLink link {url!r} ({exc})") from None
+        raise LinkUnavailable(f"cannot open MAVLink link {url!r} ({exc})") from None
 
 
 def _setup_signing(conn, key: bytes | None, allow_unsigned) -> None:
@@ -131,7 +132,7 @@ class MavlinkTransport(Transport):
             raise ValueError("SET_ACTUATOR_CONTROL_TARGET carries 8 controls")
         for what, v in (("system id", system_id), ("component id", component_id)):
             if not 1 <= int(v) <= 255:
-                raise ValueError(f"MAVLink {what} must be in 1..255, got {v}")
+                raise LinkConfigError(f"MAVLink {what} must be in 1..255, got {v}")
         mavutil = _mavutil()
         self.mavlink = mavutil.mavlink
         self.enums = mavutil.mavlink
@@ -147,7 +148,7 @@ class MavlinkTransport(Transport):
         udp = _parse_udp_url(url)
         fixed = parse_peer(peer) if peer else None
         if fixed is not None and udp is None:
-            raise ValueError("--peer is for UDP links (udpin:/udpout:)")
+            raise LinkConfigError("--peer is for UDP links (udpin:/udpout:)")
         self.signing = SigningState(signing_state_path, key, new_key) if key is not None else None
         self.endpoint: _UdpEndpoint | _StreamEndpoint = (
             _UdpEndpoint(*udp, peer=fixed) if udp else _StreamEndpoint(connect(url, system_id, 1)))
@@ -437,6 +438,8 @@ class MavlinkTransport(Transport):
                 raise ValueError(f"frame_id {msg.frame_id} / child_frame_id {msg.child_frame_id}: expected "
                                  f"MAV_FRAME_LOCAL_FRD ({MAV_FRAME_LOCAL_FRD}) / LOCAL_FRD or BODY_FRD, or "
                                  f"MAV_FRAME_LOCAL_NED ({MAV_FRAME_LOCAL_NED}) / LOCAL_NED or BODY_FRD")
+            if getattr(msg, "quality", 0) < 0:  # MAVLink: -1 = odometry has failed (0 unknown, 1-100 a quality)
+                raise ValueError(f"ODOMETRY quality {msg.quality}: the source says its odometry has failed")
             odom = Odometry(np.array([msg.x, msg.y, msg.z], dtype=np.float64), np.array(msg.q, dtype=np.float64),
                             np.array([msg.vx, msg.vy, msg.vz], dtype=np.float64),
                             np.array([msg.rollspeed, msg.pitchspeed, msg.yawspeed], dtype=np.float64), frame,

@@ -12,6 +12,8 @@ import time
 
 import numpy as np
 
+from hypergnc.links import LinkConfigError, LinkUnavailable
+
 
 def _parse_udp_url(url: str) -> tuple[str, str, int] | None:
     """(mode, host, port) for udpin:/udp:/udpout: URLs, else None."""
@@ -21,7 +23,7 @@ def _parse_udp_url(url: str) -> tuple[str, str, int] | None:
             try:
                 return mode, host or "0.0.0.0", int(port)
             except ValueError:
-                raise RuntimeError(f"MAVLink URL {url!r}: the port must be a number") from None
+                raise LinkConfigError(f"MAVLink URL {url!r}: the port must be a number") from None
     return None
 
 
@@ -121,7 +123,7 @@ def parse_peer(text: str) -> tuple[str, int]:
             raise ValueError
         return host, int(port)
     except ValueError:
-        raise ValueError(f"peer {text!r}: expected HOST:PORT") from None
+        raise LinkConfigError(f"peer {text!r}: expected HOST:PORT") from None
 
 
 class _UdpEndpoint:
@@ -158,7 +160,7 @@ class _UdpEndpoint:
                 self.peer = (host, port)
         except OSError as exc:
             self.sock.close()
-            raise RuntimeError(f"cannot open MAVLink UDP {mode} {host}:{port} ({exc})") from None
+            raise LinkUnavailable(f"cannot open MAVLink UDP {mode} {host}:{port} ({exc})") from None
         if peer is not None:
             self.peer = peer
         self.fixed_peer = mode == "out" or peer is not None

@@ -11,6 +11,8 @@ import os
 import time
 from pathlib import Path
 
+from hypergnc.links import LinkConfigError
+
 SIGNING_WINDOW = 6000 * 1000  # [10 µs] a new signing stream may be at most 1 minute behind our clock
 _SIGNING_EPOCH = 1420070400.0  # MAVLink 2 signing timestamps: 10 µs units since 2015-01-01 00:00 UTC
 
@@ -37,10 +39,10 @@ STATE_FILE_MAX_BYTES = 1 << 20  # a replay-state file larger than this is not ou
 
 
 def read_small_file(path: Path, what: str, max_bytes: int = STATE_FILE_MAX_BYTES) -> bytes:
-    """A small state file, read with a bound (``hypergnc.bundle.read_bounded``); ValueError naming it otherwise."""
+    """A small state file, read with a bound (``hypergnc.bundle.read_bounded``); LinkConfigError naming it otherwise."""
     from hypergnc.bundle import read_bounded
 
-    return read_bounded(path, max_bytes, what)
+    return read_bounded(path, max_bytes, what, LinkConfigError)
 
 
 def _stamp48(value, what: str) -> int:
@@ -117,7 +119,8 @@ class SigningState:
                 link, sysid, compid = (int(x) for x in str(k).split(":"))
                 streams[(link, sysid, compid)] = _stamp48(v, f"stream {k}")
         except (ValueError, TypeError, AttributeError, UnicodeDecodeError, RecursionError) as exc:
-            raise ValueError(f"replay state {self.path} is unreadable ({type(exc).__name__}: {exc})"[:300]) from None
+            why = f"replay state {self.path} is unreadable ({type(exc).__name__}: {exc})"
+            raise LinkConfigError(why[:300]) from None
         if not streams and not tx:
             return f"replay state {self.path} is empty"
         self.streams, self.tx_timestamp = streams, tx

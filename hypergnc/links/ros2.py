@@ -59,7 +59,7 @@ from typing import Any
 
 import numpy as np
 
-from hypergnc.links import Challenge
+from hypergnc.links import Challenge, LinkConfigError, LinkUnavailable
 from hypergnc.runtime.odometry import FRAME_NED, FRAME_WORLD, Odometry, to_state
 from hypergnc.runtime.transport import ArmRequest, MissionRequest, StampOrder, StateSample, Transport
 
@@ -88,7 +88,7 @@ def _dds():
         from cyclonedds.sub import DataReader
         from cyclonedds.topic import Topic
     except ImportError:
-        raise RuntimeError("the ROS 2 link needs cyclonedds (pip install hypergnc[ros2])") from None
+        raise LinkUnavailable("the ROS 2 link needs cyclonedds (pip install hypergnc[ros2])") from None
     return Policy, Qos, Domain, DomainParticipant, DataWriter, DataReader, Topic
 
 
@@ -103,11 +103,11 @@ def participant(domain: int, localhost: bool = False):
         try:
             _DOMAINS[domain] = Domain(domain, config=config)  # kept: the domain's config lives with it
         except Exception as exc:  # noqa: BLE001 - DDS errors come in several kinds
-            raise RuntimeError(f"cannot configure DDS domain {domain} ({exc})") from None
+            raise LinkUnavailable(f"cannot configure DDS domain {domain} ({exc})") from None
     try:
         return DomainParticipant(domain)
     except Exception as exc:  # noqa: BLE001 - DDS errors come in several kinds
-        raise RuntimeError(f"cannot join DDS domain {domain} ({exc})") from None
+        raise LinkUnavailable(f"cannot join DDS domain {domain} ({exc})") from None
 
 
 STAMPED_DEPTH = 256  # DDS history of a listener-read topic, and the samples one listener call takes
@@ -249,9 +249,9 @@ class Ros2Transport(Transport):
         self.namespace = namespace.strip("/") or "hypergnc"
         self.name = f"ros2 (domain {domain}, /{self.namespace}" + (", px4_msgs)" if px4 else ")")
         if key is not None and len(key) < 16:
-            raise ValueError(f"ROS 2 command key: {len(key)} bytes is too short (use 32)")
+            raise LinkConfigError(f"ROS 2 command key: {len(key)} bytes is too short (use 32)")
         if px4 and num_thrusters > PX4_NUM_CONTROLS:
-            raise ValueError(f"px4_msgs/ActuatorMotors carries {PX4_NUM_CONTROLS} motors, the robot has "
+            raise LinkConfigError(f"px4_msgs/ActuatorMotors carries {PX4_NUM_CONTROLS} motors, the robot has "
                              f"{num_thrusters}")
         self.key = key
         self.dp = participant(domain, localhost)

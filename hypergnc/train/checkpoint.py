@@ -92,7 +92,7 @@ class LoadedPolicy:
         from rsl_rl.utils import resolve_class, resolve_obs_groups
         from tensordict import TensorDict
 
-        from hypergnc.envs.multitask import build_spec
+        from hypergnc.envs.config import build_spec
         from hypergnc.robots import load_robot
         from hypergnc.spec import EMBEDDING_DIMS
         from hypergnc.train.config import load_yaml, rsl_rl_cfg
@@ -122,7 +122,7 @@ class LoadedPolicy:
     def make_env(self, task: str, episodes: int, seed: int, randomization=None, **kw):
         """The evaluation env of one task (``evaluation_cfg`` of the checkpoint's training env)."""
         from hypergnc.envs import MultiTaskEnv
-        from hypergnc.envs.multitask import evaluation_cfg
+        from hypergnc.envs.config import evaluation_cfg
 
         if randomization is not None:
             kw["randomization"] = randomization

@@ -364,7 +364,7 @@ class Runner:
         """The current actor on ``cfg.probe_tasks`` (default: the zero-shot tasks) as ``hypergnc eval`` flies them:
         ``cfg.probe_episodes`` episodes each, fixed seed (the same starts at every probe), deterministic actions.
         Fresh envs and a forked random state, so training draws nothing it would not draw without the probe."""
-        from hypergnc.envs.multitask import evaluation_cfg
+        from hypergnc.envs.config import evaluation_cfg
         from hypergnc.tasks import ZERO_SHOT_TASKS
         from hypergnc.train.evaluate import rollout
 

@@ -35,7 +35,7 @@ def _env_for_bundle(bundle: Path, task: str, episodes: int, seed: int, embedding
     import dataclasses
 
     from hypergnc.envs import MultiTaskEnv
-    from hypergnc.envs.multitask import env_cfg_from_spec, evaluation_cfg
+    from hypergnc.envs.config import env_cfg_from_spec, evaluation_cfg
     from hypergnc.runtime import Policy
 
     env_cfg = evaluation_cfg(env_cfg_from_spec(Policy.load(bundle).spec), task, episodes, seed,

@@ -137,3 +137,67 @@ def test_run_names_every_registered_link_when_none_or_two_are_given(queue_link):
         r = CliRunner().invoke(main, ["run", "--model", str(FP), *args])
         assert r.exit_code != 0
         assert all(info.option in r.output for info in LINKS.values()), r.output
+
+
+def test_a_links_user_errors_are_one_line_and_its_bugs_keep_their_traceback(queue_link, tmp_path, monkeypatch):
+    """The links' own errors are ``UserError``s (``LinkConfigError``: a key, URL, peer or state file the operator
+    gave; ``LinkUnavailable``: a bus or socket that will not open), which the CLI prints as one line; anything else a
+    link raises is a fault in the code and keeps its traceback (the CLI used to turn every ValueError and
+    RuntimeError of a link's opener into one line)."""
+    from hypergnc.cli import main
+    from hypergnc.errors import UserError
+    from hypergnc.links import LinkConfigError, LinkUnavailable
+
+    assert issubclass(LinkConfigError, UserError) and issubclass(LinkConfigError, ValueError)
+    assert issubclass(LinkUnavailable, UserError) and issubclass(LinkUnavailable, RuntimeError)
+    cases = [(["--mavlink", "udpin:127.0.0.1:nope"], "the port must be a number"),
+             (["--mavlink", "udpin:127.0.0.1:0", "--key", str(tmp_path / "missing.key")], "does not exist"),
+             (["--mavlink", "serial:/dev/null", "--peer", "127.0.0.1:1"], "--peer is for UDP links")]
+    for args, message in cases:
+        r = CliRunner().invoke(main, ["run", "--model", str(FP), *args, "--duration", "0.1"])
+        assert r.exit_code == 1 and message in r.output and "Traceback" not in r.output, (args, r.output)
+        assert isinstance(r.exception, SystemExit), (args, r.exception)
+
+    (tmp_path / "short.key").write_bytes(b"x" * 5)
+    r = CliRunner().invoke(main, ["hil", "--link", "mavlink", "--key", str(tmp_path / "short.key")])
+    assert r.exit_code == 1 and "a signing key is 32 bytes" in r.output, r.output
+
+    def broken(spec, target, options):
+        raise RuntimeError("a bug in the link")
+
+    monkeypatch.setattr(queue_link, "open_transport", broken)
+    r = CliRunner().invoke(main, ["run", "--model", str(FP), "--queue", "a", "--duration", "0.1"])
+    assert isinstance(r.exception, RuntimeError) and "a bug in the link" in str(r.exception), r.output
+
+
+def test_run_prints_its_events_off_the_loop_so_a_stuck_stdout_stalls_no_cycle(queue_link, tmp_path, monkeypatch):
+    """`hypergnc run`'s event lines are printed by a thread of their own: with a terminal that takes 0.8 s per event
+    line (a full pipe, a stopped pager) the loop's cycles still take milliseconds (judged from the daemon's own work
+    timestamps), and every event is still printed, in order, before the final report."""
+    import time as _time
+
+    import click
+
+    import hypergnc.cli.flight as flight
+    from hypergnc.cli import main
+
+    printed, echo = [], click.echo
+
+    def stuck_echo(message=None, **kw):
+        if str(message).startswith("[") and "s]" in str(message):  # an event line: "[    0.0 s] armed"
+            _time.sleep(0.8)
+        printed.append(str(message))
+        return echo(message, **kw)
+
+    monkeypatch.setattr(flight.click, "echo", stuck_echo)
+    out = tmp_path / "run.json"
+    r = CliRunner().invoke(main, ["run", "--model", str(FP), "--queue", "q", "--arm", "--duration", "1.5",
+                                  "--json", str(out)])
+    assert r.exit_code == 0, r.output
+    report = json.loads(out.read_text())
+    events = [e["event"] for e in report["events"]]
+    assert events, "the run noted events (else this test shows nothing)"
+    assert report["work_us"]["max"] < 400e3, report["work_us"]  # old code: the echo inside a cycle, >= 0.8 s
+    lines = [p for p in printed if p.startswith("[")]
+    assert [line.split("] ", 1)[1] for line in lines] == events
+    assert printed.index(lines[-1]) < next(i for i, p in enumerate(printed) if p.startswith("stopped after"))

@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from hypergnc.envs import EnvCfg, MultiTaskEnv
-from hypergnc.envs.multitask import build_spec, env_cfg_from_spec, evaluation_cfg
+from hypergnc.envs.config import build_spec, env_cfg_from_spec, evaluation_cfg
 from hypergnc.sim import SimCfg
 from hypergnc.tasks import TASKS, TRAINING_TASKS
 

@@ -185,7 +185,7 @@ def test_evaluation_draws_the_protocols_goal_count_whatever_the_spec_says():
     spec keeps its 6-10."""
     import dataclasses
 
-    from hypergnc.envs.multitask import build_spec, env_cfg_from_spec, evaluation_cfg
+    from hypergnc.envs.config import build_spec, env_cfg_from_spec, evaluation_cfg
 
     old = TASKS["inspection"].cfg_cls(num_goals=(6, 10))
     spec = build_spec(EnvCfg(robot="intball2", tasks=tuple(TRAINING_TASKS), task_cfgs={"inspection": old}))
@@ -436,7 +436,7 @@ def test_embedding_train_ranges_set_one_dimension_of_one_task():
 
 @pytest.mark.parametrize("robot", ROBOTS)
 def test_observation_decoy_shows_a_random_attitude_goal_the_reward_ignores(robot):
-    from hypergnc.envs.multitask import evaluation_cfg
+    from hypergnc.envs.config import evaluation_cfg
 
     kw = dict(robot=robot, tasks=("navigation_obstacles",), envs_per_task=64, seed=5)
     plain = MultiTaskEnv(EnvCfg(**kw))
@@ -488,7 +488,7 @@ def test_observation_decoy_shows_a_random_attitude_goal_the_reward_ignores(robot
 
 @pytest.mark.parametrize("robot", ROBOTS)
 def test_obstacle_free_episodes_show_the_empty_obstacle_slot_in_a_share_of_episodes(robot):
-    from hypergnc.envs.multitask import evaluation_cfg
+    from hypergnc.envs.config import evaluation_cfg
 
     kw = dict(robot=robot, tasks=("navigation_obstacles",), envs_per_task=512, seed=4)
     env = MultiTaskEnv(EnvCfg(**kw, augment=AugmentCfg(obstacle_free_episodes=("navigation_obstacles:0.25",))))

@@ -102,7 +102,7 @@ OPTION_FILE = '''"""A training-only option in one file: its field in the section
 from dataclasses import dataclass, field
 
 import hypergnc.envs.augment as augment
-import hypergnc.envs.multitask as multitask
+import hypergnc.envs.config as envs_config
 
 
 @dataclass
@@ -122,7 +122,7 @@ class Augmentations(augment.Augmentations):
 
 
 @dataclass
-class EnvCfg(multitask.EnvCfg):
+class EnvCfg(envs_config.EnvCfg):
     augment: AugmentCfg = field(default_factory=AugmentCfg)
 '''
 

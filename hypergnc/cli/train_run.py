@@ -1,4 +1,5 @@
-"""Implementation of ``hypergnc train`` (kept apart from cli.py so that --help never imports torch)."""
+"""Implementation of ``hypergnc train``: kept apart from ``cli/train.py`` (the command and its options) so that
+``--help`` never imports torch."""
 
 from __future__ import annotations
 
