@@ -113,6 +113,23 @@ def participant(domain: int, localhost: bool = False):
 STAMPED_DEPTH = 256  # DDS history of a listener-read topic, and the samples one listener call takes
 
 
+def take_each(reader, n: int) -> tuple[list, int]:
+    """(samples, how many were undecodable) of up to ``n`` samples taken from ``reader``, each decoded on its own.
+    cyclonedds decodes a batch after taking it, so one undecodable sample (a stranger's invalid UTF-8 in a string)
+    raised for the whole batch and the operator's DISARM taken with it was lost; now only that sample is."""
+    out, bad = [], 0
+    for _ in range(n):
+        try:
+            got = reader.take(N=1)
+        except Exception:  # noqa: BLE001 - an undecodable sample: taken, dropped, counted
+            bad += 1
+            continue
+        if not got:
+            break
+        out += got
+    return out, bad
+
+
 class Endpoints:
     """The topics of one side of the link (``inbound``: what it reads) on a participant."""
 
@@ -151,15 +168,10 @@ class Endpoints:
 
         def on_data(reader) -> None:
             t = time.monotonic()
-            try:
-                samples = list(reader.take(N=STAMPED_DEPTH))
-            except Exception:  # noqa: BLE001 - an undecodable sample: nothing to fly
-                return
+            samples, dropped = take_each(reader, STAMPED_DEPTH)
             if keep is not None:
                 kept = [s for s in samples if keep(s)]
-                dropped, samples = len(samples) - len(kept), kept
-            else:
-                dropped = 0
+                dropped, samples = dropped + len(samples) - len(kept), kept
             with self._lock:
                 self.arrived[name].extend((t, s) for s in samples)
                 self.dropped[name] += dropped
@@ -173,10 +185,7 @@ class Endpoints:
         return n
 
     def take(self, name: str, n: int = 32) -> list:
-        try:
-            return list(self.readers[name].take(N=n))
-        except Exception:  # noqa: BLE001 - an undecodable sample: nothing to fly
-            return []
+        return take_each(self.readers[name], n)[0]
 
     def take_stamped(self, name: str) -> list[tuple[float, Any]]:
         """(reception time, sample) of every sample of a stamped topic since the last call, oldest first."""
@@ -316,6 +325,8 @@ class Ros2Transport(Transport):
         if sample_us <= 0 or published_us < sample_us:
             raise ValueError(f"VehicleOdometry timestamp_sample {sample_us} us / timestamp {published_us} us: a "
                              "sample needs a time, before it was published")
+        if msg.quality < 0:  # as MAVLink ODOMETRY's, which PX4 copies into it: -1 = odometry has failed
+            raise ValueError(f"VehicleOdometry quality {msg.quality}: the estimator says its odometry has failed")
         odom = Odometry(np.array(msg.position, dtype=np.float64), np.array(msg.q, dtype=np.float64),
                         np.array(msg.velocity, dtype=np.float64), np.array(msg.angular_velocity, dtype=np.float64),
                         FRAME_NED, vel_in_body=msg.velocity_frame == m.VELOCITY_FRAME_BODY_FRD)

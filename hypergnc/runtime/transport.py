@@ -61,8 +61,9 @@ class StampOrder:
 
     A stamp not newer than the newest accepted is dropped, unless no state was accepted for ``resync_s`` (a
     forged future stamp holds the real stream out for that long at most) or the stamp jumped back by more than
-    ``restart_jump`` (a restarted source). ``modulo``: a wrapping sequence number (CAN's 8-bit seq), newer when
-    1 .. modulo/2 - 1 ahead.
+    ``restart_jump`` (a restarted source). The newest accepted stamp itself never resyncs: it is the same sample
+    again (a source whose stamp froze, a duplicate or a replay), and it was flown every ``resync_s`` as fresh.
+    ``modulo``: a wrapping sequence number (CAN's 8-bit seq), newer when 1 .. modulo/2 - 1 ahead.
     """
 
     def __init__(self, resync_s: float = 1.0, restart_jump: float | None = None, modulo: int | None = None) -> None:
@@ -75,7 +76,7 @@ class StampOrder:
     def newer(self, stamp, t_rx: float) -> bool:
         """True (and remembered) if the state stamped ``stamp`` that arrived at ``t_rx`` may be flown."""
         last = self.last
-        if last is not None and t_rx - self.last_rx < self.resync_s:
+        if last is not None and (t_rx - self.last_rx < self.resync_s or (stamp == last and not self.modulo)):
             if self.modulo:
                 ahead = (stamp - last) % self.modulo
                 if ahead == 0 or ahead >= self.modulo // 2:

@@ -14,7 +14,7 @@ import time
 
 import numpy as np
 import pytest
-from conftest import DOCK
+from conftest import DOCK, FP
 
 from hypergnc.hil.fuzz import encode
 from hypergnc.hil.rig import free_udp_port
@@ -822,3 +822,153 @@ def test_a_packed_datagram_of_other_messages_does_not_hide_the_command_behind_th
         assert _cycle_until(d, lambda: not d.armed), "the DISARM behind the packed HEARTBEATs must act"
     finally:
         ground.close()
+
+
+# ---------------------------------------------------------------------------------------------- px4/NED outside review
+# An outside attack on the px4 link (`run --px4`) and MAVLink NED odometry, from another process on loopback DDS.
+_UNDECODABLE_SENDER = r"""
+import sys, time
+from cyclonedds._clayer import ddspy_write
+from hypergnc.links import ros2_msgs as m
+from hypergnc.links.ros2 import Endpoints, command_text, decode_challenge, participant
+domain, ns, key = int(sys.argv[1]), sys.argv[2], bytes.fromhex(sys.argv[3])
+io = Endpoints(participant(domain, True), ns, reads={"challenge": m.String}, writes={"command": m.String})
+nonce, t0 = None, time.monotonic()
+while nonce is None and time.monotonic() - t0 < 20:
+    for s in io.take("challenge", 100):
+        nonce = decode_challenge(key, s.data)
+    time.sleep(0.02)
+time.sleep(1.0)  # the command writer matched
+w = io.writers["command"]
+junk = b"\x00\x01\x00\x00\x08\x00\x00\x00\xff\xfe\xfd\xfc\xfb\xfa\xf9\x00"  # a String of invalid UTF-8
+for _ in range(100):
+    ddspy_write(w._ref, junk)
+w.write(m.String(command_text(key, 1, nonce, "disarm")))
+for _ in range(100):
+    ddspy_write(w._ref, junk)
+print("queued", flush=True)
+sys.stdin.readline()  # the listener is back
+ddspy_write(w._ref, junk)
+time.sleep(0.5)
+print("sent")
+"""
+
+
+def test_px4_an_undecodable_command_sample_does_not_take_the_disarm_with_it():
+    """Another process wrote /NS/command samples the reader cannot decode (a String of invalid UTF-8 in a valid
+    CDR frame) around the operator's authenticated DISARM. cyclonedds decodes a batch after taking it, so one bad
+    sample raised for the whole batch and the DISARM taken with it was lost (from another process, with the loop
+    busy in Python: 7 of 20 DISARMs). Here the listener is held back while the samples arrive (it fell behind) so
+    they are taken as one batch. Each sample is now decoded on its own; the junk is counted."""
+    pytest.importorskip("cyclonedds")
+    import uuid
+
+    from hypergnc.links.ros2 import Ros2Transport
+    from hypergnc.runtime.transport import ArmRequest
+
+    key = os.urandom(32)
+    domain, ns = 100 + uuid.uuid4().int % 100, f"x4_{uuid.uuid4().hex[:8]}"
+    tr = Ros2Transport(3, 8, domain, ns, localhost=True, key=key, px4=True, px4_namespace=f"px4_{ns}")
+    reader = tr.io.readers["command"]
+    listener = reader.get_listener()
+    reader.set_listener(None)  # the listener behind: what arrives waits in the reader
+    sender = subprocess.Popen([sys.executable, "-c", _UNDECODABLE_SENDER, str(domain), ns, key.hex()],
+                              stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    events = []
+    try:
+        t0 = time.monotonic()
+        threading.Thread(target=lambda: events.append(sender.stdout.readline()), daemon=True).start()
+        while not events and time.monotonic() - t0 < 30:
+            tr.poll()  # publishes the challenge the sender waits for
+            time.sleep(0.05)
+        line = events.pop() if events else ""
+        assert line.startswith("queued"), line
+        time.sleep(0.5)
+        reader.set_listener(listener)
+        sender.stdin.write("go\n")
+        sender.stdin.flush()
+        out = sender.communicate(timeout=20)[0]
+        time.sleep(0.2)
+        events = tr.poll()
+    finally:
+        if sender.poll() is None:
+            sender.kill()
+        tr.close()
+    assert "sent" in out, out
+    assert any(isinstance(e, ArmRequest) and not e.arm for e in events), "the DISARM was lost with the junk"
+    assert tr.counters["commands_rejected"] >= 200
+
+
+def _ned_odometry(time_usec, quality):
+    from hypergnc.links.mavlink import MAV_FRAME_LOCAL_NED
+
+    return encode(lambda m: m.odometry_send(int(time_usec), MAV_FRAME_LOCAL_NED, MAV_FRAME_LOCAL_NED, 0.6, -1.4, 0.0,
+                                            [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, [float("nan")] * 21,
+                                            [float("nan")] * 21, 0, 0, quality), sysid=2, compid=1)
+
+
+def test_odometry_whose_source_says_it_has_failed_is_not_flown(udp):
+    """MAVLink ODOMETRY's quality -1 means "odometry has failed" (a VIO camera that lost track sends it with its last
+    pose); the daemon flew it as any other state, from a plant on UDP loopback. It is now refused and counted; the
+    same packet with quality 100, or 0 (unknown, what a sender without the field gives), is flown."""
+    d, tr, port = udp(arm=True)
+    peer = Peer(port)
+    try:
+        peer.send(_ned_odometry(1000, 100))
+        assert _cycle_until(d, lambda: d.counters["states"] == 1), "control: a good NED state is flown"
+        assert _thrust(peer.received()), "control: the good state is flown"
+        peer.send(_ned_odometry(2000, -1))
+        assert _cycle_until(d, lambda: tr.counters["frames_rejected"] == 1), "the failed odometry was taken"
+        assert d.counters["states"] == 1 and "failed" in tr.last_error
+        peer.send(_ned_odometry(3000, 0))
+        assert _cycle_until(d, lambda: d.counters["states"] == 2)
+    finally:
+        peer.close()
+
+
+def test_px4_vehicle_odometry_whose_estimator_says_it_has_failed_is_not_flown():
+    """px4_msgs/VehicleOdometry carries MAVLink's quality (PX4 copies ODOMETRY's into it): -1 is a failed estimate,
+    refused over DDS as on MAVLink; the same sample with quality 0 is flown."""
+    pytest.importorskip("cyclonedds")
+    from hypergnc.hil.rig import px4_pair
+    from hypergnc.runtime import Policy
+    from hypergnc.runtime.transport import StateSample
+
+    tr, plant = px4_pair(Policy.load(FP).spec)
+    try:
+        got = []
+        for quality in (-1, 0):
+            t0 = time.monotonic()
+            seen = tr.counters["frames_rejected"] + tr.counters["states"]
+            while tr.counters["frames_rejected"] + tr.counters["states"] == seen and time.monotonic() - t0 < 5:
+                plant.send_vehicle_odometry([0.1, 0.2, 0.0], [1.0, 0, 0, 0], [0, 0, 0], [0, 0, 0], quality=quality)
+                time.sleep(0.05)
+                got += [e for e in tr.poll() if isinstance(e, StateSample)]
+            if quality < 0:
+                assert not got and tr.counters["frames_rejected"] >= 1 and "failed" in tr.last_error, tr.last_error
+        assert got, "control: quality 0 is flown"
+    finally:
+        tr.close()
+        plant.close()
+
+
+def test_a_frozen_stamp_is_not_flown_again_after_the_resync_time(udp):
+    """A source whose stamp froze (PX4's timestamp_sample stuck at 2^64 - 1, a duplicated or replayed last sample)
+    sent the same stamp again and again: dropped as not newer, but after 1 s without an accepted state "any stamp
+    resyncs" took it again, and the daemon flew it as fresh for three periods of every second. The newest accepted
+    stamp itself never resyncs now; another stamp (here an older one, a restarted source) still does."""
+    d, tr, port = udp(arm=True)
+    peer = Peer(port)
+    frozen = 2 ** 64 - 1
+    try:
+        peer.send(_ned_odometry(frozen, 100))
+        assert _cycle_until(d, lambda: d.counters["states"] == 1), "control: the first sample is flown"
+        time.sleep(1.2)  # past the 1 s resync time
+        peer.send(_ned_odometry(frozen, 100))
+        assert _cycle_until(d, lambda: tr.counters["old_states_dropped"] == 1), "the same sample was taken again"
+        assert d.counters["states"] == 1
+        time.sleep(1.2)
+        peer.send(_ned_odometry(5000, 100))
+        assert _cycle_until(d, lambda: d.counters["states"] == 2), "control: another stamp resyncs"
+    finally:
+        peer.close()
