@@ -29,8 +29,10 @@ mcu-tools:
 	fi
 
 # The type check first: a type error in the flight tier fails the test target (CI runs it, .ci/run) in seconds.
+# Two pytest-xdist workers, one torch thread each (tests/conftest.py): TEST_WORKERS=1 runs the suite in one process.
+TEST_WORKERS ?= 2
 test: setup mcu-tools typecheck
-	HYPERGNC_REQUIRE_ALL=1 $(BIN)/python -m pytest -q
+	HYPERGNC_REQUIRE_ALL=1 $(BIN)/python -m pytest -q -n $(TEST_WORKERS)
 
 # mypy over the flight tier (runtime/, links/, bundle.py, spec.py; [tool.mypy] in pyproject.toml)
 typecheck: setup
@@ -39,7 +41,7 @@ typecheck: setup
 # The tests that neither train, compile, export nor fly long real-time missions (tests/conftest.py marks the rest
 # slow): the flight runtime, links, CLI, spec, architecture, deployment; the type check too.
 test-quick: setup typecheck
-	HYPERGNC_REQUIRE_ALL=1 $(BIN)/python -m pytest -q -m "not slow"
+	HYPERGNC_REQUIRE_ALL=1 $(BIN)/python -m pytest -q -n $(TEST_WORKERS) -m "not slow"
 
 demo: setup
 	$(BIN)/hypergnc hil --allow-unvalidated

@@ -9,7 +9,10 @@ import numpy as np
 import pytest
 import torch
 
-torch.set_num_threads(int(os.environ.get("HYPERGNC_TEST_THREADS", "2")))
+# One torch thread per pytest-xdist worker (`make test` runs two): the suite's tensors are small, and two threads
+# per worker on two cores wait on each other (an eval of 3 episodes took 256 s beside a training, 53 s on one thread).
+THREADS = os.environ.get("HYPERGNC_TEST_THREADS") or ("1" if os.environ.get("PYTEST_XDIST_WORKER") else "2")
+torch.set_num_threads(int(THREADS))
 
 STRICT = os.environ.get("HYPERGNC_REQUIRE_ALL") == "1"
 """Set by `make test` (and so by CI): what `make setup` installs must be importable and a C compiler must be there —
@@ -36,13 +39,23 @@ SLOW_TESTS = ("test_cli.py::test_bench_train_times_methods_against_the_bare_refe
               "test_architecture.py::test_a_new_task_is_one_description")
 
 
+# The tests that fly the daemon's loop, a link or the HIL rig on the wall clock (marked realtime): what
+# `benchmarks/steadiness.py` runs again and again under CPU hogs. They judge real-time behaviour from timestamps and
+# rates (a cycle's work time, a command's arrival), never from counts a stall can shave.
+REALTIME_FILES = ("hil/test_harness.py", "links/", "runtime/test_daemon.py", "runtime/test_daemon_files.py",
+                  "runtime/test_liveview.py", "runtime/test_flightlog.py")
+REALTIME_TESTS = ("twin/test_twin.py::test_twin_plant_in_the_hil_harness",)
+
+
 def pytest_collection_modifyitems(config, items):
-    slow = pytest.mark.slow
+    slow, realtime = pytest.mark.slow, pytest.mark.realtime
     for item in items:
         rel = Path(str(item.fspath)).resolve().relative_to(Path(__file__).resolve().parent).as_posix()
         node = f"{rel}::{item.name}"
         if rel.startswith(SLOW_FILES) or node.startswith(SLOW_TESTS):
             item.add_marker(slow)
+        if rel.startswith(REALTIME_FILES) or node.startswith(REALTIME_TESTS):
+            item.add_marker(realtime)
     if torch.cuda.is_available():
         return
     skip = pytest.mark.skip(reason="needs a CUDA device")

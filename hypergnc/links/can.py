@@ -453,7 +453,7 @@ def open_bus(channel: str = "hypergnc", interface: str = "virtual", **kwargs):
     try:
         import can
     except ImportError:
-        raise LinkUnavailable("the CAN link needs python-can (pip install hypergnc[flight])") from None
+        raise LinkUnavailable("the CAN link needs python-can (pip install hypergnc[hil])") from None
     try:
         if interface == "virtual":
             return can.Bus(channel=channel, interface="virtual", receive_own_messages=False, **kwargs)

@@ -80,7 +80,7 @@ def _mavutil():
     try:
         from pymavlink import mavutil
     except ImportError:
-        raise LinkUnavailable("the MAVLink link needs pymavlink (pip install hypergnc[flight])") from None
+        raise LinkUnavailable("the MAVLink link needs pymavlink (pip install hypergnc[hil])") from None
     mavutil.set_dialect("common")
     return mavutil
 
