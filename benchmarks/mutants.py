@@ -379,6 +379,36 @@ MUTANTS = {
         "            cfg.env.task_cfgs = {}",
         ["tests/test_cli.py::test_resume_and_init_keep_the_task_parameters_the_checkpoint_trained_with"],
         "a resumed run takes today's task defaults: a run trained before a default changed cannot be resumed"),
+    "dds_batch_take": (
+        "hypergnc/links/ros2.py",
+        "            got = reader.take(N=1)",
+        "            got = reader.take(N=n)",
+        ["tests/links/test_link_attacks.py::test_px4_an_undecodable_command_sample_does_not_take_the_disarm_with_it"],
+        "DDS samples taken as one batch again: one undecodable sample takes the operator's DISARM with it"),
+    "failed_odometry_flown": (
+        "hypergnc/links/mavlink.py",
+        '            if getattr(msg, "quality", 0) < 0:',
+        '            if getattr(msg, "quality", 0) < -1:',
+        ["tests/links/test_link_attacks.py::test_odometry_whose_source_says_it_has_failed_is_not_flown"],
+        "MAVLink ODOMETRY whose quality says the odometry has failed (-1) is flown"),
+    "px4_failed_odometry_flown": (
+        "hypergnc/links/ros2.py",
+        "        if msg.quality < 0:",
+        "        if msg.quality < -1:",
+        ["tests/links/test_link_attacks.py::test_px4_vehicle_odometry_whose_estimator_says_it_has_failed_is_not_flown"],
+        "px4_msgs VehicleOdometry whose quality says the estimator has failed (-1) is flown"),
+    "frozen_stamp_resyncs": (
+        "hypergnc/runtime/transport.py",
+        "(t_rx - self.last_rx < self.resync_s or (stamp == last and not self.modulo))",
+        "(t_rx - self.last_rx < self.resync_s)",
+        ["tests/links/test_link_attacks.py::test_a_frozen_stamp_is_not_flown_again_after_the_resync_time"],
+        "a frozen stamp (the same sample again) is taken as fresh after every resync time"),
+    "run_events_on_the_loop": (
+        "hypergnc/cli/flight.py",
+        "                    echo=printer.put)",
+        "                    echo=click.echo)",
+        ["tests/links/test_registry.py::test_run_prints_its_events_off_the_loop_so_a_stuck_stdout_stalls_no_cycle"],
+        "`run` prints its events on the loop thread: a stuck stdout holds a control cycle"),
 }
 
 
