@@ -116,6 +116,8 @@ def plot_cmd(log, out_dir) -> None:
               show_default=True)
 @click.option("--domain", type=click.IntRange(0, 232), default=0, show_default=True, help="ROS 2 / DDS domain id.")
 @click.option("--namespace", default="hypergnc", show_default=True, help="ROS 2 topic namespace NS.")
+@click.option("--px4-namespace", default="", help="--px4: PX4's multi-vehicle namespace (its uXRCE-DDS client's, "
+                                                  "e.g. px4_1 for /px4_1/fmu/out/vehicle_odometry); none by default.")
 @click.option("--mission", "mission_file", type=click.Path(dir_okay=False), help="Mission file (JSON/YAML phases).")
 @click.option("--rate", "rate_hz", type=click.FloatRange(min=0.5, max=100), help="Loop rate [Hz] (default: spec).")
 @click.option("--stale-periods", type=click.FloatRange(min=1), default=3.0, show_default=True,
@@ -153,7 +155,7 @@ def plot_cmd(log, out_dir) -> None:
                    "overwritten) or a CSV (appended).")
 @foxglove_options
 @json_option("the final report")
-def run_cmd(bundle, can_interface, domain, namespace, mission_file, rate_hz,
+def run_cmd(bundle, can_interface, domain, namespace, px4_namespace, mission_file, rate_hz,
             stale_periods, key_file, system_id, component_id, ground_systems, sign_state, signing_state, new_key,
             peer, bundle_key, arm, allow_unvalidated, duration, log_path, foxglove_port, foxglove_host,
             json_path, **links) -> None:
@@ -181,7 +183,7 @@ def run_cmd(bundle, can_interface, domain, namespace, mission_file, rate_hz,
     transport = link.open(spec, target, dict(
         key_file=key_file, sign_state=sign_state, system_id=system_id, component_id=component_id,
         ground_systems=ground_systems, signing_state=signing_state, new_key=new_key, peer=peer, domain=domain,
-        namespace=namespace, can_interface=can_interface))
+        namespace=namespace, px4_namespace=px4_namespace, can_interface=can_interface))
     for warning in getattr(transport, "warnings", []):
         click.echo(f"warning: {warning}", err=True)
     if phases is None:

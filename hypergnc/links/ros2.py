@@ -52,6 +52,7 @@ import hashlib
 import hmac
 import math
 import os
+import re
 import threading
 import time
 from collections.abc import Callable
@@ -500,9 +501,13 @@ def open_transport(spec, _flag, options: dict, px4: bool = False) -> Ros2Transpo
     from hypergnc.links import read_key
 
     key_file = options.get("key_file")
+    px4_namespace = options.get("px4_namespace") or ""
+    if px4_namespace and not (px4 and re.fullmatch(r"/?[A-Za-z][A-Za-z0-9_]*/?", px4_namespace)):
+        raise LinkConfigError(f"--px4-namespace {px4_namespace!r}: " + (
+            "a ROS 2 name (a letter, then letters, digits and _), such as px4_1" if px4 else "is for --px4 only"))
     return Ros2Transport(spec.dof, spec.action.num_thrusters, options.get("domain", 0),
                          options.get("namespace", "hypergnc"), key=read_key(key_file) if key_file else None,
-                         px4=px4, clock_synced=not px4)
+                         px4=px4, clock_synced=not px4, px4_namespace=px4_namespace)
 
 
 def open_px4(spec, flag, options: dict) -> Ros2Transport:

@@ -308,3 +308,32 @@ def test_px4_a_sample_published_late_makes_the_daemon_go_safe():
     finally:
         transport.close()
         plant.close()
+
+
+def test_run_px4_namespace_puts_the_px4_topics_under_the_vehicles_prefix():
+    """`hypergnc run --px4 --px4-namespace px4_1` reads /px4_1/fmu/out/vehicle_odometry and writes
+    /px4_1/fmu/in/actuator_motors (PX4's multi-vehicle names); a name ROS 2 would refuse, or the option without
+    --px4, is a one-line user error."""
+    from click.testing import CliRunner
+
+    from hypergnc.cli import main
+    from hypergnc.links import LinkConfigError
+    from hypergnc.links.ros2 import open_px4, open_transport
+    from hypergnc.runtime import Policy
+
+    spec = Policy.load(FP).spec
+    for prefix, expected in (("px4_1", "rt/px4_1/fmu/"), ("/px4_2/", "rt/px4_2/fmu/"), ("", "rt/fmu/")):
+        t = open_px4(spec, True, {"domain": 171, "namespace": "hgnc_ns", "px4_namespace": prefix})
+        try:
+            assert t.io.readers["odom"].topic.name == expected + "out/vehicle_odometry"
+            assert t.io.writers["thrusters"].topic.name == expected + "in/actuator_motors"
+        finally:
+            t.close()
+    for bad in ("1px4", "px4-1", "a/b"):
+        with pytest.raises(LinkConfigError, match="a ROS 2 name"):
+            open_px4(spec, True, {"domain": 171, "px4_namespace": bad})
+    with pytest.raises(LinkConfigError, match="for --px4 only"):
+        open_transport(spec, True, {"domain": 171, "px4_namespace": "px4_1"})
+    r = CliRunner().invoke(main, ["run", "--model", str(FP), "--px4", "--px4-namespace", "px4-1", "--domain", "171"])
+    assert r.exit_code == 1 and "a ROS 2 name" in r.output and "Traceback" not in r.output, r.output
+    assert "--px4-namespace" in CliRunner().invoke(main, ["run", "--help"]).output
