@@ -153,7 +153,8 @@ class CanPlantLink:
     def arm(self) -> None:
         self.send_ground(encode_command(CMD_ARM))
 
-    def send_plant_state(self, state, quat, corrupt: bool = False) -> None:
+    def send_plant_state(self, state, quat, corrupt: bool = False, t_measured: float | None = None) -> None:
+        # CAN state frames carry a sequence number, no time: a delayed state cannot show its age (t_measured unused)
         pos, _, vel, rate = state
         if len(pos) == 2:  # the platform on the 6-DOF frames: z = 0, rates about z
             pos, vel, rate = np.concatenate((pos, [0.0])), np.concatenate((vel, [0.0])), np.array([0.0, 0.0, rate[0]])

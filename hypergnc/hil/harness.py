@@ -193,11 +193,11 @@ def run_hil(bundle: str | Path, link: str = "mavlink", plant: str = "sim", phase
             delay = max([f.arg or 1.0 for f in active if f.kind == "delay"], default=0.0)
             if not down:
                 quat = robot_plant.quat()
-                if delay > 0 or delayed:
-                    delayed.append((t + delay, state, quat, corrupt))
+                if delay > 0 or delayed:  # sent late with the time it was measured (where the link carries one)
+                    delayed.append((t + delay, state, quat, corrupt, time.monotonic()))
                     while delayed and delayed[0][0] <= t:
-                        _, s_, q_, c_ = delayed.popleft()
-                        lk.send_plant_state(s_, q_, c_)
+                        _, s_, q_, c_, t_meas = delayed.popleft()
+                        lk.send_plant_state(s_, q_, c_, t_measured=t_meas)
                         states_sent += 1
                 else:
                     lk.send_plant_state(state, quat, corrupt)

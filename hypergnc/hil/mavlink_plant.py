@@ -109,9 +109,10 @@ class MavlinkPlantLink:
     def arm(self) -> None:
         self.send_command_long(CMD_ARM_DISARM, 1.0)
 
-    def send_plant_state(self, state, quat, corrupt: bool = False) -> None:
+    def send_plant_state(self, state, quat, corrupt: bool = False, t_measured: float | None = None) -> None:
         pos, _, vel, rate = state
-        self.send_state(int(time.monotonic() * 1e6), pos, quat, vel, rate, corrupt=corrupt)
+        stamp = time.monotonic() if t_measured is None else t_measured  # a delayed state keeps its measurement time
+        self.send_state(int(stamp * 1e6), pos, quat, vel, rate, corrupt=corrupt)
 
     def advance(self, now_s: float) -> None:
         self.poll(now_s)

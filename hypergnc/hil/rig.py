@@ -20,7 +20,9 @@ class PlantLink(Protocol):
     """The robot's end of a link in the harness."""
 
     def arm(self) -> None: ...  # send an arm command as the ground station would
-    def send_plant_state(self, state, quat, corrupt: bool = False) -> None: ...  # (pos, att, vel, rate), quaternion
+    # (pos, att, vel, rate), quaternion; ``t_measured``: when the plant measured it (time.monotonic(); None: now),
+    # the source stamp of a link that carries one (MAVLink time_usec, ROS 2 header stamp, PX4 timestamp_sample)
+    def send_plant_state(self, state, quat, corrupt: bool = False, t_measured: float | None = None) -> None: ...
     def advance(self, now_s: float) -> None: ...  # read what the loop sent; the board's time-to-live runs
     def drain(self) -> None: ...  # link down: whatever was in flight is lost
     def outputs(self) -> np.ndarray: ...  # the thruster outputs the board applies now

@@ -112,11 +112,12 @@ class Ros2PlantLink:
             return
         self.io.writers["arm"].write(self.m.Bool(True))
 
-    def send_plant_state(self, state, quat, corrupt: bool = False) -> None:
+    def send_plant_state(self, state, quat, corrupt: bool = False, t_measured: float | None = None) -> None:
         pos, _, vel, rate = state
         if corrupt:  # a damaged sample: a NaN position, which the daemon's end refuses
             pos = np.full(len(pos), np.nan)
-        self.send_odometry(pos, quat, vel, rate)
+        t_wall = None if t_measured is None else time.time() - (time.monotonic() - t_measured)
+        self.send_odometry(pos, quat, vel, rate, t_wall=t_wall)
 
     def advance(self, now_s: float) -> None:
         self.poll(now_s)

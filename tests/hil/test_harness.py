@@ -118,7 +118,11 @@ def test_harness_delay_goes_safe_on_the_source_clock_and_a_stuck_valve_is_flown_
     stall_s = r["loop_lateness_us"]["max"] * 1e-6 * r["time_scale"]
     assert delay["ended_safe"] and delay["recovered"], delay
     assert delay["time_to_safe_s"] <= DELAY_TO_SAFE_S + stall_s, (delay, stall_s)
-    assert r["daemon"]["counters"].get("old_state_cycles", 0) + r["daemon"]["counters"].get("stale_cycles", 0) > 0
+    # and the late states are refused by their age, never flown: the plant stamps each with when it was measured
+    # (it stamped them when sent, so they looked fresh, were flown 1 s late and, on a loaded machine, once spun the
+    # platform past its rate limit: SAFE for the rest of the mission)
+    assert r["daemon"]["counters"].get("old_state_cycles", 0) > 0, r["daemon"]["counters"]
+    assert not any("resumed" in line for line in r["log"] if 6.0 < float(line[1:8]) < 9.0), r["log"][:12]
     # a valve stuck open cannot be switched off: the loop flies against it and docks again afterwards
     assert stuck["ended_safe"] and stuck["max_speed_mps"] < 1.0, json.dumps(stuck)
     assert stuck["recovered"] and stuck["goal_error_after_m"] <= 0.15, json.dumps({"fault": stuck, "log": r["log"]})

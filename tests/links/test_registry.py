@@ -53,7 +53,7 @@ class QueuePlant:
     def arm(self):
         self.t.push(ArmRequest(True))
 
-    def send_plant_state(self, state, quat, corrupt=False):
+    def send_plant_state(self, state, quat, corrupt=False, t_measured=None):
         pos, _, vel, rate = state
         rate = [0.0, 0.0, float(rate[0])] if len(rate) == 1 else list(rate)
         odom = Odometry(_xyz(pos), np.asarray(quat, dtype=float), _xyz(vel), np.asarray(rate, dtype=float),
