@@ -52,8 +52,9 @@ def run_once(workers: int, extra: list[str]) -> dict:
     summary = re.findall(r"(\d+) (passed|failed|error|errors|skipped)", out.splitlines()[-1] if out else "")
     counts = {kind.rstrip("s") if kind != "passed" else kind: int(n) for n, kind in summary}
     failures = sorted(set(re.findall(r"^(?:FAILED|ERROR) (\S+)", out, re.M)))
+    errors = [ln for ln in out.splitlines() if ln.startswith("E ")][:40]  # the failed assertions, as pytest shows
     return {"returncode": proc.returncode, "seconds": round(seconds, 1), "counts": counts, "failures": failures,
-            "tail": out[-2000:] if proc.returncode else ""}
+            "errors": errors, "tail": out[-2000:] if proc.returncode else ""}
 
 
 def main(argv: list[str] | None = None) -> int:
