@@ -386,17 +386,18 @@ MUTANTS = {
         ["tests/links/test_link_attacks.py::test_px4_an_undecodable_command_sample_does_not_take_the_disarm_with_it"],
         "DDS samples taken as one batch again: one undecodable sample takes the operator's DISARM with it"),
     "failed_odometry_flown": (
-        "hypergnc/links/mavlink.py",
-        '            if getattr(msg, "quality", 0) < 0:',
-        '            if getattr(msg, "quality", 0) < -1:',
-        ["tests/links/test_link_attacks.py::test_odometry_whose_source_says_it_has_failed_is_not_flown"],
-        "MAVLink ODOMETRY whose quality says the odometry has failed (-1) is flown"),
-    "px4_failed_odometry_flown": (
+        "hypergnc/runtime/odometry.py",
+        "    if odom.quality < 0:",
+        "    if odom.quality < -1:",
+        ["tests/links/test_link_attacks.py::test_odometry_whose_source_says_it_has_failed_is_not_flown",
+         "tests/links/test_link_attacks.py::test_px4_vehicle_odometry_whose_estimator_says_it_has_failed_is_not_flown"],
+        "odometry whose quality says it has failed (-1, MAVLink ODOMETRY and PX4's VehicleOdometry) is flown"),
+    "px4_failed_odometry_dropped": (
         "hypergnc/links/ros2.py",
-        "        if msg.quality < 0:",
-        "        if msg.quality < -1:",
+        "                        quality=int(msg.quality))",
+        "                        quality=0)",
         ["tests/links/test_link_attacks.py::test_px4_vehicle_odometry_whose_estimator_says_it_has_failed_is_not_flown"],
-        "px4_msgs VehicleOdometry whose quality says the estimator has failed (-1) is flown"),
+        "the px4 link does not hand VehicleOdometry's quality to the record: a failed estimate is flown"),
     "frozen_stamp_resyncs": (
         "hypergnc/runtime/transport.py",
         "(t_rx - self.last_rx < self.resync_s or (stamp == last and not self.modulo))",

@@ -438,12 +438,11 @@ class MavlinkTransport(Transport):
                 raise ValueError(f"frame_id {msg.frame_id} / child_frame_id {msg.child_frame_id}: expected "
                                  f"MAV_FRAME_LOCAL_FRD ({MAV_FRAME_LOCAL_FRD}) / LOCAL_FRD or BODY_FRD, or "
                                  f"MAV_FRAME_LOCAL_NED ({MAV_FRAME_LOCAL_NED}) / LOCAL_NED or BODY_FRD")
-            if getattr(msg, "quality", 0) < 0:  # MAVLink: -1 = odometry has failed (0 unknown, 1-100 a quality)
-                raise ValueError(f"ODOMETRY quality {msg.quality}: the source says its odometry has failed")
             odom = Odometry(np.array([msg.x, msg.y, msg.z], dtype=np.float64), np.array(msg.q, dtype=np.float64),
                             np.array([msg.vx, msg.vy, msg.vz], dtype=np.float64),
                             np.array([msg.rollspeed, msg.pitchspeed, msg.yawspeed], dtype=np.float64), frame,
-                            vel_in_body=msg.child_frame_id == MAV_FRAME_BODY_FRD)
+                            vel_in_body=msg.child_frame_id == MAV_FRAME_BODY_FRD,
+                            quality=int(getattr(msg, "quality", 0)))  # -1: the source's odometry has failed
             state = to_state(odom, self.dof)  # checked and projected before its stamp can count as the newest
             if not self._fresh_stamp(int(msg.time_usec), t_rx):
                 return None

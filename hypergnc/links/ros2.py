@@ -326,11 +326,10 @@ class Ros2Transport(Transport):
         if sample_us <= 0 or published_us < sample_us:
             raise ValueError(f"VehicleOdometry timestamp_sample {sample_us} us / timestamp {published_us} us: a "
                              "sample needs a time, before it was published")
-        if msg.quality < 0:  # as MAVLink ODOMETRY's, which PX4 copies into it: -1 = odometry has failed
-            raise ValueError(f"VehicleOdometry quality {msg.quality}: the estimator says its odometry has failed")
         odom = Odometry(np.array(msg.position, dtype=np.float64), np.array(msg.q, dtype=np.float64),
                         np.array(msg.velocity, dtype=np.float64), np.array(msg.angular_velocity, dtype=np.float64),
-                        FRAME_NED, vel_in_body=msg.velocity_frame == m.VELOCITY_FRAME_BODY_FRD)
+                        FRAME_NED, vel_in_body=msg.velocity_frame == m.VELOCITY_FRAME_BODY_FRD,
+                        quality=int(msg.quality))
         state = to_state(odom, self.dof)
         if not self.states.newer(sample_us, t_rx):
             raise _OldState(f"timestamp_sample {sample_us} us not after {self.states.last} us")

@@ -61,6 +61,7 @@ class Odometry:
     stamp: float = 0.0  # the source's own stamp or sequence number
     t_rx: float = 0.0  # time.monotonic() when it arrived
     t_src: float | None = None  # when it was measured, on time.monotonic() (only with a synchronized source)
+    quality: int = 0  # the source's own (MAVLink ODOMETRY's, which PX4 copies): -1 failed, 0 unknown, 1-100 a quality
 
 
 def _swap(pos, quat, vel_world, rate_body):
@@ -88,6 +89,8 @@ def to_state(odom: Odometry, dof: int) -> StateSample:
     their rates; 6: everything). OdometryError says why a record is refused."""
     if odom.frame not in FRAMES:
         raise OdometryError(f"odometry frame {odom.frame!r}: expected one of {', '.join(FRAMES)}")
+    if odom.quality < 0:
+        raise OdometryError(f"odometry quality {odom.quality}: the source says its odometry has failed")
     pos, quat, vel, rate = (np.asarray(v, dtype=np.float64).reshape(-1)
                             for v in (odom.pos, odom.quat, odom.lin_vel, odom.ang_vel_b))
     if pos.shape != (3,) or quat.shape != (4,) or vel.shape != (3,) or rate.shape != (3,):
