@@ -20,9 +20,13 @@ import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
+from hypergnc.bench import cpu_info
+
 ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from steadiness import cpu_model  # noqa: E402
+
+
+def cpu_model() -> str:
+    return cpu_info()["cpu"]
 
 FAULTS = ["link_drop:10:2", "corrupt:20:2", "delay:50:2:1.0", "stuck_thruster:75:3:2"]
 BUNDLE = "models/floating_platform/bundle"

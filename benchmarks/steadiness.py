@@ -15,7 +15,6 @@ import argparse
 import json
 import multiprocessing
 import os
-import platform
 import re
 import subprocess
 import sys
@@ -33,13 +32,10 @@ def _hog(stop) -> None:
 
 
 def cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
+    """The CPU's model with its family (``hypergnc.bench.cpu_info``, what every speed figure names)."""
+    from hypergnc.bench import cpu_info
+
+    return cpu_info()["cpu"]
 
 
 def run_once(workers: int, extra: list[str]) -> dict:
